@@ -1,0 +1,34 @@
+"""One exception family for the whole project (STYLE.md point 10).
+
+Every error a user can cause carries enough context to fix the input: the file, the line
+(1-based, when the problem sits on one line) and what is wrong.  The CLI prints ``str(err)``
+as a single line and exits non-zero; it never shows a traceback for these.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class RefrecError(Exception):
+    """Base class of every error raised on purpose by refrec-fusion."""
+
+
+class RecordingError(RefrecError):
+    """Bad input in a recording folder or another input file.
+
+    ``RecordingError(path, "timestamps go backwards", line=12)`` renders as
+    ``path/to/file.csv:12: timestamps go backwards``.
+    """
+
+    def __init__(self, path: str | Path | None, problem: str, line: int | None = None):
+        self.path = None if path is None else Path(path)
+        self.line = line
+        self.problem = problem
+        where = "" if path is None else str(path)
+        if line is not None:
+            where += f":{line}"
+        super().__init__(f"{where}: {problem}" if where else problem)
+
+
+class ConfigError(RefrecError):
+    """A configuration value (scenario, CLI flag, sensor.yaml value) is out of range."""

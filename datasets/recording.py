@@ -1,0 +1,599 @@
+"""Reader and writer of the walk-recording folder (../shared/docs/RECORDING.md).
+
+Reading follows the page's rules: every problem is one ``RecordingError`` naming the file,
+the line and what is wrong; unknown keys become warnings kept on the ``Recording``; gaps are
+data and are reported, not errors.  Writing produces exactly the layout and headers of the
+page (extensions, if any, only as optional keys).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable
+
+import cv2
+import numpy as np
+
+from datasets.csvio import read_table, write_table
+from datasets.errors import RecordingError
+from datasets.records import (
+    MATERIALS,
+    CameraFrames,
+    CameraModel,
+    FloorZone,
+    Gap,
+    GroundTruth,
+    ImuData,
+    ImuModel,
+    Led,
+    Recording,
+    Room,
+    Trajectory,
+    VlpFixes,
+    Waypoints,
+)
+from datasets.yamlio import Fields, as_vector, flow_list, load_yaml, yaml_float
+
+IMU_HEADER = (
+    "timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+    "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]"
+)
+CAM_HEADER = "timestamp [ns],filename"
+GT_HEADER = (
+    "timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
+    "v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], "
+    "b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]"
+)
+VLP_HEADER = "timestamp [ns],p_x [m],p_y [m],p_z [m],sigma_x [m],sigma_y [m],sigma_z [m]"
+WAYPOINT_HEADER = "timestamp [ns],p_x [m],p_y [m],p_z [m]"
+
+
+def _columns(header: str) -> tuple[str, ...]:
+    return tuple(c.strip() for c in header.split(","))
+
+
+TONE_CURVES = ("linear", "srgb")
+
+
+# --------------------------------------------------------------------------------------------
+# room.yaml
+
+
+def read_room_yaml(path: str | Path, warnings: list[str] | None = None) -> Room:
+    path = Path(path)
+    warnings = [] if warnings is None else warnings
+    top = Fields(path, load_yaml(path), "", warnings)
+    frame = top.string("frame", "room")
+    if frame != "room":
+        raise top.error("frame", f"only the room frame of CONVENTIONS.md is supported, got {frame!r}")
+    ceiling = top.number("ceiling_height_m", positive=True)
+    bounds_raw = top.raw("floor_bounds_m")
+    if not isinstance(bounds_raw, list) or len(bounds_raw) != 2:
+        raise top.error("floor_bounds_m", "expected [[min_x, min_y], [max_x, max_y]]")
+    bounds = np.array([as_vector(path, b, "floor_bounds_m", top._line("floor_bounds_m"), 2) for b in bounds_raw])
+    if np.any(bounds[1] <= bounds[0]):
+        raise top.error("floor_bounds_m", "max_xy must exceed min_xy")
+    leds_raw = top.raw("leds")
+    if not isinstance(leds_raw, list) or not leds_raw:
+        raise top.error("leds", "expected a non-empty list of LEDs")
+    leds = []
+    for i, entry in enumerate(leds_raw):
+        f = Fields(path, entry, f"leds[{i}]", warnings, getattr(leds_raw, "line", None))
+        calibration = f.raw("calibration", None)
+        if calibration is not None and not isinstance(calibration, dict):
+            raise f.error("calibration", "expected a mapping")
+        led = Led(
+            id=f.integer("id"),
+            position_m=f.vector("position_m", 3),
+            frequency_hz=f.number("frequency_hz", positive=True),
+            power=f.number("power", None, positive=True),
+            lambertian_m=f.number("lambertian_m", None, nonneg=True),
+            phase_rad=f.number("phase_rad", None),
+            calibration=None if calibration is None else _plain(calibration),
+        )
+        f.warn_unknown()
+        if any(other.id == led.id for other in leds):
+            raise f.error("id", f"duplicate LED id {led.id}")
+        if any(other.frequency_hz == led.frequency_hz for other in leds):
+            raise f.error("frequency_hz", f"frequency {led.frequency_hz} Hz used by two LEDs")
+        leds.append(led)
+    floor_default, zones = None, []
+    floor = top.mapping("floor", None)
+    if floor is not None:
+        floor_default = floor.string("default", None)
+        if floor_default is not None:
+            _check_material(floor, "default", floor_default)
+        zones_raw = floor.raw("zones", [])
+        if not isinstance(zones_raw, list):
+            raise floor.error("zones", "expected a list")
+        for i, entry in enumerate(zones_raw):
+            z = Fields(path, entry, f"floor.zones[{i}]", warnings, getattr(zones_raw, "line", None))
+            material = z.string("material")
+            _check_material(z, "material", material)
+            poly_raw = z.raw("polygon_m")
+            if not isinstance(poly_raw, list) or len(poly_raw) < 3:
+                raise z.error("polygon_m", "expected at least 3 [x, y] vertices")
+            poly = np.array([as_vector(path, p, z._name("polygon_m"), z._line("polygon_m"), 2) for p in poly_raw])
+            z.warn_unknown()
+            zones.append(FloorZone(material, poly))
+        floor.warn_unknown()
+    top.warn_unknown()
+    return Room(
+        ceiling_height_m=ceiling,
+        floor_bounds_m=bounds,
+        leds=tuple(leds),
+        floor_default=floor_default,
+        zones=tuple(zones),
+        frame=frame,
+        extra=top.unknown(),
+    )
+
+
+def _check_material(fields: Fields, key: str, name: str) -> None:
+    if name not in MATERIALS:
+        fields.warnings.append(
+            f"{fields.path}:{fields._line(key)}: material '{name}' is not one of the paper's seven "
+            f"({', '.join(MATERIALS)}); treated as unknown"
+        )
+
+
+def _plain(value):
+    """Strip the line-number subclasses so records hold plain dicts and lists."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def room_yaml_text(room: Room) -> str:
+    lines = [
+        "frame: room                 # world frame of CONVENTIONS.md, metres",
+        f"ceiling_height_m: {yaml_float(room.ceiling_height_m)}",
+        f"floor_bounds_m: {flow_list(room.floor_bounds_m.tolist())}   # [min_xy, max_xy]",
+        "leds:",
+    ]
+    for led in room.leds:
+        parts = [f"id: {led.id}", f"position_m: {flow_list(led.position_m.tolist())}", f"frequency_hz: {_num(led.frequency_hz)}"]
+        for key in ("power", "lambertian_m", "phase_rad"):
+            value = getattr(led, key)
+            if value is not None:
+                parts.append(f"{key}: {yaml_float(value)}")
+        if led.calibration:
+            parts.append("calibration: " + _flow_mapping(led.calibration))
+        lines.append("  - {" + ", ".join(parts) + "}")
+    if room.floor_default is not None or room.zones:
+        lines.append("floor:")
+        if room.floor_default is not None:
+            lines.append(f"  default: {room.floor_default}")
+        if room.zones:
+            lines.append("  zones:")
+            for zone in room.zones:
+                lines.append(f"    - {{material: {zone.material}, polygon_m: {flow_list(zone.polygon_m.tolist())}}}")
+    return "\n".join(lines) + "\n"
+
+
+def _num(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else yaml_float(value)
+
+
+def _flow_mapping(mapping) -> str:
+    import yaml
+
+    return yaml.safe_dump(_plain(dict(mapping)), default_flow_style=True, sort_keys=True, width=10_000).strip()
+
+
+def write_room_yaml(path: str | Path, room: Room) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(room_yaml_text(room), encoding="utf-8")
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# sensor.yaml files
+
+
+def _read_T_BS(f: Fields) -> np.ndarray:
+    t = f.mapping("T_BS")
+    rows, cols = t.integer("rows"), t.integer("cols")
+    if (rows, cols) != (4, 4):
+        raise t.error("rows", f"T_BS must be 4x4, got {rows}x{cols}")
+    data = t.vector("data", 16).reshape(4, 4)
+    t.warn_unknown()
+    R = data[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0 or not np.allclose(data[3], [0, 0, 0, 1]):
+        raise t.error("data", "T_BS is not a rigid transform (rotation block not orthonormal or last row not 0 0 0 1)")
+    return data
+
+
+def read_camera_yaml(path: Path, warnings: list[str]) -> CameraModel:
+    f = Fields(path, load_yaml(path), "", warnings)
+    sensor_type = f.string("sensor_type")
+    if sensor_type != "camera":
+        raise f.error("sensor_type", f"expected 'camera', got {sensor_type!r}")
+    f.string("comment", None)
+    rate = f.number("rate_hz", positive=True)
+    res = f.vector("resolution", 2)
+    if np.any(res < 1) or np.any(res != np.round(res)):
+        raise f.error("resolution", f"expected two positive integers, got {res.tolist()}")
+    f.string("camera_model", choices=("pinhole",))
+    intr = f.vector("intrinsics", 4)
+    if intr[0] <= 0 or intr[1] <= 0:
+        raise f.error("intrinsics", "fx and fy must be > 0")
+    f.string("distortion_model", choices=("radial-tangential", "radtan"))
+    dist = f.vector("distortion_coefficients", (4, 5))
+    T = _read_T_BS(f)
+    exposure = f.number("exposure_s", None, positive=True)
+    if exposure is not None and exposure > 1.0 / rate:
+        raise f.error("exposure_s", f"exposure {exposure} s is longer than the frame period {1.0 / rate} s")
+    line_time = f.number("line_time_s", 0.0, nonneg=True)
+    tone = f.string("tone_curve", "linear")
+    if tone not in TONE_CURVES:
+        ok = tone.startswith("gamma:")
+        if ok:
+            try:
+                ok = float(tone.split(":", 1)[1]) > 0
+            except ValueError:
+                ok = False
+        if not ok:
+            raise f.error("tone_curve", f"expected linear, srgb or gamma:<g>, got {tone!r}")
+    f.warn_unknown()
+    return CameraModel(rate, (int(res[0]), int(res[1])), intr, dist, T, exposure, line_time, tone, extra=f.unknown())
+
+
+def read_imu_yaml(path: Path, warnings: list[str]) -> ImuModel:
+    f = Fields(path, load_yaml(path), "", warnings)
+    sensor_type = f.string("sensor_type")
+    if sensor_type != "imu":
+        raise f.error("sensor_type", f"expected 'imu', got {sensor_type!r}")
+    f.string("comment", None)
+    model = ImuModel(
+        rate_hz=f.number("rate_hz", positive=True),
+        gyroscope_noise_density=f.number("gyroscope_noise_density", nonneg=True),
+        gyroscope_random_walk=f.number("gyroscope_random_walk", nonneg=True),
+        accelerometer_noise_density=f.number("accelerometer_noise_density", nonneg=True),
+        accelerometer_random_walk=f.number("accelerometer_random_walk", nonneg=True),
+        T_body_from_imu=_read_T_BS(f),
+    )
+    f.warn_unknown()
+    return ImuModel(**{**model.__dict__, "extra": f.unknown()})
+
+
+def _matrix_yaml(T: np.ndarray) -> str:
+    data = ", ".join(_num(v) for v in np.asarray(T, dtype=float).ravel())
+    return f"T_BS: {{cols: 4, rows: 4, data: [{data}]}}"
+
+
+def camera_yaml_text(cam: CameraModel, comment: str | None = None) -> str:
+    lines = []
+    if comment:
+        lines += [f"# {c}" for c in comment.splitlines()]
+    lines += [
+        "sensor_type: camera",
+        f"rate_hz: {_num(cam.rate_hz)}",
+        f"resolution: [{cam.width}, {cam.height}]               # [width, height]",
+        "camera_model: pinhole",
+        f"intrinsics: {flow_list(cam.intrinsics.tolist())}   # fx, fy, cx, cy (pixels)",
+        "distortion_model: radial-tangential",
+        f"distortion_coefficients: {flow_list(cam.distortion.tolist())}",
+        _matrix_yaml(cam.T_body_from_camera),
+    ]
+    if cam.exposure_s is not None:
+        lines.append(f"exposure_s: {yaml_float(cam.exposure_s)}")
+    lines.append(f"line_time_s: {yaml_float(cam.line_time_s)}")
+    lines.append(f"tone_curve: {cam.tone_curve}")
+    return "\n".join(lines) + "\n"
+
+
+def imu_yaml_text(imu: ImuModel, comment: str | None = None) -> str:
+    lines = [f"# {c}" for c in comment.splitlines()] if comment else []
+    lines += [
+        "sensor_type: imu",
+        f"rate_hz: {_num(imu.rate_hz)}",
+        f"gyroscope_noise_density: {yaml_float(imu.gyroscope_noise_density)}      # rad/s/sqrt(Hz)",
+        f"gyroscope_random_walk: {yaml_float(imu.gyroscope_random_walk)}        # rad/s^2/sqrt(Hz)",
+        f"accelerometer_noise_density: {yaml_float(imu.accelerometer_noise_density)}  # m/s^2/sqrt(Hz)",
+        f"accelerometer_random_walk: {yaml_float(imu.accelerometer_random_walk)}  # m/s^3/sqrt(Hz)",
+        _matrix_yaml(imu.T_body_from_imu),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# reading a recording
+
+
+def _gaps(stream: str, t_ns: np.ndarray, rate_hz: float) -> list[Gap]:
+    if len(t_ns) < 2:
+        return []
+    period = 1e9 / rate_hz
+    dt = np.diff(t_ns)
+    idx = np.nonzero(dt > 1.5 * period)[0]
+    return [Gap(stream, int(t_ns[i]), int(t_ns[i + 1]), int(round(dt[i] / period)) - 1) for i in idx]
+
+
+def _check_filename(path: Path, name: str, line: int) -> None:
+    if not name or name in (".", "..") or "/" in name or "\\" in name or name.startswith("~") or os.path.isabs(name):
+        raise RecordingError(path, f"file name {name!r} leaves cam0/data/ (a bare file name is required)", line)
+
+
+def _read_cam_csv(path: Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+    if not path.is_file():
+        raise RecordingError(path, "missing file")
+    t_list, names, lines = [], [], []
+    header_seen = False
+    for index, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            if not header_seen and not t_list:
+                header_seen = True
+                if len(s.lstrip("#").split(",")) < 2:
+                    raise RecordingError(path, "header lacks column 'filename'", index)
+            continue
+        if not header_seen:
+            raise RecordingError(path, "missing '#' header line before the first row", index)
+        cells = [c.strip() for c in s.split(",")]
+        if len(cells) < 2:
+            raise RecordingError(path, "missing column 'filename'", index)
+        if len(cells) > 2:
+            raise RecordingError(path, f"{len(cells)} values, expected 2", index)
+        try:
+            t = int(cells[0])
+        except ValueError:
+            raise RecordingError(path, f"timestamp {cells[0]!r} is not an integer number of nanoseconds", index) from None
+        if t_list and t < t_list[-1]:
+            raise RecordingError(path, f"timestamp goes backwards ({t} after {t_list[-1]})", index)
+        if t_list and t == t_list[-1]:
+            raise RecordingError(path, f"timestamp {t} repeats the previous row's", index)
+        _check_filename(path, cells[1], index)
+        t_list.append(t)
+        names.append(cells[1])
+        lines.append(index)
+    if not header_seen:
+        raise RecordingError(path, "missing '#' header line", 1)
+    return np.array(t_list, dtype=np.int64), tuple(names), np.array(lines)
+
+
+def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: np.ndarray, cam: CameraModel):
+    expected = {"depth": None}
+
+    def load(i: int) -> np.ndarray:
+        path = folder / names[i]
+        if not path.is_file():
+            raise RecordingError(csv_path, f"frame file cam0/data/{names[i]} is missing", int(lines[i]))
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise RecordingError(path, "cannot decode the image (not a PNG/image file or corrupt)")
+        if image.ndim != 2:
+            raise RecordingError(path, f"expected a single-channel frame, got {image.shape[2]} channels")
+        if image.shape != (cam.height, cam.width):
+            raise RecordingError(
+                path, f"frame is {image.shape[1]}x{image.shape[0]} but cam0/sensor.yaml says {cam.width}x{cam.height}"
+            )
+        depth = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(image.dtype)
+        if depth is None:
+            raise RecordingError(path, f"unsupported pixel type {image.dtype} (8- or 16-bit required)")
+        if expected["depth"] is None:
+            expected["depth"] = depth
+        elif depth != expected["depth"]:
+            raise RecordingError(path, f"{depth}-bit frame among {expected['depth']}-bit frames")
+        return image
+
+    return load
+
+
+def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording:
+    """Read a recording folder; ``check_frames`` also decodes and checks every frame."""
+    root = Path(path)
+    if not root.is_dir():
+        raise RecordingError(root, "not a recording folder (no such directory)")
+    mav = root / "mav0"
+    warnings: list[str] = []
+    imu_model = read_imu_yaml(mav / "imu0" / "sensor.yaml", warnings)
+    imu_table = read_table(mav / "imu0" / "data.csv", _columns(IMU_HEADER))
+    imu = ImuData(imu_table.t_ns, imu_table.values[:, 0:3], imu_table.values[:, 3:6])
+    gaps = _gaps("imu0", imu.t_ns, imu_model.rate_hz)
+
+    room = camera = frames = None
+    cam_dir = mav / "cam0"
+    if cam_dir.exists():
+        camera = read_camera_yaml(cam_dir / "sensor.yaml", warnings)
+        if not (root / "room.yaml").is_file():
+            raise RecordingError(root / "room.yaml", "missing file (required when mav0/cam0 exists)")
+        csv_path = cam_dir / "data.csv"
+        t_ns, names, lines = _read_cam_csv(csv_path)
+        folder = cam_dir / "data"
+        for name, line in zip(names, lines):
+            if not (folder / name).is_file():
+                raise RecordingError(csv_path, f"frame file cam0/data/{name} is missing", int(line))
+        loader = _frame_loader(csv_path, folder, names, lines, camera)
+        depth = None
+        if check_frames:
+            for i in range(len(names)):
+                depth = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}[loader(i).dtype]
+        frames = CameraFrames(t_ns, names, folder, loader, depth)
+        gaps += _gaps("cam0", t_ns, camera.rate_hz)
+    if (root / "room.yaml").is_file():
+        room = read_room_yaml(root / "room.yaml", warnings)
+
+    groundtruth = vlp = waypoints = None
+    gt_path = mav / "state_groundtruth_estimate0" / "data.csv"
+    if gt_path.parent.exists():
+        table = read_table(gt_path, _columns(GT_HEADER))
+        v = table.values
+        q = v[:, 3:7]
+        norms = np.linalg.norm(q, axis=1)
+        bad = np.nonzero(np.abs(norms - 1.0) > 1e-3)[0]
+        if len(bad):
+            raise RecordingError(gt_path, f"quaternion norm {norms[bad[0]]:.6f} is not 1", int(table.lines[bad[0]]))
+        groundtruth = GroundTruth(table.t_ns, v[:, 0:3], q / norms[:, None], v[:, 7:10], v[:, 10:13], v[:, 13:16])
+    vlp_path = mav / "vlp0" / "data.csv"
+    if vlp_path.parent.exists():
+        table = read_table(vlp_path, _columns(VLP_HEADER), optional_empty=(4, 5, 6))
+        sigma = table.values[:, 3:6]
+        neg = np.nonzero(np.nan_to_num(sigma, nan=1.0) <= 0)[0]
+        if len(neg):
+            raise RecordingError(vlp_path, "sigma must be > 0 (or empty where unknown)", int(table.lines[neg[0]]))
+        vlp = VlpFixes(table.t_ns, table.values[:, 0:3], sigma)
+    wp_path = mav / "waypoints0" / "data.csv"
+    if wp_path.parent.exists():
+        table = read_table(wp_path, _columns(WAYPOINT_HEADER), optional_empty=(3,))
+        waypoints = Waypoints(table.t_ns, table.values[:, 0:3])
+    return Recording(
+        path=root,
+        imu_model=imu_model,
+        imu=imu,
+        room=room,
+        camera=camera,
+        frames=frames,
+        groundtruth=groundtruth,
+        vlp=vlp,
+        waypoints=waypoints,
+        warnings=tuple(warnings),
+        gaps=tuple(gaps),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+
+
+def _write_streams(root: Path, imu_model: ImuModel, imu: ImuData, groundtruth, vlp, waypoints, imu_comment=None) -> None:
+    mav = root / "mav0"
+    (mav / "imu0").mkdir(parents=True, exist_ok=True)
+    (mav / "imu0" / "sensor.yaml").write_text(imu_yaml_text(imu_model, imu_comment), encoding="utf-8")
+    write_table(mav / "imu0" / "data.csv", IMU_HEADER, imu.t_ns, np.hstack([imu.gyro_rad_s, imu.accel_m_s2]))
+    if groundtruth is not None:
+        gt = groundtruth
+        values = np.hstack([gt.p_m, gt.q_wxyz, gt.v_m_s, gt.bias_gyro_rad_s, gt.bias_accel_m_s2])
+        write_table(mav / "state_groundtruth_estimate0" / "data.csv", GT_HEADER, gt.t_ns, values)
+    if vlp is not None:
+        write_table(mav / "vlp0" / "data.csv", VLP_HEADER, vlp.t_ns, np.hstack([vlp.p_m, vlp.sigma_m]))
+    if waypoints is not None:
+        write_table(mav / "waypoints0" / "data.csv", WAYPOINT_HEADER, waypoints.t_ns, waypoints.p_m)
+
+
+def _check_empty_target(root: Path) -> None:
+    if root.exists() and any(root.iterdir()):
+        raise RecordingError(root, "output folder exists and is not empty (refusing to overwrite a recording)")
+
+
+class RecordingWriter:
+    """Streams a recording to disk: frames as they are rendered, the rest at ``finish``."""
+
+    def __init__(self, out_dir: str | Path, *, room: Room | None, camera: CameraModel | None,
+                 imu_model: ImuModel, camera_comment: str | None = None, imu_comment: str | None = None):
+        self.root = Path(out_dir)
+        _check_empty_target(self.root)
+        self.room, self.camera, self.imu_model = room, camera, imu_model
+        self.imu_comment = imu_comment
+        self._t: list[int] = []
+        self._names: list[str] = []
+        self.root.mkdir(parents=True, exist_ok=True)
+        if room is not None:
+            write_room_yaml(self.root / "room.yaml", room)
+        if camera is not None:
+            if room is None:
+                raise RecordingError(self.root / "room.yaml", "a recording with cam0 needs a room")
+            cam_dir = self.root / "mav0" / "cam0"
+            (cam_dir / "data").mkdir(parents=True, exist_ok=True)
+            (cam_dir / "sensor.yaml").write_text(camera_yaml_text(camera, camera_comment), encoding="utf-8")
+
+    def add_frame(self, t_ns: int, image: np.ndarray) -> None:
+        if self.camera is None:
+            raise RecordingError(self.root, "this writer has no camera")
+        if self._t and t_ns <= self._t[-1]:
+            raise RecordingError(self.root / "mav0/cam0/data.csv", f"frame timestamp {t_ns} not after {self._t[-1]}")
+        if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+            raise RecordingError(self.root, f"frames must be 2-D uint8/uint16, got {image.dtype} {image.shape}")
+        if image.shape != (self.camera.height, self.camera.width):
+            raise RecordingError(self.root, f"frame shape {image.shape} disagrees with the camera model")
+        name = f"{int(t_ns)}.png"
+        if not cv2.imwrite(str(self.root / "mav0" / "cam0" / "data" / name), image):
+            raise RecordingError(self.root / "mav0/cam0/data" / name, "could not write the frame")
+        self._t.append(int(t_ns))
+        self._names.append(name)
+
+    def _write_cam_csv(self) -> None:
+        path = self.root / "mav0" / "cam0" / "data.csv"
+        lines = ["#" + CAM_HEADER] + [f"{t},{n}" for t, n in zip(self._t, self._names)]
+        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    def finish(self, imu: ImuData, groundtruth: GroundTruth | None = None, vlp: VlpFixes | None = None,
+               waypoints: Waypoints | None = None) -> Path:
+        if self.camera is not None:
+            self._write_cam_csv()
+        _write_streams(self.root, self.imu_model, imu, groundtruth, vlp, waypoints, self.imu_comment)
+        return self.root
+
+
+def write_recording(path: str | Path, rec: Recording, *, frames: Iterable[np.ndarray] | None = None,
+                    imu_comment: str | None = None) -> Path:
+    """Write a whole ``Recording``; frames come from ``frames`` or from ``rec.frames.load``."""
+    writer = RecordingWriter(path, room=rec.room, camera=rec.camera, imu_model=rec.imu_model, imu_comment=imu_comment)
+    if rec.camera is not None and rec.frames is not None:
+        images = frames if frames is not None else (rec.frames.load(i) for i in range(len(rec.frames)))
+        for t, image in zip(rec.frames.t_ns, images):
+            writer.add_frame(int(t), image)
+    return writer.finish(rec.imu, rec.groundtruth, rec.vlp, rec.waypoints)
+
+
+# --------------------------------------------------------------------------------------------
+# TUM trajectories (RECORDING.md, "Trajectory output")
+
+
+def write_tum(path: str | Path, traj: Trajectory) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = len(traj)
+    if traj.q_wxyz is None:
+        q_xyzw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        head = [f"# {traj.name}: position-only estimator; quaternions are identity placeholders"]
+    else:
+        q_xyzw = np.asarray(traj.q_wxyz)[:, [1, 2, 3, 0]]
+        head = [f"# {traj.name}"]
+    head.append("# t_s x y z qx qy qz qw (room frame, R_world_from_body)")
+    rows = []
+    for t, p, q in zip(np.asarray(traj.t_ns, dtype=np.int64), traj.p_m, q_xyzw):
+        seconds, nanos = divmod(int(t), 1_000_000_000)
+        rows.append(f"{seconds}.{nanos:09d} " + " ".join(repr(float(v)) for v in (*p, *q)))
+    path.write_text("\n".join(head + rows) + "\n", encoding="utf-8")
+    return path
+
+
+def read_tum(path: str | Path, name: str | None = None) -> Trajectory:
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(path, "missing file")
+    t, p, q = [], [], []
+    position_only = False
+    for index, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            position_only |= "position-only" in s
+            continue
+        cells = s.split()
+        if len(cells) != 8:
+            raise RecordingError(path, f"expected 8 values 't x y z qx qy qz qw', got {len(cells)}", index)
+        try:
+            seconds, _, frac = cells[0].partition(".")
+            t_ns = int(seconds) * 1_000_000_000 + (int((frac + "000000000")[:9]) if frac else 0)
+            if cells[0].startswith("-"):
+                raise ValueError
+            values = [float(c) for c in cells[1:]]
+        except ValueError:
+            raise RecordingError(path, "malformed number", index) from None
+        if not np.all(np.isfinite(values)):
+            raise RecordingError(path, "non-finite number", index)
+        if t and t_ns <= t[-1]:
+            raise RecordingError(path, "timestamp does not increase", index)
+        t.append(t_ns)
+        p.append(values[0:3])
+        q.append([values[6], values[3], values[4], values[5]])
+    q_arr = None if position_only else np.array(q, dtype=float).reshape(-1, 4)
+    return Trajectory(name or path.stem, np.array(t, dtype=np.int64), np.array(p, dtype=float).reshape(-1, 3), q_arr)

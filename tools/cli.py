@@ -1,0 +1,58 @@
+"""The `refrec` command line: parser -> run(args) glue -> library call (STYLE.md point 8).
+
+Each sub-command lives in its own ``tools/cmd_*.py`` module with ``add_parser(subparsers)``
+and ``run(args) -> int``; modules are imported only for the command being run, so
+``refrec --help`` stays instant.  Known errors (``RefrecError``) print one line and exit 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# command name -> (module, one-line help).  Order is the order of `refrec --help`.
+COMMANDS = {
+    "scenarios": ("tools.cmd_scenarios", "list the simulator's named scenarios"),
+    "simulate": ("tools.cmd_simulate", "simulate a scenario into a recording folder"),
+    "info": ("tools.cmd_info", "read a whole recording and print its summary"),
+    "import": ("tools.cmd_import", "convert other formats (real data, phone exports) to recordings"),
+    "replay": ("tools.cmd_replay", "run estimators over a recording and write trajectories"),
+    "bench": ("tools.cmd_bench", "print speed figures (simulation, VLP latency, ESKF)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="refrec", description="RefRec+ visible-light 6DoF tracking fused with IMU/PDR.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        parser = build_parser()
+        if not argv or argv[0] in ("-h", "--help"):
+            parser.print_help()
+            return 0
+        parser.error(f"unknown command {argv[0]!r} (see refrec --help)")
+    name = argv[0]
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"refrec {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    args = parser.parse_args(argv[1:])
+    from datasets.errors import RefrecError
+
+    try:
+        return int(module.run(args) or 0)
+    except RefrecError as err:
+        print(f"refrec {name}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"refrec {name}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
