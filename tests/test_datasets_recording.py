@@ -228,3 +228,20 @@ def test_tum_round_trip_and_position_only(tmp_path: Path) -> None:
     po = read_tum(write_tum(tmp_path / "p.tum", Trajectory("vlp0", t, traj.p_m)))
     assert po.q_wxyz is None
     assert "position-only" in (tmp_path / "p.tum").read_text().splitlines()[0]
+
+
+def test_our_headers_are_the_documents_headers() -> None:
+    from conformance import HEADERS, SHARED_DOC, headers_from_doc
+
+    if not SHARED_DOC.is_file():
+        pytest.skip("../shared/docs/RECORDING.md not present: cannot compare headers with the contract")
+    doc = headers_from_doc()
+    assert set(doc) == set(HEADERS)
+    for rel, header in doc.items():
+        assert HEADERS[rel] == header, rel
+
+
+def test_written_recording_conforms(rec_dir: Path) -> None:
+    from conformance import check_recording_folder
+
+    assert check_recording_folder(rec_dir) == []

@@ -1,0 +1,9 @@
+"""Shared test set-up: make tests/ importable (for conformance.py) and locate ../shared."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+TESTS = Path(__file__).resolve().parent
+if str(TESTS) not in sys.path:
+    sys.path.insert(0, str(TESTS))
