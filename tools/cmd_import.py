@@ -5,6 +5,10 @@ Formats:
       photodiode VLP fixes + 200 Hz IMU + ground truth (../shared/data/ob-gins-vlp)
   indoor-competition FILE --out DIR
       a smartphone trace of the Indoor Location Competition 2020 (IMU + waypoints)
+  sensor-logger EXPORT --out DIR [--platform android|ios] [--standardised-frames yes|no]
+  phyphox EXPORT... --out DIR
+  video VIDEO --imu IMU.csv (--frames FRAMES.csv | --video-start-ns T) --camera sensor.yaml --room room.yaml --out DIR
+      phone exports (tools/cmd_import_phone.py; each prints what it assumed)
 """
 from __future__ import annotations
 
@@ -23,9 +27,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ic = sub.add_parser("indoor-competition", help="Indoor Location Competition 2020 trace (path_data_files/*.txt)")
     ic.add_argument("file")
     ic.add_argument("--out", required=True)
+    from tools.cmd_import_phone import add_phone_formats
+
+    add_phone_formats(sub)
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.cmd_import_phone import PHONE_FORMATS, run_phone
+
+    if args.format in PHONE_FORMATS:
+        return run_phone(args)
     if args.format == "ob-gins-vlp":
         from datasets.importers.ob_gins_vlp import import_ob_gins_vlp
 
