@@ -1,0 +1,16 @@
+"""Pedestrian dead reckoning: steps, Weinberg step length, AHRS heading, PDR-only tracker.
+
+Public API (all pure functions on frozen dataclasses, plus two small stateful shells):
+
+- ``pdr.config``: ``PdrConfig``, ``StepDetectorConfig``, ``StepLengthConfig``, ``AhrsConfig``,
+  ``ZeroVelocityConfig``.
+- ``pdr.steps``: ``detect_steps(t_ns, accel_m_s2, config) -> StepEvents``.
+- ``pdr.length``: ``weinberg_length``, ``StepLengthModel`` (``lengths``, ``update``), ``update_k``.
+- ``pdr.heading``: ``run_ahrs(...) -> Attitude``, ``heading_from_attitude``, ``tilt_from_accel``.
+- ``pdr.tracker``: ``run_pdr(imu, start_p_m, start_yaw_rad, config) -> PdrResult``,
+  ``zero_velocity(imu, config)``, ``standing_intervals``, ``gyro_bias_from_standing``,
+  ``step_headings``, ``step_displacements``, ``displacement_covariance``.
+
+Conventions: heading psi is counter-clockwise from above with forward = (-sin psi, cos psi),
+psi = 0 along +Y of the room (the Z-X-Y yaw of CONVENTIONS.md when the roll is zero).
+"""

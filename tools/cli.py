@@ -17,6 +17,8 @@ COMMANDS = {
     "info": ("tools.cmd_info", "read a whole recording and print its summary"),
     "import": ("tools.cmd_import", "convert other formats (real data, phone exports) to recordings"),
     "replay": ("tools.cmd_replay", "run estimators over a recording and write trajectories"),
+    "evaluate": ("tools.cmd_evaluate", "score trajectories against the truth; --report writes metrics.json, plots, report.html"),
+    "compare": ("tools.cmd_compare", "fused vs VLP-only vs PDR-only table across runs"),
     "bench": ("tools.cmd_bench", "print speed figures (simulation, VLP latency, ESKF)"),
 }
 

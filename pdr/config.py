@@ -1,0 +1,166 @@
+"""Typed configuration of pedestrian dead reckoning (STYLE.md point 6).
+
+Every field carries its unit in its name or comment; every dataclass is frozen and validated on
+construction (``ConfigError`` with one clear line).  ``PdrConfig`` groups the four components:
+step detection, step length, attitude (AHRS) and the standing (zero-velocity) detector.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from datasets.errors import ConfigError
+
+
+def _require(ok: bool, name: str, problem: str) -> None:
+    if not ok:
+        raise ConfigError(f"{name}: {problem}")
+
+
+def _positive(name: str, value: float) -> None:
+    _require(math.isfinite(value) and value > 0.0, name, f"must be a positive finite number, got {value!r}")
+
+
+def _nonneg(name: str, value: float) -> None:
+    _require(math.isfinite(value) and value >= 0.0, name, f"must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class StepDetectorConfig:
+    """Peaks of the low-passed accelerometer magnitude with an adaptive threshold.
+
+    A sample is a step candidate when it is a local maximum of the filtered magnitude
+    (|a| - its moving mean), lies above ``threshold_std_factor`` times the moving standard
+    deviation (the adaptive part) and above ``min_peak_m_s2``, and the swing between it and the
+    preceding valley is at least ``min_peak_to_peak_m_s2``.  Candidates closer than
+    ``min_step_interval_s`` keep the larger one.
+    """
+
+    lowpass_hz: float = 3.0  # Butterworth cut-off on |a|
+    lowpass_order: int = 2
+    causal: bool = False  # False: zero-phase (offline replay); True: forward filter only (lags)
+    window_s: float = 1.5  # moving mean / std window of the adaptive threshold
+    threshold_std_factor: float = 0.4  # peak must exceed mean + factor * moving std
+    min_peak_m_s2: float = 0.35  # and exceed the moving mean by at least this much
+    min_peak_to_peak_m_s2: float = 1.0  # swing from the preceding valley to the peak
+    min_step_interval_s: float = 0.28  # no two steps closer than this (about 3.5 steps/s)
+    max_step_interval_s: float = 2.0  # longer gaps mean the walker stopped
+
+    def __post_init__(self) -> None:
+        _positive("steps.lowpass_hz", self.lowpass_hz)
+        _require(isinstance(self.lowpass_order, int) and 1 <= self.lowpass_order <= 8, "steps.lowpass_order", "must be an integer in 1..8")
+        _positive("steps.window_s", self.window_s)
+        _nonneg("steps.threshold_std_factor", self.threshold_std_factor)
+        _nonneg("steps.min_peak_m_s2", self.min_peak_m_s2)
+        _nonneg("steps.min_peak_to_peak_m_s2", self.min_peak_to_peak_m_s2)
+        _positive("steps.min_step_interval_s", self.min_step_interval_s)
+        _positive("steps.max_step_interval_s", self.max_step_interval_s)
+        _require(self.max_step_interval_s > self.min_step_interval_s, "steps.max_step_interval_s", "must exceed min_step_interval_s")
+
+
+@dataclass(frozen=True)
+class StepLengthConfig:
+    """Weinberg step length L = K (a_max - a_min)^(1/4) and the online calibration of K.
+
+    ``weinberg_k`` is in m / (m/s^2)^(1/4) (accelerations in m/s^2, not in g).  The online
+    calibration is a scalar Kalman filter on K (see ``pdr.length``): ``k_sigma`` is the prior
+    standard deviation of K, ``reference_sigma_m`` the noise of one reference distance and
+    ``reference_sigma_fraction`` a further noise proportional to the distance (a chord between
+    two fixes is shorter than a curved path).  ``gate_chi2`` rejects implausible references.
+    """
+
+    weinberg_k: float = 0.37
+    min_length_m: float = 0.2
+    max_length_m: float = 1.4
+    k_sigma: float = 0.1
+    reference_sigma_m: float = 0.15
+    reference_sigma_fraction: float = 0.05
+    k_process_sigma_per_step: float = 0.0  # random walk of K per step (0: K is a constant)
+    gate_chi2: float = 9.0  # reject a reference whose normalised innovation squared is larger
+
+    def __post_init__(self) -> None:
+        _positive("length.weinberg_k", self.weinberg_k)
+        _positive("length.min_length_m", self.min_length_m)
+        _positive("length.max_length_m", self.max_length_m)
+        _require(self.max_length_m > self.min_length_m, "length.max_length_m", "must exceed min_length_m")
+        _positive("length.k_sigma", self.k_sigma)
+        _positive("length.reference_sigma_m", self.reference_sigma_m)
+        _nonneg("length.reference_sigma_fraction", self.reference_sigma_fraction)
+        _nonneg("length.k_process_sigma_per_step", self.k_process_sigma_per_step)
+        _positive("length.gate_chi2", self.gate_chi2)
+
+
+@dataclass(frozen=True)
+class AhrsConfig:
+    """Mahony-type complementary filter: gyro integration with a gravity (accelerometer) correction.
+
+    ``kp_rad_s`` and ``ki_rad_s2`` are the proportional and integral gains on the tilt error (the
+    cross product of measured and predicted gravity directions, dimensionless).  The correction
+    is applied only while | |a| - g | < ``accel_gate_m_s2`` (walking accelerations are not
+    gravity).  ``init_window_s`` of accelerometer data give the initial tilt.
+    """
+
+    kp_rad_s: float = 0.1
+    ki_rad_s2: float = 0.0
+    accel_gate_m_s2: float = 3.0
+    init_window_s: float = 0.5
+    gravity_m_s2: float = 9.80665
+
+    def __post_init__(self) -> None:
+        _nonneg("ahrs.kp_rad_s", self.kp_rad_s)
+        _nonneg("ahrs.ki_rad_s2", self.ki_rad_s2)
+        _positive("ahrs.accel_gate_m_s2", self.accel_gate_m_s2)
+        _positive("ahrs.init_window_s", self.init_window_s)
+        _positive("ahrs.gravity_m_s2", self.gravity_m_s2)
+
+
+@dataclass(frozen=True)
+class ZeroVelocityConfig:
+    """Standing detector: small accelerometer-magnitude spread and small rotation rate.
+
+    A sample is "standing" when, over a centred window of ``window_s``, the standard deviation
+    of |a| is below ``accel_std_max_m_s2`` and the mean gyro norm is below ``gyro_max_rad_s``;
+    stretches shorter than ``min_duration_s`` are dropped.
+    """
+
+    window_s: float = 0.5
+    accel_std_max_m_s2: float = 0.25
+    gyro_max_rad_s: float = 0.3
+    min_duration_s: float = 0.4
+
+    def __post_init__(self) -> None:
+        _positive("zupt.window_s", self.window_s)
+        _positive("zupt.accel_std_max_m_s2", self.accel_std_max_m_s2)
+        _positive("zupt.gyro_max_rad_s", self.gyro_max_rad_s)
+        _nonneg("zupt.min_duration_s", self.min_duration_s)
+
+
+@dataclass(frozen=True)
+class PdrConfig:
+    """Everything the PDR tracker needs.
+
+    ``right_axis_body`` is the phone axis that points to the walker's right (for a phone held
+    in portrait in front of the body, flat or upright: +x, CONVENTIONS.md body frame); the
+    phone's forward direction is the horizontal direction 90 deg counter-clockwise from it, and
+    ``heading_offset_rad`` a constant angle from that direction to the walking direction
+    (positive counter-clockwise seen from above).  See ``pdr.heading``.  Yaw comes from the gyro
+    alone, so ``gyro_bias_from_standing`` removes the gyro bias measured while standing.
+    """
+
+    steps: StepDetectorConfig = field(default_factory=StepDetectorConfig)
+    length: StepLengthConfig = field(default_factory=StepLengthConfig)
+    ahrs: AhrsConfig = field(default_factory=AhrsConfig)
+    zupt: ZeroVelocityConfig = field(default_factory=ZeroVelocityConfig)
+    right_axis_body: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    heading_offset_rad: float = 0.0
+    gyro_bias_from_standing: bool = False  # subtract the mean gyro over the standing stretches
+    gyro_bias_min_standing_s: float = 0.5  # ... at least this long
+    gyro_bias_max_rad_s: float = 0.05  # ... and quieter than this (else the walker was turning)
+
+    def __post_init__(self) -> None:
+        axis = tuple(float(v) for v in self.right_axis_body)
+        _require(len(axis) == 3 and all(math.isfinite(v) for v in axis), "right_axis_body", "must be three finite numbers")
+        _require(math.hypot(*axis) > 1e-9, "right_axis_body", "must not be the zero vector")
+        _require(math.isfinite(self.heading_offset_rad), "heading_offset_rad", "must be finite")
+        _positive("gyro_bias_min_standing_s", self.gyro_bias_min_standing_s)
+        _positive("gyro_bias_max_rad_s", self.gyro_bias_max_rad_s)

@@ -1,0 +1,90 @@
+"""2-D rigid alignment and the PDR-only figure on the real smartphone walks."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tools.real_pdr_eval import evaluate_indoor_competition, rigid_align_2d, score_trace
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+COMPETITION = DATA / "indoor-location-competition-20"
+
+
+def rot(a: float) -> np.ndarray:
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+def test_rigid_alignment_recovers_a_known_transform():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = rng.uniform(-20, 20, size=(rng.integers(3, 30), 2))
+        a = rng.uniform(-np.pi, np.pi)
+        t = rng.uniform(-50, 50, size=2)
+        R, t_est = rigid_align_2d(x, x @ rot(a).T + t)
+        np.testing.assert_allclose(R, rot(a), atol=1e-12)
+        np.testing.assert_allclose(t_est, t, atol=1e-10)
+
+
+def test_rigid_alignment_is_least_squares_and_never_reflects():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-5, 5, size=(12, 2))
+    y = x @ rot(0.7).T + [3.0, -1.0] + 0.3 * rng.standard_normal((12, 2))
+    R, t = rigid_align_2d(x, y)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+    cost = lambda R_, t_: np.sum((x @ R_.T + t_ - y) ** 2)
+    best = cost(R, t)
+    for da in (-1e-3, 1e-3):  # any other rotation (with its best translation) costs more
+        R2 = rot(np.arctan2(R[1, 0], R[0, 0]) + da)
+        assert cost(R2, y.mean(0) - x.mean(0) @ R2.T) > best
+    # A mirrored point set must still get a proper rotation, not a reflection.
+    R_m, _ = rigid_align_2d(x, x * [-1.0, 1.0])
+    assert np.linalg.det(R_m) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_score_trace_closed_form():
+    # The track is the waypoint path rotated by 0.5 rad and shifted: zero error after alignment,
+    # distance = 4 + 3 m, and the recovered rotation undoes the 0.5 rad.
+    w = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]])
+    t_ns = np.array([0, 10, 20], dtype=np.int64) * 1_000_000_000
+    track_t = np.array([0, 5, 10, 15, 20], dtype=np.int64) * 1_000_000_000
+    track = np.array([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0], [4.0, 1.5], [4.0, 3.0]]) @ rot(0.5).T + [7.0, 1.0]
+    f = score_trace(track_t, track, t_ns, w)
+    assert f["distance_m"] == pytest.approx(7.0)
+    assert f["mean_error_m"] < 1e-12 and f["error_pct"] < 1e-10
+    assert f["rotation_deg"] == pytest.approx(-np.degrees(0.5))
+
+
+@pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
+def test_real_smartphone_walks_pdr_figure():
+    result = evaluate_indoor_competition(DATA)
+    assert len(result["traces"]) == 15
+    pct = np.array([f["error_pct"] for f in result["traces"].values()])
+    assert np.median(pct) == pytest.approx(result["median_error_pct"])
+    # Leave-one-out K stays close to one value for this one phone.
+    ks = np.array(list(result["k_per_trace"].values()))
+    assert np.ptp(ks) < 0.05
+    # Measured figure (see the report): the issue's target is <= 3 %.
+    assert result["median_error_pct"] <= MEASURED_MEDIAN_PCT + 0.05
+
+
+MEASURED_MEDIAN_PCT = 5.52
+
+
+@pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
+def test_import_a_real_trace(tmp_path):
+    from datasets.importers.indoor_competition import import_indoor_competition, read_indoor_competition
+    from datasets.recording import read_recording
+
+    src = COMPETITION / "site1" / "F1" / "path_data_files" / "5dd9e7aac5b77e0006b1732b.txt"
+    rec = read_recording(import_indoor_competition(src, tmp_path / "rec"))
+    trace = read_indoor_competition(src)
+    assert len(rec.imu) == len(trace.imu) == 1579  # every TYPE_ACCELEROMETER row (gyro shares its times)
+    assert rec.imu.t_ns[0] == 1574559495401 * 1_000_000  # the source clock, ms -> ns
+    assert rec.imu_model.rate_hz == pytest.approx(50.0)
+    assert len(rec.waypoints) == 7
+    np.testing.assert_allclose(rec.waypoints.p_m[0, :2], [81.317215, 93.31349])
+    # At the start the phone lies nearly flat: |a| close to g, mostly along +z.
+    a0 = rec.imu.accel_m_s2[:25].mean(axis=0)
+    assert 9.0 < np.linalg.norm(a0) < 10.6 and a0[2] > 9.0

@@ -1,0 +1,198 @@
+"""The replay driver: recording -> VLP / PDR measurements -> estimators -> trajectories.
+
+This is the data flow of the README in one function, ``replay``.  It sequences library
+calls only; observers (MCAP, rerun) are told about every stage and never steer it.
+
+Estimators, by name:
+- ``vlp``: VLP-only.  From the RefRec+ camera (``vlp.estimator.run_vlp``) when the recording
+  has cam0, else the recording's own ``vlp0`` fixes (position-only).
+- ``fused``: the error-state Kalman filter over the IMU with the VLP fixes as updates.
+- ``pdr``: PDR-only, started from the first VLP fix (position, and yaw when the fix has
+  attitude); without fixes, from the first waypoint or ground-truth sample (said in the log).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from datasets.errors import ConfigError, RefrecError
+from datasets.frames import euler_ypr_from_matrix
+from datasets.records import PoseMeasurement, Recording, Room, Trajectory
+
+ESTIMATORS = ("fused", "vlp", "pdr")
+
+
+def _vlp_config_default():
+    from vlp.config import VlpConfig
+
+    return VlpConfig()
+
+
+def _fusion_config_default():
+    from fusion.config import FusionConfig
+
+    return FusionConfig()
+
+
+def _pdr_config_default():
+    from pdr.config import PdrConfig
+
+    return PdrConfig()
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    estimators: tuple[str, ...] = ESTIMATORS
+    vlp: Any = field(default_factory=_vlp_config_default)
+    fusion: Any = field(default_factory=_fusion_config_default)
+    pdr: Any = field(default_factory=_pdr_config_default)
+
+    def __post_init__(self) -> None:
+        unknown = [name for name in self.estimators if name not in ESTIMATORS]
+        if unknown or not self.estimators:
+            raise ConfigError(f"unknown estimator(s) {', '.join(unknown) or '(none given)'}; "
+                              f"choose from {', '.join(ESTIMATORS)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "estimators": list(self.estimators),
+            "vlp": _as_dict(self.vlp),
+            "fusion": _as_dict(self.fusion),
+            "pdr": _as_dict(self.pdr),
+        }
+
+
+def _as_dict(config: Any) -> dict[str, Any]:
+    if hasattr(config, "to_dict"):
+        return config.to_dict()
+    return _jsonable(asdict(config))
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+@dataclass
+class ReplayResult:
+    trajectories: dict[str, Trajectory]
+    measurements: list[PoseMeasurement]
+    vlp_results: list[Any]
+    fused: Any | None
+    pdr: Any | None
+    config: dict[str, Any]
+    notes: list[str]
+
+
+def fixes_from_vlp0(rec: Recording, default_sigma_m: float) -> list[PoseMeasurement]:
+    """The recording's external VLP fixes as position-only measurements (sigma default where unknown)."""
+    fixes = rec.vlp
+    sigma = np.where(np.isnan(fixes.sigma_m), default_sigma_m, fixes.sigma_m)
+    return [
+        PoseMeasurement(int(t), int(t), p.copy(), None, np.diag(s**2), source="vlp0")
+        for t, p, s in zip(fixes.t_ns, fixes.p_m, sigma)
+    ]
+
+
+def trajectory_from_fixes(fixes: list[PoseMeasurement], name: str = "vlp") -> Trajectory:
+    t = np.array([f.t_ns for f in fixes], dtype=np.int64)
+    p = np.array([f.p_m for f in fixes], dtype=float).reshape(-1, 3)
+    if fixes and all(not f.position_only for f in fixes):
+        from scipy.spatial.transform import Rotation
+
+        q_xyzw = Rotation.from_matrix(np.array([f.R_world_from_body for f in fixes])).as_quat()
+        q = q_xyzw[:, [3, 0, 1, 2]]
+    else:
+        q = None
+    cov = np.array([f.cov[:3, :3] for f in fixes]).reshape(-1, 3, 3)
+    return Trajectory(name, t, p, q, cov)
+
+
+def _pdr_start(rec: Recording, fixes: list[PoseMeasurement], notes: list[str]) -> tuple[np.ndarray, float]:
+    if fixes:
+        first = fixes[0]
+        if first.R_world_from_body is not None:
+            return first.p_m, float(euler_ypr_from_matrix(first.R_world_from_body)[0])
+        notes.append("pdr: started at the first VLP fix; the fix has no attitude, so the start heading is 0 rad")
+        return first.p_m, 0.0
+    if rec.waypoints is not None and len(rec.waypoints):
+        notes.append("pdr: no VLP fixes; started at the first waypoint with heading 0 rad (align before scoring)")
+        p = rec.waypoints.p_m[0].copy()
+        p[2] = 0.0 if np.isnan(p[2]) else p[2]
+        return p, 0.0
+    if rec.groundtruth is not None and len(rec.groundtruth):
+        notes.append("pdr: no VLP fixes; started at the first ground-truth pose")
+        from datasets.frames import rotation_from_wxyz
+
+        R = rotation_from_wxyz(rec.groundtruth.q_wxyz[0]).as_matrix()
+        return rec.groundtruth.p_m[0], float(euler_ypr_from_matrix(R)[0])
+    notes.append("pdr: no fix, waypoint or truth to start from; started at the origin with heading 0 rad")
+    return np.zeros(3), 0.0
+
+
+def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | None = None,
+           observer: Any | None = None, progress: bool = False) -> ReplayResult:
+    """Run the configured estimators over one recording.
+
+    ``room`` overrides the recording's room.yaml (e.g. a calibrated copy from
+    `refrec calibrate`).  ``observer`` (tools.logs) is told about every stage.
+    """
+    config = config or ReplayConfig()
+    notes: list[str] = []
+    room = room or rec.room
+    trajectories: dict[str, Trajectory] = {}
+    vlp_results: list[Any] = []
+    fused = pdr_result = None
+    if observer is not None:
+        observer.on_config(config.to_dict())
+        observer.on_recording(rec)
+
+    if rec.camera is not None and rec.frames is not None and len(rec.frames):
+        if room is None:
+            raise RefrecError(f"{rec.path}: a recording with cam0 needs room.yaml")
+        from vlp.estimator import run_vlp
+
+        vlp_traj, vlp_results = run_vlp(rec, room=room, config=config.vlp, progress=progress, observer=observer)
+        fixes = [r.measurement for r in vlp_results if getattr(r, "measurement", None) is not None]
+        source = "cam0"
+    elif rec.vlp is not None:
+        fixes = fixes_from_vlp0(rec, config.fusion.default_position_sigma_m)
+        vlp_traj = trajectory_from_fixes(fixes)
+        source = "vlp0"
+    else:
+        fixes, vlp_traj, source = [], None, None
+        notes.append("no cam0 and no vlp0: there are no VLP fixes (vlp and fused estimators need them)")
+
+    if "vlp" in config.estimators and vlp_traj is not None:
+        trajectories["vlp"] = Trajectory("vlp", vlp_traj.t_ns, vlp_traj.p_m, vlp_traj.q_wxyz, vlp_traj.cov_p)
+    if "fused" in config.estimators:
+        if not fixes:
+            notes.append("fused: skipped, no VLP fixes to initialise from")
+        else:
+            from fusion.run import run_fused
+
+            fused = run_fused(rec.imu, rec.imu_model, fixes, config.fusion)
+            if observer is not None:
+                observer.on_fused(fused)
+            trajectories["fused"] = fused.trajectory
+    if "pdr" in config.estimators:
+        from pdr.tracker import run_pdr
+
+        start_p, start_yaw = _pdr_start(rec, fixes, notes)
+        pdr_result = run_pdr(rec.imu, start_p, start_yaw, config.pdr)
+        trajectories["pdr"] = pdr_result.trajectory
+    if observer is not None:
+        for name, traj in trajectories.items():
+            observer.on_trajectory(name, traj)
+    if source:
+        notes.append(f"VLP fixes from {source}: {len(fixes)}")
+    return ReplayResult(trajectories, fixes, vlp_results, fused, pdr_result, config.to_dict(), notes)
