@@ -1,0 +1,131 @@
+"""`refrec evaluate RUN [--recording REC] [--report DIR]`: score estimator trajectories.
+
+RUN is one of
+  * a directory of TUM files ``NAME.tum`` (one per estimator; ``groundtruth.tum`` is the truth,
+    not an estimator), or a report directory (its ``tum/`` sub-folder is used);
+  * ``RUN.mcap`` written by ``refrec replay`` (read with ``tools.logs.mcap_io.read_run``).
+The truth is ``--recording REC`` (ground truth, else waypoints; its room for the plots); without
+it, the run's own truth (``groundtruth.tum`` or the MCAP's) is used.  Without ``--report`` the
+summary table is printed; with it DIR gets metrics.json, the PNGs, report.html and tum/.
+An estimator that cannot be scored (no estimate inside the truth's span, ...) is left out with a
+warning; the command fails only when none can be scored.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", help="RUN.mcap, a folder of NAME.tum files, or a report folder")
+    parser.add_argument("--recording", help="recording folder with the truth (and the room)")
+    parser.add_argument("--report", metavar="DIR", help="write metrics.json, plots, report.html and tum/ here")
+    parser.add_argument("--estimators", help="comma-separated subset of estimators to score")
+    parser.add_argument("--name", help="recording name in metrics.json (default: the recording folder's name)")
+    parser.add_argument("--cell", type=float, default=0.25, help="heat-map cell size in metres (default 0.25)")
+
+
+@dataclass(frozen=True)
+class LoadedRun:
+    """What a run provides: truth (or None), trajectories, room (or None), and a name."""
+
+    truth: Any
+    trajectories: dict
+    room: Any
+    name: str | None
+
+
+def _tum_folder(path: Path) -> Path:
+    if not any(path.glob("*.tum")) and (path / "tum").is_dir():
+        return path / "tum"
+    return path
+
+
+def load_run(run: str | Path) -> LoadedRun:
+    """Trajectories (and the truth where the run carries one) of a TUM folder or RUN.mcap."""
+    from datasets.errors import RecordingError
+    from datasets.recording import read_tum
+    from tools.evaluation.report import TRUTH_TUM, read_truth_tum
+
+    path = Path(run)
+    if path.suffix == ".mcap":
+        if not path.is_file():
+            raise RecordingError(path, "missing file")
+        try:
+            from tools.logs.mcap_io import read_run
+        except ImportError:
+            raise RecordingError(path, "reading MCAP runs needs tools.logs.mcap_io, which is not installed") from None
+        log = read_run(path)
+        if isinstance(log, tuple):  # (Recording-like truth, trajectories, config)
+            truth, trajectories = log[0], log[1]
+            rec_path = getattr(truth, "path", None)
+        else:  # RunLog: truth streams, room and trajectories as attributes
+            truth, trajectories = log, log.trajectories
+            rec_path = getattr(log, "recording_path", None)
+        has_truth = getattr(truth, "groundtruth", None) is not None or getattr(truth, "waypoints", None) is not None
+        name = Path(rec_path).name if rec_path else path.stem
+        return LoadedRun(truth if has_truth else None, dict(trajectories), getattr(truth, "room", None), name)
+    if not path.is_dir():
+        raise RecordingError(path, "not a run (expected RUN.mcap or a folder of NAME.tum files)")
+    folder = _tum_folder(path)
+    files = sorted(p for p in folder.glob("*.tum") if p.name != TRUTH_TUM)
+    if not files:
+        raise RecordingError(folder, "no NAME.tum trajectory files in this folder")
+    trajectories = {}
+    for f in files:
+        trajectories[f.stem] = read_tum(f, name=f.stem)
+    truth_file = folder / TRUTH_TUM
+    truth = read_truth_tum(truth_file) if truth_file.is_file() else None
+    return LoadedRun(truth, trajectories, None, None)
+
+
+def evaluate_path(run: str | Path, recording: str | Path | None = None, estimators: list[str] | None = None,
+                  name: str | None = None):
+    """Library entry: (RunEvaluation, trajectories, room) for a run and an optional recording."""
+    from datasets.errors import RefrecError
+    from tools.evaluation.metrics import evaluate_run_detailed
+
+    loaded = load_run(run)
+    room = loaded.room
+    truth = loaded.truth
+    rec_name = loaded.name
+    if recording is not None:
+        from datasets.recording import read_recording
+
+        rec = read_recording(recording)
+        truth, room, rec_name = rec, rec.room, Path(recording).name
+    if truth is None:
+        raise RefrecError(f"{run}: the run carries no truth; pass --recording REC")
+    trajectories = loaded.trajectories
+    if estimators:
+        missing = [e for e in estimators if e not in trajectories]
+        if missing:
+            raise RefrecError(f"{run}: no estimator {', '.join(missing)} (have {', '.join(sorted(trajectories))})")
+        trajectories = {e: trajectories[e] for e in estimators}
+    evaluation = evaluate_run_detailed(truth, trajectories, room, name or rec_name, skip_unscorable=True)
+    for est, reason in evaluation.skipped.items():
+        print(f"refrec evaluate: warning: {est} not scored: {reason}", file=sys.stderr)
+    scored = {k: v for k, v in trajectories.items() if k in evaluation.metrics["estimators"]}
+    return evaluation, scored, room
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.evaluation.compare import compare_runs, format_table
+
+    estimators = [e.strip() for e in args.estimators.split(",") if e.strip()] if args.estimators else None
+    evaluation, trajectories, room = evaluate_path(args.run, args.recording, estimators, args.name)
+    metrics = evaluation.metrics
+    print(format_table(compare_runs({metrics["recording"]: metrics})), end="")
+    for est, entry in metrics["estimators"].items():
+        rpe = entry.get("rpe_m_per_m")
+        rpe_text = "-" if rpe is None else f"{rpe:.4f}"
+        print(f"{est}: APE rmse {entry['ape_rmse_m']:.4f} m, RPE {rpe_text} m/m")
+    if args.report:
+        from tools.evaluation.report import write_evaluation
+
+        written = write_evaluation(args.report, evaluation, trajectories, room, cell_m=args.cell)
+        print(f"report: {written['report']}")
+    return 0
