@@ -1,31 +1,72 @@
-"""`refrec replay INPUT [--estimators fused,vlp,pdr] [--tum-dir DIR] [--room ROOM.yaml]`."""
+"""`refrec replay INPUT [--estimators fused,vlp,pdr] [--out RUN.mcap] [--rrd RUN.rrd] [--tum-dir DIR]`.
+
+INPUT is a recording folder (RECORDING.md) or an MCAP written by refrec: a logged walk
+replays from its own log (raw IMU, lossless frames, models and the resolved configuration).
+The log writers are observers; a replay stopped with Ctrl-C still closes them, so the MCAP
+and RRD written so far stay readable.
+"""
 from __future__ import annotations
 
 import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="recording folder (RECORDING.md)")
+    parser.add_argument("input", help="recording folder (RECORDING.md) or RUN.mcap written by refrec")
     parser.add_argument("--estimators", default="fused,vlp,pdr", help="comma-separated: fused, vlp, pdr")
+    parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
+    parser.add_argument("--rrd", metavar="RUN.rrd", help="log every stage to this rerun recording")
     parser.add_argument("--tum-dir", metavar="DIR", help="write DIR/NAME.tum for each estimator")
     parser.add_argument("--room", metavar="ROOM.yaml", help="room file overriding the recording's (e.g. from `refrec calibrate`)")
     parser.add_argument("--no-progress", action="store_true")
 
 
-def run(args: argparse.Namespace) -> int:
+def load_input(path: str):
+    """(Recording, logged config or None) from a folder or a refrec MCAP."""
     from pathlib import Path
 
-    from datasets.recording import read_recording, read_room_yaml, write_tum
+    from datasets.recording import read_recording
+
+    if Path(path).is_file() and path.endswith(".mcap"):
+        from tools.logs.mcap_io import read_run, recording_from_run
+
+        run = read_run(path)
+        return recording_from_run(run), run.config
+    return read_recording(path), None
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from datasets.recording import read_room_yaml, write_tum
     from tools.pipeline import ReplayConfig, replay
 
     names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
     config = ReplayConfig(estimators=names)
-    rec = read_recording(args.input)
+    rec, _logged_config = load_input(args.input)
     warnings: list[str] = []
     room = read_room_yaml(args.room, warnings) if args.room else None
     for warning in (*rec.warnings, *warnings):
-        print(f"warning: {warning}")
-    result = replay(rec, config, room=room, progress=not args.no_progress)
+        print(f"warning: {warning}", file=sys.stderr)
+    observers = []
+    if args.out:
+        from tools.logs.mcap_io import McapRunWriter
+
+        observers.append(McapRunWriter(args.out))
+    if args.rrd:
+        from tools.logs.rerun_io import RerunRunWriter
+
+        observers.append(RerunRunWriter(args.rrd))
+    observer = None
+    if observers:
+        from tools.logs.observer import MultiObserver
+
+        observer = MultiObserver(observers)
+    try:
+        result = replay(rec, config, room=room, observer=observer, progress=not args.no_progress)
+    finally:
+        if observer is not None:
+            observer.close()
     for note in result.notes:
         print(note)
     for name, traj in result.trajectories.items():
@@ -34,4 +75,7 @@ def run(args: argparse.Namespace) -> int:
             path = write_tum(Path(args.tum_dir) / f"{name}.tum", traj)
             line += f" -> {path}"
         print(line)
+    for path in (args.out, args.rrd):
+        if path:
+            print(f"log: {path}")
     return 0

@@ -182,7 +182,7 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
 
             fused = run_fused(rec.imu, rec.imu_model, fixes, config.fusion)
             if observer is not None:
-                observer.on_fused(fused)
+                observer.on_fused_result(fused)
             trajectories["fused"] = fused.trajectory
     if "pdr" in config.estimators:
         from pdr.tracker import run_pdr
@@ -190,6 +190,8 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
         start_p, start_yaw = _pdr_start(rec, fixes, notes)
         pdr_result = run_pdr(rec.imu, start_p, start_yaw, config.pdr)
         trajectories["pdr"] = pdr_result.trajectory
+        if observer is not None:
+            observer.on_pdr_result(pdr_result)
     if observer is not None:
         for name, traj in trajectories.items():
             observer.on_trajectory(name, traj)

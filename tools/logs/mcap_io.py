@@ -1,0 +1,502 @@
+"""MCAP bridge: ``McapRunWriter`` (an observer of the replay) and ``read_run`` (a log as data).
+
+Layout of a refrec MCAP (JSON messages, schema encoding ``jsonschema``, zstd chunks; the log
+time of every message is the sensor time it describes, CONVENTIONS.md "Time"; the publish time
+is the arrival time where one is known, e.g. a VLP window's end):
+
+=========================  ==========================  ============================================
+topic                      schema                      content
+=========================  ==========================  ============================================
+/room/scene                foxglove.SceneUpdate        room outline, floor zones, LEDs (+ labels)
+/cam0/calibration          foxglove.CameraCalibration  intrinsics, for the image panel and frustum
+/tf                        foxglove.FrameTransform     room->body (truth, else the ``body_estimator``),
+                                                       body->camera (static extrinsic)
+/imu                       refrec.Imu                  every raw IMU sample
+/cam0/raw                  foxglove.CompressedImage    EVERY frame, lossless PNG (replay input)
+/cam0/preview              foxglove.CompressedImage    every ``frame_every``-th frame, JPEG
+/truth/state               refrec.GroundTruthState     ground truth (p, q, v, biases)
+/truth/path                foxglove.PosesInFrame       truth path (one message, at the end)
+/vlp0/fix, /waypoints      refrec.VlpFix, .Waypoint    the recording's vlp0 fixes and waypoints
+/vlp/result                refrec.VlpResult            each VLP result, all its fields
+/filter/update             refrec.FilterUpdate         per fix: state, covariance, innovation, NIS,
+                                                       gating decision and its reason
+/filter/state              refrec.FilterState          ESKF state series + covariance diagonal
+/pdr/step                  refrec.PdrStep              each PDR step
+/estimate/NAME             refrec.Estimate             each estimate of estimator NAME (exact)
+/estimate/NAME/pose        foxglove.PoseInFrame        the same, for Foxglove's 3-D panel
+/estimate/NAME/path        foxglove.PosesInFrame       the whole path (one message, at ``close``)
+=========================  ==========================  ============================================
+
+Metadata records ``refrec.run``, ``refrec.config`` (the resolved configuration) and
+``refrec.recording`` (room, camera and IMU models, recording warnings) sit outside the chunks,
+at the start of the file.
+
+Frames are stored twice, on purpose: ``/cam0/raw`` holds EVERY frame losslessly (the walk's own
+PNG bytes, passed through without re-encoding; about the size of the walk's ``cam0/data``), and
+``/cam0/preview`` a decimated, lossy JPEG for viewing.  Replay from an MCAP reads only
+``/cam0/raw``, so a logged walk replays from its own log with the same frames, IMU samples and
+configuration as from its folder (``recording_from_run``).  Previews are encoded from the
+frames the pipeline hands to ``on_frame`` (already decoded, so no second decode); when nothing
+calls ``on_frame``, ``close`` decodes the preview frames itself.
+
+A truncated file (a process killed mid-write) is read up to its last whole chunk, with a
+warning; ``McapRunWriter.close`` (called in the driver's ``finally``) writes the summary so an
+interrupted replay (Ctrl-C) leaves a complete file.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO, Mapping
+
+import numpy as np
+from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from datasets.errors import RecordingError, RefrecError
+from datasets.records import (
+    CameraFrames,
+    CameraModel,
+    GroundTruth,
+    ImuData,
+    ImuModel,
+    Recording,
+    Room,
+    Trajectory,
+    VlpFixes,
+    Waypoints,
+)
+from tools.logs import codec
+from tools.logs.frames import PngFrameLoader, PreviewSchedule, decode_png, encoded_png, png_bytes, preview_jpeg
+from tools.logs.observer import Observer, filter_state_row, time_of, to_jsonable
+from tools.logs.scene import camera_calibration_msg, room_scene_msg, transform_msg, pose_json
+from tools.logs.schemas import schema_bytes
+
+FORMAT = "refrec-run/1"
+LIBRARY = "refrec-fusion tools.logs.mcap_io"
+MAX_PATH_POSES = 5000  # poses in one */path display message (decimated beyond)
+
+
+class LogWarning(UserWarning):
+    """A log was read with a problem that did not stop reading (e.g. a truncated MCAP)."""
+
+
+@dataclass(frozen=True)
+class McapWriterConfig:
+    frame_every: int = 5  # preview every n-th frame (the raw PNG channel keeps every frame)
+    jpeg_quality: int = 80  # preview JPEG quality, 1..100
+    png_compression: int = 1  # 0..9, only when a frame must be re-encoded (no source PNG bytes)
+    chunk_size_bytes: int = 1 << 20
+    body_estimator: str = "fused"  # drives the room->body transform when the log has no truth
+    raw_frames: bool = True  # every frame, lossless, on /cam0/raw (needed to replay from the MCAP)
+
+    def __post_init__(self) -> None:
+        from datasets.errors import ConfigError
+
+        if self.frame_every < 1:
+            raise ConfigError(f"frame_every must be >= 1, got {self.frame_every}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
+        if not 0 <= self.png_compression <= 9:
+            raise ConfigError(f"png_compression must be in 0..9, got {self.png_compression}")
+        if self.chunk_size_bytes < 1024:
+            raise ConfigError(f"chunk_size_bytes must be >= 1024, got {self.chunk_size_bytes}")
+
+
+# --------------------------------------------------------------------------------------------
+# writer
+
+
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)  # stateless; built once (json.dumps builds one per call)
+
+
+def _dumps(payload: Any) -> bytes:
+    return _ENCODER.encode(payload).encode("utf-8")
+
+
+def _finite(p: np.ndarray, q: np.ndarray | None) -> bool:
+    return bool(np.all(np.isfinite(p)) and (q is None or np.all(np.isfinite(q))))
+
+
+class McapRunWriter(Observer):
+    """Writes one run to ``path`` as it happens (see the module docstring for the topics)."""
+
+    def __init__(self, path: str | Path, config: McapWriterConfig | None = None):
+        self.path = Path(path)
+        self.config = config or McapWriterConfig()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: BinaryIO | None = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=self.config.chunk_size_bytes, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=LIBRARY)
+        self._writer.add_metadata("refrec.run", {"format": FORMAT, "library": LIBRARY})
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self._raw_frames: set[int] = set()
+        self._previews = PreviewSchedule(self.config.frame_every)
+        self._body_source: str | None = None
+        self._paths: dict[str, list[tuple[int, dict]]] = {}
+        self._last_t_ns = 0
+
+    # -- plumbing ------------------------------------------------------------------------------
+    def _channel(self, topic: str, schema_name: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                sid = self._writer.register_schema(schema_name, "jsonschema", schema_bytes(schema_name))
+                self._schemas[schema_name] = sid
+            cid = self._writer.register_channel(topic, "json", sid)
+            self._channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, schema_name: str, t_ns: int, payload: Any, publish_t_ns: int | None = None) -> None:
+        """One JSON message; ``t_ns`` (the sensor time) is its log time."""
+        self.write_bytes(topic, schema_name, t_ns, _dumps(payload), publish_t_ns)
+
+    def write_bytes(self, topic: str, schema_name: str, t_ns: int, data: bytes, publish_t_ns: int | None = None) -> None:
+        if self._file is None:
+            raise RefrecError(f"{self.path}: MCAP writer already closed")
+        t_ns = int(t_ns)
+        if t_ns < 0:
+            raise RefrecError(f"{self.path}: MCAP log times must be >= 0 ns, got {t_ns} on {topic}")
+        cid = self._channel(topic, schema_name)
+        publish = t_ns if publish_t_ns is None else max(int(publish_t_ns), 0)
+        self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=publish)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self._last_t_ns = max(self._last_t_ns, t_ns)
+
+    def _stamped(self, t_ns: int, **fields: Any) -> dict[str, Any]:
+        return {"t_ns": int(t_ns), "timestamp": codec.time_json(t_ns), **fields}
+
+    # -- observer hooks ------------------------------------------------------------------------
+    def on_config(self, config: Mapping[str, Any]) -> None:
+        self._writer.add_metadata("refrec.config", {"json": json.dumps(to_jsonable(config), sort_keys=True)})
+
+    def on_recording(self, rec: Recording) -> None:
+        t0 = rec.t_start_ns
+        frames = rec.frames
+        doc = {
+            "path": None if rec.path is None else str(rec.path),
+            "room": None if rec.room is None else codec.room_to_json(rec.room),
+            "camera": None if rec.camera is None else codec.camera_to_json(rec.camera),
+            "imu_model": codec.imu_model_to_json(rec.imu_model),
+            "frames_bit_depth": None if frames is None else frames.bit_depth,
+            "warnings": list(rec.warnings),
+            "gaps": to_jsonable(list(rec.gaps)),
+        }
+        self._writer.add_metadata("refrec.recording", {"json": json.dumps(doc, allow_nan=False)})
+        if rec.room is not None:
+            self.write("/room/scene", "foxglove.SceneUpdate", t0, room_scene_msg(rec.room, t0))
+        if rec.camera is not None:
+            self.write("/cam0/calibration", "foxglove.CameraCalibration", t0, camera_calibration_msg(rec.camera, t0))
+            T = rec.camera.T_body_from_camera
+            self.write("/tf", "foxglove.FrameTransform", t0, transform_msg(t0, "body", "camera", T[:3, 3], T[:3, :3]))
+        self.on_imu(rec.imu.t_ns, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)
+        if frames is not None and len(frames):
+            self._previews.set_recording(frames)
+            for i in range(len(frames)) if self.config.raw_frames else ():
+                self._raw(int(frames.t_ns[i]), encoded_png(frames, i, self.config.png_compression))
+        if rec.groundtruth is not None:
+            self._truth(rec.groundtruth)
+        if rec.vlp is not None:
+            for t, p, s in zip(rec.vlp.t_ns, rec.vlp.p_m, rec.vlp.sigma_m):
+                self.write("/vlp0/fix", "refrec.VlpFix", int(t), self._stamped(t, p_m=codec.vec_json(p), sigma_m=codec.vec_json(s)))
+        if rec.waypoints is not None:
+            for t, p in zip(rec.waypoints.t_ns, rec.waypoints.p_m):
+                self.write("/waypoints", "refrec.Waypoint", int(t), self._stamped(t, p_m=codec.vec_json(p)))
+
+    def _truth(self, gt: GroundTruth) -> None:
+        self._body_source = "truth"
+        poses = []
+        for i in range(len(gt)):
+            t = int(gt.t_ns[i])
+            p, q = gt.p_m[i], gt.q_wxyz[i]
+            self.write("/truth/state", "refrec.GroundTruthState", t, self._stamped(
+                t, p_m=codec.vec_json(p), q_wxyz=codec.vec_json(q), v_m_s=codec.vec_json(gt.v_m_s[i]),
+                bias_gyro_rad_s=codec.vec_json(gt.bias_gyro_rad_s[i]),
+                bias_accel_m_s2=codec.vec_json(gt.bias_accel_m_s2[i])))
+            if _finite(p, q):  # the display topics need numbers
+                self.write("/tf", "foxglove.FrameTransform", t, transform_msg(t, "room", "body", p, None, q))
+                poses.append((t, pose_json(p, q)))
+        self._paths["/truth/path"] = poses
+
+    def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None:
+        t = np.atleast_1d(np.asarray(t_ns, dtype=np.int64))
+        g = to_jsonable(np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3))  # NaN -> null
+        a = to_jsonable(np.asarray(accel_m_s2, dtype=float).reshape(-1, 3))
+        for ti, gi, ai in zip(t.tolist(), g, a):
+            self.write("/imu", "refrec.Imu", ti, self._stamped(ti, gyro_rad_s=gi, accel_m_s2=ai))
+
+    def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
+        t_ns = int(t_ns)
+        if t_ns not in self._raw_frames and self.config.raw_frames:
+            self._raw(t_ns, encoded_png if encoded_png is not None else png_bytes(image, self.config.png_compression))
+        if self._previews.wants(t_ns):
+            self._preview(t_ns, image)
+
+    def _image(self, topic: str, t_ns: int, data: bytes, fmt: str) -> None:
+        # built by hand: json.dumps would scan the long base64 string for escapes (base64 needs none)
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        body = (b'{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"camera","format":"%s","data":"'
+                % (sec, nsec, fmt.encode("ascii")) + base64.b64encode(data) + b'"}')
+        self.write_bytes(topic, "foxglove.CompressedImage", t_ns, body)
+
+    def _raw(self, t_ns: int, png: bytes) -> None:
+        self._raw_frames.add(t_ns)
+        if self.config.raw_frames:
+            self._image("/cam0/raw", t_ns, png, "png")
+
+    def _preview(self, t_ns: int, image: np.ndarray) -> None:
+        self._image("/cam0/preview", t_ns, preview_jpeg(image, self.config.jpeg_quality), "jpeg")
+
+    def on_vlp(self, result: Any) -> None:
+        t = time_of(result)
+        t = self._last_t_ns if t is None else t
+        self.write("/vlp/result", "refrec.VlpResult", t, self._stamped(
+            t, type=type(result).__name__, fields=to_jsonable(result)), time_of(result, "arrival_t_ns"))
+
+    def on_filter(self, t_ns: int, state: Any, cov: Any = None, innovation: Any = None, nis: float | None = None,
+                  accepted: bool | None = None, reason: str | None = None, **extra: Any) -> None:
+        self.write("/filter/update", "refrec.FilterUpdate", int(t_ns), self._stamped(
+            t_ns, state=to_jsonable(state), cov=to_jsonable(cov), innovation=to_jsonable(innovation),
+            nis=to_jsonable(nis), accepted=to_jsonable(accepted), reason=reason, extra=to_jsonable(extra)))
+
+    def on_fused_result(self, result: Any) -> None:
+        """Every fix's gating decision (``/filter/update``) and the state series (``/filter/state``)."""
+        super().on_fused_result(result)
+        traj = result.trajectory
+        cov_diag = getattr(result, "cov_diag", None)
+        for j in range(len(traj)):
+            row = filter_state_row(result, j)
+            t = row.pop("t_ns")
+            row = {k: codec.vec_json(v) for k, v in row.items()}
+            if cov_diag is not None:
+                row["cov_diag"] = codec.vec_json(cov_diag[j])
+            self.write("/filter/state", "refrec.FilterState", t, self._stamped(t, **row))
+
+    def on_pdr_step(self, step: Any) -> None:
+        t = time_of(step)
+        t = self._last_t_ns if t is None else t
+        self.write("/pdr/step", "refrec.PdrStep", t, self._stamped(t, type=type(step).__name__, fields=to_jsonable(step)))
+
+    def on_message(self, topic: str, t_ns: int, payload: Any) -> None:
+        self.write(topic, "refrec.Event", int(t_ns), self._stamped(
+            t_ns, type=type(payload).__name__, fields=to_jsonable(payload)))
+
+    def on_estimate(self, name: str, t_ns: int, p_m: Any, q_wxyz: Any = None, cov_p: Any = None) -> None:
+        t = int(t_ns)
+        p = np.asarray(p_m, dtype=float)
+        q = None if q_wxyz is None else np.asarray(q_wxyz, dtype=float)
+        cov = None if cov_p is None else codec.vec_json(np.asarray(cov_p, dtype=float).reshape(9))
+        self.write(f"/estimate/{name}", "refrec.Estimate", t, self._stamped(
+            t, name=name, p_m=codec.vec_json(p), q_wxyz=None if q is None else codec.vec_json(q), cov_p=cov))
+        if not _finite(p, q):
+            return  # kept exactly on /estimate/NAME (nulls); the display topics need numbers
+        pose = pose_json(p, q)
+        self.write(f"/estimate/{name}/pose", "foxglove.PoseInFrame", t, {
+            "timestamp": codec.time_json(t), "frame_id": "room", "pose": pose})
+        self._paths.setdefault(f"/estimate/{name}/path", []).append((t, pose))
+        if self._body_source is None:
+            self._body_source = self.config.body_estimator
+        if self._body_source == name:
+            self.write("/tf", "foxglove.FrameTransform", t, transform_msg(t, "room", "body", p, None, q))
+
+    def _write_paths(self) -> None:
+        for topic, poses in self._paths.items():
+            if not poses:
+                continue
+            step = max(1, -(-len(poses) // MAX_PATH_POSES))
+            kept = poses[::step]
+            if kept[-1] is not poses[-1]:
+                kept.append(poses[-1])
+            t_last = poses[-1][0]
+            self.write(topic, "foxglove.PosesInFrame", t_last, {
+                "timestamp": codec.time_json(t_last), "frame_id": "room", "poses": [p for _, p in kept]})
+        self._paths = {}
+
+    def close(self) -> None:
+        """Write the paths and the summary, close the file.  Safe to call twice."""
+        if self._file is None:
+            return
+        try:
+            for t_ns, i in self._previews.owed():
+                self._preview(t_ns, self._previews.load(i))
+            self._write_paths()
+        finally:
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+                self._file = None
+
+
+# --------------------------------------------------------------------------------------------
+# reader
+
+
+@dataclass
+class RunLog:
+    """Everything a refrec MCAP holds that a replay or an evaluation needs."""
+
+    path: Path
+    config: dict[str, Any] | None
+    recording_path: str | None
+    room: Room | None
+    camera: CameraModel | None
+    imu_model: ImuModel | None
+    imu: ImuData
+    frame_t_ns: np.ndarray
+    frame_png: tuple[bytes, ...]
+    frames_bit_depth: int | None
+    groundtruth: GroundTruth | None
+    vlp: VlpFixes | None
+    waypoints: Waypoints | None
+    trajectories: dict[str, Trajectory]
+    messages: dict[str, list[tuple[int, dict]]] = field(default_factory=dict)  # other JSON topics
+    counts: dict[str, int] = field(default_factory=dict)  # messages per topic (all topics)
+    log_times: dict[str, np.ndarray] = field(default_factory=dict)  # log time per message, per topic
+    schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
+    recording_warnings: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()  # problems reading the log (truncation)
+    truncated: bool = False
+
+    def frame(self, i: int) -> np.ndarray:
+        return decode_png(self.frame_png[i])
+
+
+_SKIP_DECODE = ("/cam0/preview", "/tf", "/room/scene", "/cam0/calibration")
+_CORE = ("/imu", "/cam0/raw", "/truth/state", "/vlp0/fix", "/waypoints")
+
+
+def _image_data(data: bytes) -> bytes:
+    """The decoded ``data`` field of a foxglove.CompressedImage JSON message."""
+    key = b'"data":"'
+    i = data.find(key)
+    j = data.find(b'"', i + len(key)) if i >= 0 else -1
+    if i < 0 or j < 0 or data.count(key) != 1:
+        return base64.b64decode(json.loads(data)["data"])
+    return base64.b64decode(data[i + len(key):j])
+
+
+def _iter_records(path: Path, problems: list[str]):
+    """MCAP records in file order; stops at a truncation, noting it in ``problems``."""
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False, validate_crcs=True)
+        seen_end = False
+        try:
+            for record in reader.records:
+                if isinstance(record, (DataEnd, Footer)):
+                    seen_end = True
+                yield record
+        except Exception as err:  # noqa: BLE001 (EndOfFile, McapError, zstd or CRC errors: all mean damage)
+            if seen_end:
+                problems.append(f"{path}: damaged summary section ignored ({type(err).__name__}); data is complete")
+                return
+            problems.append(f"{path}: truncated or damaged MCAP ({type(err).__name__}: {err}); read up to the "
+                            f"last whole chunk, {f.tell()} bytes in")
+
+
+def read_run(path: str | Path) -> RunLog:
+    """Read a refrec MCAP; a truncated one is read up to its last whole chunk, with a ``LogWarning``."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(path, "no such MCAP file")
+    problems: list[str] = []
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    meta: dict[str, dict[str, str]] = {}
+    by_topic: dict[str, list[tuple[int, Any]]] = {}
+    times: dict[str, list[int]] = {}
+    for record in _iter_records(path, problems):
+        if isinstance(record, Schema):
+            schemas[record.id] = record.name
+        elif isinstance(record, Channel):
+            channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+        elif isinstance(record, Metadata):
+            meta[record.name] = dict(record.metadata)
+        elif isinstance(record, Message):
+            topic = channels[record.channel_id][0]
+            times.setdefault(topic, []).append(record.log_time)
+            if topic in _SKIP_DECODE or topic.endswith("/pose") or topic.endswith("/path"):
+                continue
+            if topic == "/cam0/raw":
+                by_topic.setdefault(topic, []).append((record.log_time, _image_data(record.data)))
+                continue
+            by_topic.setdefault(topic, []).append((record.log_time, json.loads(record.data)))
+    if "refrec.run" not in meta:
+        raise RecordingError(path, "not a refrec run log (no refrec.run metadata)")
+    for p in problems:
+        warnings.warn(p, LogWarning, stacklevel=2)
+    for msgs in by_topic.values():
+        msgs.sort(key=lambda m: m[0])
+    config = json.loads(meta["refrec.config"]["json"]) if "refrec.config" in meta else None
+    doc = json.loads(meta["refrec.recording"]["json"]) if "refrec.recording" in meta else {}
+    room = codec.room_from_json(doc["room"]) if doc.get("room") else None
+    camera = codec.camera_from_json(doc["camera"]) if doc.get("camera") else None
+    imu_model = codec.imu_model_from_json(doc["imu_model"]) if doc.get("imu_model") else None
+
+    def rows(topic: str, key: str, n: int) -> np.ndarray:
+        vals = [m[key] for _, m in by_topic.get(topic, [])]
+        return np.array([[np.nan if v is None else v for v in row] for row in vals], dtype=float).reshape(-1, n)
+
+    def tns(topic: str) -> np.ndarray:
+        return np.array([m["t_ns"] for _, m in by_topic.get(topic, [])], dtype=np.int64)
+
+    imu = ImuData(tns("/imu"), rows("/imu", "gyro_rad_s", 3), rows("/imu", "accel_m_s2", 3))
+    raw = by_topic.get("/cam0/raw", [])
+    frame_t = np.array([t for t, _ in raw], dtype=np.int64)
+    frame_png = tuple(raw_png for _, raw_png in raw)
+    gt = None
+    if "/truth/state" in by_topic:
+        gt = GroundTruth(tns("/truth/state"), rows("/truth/state", "p_m", 3), rows("/truth/state", "q_wxyz", 4),
+                         rows("/truth/state", "v_m_s", 3), rows("/truth/state", "bias_gyro_rad_s", 3),
+                         rows("/truth/state", "bias_accel_m_s2", 3))
+    vlp = None
+    if "/vlp0/fix" in by_topic:
+        vlp = VlpFixes(tns("/vlp0/fix"), rows("/vlp0/fix", "p_m", 3), rows("/vlp0/fix", "sigma_m", 3))
+    wps = Waypoints(tns("/waypoints"), rows("/waypoints", "p_m", 3)) if "/waypoints" in by_topic else None
+    trajectories = {}
+    for topic in by_topic:
+        if topic.startswith("/estimate/") and topic.count("/") == 2:
+            msgs = by_topic[topic]
+            name = msgs[0][1]["name"]
+            qs = [m["q_wxyz"] for _, m in msgs]
+            covs = [m.get("cov_p") for _, m in msgs]
+            q = None if any(v is None for v in qs) else rows(topic, "q_wxyz", 4)
+            cov = None if any(c is None for c in covs) else rows(topic, "cov_p", 9).reshape(-1, 3, 3)
+            trajectories[name] = Trajectory(name, tns(topic), rows(topic, "p_m", 3), q, cov)
+    others = {k: v for k, v in by_topic.items() if k not in _CORE and not k.startswith("/estimate/")}
+    return RunLog(
+        path=path, config=config, recording_path=doc.get("path"), room=room, camera=camera, imu_model=imu_model,
+        imu=imu, frame_t_ns=frame_t, frame_png=frame_png, frames_bit_depth=doc.get("frames_bit_depth"),
+        groundtruth=gt, vlp=vlp, waypoints=wps, trajectories=trajectories, messages=others,
+        counts={k: len(v) for k, v in times.items()},
+        log_times={k: np.array(v, dtype=np.int64) for k, v in times.items()},
+        schemas={topic: name for topic, name in channels.values()},
+        recording_warnings=tuple(doc.get("warnings", ())), warnings=tuple(problems), truncated=bool(problems),
+    )
+
+
+def recording_from_run(run: RunLog) -> Recording:
+    """The logged walk as a ``Recording``, so the replay driver treats an MCAP like a folder."""
+    if run.imu_model is None:
+        raise RecordingError(run.path, "the log has no refrec.recording metadata (IMU model); cannot replay it")
+    frames = None
+    notes: tuple[str, ...] = ()
+    if run.camera is not None and not len(run.frame_t_ns):
+        notes = (f"{run.path}: the log has no /cam0/raw frames (written with raw_frames=False); "
+                 "the camera stages cannot be replayed from it",)
+    elif run.camera is not None:
+        names = tuple(f"{int(t)}.png" for t in run.frame_t_ns)
+        loader = PngFrameLoader(run.frame_png, run.camera, str(run.path))
+        frames = CameraFrames(run.frame_t_ns.copy(), names, None, loader, run.frames_bit_depth)
+    return Recording(
+        path=run.path, imu_model=run.imu_model, imu=run.imu, room=run.room, camera=run.camera, frames=frames,
+        groundtruth=run.groundtruth, vlp=run.vlp, waypoints=run.waypoints,
+        warnings=run.recording_warnings + run.warnings + notes,
+    )

@@ -1,0 +1,284 @@
+"""The observer protocol: what the replay driver tells a log writer (STYLE.md point 10).
+
+The pipeline (``tools.pipeline.replay``) calls these hooks; the filter and the VLP code never
+import a writer, they only receive an ``observer`` argument and call it.  Every hook has a
+default that ignores the call, so a writer overrides only what it logs.  Order of calls:
+
+1. ``on_config(dict)``: the resolved configuration (JSON-able).
+2. ``on_recording(rec)``: the room, LEDs, camera and IMU models, and the recording's raw
+   streams (IMU, frames, truth, vlp0, waypoints).  Writers log the raw streams from here, so a
+   log always holds everything a replay needs even if no stage calls ``on_imu``/``on_frame``.
+3. During the run, any of ``on_imu``, ``on_frame``, ``on_vlp`` (alias ``on_vlp_result``, the
+   name ``vlp.estimator.run_vlp`` calls), ``on_filter``, ``on_pdr_step``, ``on_estimate``,
+   ``on_message``; or, after a stage, its whole result: ``on_fused_result(FusedResult)`` (one
+   ``on_filter`` per fix log, plus the state series) and ``on_pdr_result(PdrResult)`` (one
+   ``on_pdr_step`` per step).  At the end ``on_trajectory`` per estimator.
+4. ``close()``, which the driver calls in ``finally`` (Ctrl-C leaves a readable file).
+
+``to_jsonable`` is the generic serialiser of results: dataclasses field by field, numpy arrays
+to nested lists, non-finite floats to ``None`` (JSON has no NaN), so a new field of a VLP or
+PDR result is logged without code here.
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+import enum
+import math
+from pathlib import Path
+from typing import Any, Mapping, Protocol, Sequence
+
+import numpy as np
+
+from datasets.records import Recording, Trajectory
+
+
+class RunObserver(Protocol):
+    def on_config(self, config: Mapping[str, Any]) -> None: ...
+    def on_recording(self, rec: Recording) -> None: ...
+    def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None: ...
+    def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None: ...
+    def on_vlp(self, result: Any) -> None: ...
+    def on_vlp_result(self, result: Any) -> None: ...
+    def on_filter(self, t_ns: int, state: Any, cov: Any = None, innovation: Any = None, nis: float | None = None,
+                  accepted: bool | None = None, reason: str | None = None, **extra: Any) -> None: ...
+    def on_fused_result(self, result: Any) -> None: ...
+    def on_pdr_result(self, result: Any) -> None: ...
+    def on_pdr_step(self, step: Any) -> None: ...
+    def on_estimate(self, name: str, t_ns: int, p_m: Any, q_wxyz: Any = None, cov_p: Any = None) -> None: ...
+    def on_trajectory(self, name: str, traj: Trajectory) -> None: ...
+    def on_message(self, topic: str, t_ns: int, payload: Any) -> None: ...
+    def close(self) -> None: ...
+
+
+class Observer:
+    """Base class: every hook ignores its call.  Writers override the hooks they log."""
+
+    def on_config(self, config: Mapping[str, Any]) -> None:
+        return None
+
+    def on_recording(self, rec: Recording) -> None:
+        return None
+
+    def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None:
+        """One sample (int, (3,), (3,)) or a batch ((N,), (N, 3), (N, 3))."""
+        return None
+
+    def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
+        """A camera frame; ``encoded_png`` (the file's own bytes) saves re-encoding when known."""
+        return None
+
+    def on_vlp(self, result: Any) -> None:
+        """A VLP window result (any dataclass with ``t_ns``; ``arrival_t_ns`` if known)."""
+        return None
+
+    def on_vlp_result(self, result: Any) -> None:
+        self.on_vlp(result)
+
+    def on_filter(self, t_ns: int, state: Any, cov: Any = None, innovation: Any = None, nis: float | None = None,
+                  accepted: bool | None = None, reason: str | None = None, **extra: Any) -> None:
+        """One filter update (or gating decision) at the instant its measurement describes."""
+        return None
+
+    def on_fused_result(self, result: Any) -> None:
+        """A ``fusion.run.FusedResult``: one ``on_filter`` per fix log (state at the applied time)."""
+        traj = result.trajectory
+        if not len(traj):
+            return
+        cov_diag = getattr(result, "cov_diag", None)
+        for log in getattr(result, "logs", ()):
+            j = int(np.clip(np.searchsorted(traj.t_ns, int(log.applied_t_ns)), 0, len(traj) - 1))
+            self.on_filter(int(log.t_ns), filter_state_row(result, j), None if cov_diag is None else cov_diag[j], None,
+                           log.nis, log.accepted, log.reason, fix=log)
+
+    def on_pdr_result(self, result: Any) -> None:
+        """A ``pdr.tracker.PdrResult``: one ``on_pdr_step`` per step (its log row and events row)."""
+        for row in table_rows(getattr(result, "log", None), getattr(result, "steps", None)):
+            self.on_pdr_step(row)
+
+    def on_pdr_step(self, step: Any) -> None:
+        """A PDR step (any dataclass or mapping with ``t_ns``)."""
+        return None
+
+    def on_estimate(self, name: str, t_ns: int, p_m: Any, q_wxyz: Any = None, cov_p: Any = None) -> None:
+        return None
+
+    def on_trajectory(self, name: str, traj: Trajectory) -> None:
+        """A whole trajectory at once: the default forwards each row to ``on_estimate``.
+
+        Give an estimator's output either row by row (``on_estimate``) or whole, not both: the
+        writers log what they are given, so both would log every estimate twice."""
+        q = traj.q_wxyz
+        cov = traj.cov_p
+        for i in range(len(traj)):
+            self.on_estimate(name, int(traj.t_ns[i]), traj.p_m[i], None if q is None else q[i],
+                             None if cov is None else cov[i])
+
+    def on_message(self, topic: str, t_ns: int, payload: Any) -> None:
+        """Anything else a stage wants logged, on a topic of its own."""
+        return None
+
+    def close(self) -> None:
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class MultiObserver(Observer):
+    """Fans every call out to several observers; ``close`` closes all even if one fails."""
+
+    def __init__(self, observers: Sequence[Any]):
+        self.observers = tuple(o for o in observers if o is not None)
+
+    def on_config(self, config):
+        for o in self.observers:
+            o.on_config(config)
+
+    def on_recording(self, rec):
+        for o in self.observers:
+            o.on_recording(rec)
+
+    def on_imu(self, t_ns, gyro_rad_s, accel_m_s2):
+        for o in self.observers:
+            o.on_imu(t_ns, gyro_rad_s, accel_m_s2)
+
+    def on_frame(self, t_ns, image, encoded_png=None):
+        for o in self.observers:
+            o.on_frame(t_ns, image, encoded_png)
+
+    def on_vlp(self, result):
+        for o in self.observers:
+            o.on_vlp(result)
+
+    def on_vlp_result(self, result):
+        for o in self.observers:
+            o.on_vlp_result(result)
+
+    def on_filter(self, t_ns, state, cov=None, innovation=None, nis=None, accepted=None, reason=None, **extra):
+        for o in self.observers:
+            o.on_filter(t_ns, state, cov, innovation, nis, accepted, reason, **extra)
+
+    def on_fused_result(self, result):
+        for o in self.observers:
+            o.on_fused_result(result)
+
+    def on_pdr_result(self, result):
+        for o in self.observers:
+            o.on_pdr_result(result)
+
+    def on_pdr_step(self, step):
+        for o in self.observers:
+            o.on_pdr_step(step)
+
+    def on_estimate(self, name, t_ns, p_m, q_wxyz=None, cov_p=None):
+        for o in self.observers:
+            o.on_estimate(name, t_ns, p_m, q_wxyz, cov_p)
+
+    def on_trajectory(self, name, traj):
+        for o in self.observers:
+            o.on_trajectory(name, traj)
+
+    def on_message(self, topic, t_ns, payload):
+        for o in self.observers:
+            o.on_message(topic, t_ns, payload)
+
+    def close(self) -> None:
+        first: BaseException | None = None
+        for o in self.observers:
+            try:
+                o.close()
+            except BaseException as err:  # close the others, then re-raise the first failure
+                first = first or err
+        if first is not None:
+            raise first
+
+
+# --------------------------------------------------------------------------------------------
+# generic serialisation
+
+
+def _float(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def _array_to_list(a: np.ndarray) -> Any:
+    if a.dtype.kind == "f":
+        if np.all(np.isfinite(a)):
+            return a.tolist()
+        return np.where(np.isfinite(a), a, None).astype(object).tolist()
+    if a.dtype.kind == "c":
+        return {"real": _array_to_list(a.real), "imag": _array_to_list(a.imag)}
+    if a.dtype.kind in "biu":
+        return a.tolist()
+    return [to_jsonable(v) for v in a.tolist()]
+
+
+def to_jsonable(value: Any) -> Any:
+    """JSON-ready copy of ``value`` (dataclasses as dicts of their fields, arrays as lists)."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)) and not isinstance(value, np.bool_):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, (float, np.floating)):
+        return _float(float(value))
+    if isinstance(value, (complex, np.complexfloating)):
+        return {"real": _float(value.real), "imag": _float(value.imag)}
+    if isinstance(value, np.ndarray):
+        return _array_to_list(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if not callable(getattr(value, f.name))}
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, enum.Enum):
+        return to_jsonable(value.value)
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, (bytes, bytearray)):
+        return {"base64": base64.b64encode(bytes(value)).decode("ascii")}
+    if callable(value):
+        return None
+    return repr(value)
+
+
+def time_of(obj: Any, name: str = "t_ns") -> int | None:
+    """``obj.t_ns`` (attribute or mapping key) as int, or None."""
+    value = obj.get(name) if isinstance(obj, Mapping) else getattr(obj, name, None)
+    return None if value is None else int(value)
+
+
+def filter_state_row(result: Any, j: int) -> dict[str, Any]:
+    """Row ``j`` of a FusedResult's state series as a dict (trajectory plus velocity and biases)."""
+    traj = result.trajectory
+    row: dict[str, Any] = {"t_ns": int(traj.t_ns[j]), "p_m": traj.p_m[j]}
+    if traj.q_wxyz is not None:
+        row["q_wxyz"] = traj.q_wxyz[j]
+    for name in ("velocity_m_s", "accel_bias_m_s2", "gyro_bias_rad_s"):
+        value = getattr(result, name, None)
+        if value is not None:
+            row[name] = value[j]
+    return row
+
+
+def table_rows(*tables: Any):
+    """Rows of column tables (dataclasses of equal-length arrays), merged per row; needs ``t_ns``."""
+    tables = [t for t in tables if t is not None and dataclasses.is_dataclass(t)]
+    if not tables:
+        return
+    n = len(np.asarray(tables[0].t_ns))
+    columns: dict[str, np.ndarray] = {}
+    for table in tables:
+        for f in dataclasses.fields(table):
+            value = getattr(table, f.name)
+            if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == n and f.name not in columns:
+                columns[f.name] = value
+    for i in range(n):
+        yield {name: (int(col[i]) if name.endswith("_ns") else col[i]) for name, col in columns.items()}
