@@ -1,0 +1,188 @@
+"""Importer: one run of OB_GINS_VLP (photodiode VLP + i300 IMU on a cart) to RECORDING.md.
+
+Source files (../shared/data/README.md, "ob-gins-vlp/1203"), whitespace separated:
+
+- ``VLP_*.txt``: ``t_unix_s x_m y_m z_m rss_1..rss_5 rss_std_1..rss_std_5`` -> ``vlp0``
+  (positions as given, room frame z up; sigma columns left empty: the file gives none);
+- ``ground_truth_*.txt``: same layout, true positions -> ``waypoints0`` (position only);
+- ``*_imu.txt``: ``t_unix_s dv_x dv_y dv_z dtheta_x dtheta_y dtheta_z``, increments over the
+  interval ending at ``t`` (m/s and DEGREES) in the IMU's forward-right-down axes -> ``imu0``.
+
+Conversions and what was ASSUMED:
+
+- Clock kept: t_ns = t_unix_s * 1e9, parsed from the decimal text exactly (no float round-off).
+- Increments -> rates: divided by the interval to the previous sample (the first sample uses
+  the median interval); degrees -> radians.
+- Axes: ``body_angles_deg = (roll, pitch, yaw)`` rotate the IMU axes into the cart's
+  forward-right-down frame; ASSUMED as R_cart_from_imu = Rz(yaw) Ry(pitch) Rx(roll) (the usual
+  ZYX aerospace order; with the 180 deg yaw of these runs the other order gives the same level
+  gravity at rest).  Then the cart frame is mapped onto the body frame of CONVENTIONS.md: body
+  x = cart right, body y = cart forward (the phone's "head"), body z = up.  The rates and
+  specific forces are written already in the body frame, so imu0 T_BS is the identity.
+- Room axes: the source's x, y are north and east of the upstream north-east-down navigation
+  frame (its configs start the cart at yaw 90 deg "heading along +y", and the gyroscope turns
+  the wrong way for a right-handed x-y-up frame), with z given as height up.  x-y-z_up is thus
+  LEFT-handed; the importer swaps x and y (NED -> ENU: world = (y_src, x_src, z_src)) so the
+  room frame is right-handed with z up (CONVENTIONS.md).  Fixes and ground truth are swapped
+  alike, so horizontal errors are unchanged.  The start heading (source +y) becomes world +x,
+  i.e. ZXY yaw -90 deg.
+- The photodiode-to-IMU lever arm is unknown and taken as zero (the fixes are used as the
+  body origin).
+- Noise figures of imu0/sensor.yaml: white-noise densities MEASURED as std * sqrt(dt) over the
+  first 5 s (cart at rest) of the three runs: gyro 1.4e-4..2.0e-4 rad/s/sqrt(Hz), accel
+  8.1e-4..1.0e-3 m/s^2/sqrt(Hz); the values below are rounded up.  The bias random walks
+  come from the upstream i300 configuration (config/1203c0.yaml: gbstd 5 deg/h, abstd
+  30 mGal, first-order Gauss-Markov with corrtime 1 h), as density sigma * sqrt(2 / tau);
+  not measured here.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from datasets.errors import RecordingError
+from datasets.records import ImuData, ImuModel, Recording, VlpFixes, Waypoints
+
+RATE_HZ = 200.0
+START_YAW_RAD = -np.pi / 2.0  # heading along source +y = room +x (ZXY yaw)
+GYRO_NOISE_DENSITY = 2.0e-4  # rad/s/sqrt(Hz), measured (see module docstring)
+ACCEL_NOISE_DENSITY = 1.0e-3  # m/s^2/sqrt(Hz), measured
+GYRO_RANDOM_WALK = 5.7e-7  # rad/s^2/sqrt(Hz): 5 deg/h * sqrt(2 / 3600 s), upstream config
+ACCEL_RANDOM_WALK = 7.1e-6  # m/s^3/sqrt(Hz): 30 mGal * sqrt(2 / 3600 s), upstream config
+UPSTREAM_GYRO_BIAS_STD = 2.4e-5  # rad/s (5 deg/h), upstream config
+UPSTREAM_ACCEL_BIAS_STD = 2.9e-4  # m/s^2 (30 mGal), upstream config
+
+# cart forward-right-down -> body (x right, y forward, z up)
+R_BODY_FROM_CART = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+IMU_COMMENT = (
+    "Imported from OB_GINS_VLP (i300 industrial MEMS IMU on a cart), rotated into the body frame.\n"
+    "White-noise densities MEASURED on the first 5 s at rest; bias random walks from the\n"
+    "upstream OB_GINS_VLP i300 configuration (gbstd 5 deg/h, abstd 30 mGal, corrtime 1 h)."
+)
+
+
+def _parse_time_ns(text: str, path: Path, line: int) -> int:
+    """Decimal seconds -> integer ns without float round-off ("1670059047.388301")."""
+    s = text.strip()
+    neg = s.startswith("-")
+    if neg or s.startswith("+"):
+        s = s[1:]
+    whole, _, frac = s.partition(".")
+    if not whole.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
+        raise RecordingError(path, f"bad timestamp {text!r} (need decimal seconds)", line)
+    ns = int(whole) * 1_000_000_000 + int((frac or "0").ljust(9, "0"))
+    return -ns if neg else ns
+
+
+def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t_ns, values) of a whitespace table; checks columns, finiteness and time order."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(path, f"missing {what} file")
+    t_list: list[int] = []
+    rows: list[list[float]] = []
+    with path.open("r", encoding="utf-8", errors="strict") as fh:
+        try:
+            lines = fh.read().splitlines()
+        except UnicodeDecodeError as err:
+            raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
+    for number, line in enumerate(lines, start=1):
+        cells = line.split()
+        if not cells or cells[0].startswith("#"):
+            continue
+        if len(cells) < min_columns:
+            raise RecordingError(path, f"{len(cells)} columns, {what} needs at least "
+                                       f"{min_columns}", number)
+        t = _parse_time_ns(cells[0], path, number)
+        try:
+            values = [float(c) for c in cells[1:min_columns]]
+        except ValueError:
+            bad = next(c for c in cells[1:min_columns] if not _is_float(c))
+            raise RecordingError(path, f"not a number: {bad!r}", number) from None
+        if not all(np.isfinite(values)):
+            raise RecordingError(path, "non-finite number", number)
+        if t_list and t <= t_list[-1]:
+            raise RecordingError(path, f"timestamp {cells[0]} does not increase", number)
+        t_list.append(t)
+        rows.append(values)
+    if not t_list:
+        raise RecordingError(path, f"no {what} rows")
+    return np.array(t_list, dtype=np.int64), np.array(rows, dtype=float)
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def R_body_from_imu(body_angles_deg: Sequence[float]) -> np.ndarray:
+    """Rotation taking IMU (forward-right-down) vectors to the body frame (see docstring)."""
+    roll, pitch, yaw = np.radians(np.asarray(body_angles_deg, dtype=float))
+    R_cart_from_imu = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    return R_BODY_FROM_CART @ R_cart_from_imu
+
+
+def room_from_source(p_src_m: np.ndarray) -> np.ndarray:
+    """Source (north, east, height) -> right-handed room (x = east, y = north, z = up)."""
+    p = np.asarray(p_src_m, dtype=float)
+    return p[..., [1, 0, 2]].copy()
+
+
+def read_vlp(path: str | Path) -> VlpFixes:
+    t_ns, v = _read_rows(Path(path), 4, "VLP")
+    return VlpFixes(t_ns=t_ns, p_m=room_from_source(v[:, 0:3]),
+                    sigma_m=np.full((len(t_ns), 3), np.nan))
+
+
+def read_groundtruth(path: str | Path) -> Waypoints:
+    t_ns, v = _read_rows(Path(path), 4, "ground-truth")
+    return Waypoints(t_ns=t_ns, p_m=room_from_source(v[:, 0:3]))
+
+
+def read_imu(path: str | Path, body_angles_deg: Sequence[float]) -> ImuData:
+    """Increments -> body-frame rates (rad/s) and specific forces (m/s^2)."""
+    path = Path(path)
+    t_ns, v = _read_rows(path, 7, "IMU")
+    if len(t_ns) < 2:
+        raise RecordingError(path, "need at least two IMU rows")
+    dt = np.empty(len(t_ns))
+    dt[1:] = np.diff(t_ns) * 1e-9
+    dt[0] = float(np.median(dt[1:]))
+    R = R_body_from_imu(body_angles_deg)
+    accel_imu = v[:, 0:3] / dt[:, None]
+    gyro_imu = np.radians(v[:, 3:6]) / dt[:, None]
+    return ImuData(t_ns=t_ns, gyro_rad_s=gyro_imu @ R.T, accel_m_s2=accel_imu @ R.T)
+
+
+def imu_model() -> ImuModel:
+    return ImuModel(rate_hz=RATE_HZ, gyroscope_noise_density=GYRO_NOISE_DENSITY,
+                    gyroscope_random_walk=GYRO_RANDOM_WALK,
+                    accelerometer_noise_density=ACCEL_NOISE_DENSITY,
+                    accelerometer_random_walk=ACCEL_RANDOM_WALK, T_body_from_imu=np.eye(4))
+
+
+def load_ob_gins_vlp(vlp_path: str | Path, imu_path: str | Path, gt_path: str | Path,
+                     body_angles_deg: Sequence[float]) -> Recording:
+    """The three files as one in-memory ``Recording`` (no file written)."""
+    if len(body_angles_deg) != 3:
+        raise RecordingError(None, f"body angles need 3 values (roll pitch yaw), got "
+                                   f"{len(body_angles_deg)}")
+    imu = read_imu(imu_path, body_angles_deg)
+    return Recording(path=None, imu_model=imu_model(), imu=imu, vlp=read_vlp(vlp_path),
+                     waypoints=read_groundtruth(gt_path))
+
+
+def import_ob_gins_vlp(vlp_path: str | Path, imu_path: str | Path, gt_path: str | Path,
+                       body_angles_deg: Sequence[float], out_dir: str | Path) -> Path:
+    """Write the run as a RECORDING.md folder (imu0, vlp0, waypoints0); returns the folder."""
+    from datasets.recording import write_recording
+
+    rec = load_ob_gins_vlp(vlp_path, imu_path, gt_path, body_angles_deg)
+    return write_recording(out_dir, rec, imu_comment=IMU_COMMENT)
