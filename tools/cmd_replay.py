@@ -12,7 +12,9 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="recording folder (RECORDING.md) or RUN.mcap written by refrec")
-    parser.add_argument("--estimators", default="fused,vlp,pdr", help="comma-separated: fused, vlp, pdr")
+    parser.add_argument("--estimators", default="fused,vlp,pdr", help="comma-separated: fused, vlp, pdr, smoothed")
+    parser.add_argument("--motion", default="handheld", choices=("handheld", "cart"),
+                        help="motion preset of the filter (cart: the OB_GINS_VLP cart recordings)")
     parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
     parser.add_argument("--rrd", metavar="RUN.rrd", help="log every stage to this rerun recording")
     parser.add_argument("--tum-dir", metavar="DIR", help="write DIR/NAME.tum for each estimator")
@@ -42,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.pipeline import ReplayConfig, replay
 
     names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
-    config = ReplayConfig(estimators=names)
+    config = ReplayConfig.preset(args.motion, names)
     rec, _logged_config = load_input(args.input)
     warnings: list[str] = []
     room = read_room_yaml(args.room, warnings) if args.room else None

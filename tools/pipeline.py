@@ -9,6 +9,11 @@ Estimators, by name:
 - ``fused``: the error-state Kalman filter over the IMU with the VLP fixes as updates.
 - ``pdr``: PDR-only, started from the first VLP fix (position, and yaw when the fix has
   attitude); without fixes, from the first waypoint or ground-truth sample (said in the log).
+- ``smoothed``: offline Rauch-Tung-Striebel smoother over the same filter (replay only).
+
+Motion presets (``ReplayConfig.motion``): ``handheld`` (default: a phone carried by a walker)
+and ``cart`` (the OB_GINS_VLP cart of ../shared/data: planar wheeled motion, non-holonomic
+and zero-velocity updates, that dataset's start heading; see tools.real_vlp_eval.cart_config).
 """
 from __future__ import annotations
 
@@ -21,7 +26,9 @@ from datasets.errors import ConfigError, RefrecError
 from datasets.frames import euler_ypr_from_matrix
 from datasets.records import PoseMeasurement, Recording, Room, Trajectory
 
-ESTIMATORS = ("fused", "vlp", "pdr")
+ESTIMATORS = ("fused", "vlp", "pdr", "smoothed")
+DEFAULT_ESTIMATORS = ("fused", "vlp", "pdr")
+MOTIONS = ("handheld", "cart")
 
 
 def _vlp_config_default():
@@ -44,7 +51,7 @@ def _pdr_config_default():
 
 @dataclass(frozen=True)
 class ReplayConfig:
-    estimators: tuple[str, ...] = ESTIMATORS
+    estimators: tuple[str, ...] = DEFAULT_ESTIMATORS
     vlp: Any = field(default_factory=_vlp_config_default)
     fusion: Any = field(default_factory=_fusion_config_default)
     pdr: Any = field(default_factory=_pdr_config_default)
@@ -54,6 +61,16 @@ class ReplayConfig:
         if unknown or not self.estimators:
             raise ConfigError(f"unknown estimator(s) {', '.join(unknown) or '(none given)'}; "
                               f"choose from {', '.join(ESTIMATORS)}")
+
+    @classmethod
+    def preset(cls, motion: str = "handheld", estimators: tuple[str, ...] = DEFAULT_ESTIMATORS) -> "ReplayConfig":
+        if motion not in MOTIONS:
+            raise ConfigError(f"unknown motion preset {motion!r}; choose from {', '.join(MOTIONS)}")
+        if motion == "cart":
+            from tools.real_vlp_eval import cart_config
+
+            return cls(estimators=estimators, fusion=cart_config())
+        return cls(estimators=estimators)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -184,6 +201,11 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             if observer is not None:
                 observer.on_fused_result(fused)
             trajectories["fused"] = fused.trajectory
+    if "smoothed" in config.estimators and fixes:
+        from fusion.smoother import run_smoothed
+
+        smoothed, _ = run_smoothed(rec.imu, rec.imu_model, fixes, config.fusion)
+        trajectories["smoothed"] = Trajectory("smoothed", smoothed.t_ns, smoothed.p_m, smoothed.q_wxyz, smoothed.cov_p)
     if "pdr" in config.estimators:
         from pdr.tracker import run_pdr
 
