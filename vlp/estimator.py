@@ -1,0 +1,346 @@
+"""The VLP pipeline: frames -> POI means -> sliding DFT -> amplitudes -> pose (paper Section 3).
+
+Pure stages (``vlp.poi``, ``vlp.intensity``, ``vlp.spectrum``, ``vlp.ranging``,
+``vlp.floorpoint``, ``vlp.pose``, ``vlp.joint``) under one thin stateful shell,
+``VlpEstimator.push(t_ns, frame) -> VlpResult | None``.  ``estimate_from_amplitudes`` is the
+stateless core on one window's (P, K) amplitudes (what the experiments call in batch), and
+``run_vlp`` runs a whole recording.
+
+Spectrum: with ``VlpConfig.timing_correction`` (default) each new frame's exposure-start offset
+is estimated against the current window's spectrum and the window is fitted on the corrected
+instants (``vlp.spectrum.SlidingTimedDft``, O(bins^2 + bins x POIs) per frame); without it, the
+paper's eq. (3) by the sliding DFT (``vlp.spectrum.SlidingDft``).  ``batch_amplitudes`` does
+the same for whole arrays of POI intensities.
+
+Timing (CONVENTIONS.md "Time"): a result describes its window's centre,
+    t_ns = (t_first + t_last) / 2 + exposure / 2 + mean POI row x line_time,
+the mid-exposure instant halfway through the window (frame stamps mark the start of exposure;
+a rolling shutter exposes row r later by r x line_time).  ``arrival_t_ns`` is the end of the last
+frame's readout, t_last + exposure + height x line_time, on the recording clock (processing time
+is not on that clock and is not added).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from datasets.errors import ConfigError
+from datasets.frames import euler_ypr_from_matrix, xyzw_to_wxyz
+from datasets.records import CameraModel, PoseMeasurement, Recording, Room, Trajectory
+
+from .config import VlpConfig
+from .floorpoint import FloorFit, FloorGrid, fit_calibration_free, make_floor_grid, solve_floor_points
+from .intensity import linearisation_lut, patch_index, poi_means
+from .joint import JointFit, fit_joint
+from .poi import PoiLayout, layout_from_config
+from .pose import PoseFit, project_body, solve_pnp, undistort_pixels
+from .ranging import LedModel, models_from_calibration, nominal_lambertian_model, uniform_model
+from .synthetic import pose_from_ypr_deg
+from .spectrum import (AmplitudeCorrection, SlidingDft, SlidingTimedDft, amplitude_noise, amplitudes,
+                       corrected_window_spectrum, led_bins_checked, noise_bins_for, timing_offset,
+                       window_end_indices, window_spectra)
+
+
+@dataclass(frozen=True)
+class VlpResult:
+    """One estimate and every stage's output (arrays per POI (P, …) and LED (…, K))."""
+
+    t_ns: int
+    arrival_t_ns: int
+    method: str
+    amplitudes: np.ndarray  # (P, K) corrected amplitudes (vlp.spectrum)
+    amplitude_sigma: np.ndarray  # (P, K)
+    phases_rad: np.ndarray  # (P, K)
+    floor_points_m: np.ndarray  # (P, 3) eq. (9) (paper) or the pose's rays (joint)
+    floor_cov_xy: np.ndarray  # (P, 2, 2) eq. (9) covariance (two-stage)
+    poi_valid: np.ndarray  # (P,) bool
+    residuals: np.ndarray  # (P, K) whitened amplitude residuals of the final fit, NaN unused
+    p_m: np.ndarray | None  # (3,) body origin in the room
+    R_world_from_body: np.ndarray | None
+    cov: np.ndarray | None  # (6, 6) [dp_world, dtheta_body]
+    reprojection_rms_px: float
+    accepted: bool
+    shape_fit: float | None = None  # calibration-free spread, when fitted
+    floor: FloorFit | None = field(default=None, repr=False)
+    two_stage: PoseFit | None = field(default=None, repr=False)
+    joint: JointFit | None = field(default=None, repr=False)
+
+    @property
+    def ranges_m(self) -> np.ndarray:
+        """(P, K) eq. (7) ranges at each POI's fitted gain (``vlp.floorpoint``)."""
+        return None if self.floor is None else self.floor.ranges_m
+
+    @property
+    def ypr_rad(self) -> np.ndarray | None:
+        """(yaw, pitch, roll) per CONVENTIONS.md, or None without a pose."""
+        return None if self.R_world_from_body is None else euler_ypr_from_matrix(self.R_world_from_body)
+
+    @property
+    def measurement(self) -> PoseMeasurement | None:
+        """The fix for the filter, or None when the estimate was rejected / has no pose."""
+        if self.p_m is None or not self.accepted:
+            return None
+        return PoseMeasurement(int(self.t_ns), int(self.arrival_t_ns), self.p_m.copy(),
+                               self.R_world_from_body.copy(), self.cov.copy(), source="vlp")
+
+
+def resolve_led_model(room: Room, config: VlpConfig) -> tuple[LedModel, bool]:
+    """(model, calibration_free) for ``config.ranging`` / ``config.model`` (see ``VlpConfig``)."""
+    ranging = config.ranging
+    calibrated = models_from_calibration(room)
+    if ranging == "auto":
+        ranging = "calibrated" if calibrated is not None else "calibration_free"
+    if ranging == "calibrated":
+        if calibrated is None:
+            raise ConfigError("ranging='calibrated' but room.yaml LEDs carry no `calibration` "
+                              "(run `refrec calibrate` and pass --room)")
+        return calibrated[config.model], False
+    if ranging == "nominal":
+        return nominal_lambertian_model(room), False
+    init = config.sigma_init_per_m if config.model == "sech" else config.lambertian_m_init
+    return uniform_model(room, config.model, init), True
+
+
+def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: np.ndarray,
+                             room: Room, camera: CameraModel, config: VlpConfig, *,
+                             model: LedModel | None = None, calibration_free: bool | None = None,
+                             t_ns: int = 0, arrival_t_ns: int = 0,
+                             phases_rad: np.ndarray | None = None,
+                             undistorted: bool = False, grid: FloorGrid | None = None,
+                             xy_init: np.ndarray | None = None, shape_init: float | None = None) -> VlpResult:
+    """One window's (P, K) amplitudes -> pose, by ``config.method`` (stateless).
+
+    ``pixels_px``: (P, 2) POI centres (raw pixels unless ``undistorted``).  ``grid`` and
+    ``xy_init`` only speed up the floor-point start (``vlp.floorpoint.solve_floor_points``);
+    ``shape_init`` (e.g. the previous window's fitted spread) narrows the calibration-free scan.
+    """
+    if model is None:
+        model, calibration_free = resolve_led_model(room, config)
+    amp = np.asarray(amp, float)
+    amp_sigma = np.asarray(amp_sigma, float)
+    uv = np.asarray(pixels_px, float) if undistorted else undistort_pixels(camera, pixels_px)
+    bounds = room.floor_bounds_m
+    if calibration_free:
+        init = float(np.mean(model.shape)) if shape_init is None else float(shape_init)
+        scan = None if shape_init is None else init * np.array([0.8, 1.0, 1.25])
+        floor = fit_calibration_free(model, amp, amp_sigma, bounds, shape_init=init,
+                                     min_snr=config.min_snr, iterations=config.floor_iterations, scan=scan)
+        fit_model = floor.model
+    else:
+        floor = solve_floor_points(model, amp, amp_sigma, bounds, min_snr=config.min_snr,
+                                   iterations=config.floor_iterations, grid=grid, xy_init=xy_init)
+        fit_model = model
+    valid = floor.valid
+    pnp = None
+    if np.sum(valid) >= 4:
+        pnp = solve_pnp(camera, floor.points_m[valid], uv[valid], floor_cov_xy=floor.cov_xy[valid],
+                        method=config.pnp_method, pixel_sigma_px=config.pixel_sigma_px,
+                        max_rms_px=config.max_reprojection_rms_px, undistorted=True,
+                        refine_iterations=config.pnp_refine_iterations)
+    phases = np.full(amp.shape, np.nan) if phases_rad is None else phases_rad
+    common = dict(t_ns=int(t_ns), arrival_t_ns=int(arrival_t_ns), amplitudes=amp,
+                  amplitude_sigma=amp_sigma, phases_rad=phases,
+                  floor_cov_xy=floor.cov_xy, poi_valid=valid, floor=floor, two_stage=pnp)
+    if config.method == "paper":
+        if pnp is None:
+            return VlpResult(method="paper", floor_points_m=floor.points_m, residuals=floor.residuals,
+                             p_m=None, R_world_from_body=None, cov=None, reprojection_rms_px=np.nan,
+                             accepted=False, shape_fit=floor.shape_fit, **common)
+        return VlpResult(method="paper", floor_points_m=floor.points_m, residuals=floor.residuals,
+                         p_m=pnp.p_m, R_world_from_body=pnp.R_world_from_body, cov=pnp.cov,
+                         reprojection_rms_px=pnp.reprojection_rms_px, accepted=pnp.accepted,
+                         shape_fit=floor.shape_fit, **common)
+    # joint
+    if pnp is not None:
+        starts = [(pnp.p_m, pnp.R_world_from_body)]
+    else:
+        xy = floor.xy_m[valid].mean(axis=0) if np.any(valid) else bounds.mean(axis=0)
+        starts = [pose_from_ypr_deg([xy[0], xy[1], 1.2], yaw) for yaw in (0.0, 90.0, 180.0, 270.0)]
+    shape_init = floor.shape_fit if calibration_free else None
+    jf = fit_joint(fit_model if calibration_free else model, amp, amp_sigma, camera, uv, starts,
+                   loss=config.joint_loss, f_scale=config.joint_f_scale, min_snr=config.min_snr,
+                   free_shape=bool(calibration_free), shape_init=shape_init, n_starts=config.joint_starts)
+    if jf is None:
+        return VlpResult(method="joint", floor_points_m=floor.points_m, residuals=floor.residuals,
+                         p_m=None, R_world_from_body=None, cov=None, reprojection_rms_px=np.nan,
+                         accepted=False, shape_fit=floor.shape_fit, **common)
+    rms = np.nan
+    if np.any(valid):
+        res = project_body(camera, jf.p_m, jf.R_world_from_body, floor.points_m[valid]) - uv[valid]
+        rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    ok = bool(jf.success and np.all(np.isfinite(jf.cov)))
+    return VlpResult(method="joint", floor_points_m=jf.floor_points_m, residuals=jf.residuals,
+                     p_m=jf.p_m, R_world_from_body=jf.R_world_from_body, cov=jf.cov,
+                     reprojection_rms_px=rms, accepted=ok, shape_fit=jf.shape_fit, joint=jf,
+                     **common)
+
+
+def batch_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: CameraModel,
+                     config: VlpConfig = VlpConfig(), hop: int | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Amplitudes of every window of POI intensity sequences, as ``VlpEstimator`` computes them.
+
+    ``x`` (T, P) POI means, ``t_ns`` (T,) frame stamps.  Returns (amplitudes (W, P, K),
+    amplitude_sigma (W, P, K), index of each window's last frame (W,)); windows every ``hop``
+    frames (default ``config.hop``).  With ``config.timing_correction`` each window is fitted on
+    its own corrected instants (``vlp.spectrum.corrected_window_spectrum``), else eq. (3).
+    """
+    N = config.window_frames
+    hop = hop or config.hop
+    f = room.led_frequencies_hz
+    q = led_bins_checked(f, camera.rate_hz, N)
+    qn = noise_bins_for(q, N, config.noise_bins)
+    corr = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s, config.poi_size_px,
+                                          config.exposure_correction)
+    ends = window_end_indices(len(x), N, hop)
+    k = len(q)
+    if config.timing_correction:
+        t_s = (np.asarray(t_ns, np.int64) - int(t_ns[0])) * 1e-9
+        fn = qn * camera.rate_hz / N
+        B = np.array([corrected_window_spectrum(x[e - N + 1: e + 1], t_s[e - N + 1: e + 1], f, fn)[0]
+                      for e in ends]).reshape(len(ends), x.shape[1], k + len(qn))
+    else:
+        B = window_spectra(np.asarray(x, float), np.concatenate([q, qn]), N, hop)
+    return amplitudes(B[..., :k], corr), amplitude_noise(B[..., k:], corr), ends
+
+
+def window_times_ns(t_first_ns: int, t_last_ns: int, camera: CameraModel, mean_row: float) -> tuple[int, int]:
+    """(centre, arrival) of a window of frames stamped at exposure start (module docstring)."""
+    exp_ns = int(round((camera.exposure_s or 0.0) * 1e9))
+    lt_ns = camera.line_time_s * 1e9
+    centre = (int(t_first_ns) + int(t_last_ns)) // 2 + exp_ns // 2 + int(round(mean_row * lt_ns))
+    arrival = int(t_last_ns) + exp_ns + int(round(camera.height * lt_ns))
+    return centre, arrival
+
+
+class VlpEstimator:
+    """Streaming VLP: ``push(t_ns, frame)`` returns a ``VlpResult`` every ``hop`` frames once
+    ``window_frames`` frames are in, else None."""
+
+    def __init__(self, room: Room, camera: CameraModel, config: VlpConfig = VlpConfig(),
+                 model: LedModel | None = None):
+        self.room, self.camera, self.config = room, camera, config
+        if model is None:
+            self.model, self.calibration_free = resolve_led_model(room, config)
+        else:
+            self.model, self.calibration_free = model, False
+        self.layout: PoiLayout = layout_from_config(config.poi_layout, config.poi_size_px, camera.resolution)
+        self.pixels_px = self.layout.patch_centers_px
+        self.pixels_undist_px = undistort_pixels(camera, self.pixels_px)
+        f = room.led_frequencies_hz
+        self.led_bins = led_bins_checked(f, camera.rate_hz, config.window_frames)
+        self.noise_bins = noise_bins_for(self.led_bins, config.window_frames, config.noise_bins)
+        self.correction = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s,
+                                                         config.poi_size_px, config.exposure_correction)
+        self._freqs = f
+        self._noise_freqs = self.noise_bins * camera.rate_hz / config.window_frames
+        if config.timing_correction:
+            self._sdft = SlidingTimedDft(config.window_frames, np.concatenate([f, self._noise_freqs]),
+                                         len(self.layout))
+        else:
+            self._sdft = SlidingDft(config.window_frames, np.concatenate([self.led_bins, self.noise_bins]),
+                                    len(self.layout))
+        self._t0_ns: int | None = None
+        self.last_timing_offset_s = 0.0
+        self._t = np.zeros(config.window_frames, dtype=np.int64)
+        self._lut: np.ndarray | None = None
+        self._mean_row = float(np.mean(self.pixels_px[:, 1]))
+        self._grid = None if self.calibration_free else make_floor_grid(self.model, room.floor_bounds_m)
+        self._prev_xy: np.ndarray | None = None
+        self._index = patch_index(self.layout, camera.width)
+
+    def _intensities(self, frame: np.ndarray) -> np.ndarray:
+        if self.config.linearize:
+            if self._lut is None:
+                bits = 8 if frame.dtype == np.uint8 else 16
+                self._lut = linearisation_lut(bits, self.camera.tone_curve)
+            return poi_means(frame, self.layout, self._lut, self._index)
+        return poi_means(frame, self.layout, index=self._index)
+
+    def push(self, t_ns: int, frame: np.ndarray) -> VlpResult | None:
+        n = self._sdft.count
+        N = self.config.window_frames
+        self._t[n % N] = t_ns
+        x = self._intensities(frame)
+        if self.config.timing_correction:
+            if self._t0_ns is None:
+                self._t0_ns = int(t_ns)
+            t_s = (int(t_ns) - self._t0_ns) * 1e-9
+            delta = 0.0
+            if self._sdft.full:
+                k = len(self._freqs)
+                delta = float(timing_offset(x[None], np.array([t_s]), self._sdft.spectrum()[:, :k],
+                                            self._freqs, self._sdft.mean())[0])
+                lim = self.config.max_timing_offset_s
+                delta = min(max(delta, -lim), lim)
+            self.last_timing_offset_s = delta
+            self._sdft.push(x, t_s + delta)
+            if self._sdft.count == N:  # first full window: correct all its instants at once
+                xs, tau = self._sdft.window()
+                _, d = corrected_window_spectrum(xs, tau, self._freqs)
+                self._sdft.retime(tau + np.clip(d, -self.config.max_timing_offset_s, self.config.max_timing_offset_s))
+        else:
+            self._sdft.push(x)
+        if not self._sdft.full or (self._sdft.count - self.config.window_frames) % self.config.hop:
+            return None
+        return self.estimate()
+
+    def spectrum(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(amplitudes (P, K), amplitude_sigma (P, K), phases (P, K)) of the current window."""
+        B = self._sdft.spectrum()
+        k = len(self.led_bins)
+        return amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction), np.angle(B[:, :k])
+
+    def estimate(self) -> VlpResult:
+        amp, sig, ph = self.spectrum()
+        N = self.config.window_frames
+        c = self._sdft.count
+        t_first, t_last = self._t[c % N], self._t[(c - 1) % N]
+        centre, arrival = window_times_ns(t_first, t_last, self.camera, self._mean_row)
+        res = estimate_from_amplitudes(amp, sig, self.pixels_undist_px, self.room, self.camera,
+                                       self.config, model=self.model,
+                                       calibration_free=self.calibration_free, t_ns=centre,
+                                       arrival_t_ns=arrival, phases_rad=ph, undistorted=True,
+                                       grid=self._grid, xy_init=self._prev_xy)
+        self._prev_xy = res.floor.xy_m if res.floor is not None and np.all(res.floor.valid) else None
+        return res
+
+
+def trajectory_from_results(results: list[VlpResult], name: str = "vlp") -> Trajectory:
+    """Accepted results as a ``Trajectory`` (positions, R_world_from_body as q_wxyz, cov_p)."""
+    ok = [r for r in results if r.accepted and r.p_m is not None]
+    if not ok:
+        return Trajectory(name, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 3, 3)))
+    q = xyzw_to_wxyz(Rotation.from_matrix(np.stack([r.R_world_from_body for r in ok])).as_quat())
+    return Trajectory(name, np.array([r.t_ns for r in ok], np.int64), np.stack([r.p_m for r in ok]),
+                      q, np.stack([r.cov[:3, :3] for r in ok]))
+
+
+def run_vlp(recording: Recording, room: Room | None = None, config: VlpConfig = VlpConfig(), *,
+            progress: bool = False, observer: Any | None = None) -> tuple[Trajectory, list[VlpResult]]:
+    """Every estimate over ``recording.frames`` (frames loaded one by one).
+
+    ``progress`` shows a tqdm bar; ``observer.on_vlp_result(result)`` is called per result when
+    the observer has that method (logging hangs off the pipeline, STYLE.md point 10).
+    """
+    room = room if room is not None else recording.room
+    if room is None or recording.camera is None or recording.frames is None:
+        raise ConfigError("run_vlp needs a recording with cam0 and a room (room.yaml or --room)")
+    est = VlpEstimator(room, recording.camera, config)
+    notify = getattr(observer, "on_vlp_result", None)
+    indices = range(len(recording.frames))
+    if progress:
+        from tqdm import tqdm
+
+        indices = tqdm(indices, desc="vlp", unit="frame")
+    results = []
+    for i in indices:
+        r = est.push(int(recording.frames.t_ns[i]), recording.frames.load(i))
+        if r is not None:
+            results.append(r)
+            if notify is not None:
+                notify(r)
+    return trajectory_from_results(results), results

@@ -1,0 +1,97 @@
+"""Per-POI mean intensity of a frame, optionally linearised (paper Section 3.1 and 6.1).
+
+The camera maps irradiance to pixel values through a tone curve (``cam0/sensor.yaml``
+``tone_curve``: ``linear`` | ``srgb`` | ``gamma:<g>``, RECORDING.md: pixel = f(irradiance)).
+The paper names this nonlinearity as an error source; its fix is to undo it before the DFT.
+We undo it pixel by pixel (a look-up table over the bit depth) and then average each POI, so the
+mean is proportional to the mean irradiance.  Values are returned normalised to [0, 1] of full
+scale (linear tone curve: pixel / (2^bits - 1)).
+
+``gamma:<g>`` means pixel = irradiance^(1/g) (display gamma g, e.g. 2.2), so the inverse is
+pixel^g.  sRGB follows IEC 61966-2-1.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from datasets.errors import ConfigError
+
+from .poi import PoiLayout
+
+
+def inverse_tone_curve(pixel01: np.ndarray, tone_curve: str) -> np.ndarray:
+    """Irradiance (relative, [0, 1]) from normalised pixel values for ``tone_curve``."""
+    c = np.asarray(pixel01, dtype=float)
+    if tone_curve == "linear":
+        return c
+    if tone_curve == "srgb":
+        return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    if tone_curve.startswith("gamma:"):
+        return np.clip(c, 0.0, None) ** _gamma(tone_curve)
+    raise ConfigError(f"unknown tone_curve {tone_curve!r} (linear | srgb | gamma:<g>)")
+
+
+def tone_curve(irradiance01: np.ndarray, tone_curve_name: str) -> np.ndarray:
+    """The forward curve pixel = f(irradiance), both in [0, 1] (for tests and synthetic frames)."""
+    e = np.clip(np.asarray(irradiance01, dtype=float), 0.0, None)
+    if tone_curve_name == "linear":
+        return e
+    if tone_curve_name == "srgb":
+        return np.where(e <= 0.0031308, 12.92 * e, 1.055 * e ** (1 / 2.4) - 0.055)
+    if tone_curve_name.startswith("gamma:"):
+        return e ** (1.0 / _gamma(tone_curve_name))
+    raise ConfigError(f"unknown tone_curve {tone_curve_name!r} (linear | srgb | gamma:<g>)")
+
+
+def _gamma(name: str) -> float:
+    try:
+        g = float(name.split(":", 1)[1])
+    except ValueError:
+        raise ConfigError(f"tone_curve {name!r}: gamma must be a number") from None
+    if not g > 0:
+        raise ConfigError(f"tone_curve {name!r}: gamma must be > 0")
+    return g
+
+
+def linearisation_lut(bit_depth: int, tone_curve_name: str) -> np.ndarray:
+    """Table irradiance01[pixel] for every code of an 8- or 16-bit frame."""
+    if bit_depth not in (8, 16):
+        raise ConfigError(f"bit depth must be 8 or 16, got {bit_depth}")
+    full = float(2**bit_depth - 1)
+    return inverse_tone_curve(np.arange(2**bit_depth) / full, tone_curve_name)
+
+
+def patch_index(layout: PoiLayout, width: int) -> np.ndarray:
+    """(P, S*S) flat indices of every POI's pixels in a row-major frame of ``width`` columns."""
+    idx = []
+    for (v0, v1), (u0, u1) in zip(layout.rows, layout.cols):
+        vv, uu = np.meshgrid(np.arange(v0, v1), np.arange(u0, u1), indexing="ij")
+        idx.append((vv * width + uu).ravel())
+    return np.array(idx)
+
+
+def poi_means(frame: np.ndarray, layout: PoiLayout, lut: np.ndarray | None = None,
+              index: np.ndarray | None = None) -> np.ndarray:
+    """(P,) mean of each POI patch; through ``lut`` (pixel -> irradiance) when given.
+
+    Without a LUT the means are in raw pixel units (not normalised).  ``index``: a cached
+    ``patch_index`` (one gather instead of P slices).
+    """
+    if index is not None:
+        px = np.ravel(frame)[index]
+        return (lut[px] if lut is not None else px).mean(axis=1)
+    out = np.empty(len(layout))
+    for i, ((v0, v1), (u0, u1)) in enumerate(zip(layout.rows, layout.cols)):
+        patch = frame[v0:v1, u0:u1]
+        out[i] = (lut[patch] if lut is not None else patch).mean()
+    return out
+
+
+def poi_means_batch(frames: np.ndarray, layout: PoiLayout, lut: np.ndarray | None = None) -> np.ndarray:
+    """(T, P) POI means of a stack of frames (T, H, W)."""
+    frames = np.asarray(frames)
+    out = np.empty((frames.shape[0], len(layout)))
+    for i, ((v0, v1), (u0, u1)) in enumerate(zip(layout.rows, layout.cols)):
+        patch = frames[:, v0:v1, u0:u1]
+        out[:, i] = (lut[patch] if lut is not None else patch).mean(axis=(1, 2))
+    return out

@@ -1,0 +1,79 @@
+"""Points of interest (POIs): square pixel patches whose mean intensity is the VLP signal.
+
+The paper (Section 5.3) takes nine POIs at (u, v) = (300 j + 200, 300 k + 200), j, k = 0..2,
+on a 1920 x 1080 image; we scale that grid to the camera's resolution.  POI ``i = 3 k + j``
+(row-major: j along u, k along v).  Each POI is a 2^n x 2^n square centred on its pixel
+(Section 5.2.5; 32 x 32 by default), clipped to stay inside the image.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from datasets.errors import ConfigError
+
+PAPER_RESOLUTION = (1920, 1080)
+
+
+@dataclass(frozen=True)
+class PoiLayout:
+    """``centers_px`` (P, 2) pixel (u, v) of each POI; ``slices`` its (row, col) patch."""
+
+    centers_px: np.ndarray
+    size_px: int
+    resolution: tuple[int, int]  # (width, height)
+    rows: tuple[tuple[int, int], ...]  # (v0, v1) per POI, half-open
+    cols: tuple[tuple[int, int], ...]  # (u0, u1)
+
+    def __len__(self) -> int:
+        return len(self.centers_px)
+
+    @property
+    def patch_centers_px(self) -> np.ndarray:
+        """Centre of each (clipped) patch, the pixel whose ray the mean intensity describes."""
+        u = np.array([(a + b - 1) / 2.0 for a, b in self.cols])
+        v = np.array([(a + b - 1) / 2.0 for a, b in self.rows])
+        return np.stack([u, v], axis=1)
+
+    def subset(self, index: np.ndarray) -> "PoiLayout":
+        index = np.asarray(index, dtype=int)
+        return PoiLayout(self.centers_px[index], self.size_px, self.resolution,
+                         tuple(self.rows[i] for i in index), tuple(self.cols[i] for i in index))
+
+
+def paper_grid_px(resolution: tuple[int, int], n: int = 3) -> np.ndarray:
+    """The paper's grid (300 j + 200, 300 k + 200) at 1920 x 1080, scaled to ``resolution``.
+
+    ``n`` > 3 spreads n x n points over the same span (200..800 px at 1920 x 1080 in v,
+    200..800 in u) so larger layouts keep the paper's margins.
+    """
+    w, h = resolution
+    sx, sy = w / PAPER_RESOLUTION[0], h / PAPER_RESOLUTION[1]
+    steps = np.linspace(200.0, 800.0, n)
+    uu, vv = np.meshgrid(steps * sx, steps * sy)  # vv varies along rows (k), uu along j
+    return np.stack([uu.ravel(), vv.ravel()], axis=1)
+
+
+def make_layout(centers_px: np.ndarray, size_px: int, resolution: tuple[int, int]) -> PoiLayout:
+    """Square patches of side ``size_px`` (power of two) centred on ``centers_px``."""
+    size_px = int(size_px)
+    if size_px < 1 or size_px & (size_px - 1):
+        raise ConfigError(f"POI size must be 2^n pixels, got {size_px}")
+    w, h = int(resolution[0]), int(resolution[1])
+    if size_px > min(w, h):
+        raise ConfigError(f"POI size {size_px} px does not fit a {w}x{h} image")
+    centers = np.asarray(centers_px, dtype=float).reshape(-1, 2)
+    rows, cols = [], []
+    for u, v in centers:
+        u0 = int(np.clip(round(u - size_px / 2.0 + 0.5), 0, w - size_px))
+        v0 = int(np.clip(round(v - size_px / 2.0 + 0.5), 0, h - size_px))
+        cols.append((u0, u0 + size_px))
+        rows.append((v0, v0 + size_px))
+    return PoiLayout(centers, size_px, (w, h), tuple(rows), tuple(cols))
+
+
+def layout_from_config(layout: str, size_px: int, resolution: tuple[int, int]) -> PoiLayout:
+    """``"paper3x3"`` or ``"grid:<n>"`` (see ``VlpConfig``)."""
+    n = 3 if layout == "paper3x3" else int(layout.split(":", 1)[1])
+    return make_layout(paper_grid_px(resolution, n), size_px, resolution)

@@ -1,0 +1,350 @@
+"""Amplitude of each LED at each POI over a window of N frames (paper eq. 3, 4, 6).
+
+LED k emits f_k (101, 106, 113, 120 Hz) and the camera samples at f_c, so the POI intensity
+sequence carries f_k aliased to ``aliased_frequency_hz(f_k, f_c)`` in [0, f_c / 2], i.e. the
+DFT bin q_k = f_alias N / f_c of eq. (3) (1, 6, 13, 20 for the paper's 50 fps, N = 50).  The bin is
+derived here from the frequency and the frame rate, never stored.  q_k need not be an integer
+(another frame rate): the same single-bin DFT is then evaluated at the fractional bin.
+
+eq. (3)  B_q = (1/N) sum_n I_n exp(-j 2 pi n q / N),  n = 0..N-1 inside the window.
+
+``SlidingDft`` updates B at the LED bins (plus a few noise bins) per frame in O(bins x POIs):
+S <- (S - I_old) e^{j w} + I_new e^{-j w (N - 1)}, w = 2 pi q / N, re-summed from its ring
+buffer every ``resync`` frames so rounding cannot accumulate.  ``window_spectra`` is the batch
+equivalent for experiments.
+
+Amplitude (eq. 4, 6): an exposure of tau seconds integrates the sinusoid, multiplying its
+amplitude by sinc(pi f_k tau) (sinc x = sin x / x, the true f_k, not the alias).  A rolling
+shutter starts row r later by r * line_time, so a POI of H rows averages H phases of f_k:
+factor |sin(pi f_k H lt) / (H sin(pi f_k lt))|.  ``amplitudes`` returns
+a_k = 2 |B_{q_k}| / (|sinc| x rolling factor), the sinusoid's amplitude in intensity units
+before exposure and row averaging; the common factor eta |beta| of eq. (6) is left in C'.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from datasets.errors import ConfigError
+
+
+def aliased_frequency_hz(frequency_hz: np.ndarray | float, frame_rate_hz: float) -> np.ndarray:
+    """f folded into [0, f_c / 2] by sampling at f_c."""
+    f = np.mod(np.asarray(frequency_hz, dtype=float), frame_rate_hz)
+    return np.where(f > frame_rate_hz / 2.0, frame_rate_hz - f, f)
+
+
+def aliased_bin(frequency_hz: np.ndarray | float, frame_rate_hz: float, n_window: int) -> np.ndarray:
+    """Bin q_k of eq. (3) for LED frequency f_k: f_alias N / f_c (fractional when not exact)."""
+    q = aliased_frequency_hz(frequency_hz, frame_rate_hz) * n_window / frame_rate_hz
+    qr = np.round(q)
+    return np.where(np.abs(q - qr) < 1e-9, qr, q)
+
+
+def led_bins_checked(frequency_hz: np.ndarray, frame_rate_hz: float, n_window: int) -> np.ndarray:
+    """``aliased_bin`` plus a check that LEDs do not share a bin nor sit at DC / Nyquist."""
+    q = aliased_bin(frequency_hz, frame_rate_hz, n_window)
+    bad = (q < 0.5) | (q > n_window / 2.0 - 0.5)
+    if np.any(bad):
+        raise ConfigError(f"LED frequencies {np.asarray(frequency_hz)[bad]} Hz alias to DC/Nyquist "
+                          f"at {frame_rate_hz} fps, N = {n_window}")
+    d = np.abs(q[:, None] - q[None, :]) + np.eye(len(q)) * 1e9
+    if len(q) > 1 and d.min() < 1.0:
+        raise ConfigError(f"LED frequencies {list(frequency_hz)} Hz alias to bins {list(q)} closer "
+                          f"than one bin at {frame_rate_hz} fps, N = {n_window}")
+    return q
+
+
+def noise_bins_for(led_bins: np.ndarray, n_window: int, count: int) -> np.ndarray:
+    """``count`` integer bins in 2..N/2-1, away (>= 2 bins) from every LED bin, evenly spread."""
+    candidates = [q for q in range(2, (n_window + 1) // 2)
+                  if np.all(np.abs(q - np.asarray(led_bins)) >= 2.0)]
+    if not candidates:
+        candidates = [q for q in range(1, (n_window + 1) // 2)
+                      if np.all(np.abs(q - np.asarray(led_bins)) >= 1.0)]
+    if not candidates:
+        raise ConfigError(f"no DFT bin is free of LEDs for the noise estimate at N = {n_window}")
+    idx = np.unique(np.linspace(0, len(candidates) - 1, min(count, len(candidates))).round().astype(int))
+    return np.array([candidates[i] for i in idx], dtype=float)
+
+
+def exposure_gain(frequency_hz: np.ndarray, exposure_s: float | None) -> np.ndarray:
+    """|sinc(pi f tau)| of eq. (4, 6): amplitude kept by an exposure of ``exposure_s``."""
+    f = np.asarray(frequency_hz, dtype=float)
+    if not exposure_s:
+        return np.ones_like(f)
+    return np.abs(np.sinc(f * exposure_s))  # numpy sinc(x) = sin(pi x) / (pi x)
+
+
+def rolling_shutter_gain(frequency_hz: np.ndarray, line_time_s: float, n_rows: int) -> np.ndarray:
+    """|mean_r exp(j 2 pi f r lt)| over the ``n_rows`` rows of a POI (1 for a global shutter)."""
+    f = np.asarray(frequency_hz, dtype=float)
+    if not line_time_s or n_rows <= 1:
+        return np.ones_like(f)
+    x = f * line_time_s
+    return np.abs(np.sinc(n_rows * x) / np.sinc(x))
+
+
+def dft_at_bins(intensities: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """eq. (3) on one window: (N, P) intensities -> (P, M) complex B at ``bins`` (M,)."""
+    x = np.asarray(intensities, dtype=float)
+    n = x.shape[0]
+    phasor = np.exp(-2j * np.pi * np.outer(np.arange(n), np.asarray(bins, float)) / n)  # (N, M)
+    return x.T @ phasor / n
+
+
+def window_spectra(intensities: np.ndarray, bins: np.ndarray, n_window: int, hop: int = 1) -> np.ndarray:
+    """(T, P) intensities -> (W, P, M) eq. (3) spectra of windows ending at N-1, N-1+hop, ..."""
+    x = np.asarray(intensities, dtype=float)
+    if x.shape[0] < n_window:
+        return np.zeros((0, x.shape[1], len(bins)), dtype=complex)
+    win = sliding_window_view(x, n_window, axis=0)[::hop]  # (W, P, N)
+    phasor = np.exp(-2j * np.pi * np.outer(np.arange(n_window), np.asarray(bins, float)) / n_window)
+    return win @ phasor / n_window
+
+
+def window_end_indices(n_frames: int, n_window: int, hop: int = 1) -> np.ndarray:
+    """Index of the last frame of each window of ``window_spectra``."""
+    return np.arange(n_window - 1, n_frames, hop)
+
+
+@dataclass(frozen=True)
+class AmplitudeCorrection:
+    """Per-LED divisor of 2|B|: exposure sinc times rolling-shutter factor (eq. 4, 6)."""
+
+    gain: np.ndarray  # (K,)
+
+    @staticmethod
+    def for_camera(frequency_hz: np.ndarray, exposure_s: float | None, line_time_s: float,
+                   poi_rows: int, enabled: bool = True) -> "AmplitudeCorrection":
+        f = np.asarray(frequency_hz, dtype=float)
+        if not enabled:
+            return AmplitudeCorrection(np.ones_like(f))
+        g = exposure_gain(f, exposure_s) * rolling_shutter_gain(f, line_time_s, poi_rows)
+        if np.any(g < 1e-3):
+            raise ConfigError(f"exposure {exposure_s} s nulls LED frequencies {f[g < 1e-3]} Hz (sinc zero)")
+        return AmplitudeCorrection(g)
+
+
+def amplitudes(spectrum_leds: np.ndarray, correction: AmplitudeCorrection) -> np.ndarray:
+    """(…, P, K) complex B at the LED bins -> corrected sinusoid amplitudes a = 2|B| / gain."""
+    return 2.0 * np.abs(spectrum_leds) / correction.gain
+
+
+def amplitude_noise(spectrum_noise: np.ndarray, correction: AmplitudeCorrection) -> np.ndarray:
+    """(…, P, K) std of ``amplitudes`` from the noise bins (…, P, M_noise).
+
+    White noise of variance s^2 gives E|B|^2 = s^2 / N at every bin, and an amplitude 2|B| whose
+    in-phase part has std 2 sqrt(s^2 / 2N) = sqrt(2 E|B|^2).
+    """
+    p = np.mean(np.abs(spectrum_noise) ** 2, axis=-1)  # (…, P)
+    return np.sqrt(2.0 * p)[..., None] / correction.gain
+
+
+def phases(spectrum_leds: np.ndarray) -> np.ndarray:
+    """Phase of B at each LED bin (rad), relative to the window's first frame (eq. 4)."""
+    return np.angle(spectrum_leds)
+
+
+class SlidingDft:
+    """eq. (3) at fixed bins, updated per frame (O(bins x POIs) per push).
+
+    ``push(x)`` with the (P,) POI means of a new frame; ``full`` once N frames are in;
+    ``spectrum()`` -> (P, M) complex B of the last N frames (window start = n 0 of eq. 3).
+    """
+
+    def __init__(self, n_window: int, bins: np.ndarray, n_poi: int, resync: int | None = None):
+        self.n_window = int(n_window)
+        self.bins = np.asarray(bins, dtype=float)
+        w = 2.0 * np.pi * self.bins / self.n_window
+        self._rot = np.exp(1j * w)  # (M,)
+        self._tail = np.exp(-1j * w * (self.n_window - 1))  # (M,)
+        self._phasor = np.exp(-1j * np.outer(np.arange(self.n_window), w))  # (N, M)
+        self._ring = np.zeros((self.n_window, n_poi))
+        self._sum = np.zeros((n_poi, len(self.bins)), dtype=complex)
+        self._count = 0
+        self._resync = int(resync) if resync else 20 * self.n_window
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.n_window
+
+    @property
+    def count(self) -> int:
+        return self._count
+
+    def window(self) -> np.ndarray:
+        """(N, P) intensities of the current window, oldest first."""
+        k = self._count % self.n_window
+        return np.roll(self._ring, -k, axis=0)
+
+    def push(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=float)
+        slot = self._count % self.n_window
+        if self._count < self.n_window:
+            self._ring[slot] = x
+            self._count += 1
+            if self._count == self.n_window:
+                self._sum = self._ring.T @ self._phasor
+            return
+        old = self._ring[slot]
+        self._sum = (self._sum - old[:, None]) * self._rot + x[:, None] * self._tail
+        self._ring[slot] = x
+        self._count += 1
+        if self._count % self._resync == 0:
+            self._sum = self.window().T @ self._phasor
+
+    def spectrum(self) -> np.ndarray:
+        if not self.full:
+            raise ValueError(f"sliding DFT holds {self._count} of {self.n_window} frames")
+        return self._sum / self.n_window
+
+
+# --------------------------------------------------------------------------------------------
+# Frame-timing correction (beyond the paper).  A phone's true exposure starts jitter around the
+# frame stamps (the simulator: 0.22 ms rms).  At 101-120 Hz that is a phase noise of ~0.15 rad,
+# which smears the strongest LED over every bin and buries the weak ones.  The offset delta_n of
+# frame n is common to all POIs and LEDs, so it is estimated from the window's own spectrum:
+#   x_ni ~ c_i + sum_k 2 Re(B_ik exp(j 2 pi f_k (t_n + delta_n)))
+# linearised in delta_n and solved over the P POIs (one scalar per frame, O(K P) work).  The DFT
+# is then evaluated at the true LED frequencies f_k on the corrected instants t_n + delta_n; on
+# uniform instants this is eq. (3) at the aliased bin (same magnitude), and the leakage between
+# LEDs under jitter shrinks from 2 pi f_k delta to 2 pi (f_k - f_l) delta.
+
+
+def timing_offset(x: np.ndarray, t_s: np.ndarray, B: np.ndarray, frequencies_hz: np.ndarray,
+                  mean: np.ndarray, iterations: int = 2) -> np.ndarray:
+    """Per-frame offsets delta (T,) [s] of frames ``x`` (T, P) at nominal ``t_s`` (T,), given the
+    window's time-referenced spectrum ``B`` (P, K) at ``frequencies_hz`` (K,) and POI means (P,)."""
+    x = np.atleast_2d(np.asarray(x, float))
+    t = np.atleast_1d(np.asarray(t_s, float))
+    w = 2.0 * np.pi * np.asarray(frequencies_hz, float)  # (K,)
+    delta = np.zeros(len(t))
+    for _ in range(iterations):
+        ph = np.exp(1j * np.outer(t + delta, w))  # (T, K)
+        z = B[None, :, :] * ph[:, None, :]  # (T, P, K)
+        pred = mean[None, :] + 2.0 * z.real.sum(-1)
+        g = -2.0 * (z.imag * w).sum(-1)  # d pred / d delta
+        den = np.sum(g * g, axis=1)
+        step = np.where(den > 0, np.sum((x - pred) * g, axis=1) / np.where(den > 0, den, 1.0), 0.0)
+        delta = delta + step
+    return delta
+
+
+def _design(t_s: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(N, 1 + 2M) columns [1, cos(w t), sin(w t)] of the sinusoid fit."""
+    wt = np.outer(np.asarray(t_s, float), w)
+    return np.concatenate([np.ones((len(wt), 1)), np.cos(wt), np.sin(wt)], axis=1)
+
+
+def _coefficients_to_B(coef: np.ndarray, m: int) -> np.ndarray:
+    """(1 + 2M, P) fit coefficients -> (P, M) B with x = c0 + sum 2 Re(B exp(j w t))."""
+    return ((coef[1:1 + m] - 1j * coef[1 + m:]) / 2.0).T
+
+
+def timed_dft(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.ndarray) -> np.ndarray:
+    """Spectrum on arbitrary instants: least-squares fit of a constant plus a sinusoid at each
+    frequency, returned as B (P, M) with x ~ c + sum 2 Re(B exp(j 2 pi f t)).
+
+    On uniform instants with integer bins the fit's columns are orthogonal and B is exactly
+    eq. (3) (with the phase referenced to t = 0).  On jittered instants the DFT is not: the DC
+    term and the images at -f leak w sigma_delta / sqrt(N) of every LED into every bin; the fit
+    does not.
+    """
+    w = 2.0 * np.pi * np.asarray(frequencies_hz, float)
+    A = _design(t_s, w)
+    coef, *_ = np.linalg.lstsq(A, np.asarray(x, float), rcond=None)
+    return _coefficients_to_B(coef, len(w))
+
+
+def corrected_window_spectrum(x: np.ndarray, t_s: np.ndarray, led_frequencies_hz: np.ndarray,
+                              extra_frequencies_hz: np.ndarray = np.zeros(0), rounds: int = 16
+                              ) -> tuple[np.ndarray, np.ndarray]:
+    """((P, K + M) spectrum at the LED and extra frequencies on timing-corrected instants,
+    (N,) offsets) of one window: fit, offsets, fit again (``rounds`` times)."""
+    f_led = np.asarray(led_frequencies_hz, float)
+    f_all = np.concatenate([f_led, np.asarray(extra_frequencies_hz, float)])
+    t = np.asarray(t_s, float)
+    delta = np.zeros(len(t))
+    for _ in range(rounds):
+        B = timed_dft(x, t + delta, f_all)
+        mean = np.asarray(x, float).mean(axis=0)
+        delta = delta + timing_offset(x, t + delta, B[:, : len(f_led)], f_led, mean)
+        delta -= delta.mean()  # a common offset is a phase, not information
+    return timed_dft(x, t + delta, f_all), delta
+
+
+class SlidingTimedDft:
+    """``timed_dft`` over the last N frames, updated per frame.
+
+    The fit's normal equations A^T A ((1 + 2M)^2) and A^T x ((1 + 2M) x P) are sliding sums:
+    ``push(x, tau_s)`` adds the newest frame at (corrected) instant ``tau_s`` and drops the
+    oldest, O(M^2 + M P) work; ``spectrum()`` solves the small system.  With uniform instants and
+    integer bins it equals eq. (3) at the aliased bins (``frequencies`` may be any alias).
+    """
+
+    def __init__(self, n_window: int, frequencies_hz: np.ndarray, n_poi: int, resync: int | None = None):
+        self.n_window = int(n_window)
+        self.frequencies_hz = np.asarray(frequencies_hz, float)
+        self._w = 2.0 * np.pi * self.frequencies_hz
+        m = 1 + 2 * len(self._w)
+        self._ring = np.zeros((self.n_window, n_poi))
+        self._rows = np.zeros((self.n_window, m))
+        self._tau = np.zeros(self.n_window)
+        self._AtA = np.zeros((m, m))
+        self._Atx = np.zeros((m, n_poi))
+        self._count = 0
+        self._resync = int(resync) if resync else 20 * self.n_window
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.n_window
+
+    @property
+    def count(self) -> int:
+        return self._count
+
+    def window(self) -> tuple[np.ndarray, np.ndarray]:
+        """((N, P) intensities, (N,) instants) oldest first."""
+        k = self._count % self.n_window
+        return np.roll(self._ring, -k, axis=0), np.roll(self._tau, -k)
+
+    def mean(self) -> np.ndarray:
+        n = max(min(self._count, self.n_window), 1)
+        return self._ring.sum(axis=0) / n if self._count < self.n_window else self._ring.mean(axis=0)
+
+    def push(self, x: np.ndarray, tau_s: float) -> None:
+        x = np.asarray(x, float)
+        slot = self._count % self.n_window
+        wt = self._w * tau_s
+        row = np.concatenate([[1.0], np.cos(wt), np.sin(wt)])
+        if self._count >= self.n_window:
+            old = self._rows[slot]
+            self._AtA -= np.outer(old, old)
+            self._Atx -= np.outer(old, self._ring[slot])
+        self._AtA += np.outer(row, row)
+        self._Atx += np.outer(row, x)
+        self._rows[slot] = row
+        self._ring[slot] = x
+        self._tau[slot] = tau_s
+        self._count += 1
+        if self._count % self._resync == 0:
+            self._AtA = self._rows.T @ self._rows
+            self._Atx = self._rows.T @ self._ring
+
+    def retime(self, tau_s: np.ndarray) -> None:
+        """Replace the instants of the frames in the window (oldest first) and re-sum."""
+        k = self._count % self.n_window
+        self._tau = np.roll(np.asarray(tau_s, float), k)
+        self._rows = _design(self._tau, self._w)
+        self._AtA = self._rows.T @ self._rows
+        self._Atx = self._rows.T @ self._ring
+
+    def spectrum(self) -> np.ndarray:
+        """(P, M) B of ``timed_dft`` over the window."""
+        if not self.full:
+            raise ValueError(f"sliding DFT holds {self._count} of {self.n_window} frames")
+        coef = np.linalg.solve(self._AtA, self._Atx)
+        return _coefficients_to_B(coef, len(self._w))
