@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from datasets.csvio import read_table, write_table
-from datasets.errors import RecordingError
+from datasets import tonecurve
+from datasets.errors import ConfigError, RecordingError
 from datasets.records import (
     MATERIALS,
     CameraFrames,
@@ -50,9 +51,6 @@ WAYPOINT_HEADER = "timestamp [ns],p_x [m],p_y [m],p_z [m]"
 
 def _columns(header: str) -> tuple[str, ...]:
     return tuple(c.strip() for c in header.split(","))
-
-
-TONE_CURVES = ("linear", "srgb")
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,15 +227,10 @@ def read_camera_yaml(path: Path, warnings: list[str]) -> CameraModel:
         raise f.error("exposure_s", f"exposure {exposure} s is longer than the frame period {1.0 / rate} s")
     line_time = f.number("line_time_s", 0.0, nonneg=True)
     tone = f.string("tone_curve", "linear")
-    if tone not in TONE_CURVES:
-        ok = tone.startswith("gamma:")
-        if ok:
-            try:
-                ok = float(tone.split(":", 1)[1]) > 0
-            except ValueError:
-                ok = False
-        if not ok:
-            raise f.error("tone_curve", f"expected linear, srgb or gamma:<g>, got {tone!r}")
+    try:
+        tonecurve.check(tone)
+    except ConfigError:
+        raise f.error("tone_curve", f"expected linear, srgb or gamma:<g> with g > 0, got {tone!r}") from None
     f.warn_unknown()
     return CameraModel(rate, (int(res[0]), int(res[1])), intr, dist, T, exposure, line_time, tone, extra=f.unknown())
 

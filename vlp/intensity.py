@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from datasets import tonecurve
 from datasets.errors import ConfigError
 
 from .poi import PoiLayout
@@ -21,36 +22,12 @@ from .poi import PoiLayout
 
 def inverse_tone_curve(pixel01: np.ndarray, tone_curve: str) -> np.ndarray:
     """Irradiance (relative, [0, 1]) from normalised pixel values for ``tone_curve``."""
-    c = np.asarray(pixel01, dtype=float)
-    if tone_curve == "linear":
-        return c
-    if tone_curve == "srgb":
-        return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-    if tone_curve.startswith("gamma:"):
-        return np.clip(c, 0.0, None) ** _gamma(tone_curve)
-    raise ConfigError(f"unknown tone_curve {tone_curve!r} (linear | srgb | gamma:<g>)")
+    return tonecurve.decode(pixel01, tone_curve)
 
 
 def tone_curve(irradiance01: np.ndarray, tone_curve_name: str) -> np.ndarray:
     """The forward curve pixel = f(irradiance), both in [0, 1] (for tests and synthetic frames)."""
-    e = np.clip(np.asarray(irradiance01, dtype=float), 0.0, None)
-    if tone_curve_name == "linear":
-        return e
-    if tone_curve_name == "srgb":
-        return np.where(e <= 0.0031308, 12.92 * e, 1.055 * e ** (1 / 2.4) - 0.055)
-    if tone_curve_name.startswith("gamma:"):
-        return e ** (1.0 / _gamma(tone_curve_name))
-    raise ConfigError(f"unknown tone_curve {tone_curve_name!r} (linear | srgb | gamma:<g>)")
-
-
-def _gamma(name: str) -> float:
-    try:
-        g = float(name.split(":", 1)[1])
-    except ValueError:
-        raise ConfigError(f"tone_curve {name!r}: gamma must be a number") from None
-    if not g > 0:
-        raise ConfigError(f"tone_curve {name!r}: gamma must be > 0")
-    return g
+    return tonecurve.encode(irradiance01, tone_curve_name)
 
 
 def linearisation_lut(bit_depth: int, tone_curve_name: str) -> np.ndarray:

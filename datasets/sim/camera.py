@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtri
 
+from .. import tonecurve
 from ..errors import ConfigError
 
 H_PLANCK = 6.62607015e-34
@@ -125,20 +126,9 @@ def tone_curve_lut(name: str, size: int = 4096, top: float = 256.0) -> np.ndarra
     """8-bit output for linear DN in [0, top) sampled at ``size`` steps (None for linear)."""
     x = (np.arange(size) + 0.5) * (top / size) / 255.0
     x = np.clip(x, 0.0, 1.0)
-    if name == "linear":
+    if tonecurve.check(name) == "linear":
         return None
-    if name == "srgb":  # IEC 61966-2-1 encoding
-        y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
-    elif name.startswith("gamma:"):
-        try:
-            g = float(name.split(":", 1)[1])
-        except ValueError:
-            raise ConfigError(f"camera: tone_curve {name!r}: gamma must be a number") from None
-        if not g > 0:
-            raise ConfigError(f"camera: tone_curve {name!r}: gamma must be > 0")
-        y = x ** (1.0 / g)
-    else:
-        raise ConfigError(f"camera: tone_curve must be linear, srgb or gamma:<g>, got {name!r}")
+    y = tonecurve.encode(x, name)
     return np.clip(np.rint(255.0 * y), 0, 255).astype(np.uint8)
 
 
