@@ -19,6 +19,7 @@ COMMANDS = {
     "replay": ("tools.cmd_replay", "run estimators over a recording and write trajectories"),
     "evaluate": ("tools.cmd_evaluate", "score trajectories against the truth; --report writes metrics.json, plots, report.html"),
     "compare": ("tools.cmd_compare", "fused vs VLP-only vs PDR-only table across runs"),
+    "live": ("tools.cmd_live", "track live from camera + IMU streams, or a walk played through 127.0.0.1 (--sim)"),
     "bench": ("tools.cmd_bench", "print speed figures (simulation, VLP latency, ESKF)"),
 }
 

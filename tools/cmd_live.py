@@ -1,0 +1,149 @@
+"""`refrec live`: the replay pipeline (RefRec+ VLP + ESKF) on live streams.
+
+Real streams::
+
+    refrec live --camera http://127.0.0.1:8080/stream.mjpg --imu udp://127.0.0.1:9000 \\
+                --room room.yaml --camera-model cam0/sensor.yaml [--imu-model imu0/sensor.yaml]
+
+A simulated walk played in real time through the same network path (UDP JSON lines +
+MJPEG over HTTP on 127.0.0.1)::
+
+    refrec live --sim paper-walk --duration 20 --out live.mcap [--rrd live.rrd] [--serve]
+    refrec live --recording WALK_DIR --duration 20 --out live.mcap
+
+The IMU message is documented in ``tools/live/imu_stream.py``; frame timestamps in
+``tools/live/camera_stream.py``.  Sockets bind 127.0.0.1 unless ``--listen`` (or the
+``--imu`` URL) says otherwise.  The sim player and the VLP solver run in spawned processes:
+a script calling ``tools.live.session`` must guard its entry point with
+``if __name__ == "__main__":`` (multiprocessing "spawn").
+"""
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_argument_group("live streams")
+    src.add_argument("--camera", metavar="SRC", help="device index, http(s)/rtsp URL, or a video file (played at its pace)")
+    src.add_argument("--imu", metavar="URL", help="udp://HOST:PORT or ws://HOST:PORT to listen on")
+    src.add_argument("--room", metavar="ROOM.yaml", help="the lights (RECORDING.md room.yaml)")
+    src.add_argument("--camera-model", metavar="sensor.yaml", help="camera intrinsics/extrinsic (mav0/cam0/sensor.yaml)")
+    src.add_argument("--imu-model", metavar="sensor.yaml", help="IMU noise figures (mav0/imu0/sensor.yaml); "
+                     "default: the phone-grade figures of RECORDING.md")
+    src.add_argument("--timestamps", choices=("auto", "strip", "source", "arrival"), default="auto",
+                     help="frame timestamps (see tools/live/camera_stream.py)")
+    sim = parser.add_argument_group("simulated streams (loopback)")
+    sim.add_argument("--sim", metavar="SCENARIO", help="simulate SCENARIO, then play it in real time through 127.0.0.1")
+    sim.add_argument("--recording", metavar="DIR", help="play an existing recording folder instead of simulating")
+    sim.add_argument("--seed", type=int, default=0, help="simulation seed (--sim)")
+    sim.add_argument("--imu-transport", choices=("udp", "ws"), default="udp", help="IMU transport of the sim player")
+    sim.add_argument("--jpeg-quality", type=int, default=100, help="MJPEG quality of the sim camera (1..100, default 100)")
+    sim.add_argument("--imu-cut", nargs=2, type=float, metavar=("START_S", "LENGTH_S"),
+                     help="silence the sim IMU for LENGTH_S seconds from START_S (stream-drop drill)")
+    run_ = parser.add_argument_group("run")
+    run_.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: the whole "
+                      "recording for --sim/--recording, 600 s for live streams)")
+    run_.add_argument("--vlp-hop", type=int, default=5, help="frames between VLP solves (default 5)")
+    run_.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="process",
+                      help="process: solve windows in a worker process, never block (default); thread: on a "
+                      "worker thread; sync: inline, exactly as the offline replay")
+    run_.add_argument("--out", metavar="live.mcap", help="write the run to this MCAP file")
+    run_.add_argument("--rrd", metavar="live.rrd", help="write the rerun stream to this file")
+    run_.add_argument("--serve", action="store_true", help="serve a live rerun viewer stream (gRPC) on --listen")
+    run_.add_argument("--grpc-port", type=int, default=0, help="port of --serve (default: a free port)")
+    run_.add_argument("--listen", default="127.0.0.1", metavar="ADDR",
+                      help="address the sim's IMU receiver and MJPEG server and the rerun viewer bind "
+                      "(default 127.0.0.1); --imu names its own")
+    run_.add_argument("--report", metavar="FILE.json", help="write the run's report (counts, latencies) as JSON")
+    run_.add_argument("--tum", metavar="FILE.tum", help="write the fused trajectory as TUM")
+
+
+def _session_config(args):
+    from dataclasses import replace
+
+    from tools.live.camera_stream import CameraConfig
+    from tools.live.session import SessionConfig
+    from tools.live.tracker import TrackerConfig
+
+    base = SessionConfig()
+    # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
+    return replace(base, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode),
+                   camera=CameraConfig(timestamps=args.timestamps),
+                   runner=replace(base.runner, keep_estimates=bool(args.tum)))
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from datasets.errors import ConfigError
+    from tools.live.session import OutputOptions
+
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+    out = OutputOptions(mcap=Path(args.out) if args.out else None, rrd=Path(args.rrd) if args.rrd else None,
+                        serve=args.serve, listen=args.listen, grpc_port=args.grpc_port)
+    config = _session_config(args)
+    if args.sim or args.recording:
+        if args.sim and args.recording:
+            raise ConfigError("give --sim SCENARIO or --recording DIR, not both")
+        if args.camera or args.imu:
+            raise ConfigError("--camera/--imu are for live streams; --sim/--recording play their own")
+        from tools.live.session import sim_session
+        from tools.live.sim_source import PlayerConfig, simulated_recording
+
+        player = PlayerConfig(jpeg_quality=args.jpeg_quality,
+                              imu_cut_s=tuple(args.imu_cut) if args.imu_cut else None)
+        with tempfile.TemporaryDirectory(prefix="refrec-live-") as tmp:
+            folder = args.recording
+            if args.sim:
+                print(f"simulating {args.sim} ...")
+                folder = simulated_recording(args.sim, Path(tmp) / "walk", seed=args.seed, duration_s=args.duration)
+            report = sim_session(folder, duration_s=args.duration, imu_scheme=args.imu_transport, config=config,
+                                 player=player, out=out)
+    else:
+        if not (args.camera and args.imu and args.room and args.camera_model):
+            raise ConfigError("live streams need --camera, --imu, --room and --camera-model (or use --sim)")
+        from datasets.recording import read_camera_yaml, read_imu_yaml, read_room_yaml
+        from tools.live.session import DEFAULT_IMU_MODEL, live_session
+
+        warnings: list[str] = []
+        room = read_room_yaml(args.room, warnings)
+        camera = read_camera_yaml(Path(args.camera_model), warnings)
+        imu_model = read_imu_yaml(Path(args.imu_model), warnings) if args.imu_model else DEFAULT_IMU_MODEL
+        for w in warnings:
+            print(f"warning: {w}")
+        report = live_session(args.camera, args.imu, room, camera, imu_model=imu_model,
+                              duration_s=args.duration or 600.0, config=config, out=out)
+    print(summary(report))
+    if args.report:
+        Path(args.report).write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n", encoding="utf-8")
+    if args.tum and "fused" in report.trajectories:
+        from datasets.recording import write_tum
+        from datasets.records import Trajectory
+
+        t, p, q = report.trajectories["fused"]
+        write_tum(args.tum, Trajectory("fused", t, p, q))
+    return 0
+
+
+def summary(report) -> str:
+    """A few lines for the terminal."""
+    lat = report.latency.get("frame_to_fused", {})
+    imu = report.extra.get("imu_stream", {})
+    lines = [
+        f"live run: {report.duration_s:.1f} s",
+        f"  imu: {report.imu['processed']} samples, {imu.get('rejected_total', 0)} rejected "
+        f"{ {k: v for k, v in imu.get('rejected', {}).items() if v} or ''}, {report.imu['late']} late "
+        f"(> {report.imu['late_threshold_ms']:g} ms), {report.imu['queue_dropped']} dropped by the queue",
+        f"  frames: {report.frames['processed']} processed, {report.frames['queue_dropped']} dropped by the queue, "
+        f"{report.frames['missing_upstream']} missing upstream",
+        f"  tracker: {report.tracker.get('fixes', 0)} VLP fixes, {report.tracker.get('filter_inits', 0)} filter "
+        f"start(s), {report.tracker.get('imu_gaps', 0)} IMU gap(s), {report.tracker.get('frame_gaps', 0)} frame gap(s)",
+    ]
+    if lat:
+        lines.append(f"  latency frame arrival -> fused pose: p50 {lat['p50_ms']:.1f} ms, p95 {lat['p95_ms']:.1f} ms, "
+                     f"max {lat['max_ms']:.1f} ms ({lat['count']} fixes)")
+    lines.append(f"  poses out: {report.extra.get('estimates', 0)} (fused at the IMU rate, vlp per fix)")
+    return "\n".join(lines)

@@ -1,0 +1,16 @@
+"""`refrec live`: the replay pipeline (RefRec+ VLP + ESKF) on network streams.
+
+- ``imu_stream``: UDP / WebSocket (RFC 6455, standard library) JSON-lines IMU receivers; the
+  message format; rejection of malformed and oversized packets, counted by reason.
+- ``camera_stream``: ``cv2.VideoCapture`` sources (device, MJPEG-over-HTTP / RTSP URL, video
+  file at its pace), frame timestamps (in-band strip, source clock, arrival), ``MjpegServer``.
+- ``tracker``: ``LiveTracker`` protocol and ``PipelineTracker`` (VlpEstimator + Eskf, the
+  rules of ``fusion.run.run_fused``; IMU and frame holes).  ``vlp_stage``: where VLP solves run.
+- ``runner``: bounded drop-oldest queues, the tracking loop, accounting (drops, late samples,
+  per-stage latency), the status line, observers on their own thread.
+- ``outputs``: MCAP (``tools.logs.McapRunWriter``) and the live rerun stream.
+- ``sim_source``: ``--sim`` / ``--recording`` played in real time through 127.0.0.1.
+- ``session``: the library entry points; ``soak``: the two-minute benchmark of the issue.
+
+Nothing is imported at package import (``refrec --help`` stays instant).
+"""

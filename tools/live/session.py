@@ -1,0 +1,194 @@
+"""Library entry points of ``refrec live`` (the CLI's ``run`` only parses and calls these).
+
+- ``live_session``: real streams (``--camera SRC --imu udp://...|ws://...``).
+- ``sim_session``: a recording played through the same network path on 127.0.0.1 (``--sim``,
+  ``--recording``): UDP/WebSocket IMU and MJPEG-over-HTTP frames (``sim_source``), the player
+  in a spawned process of its own (like a phone).
+
+Both return a ``runner.LiveReport``.  The default VLP mode and the sim player use
+multiprocessing "spawn": call them from a guarded entry point (``if __name__ == "__main__":``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from datasets.errors import ConfigError
+from datasets.records import CameraModel, ImuModel, Room
+from tools.live.camera_stream import CameraConfig, CameraStream, MjpegServer
+from tools.live.imu_stream import ImuStreamConfig, open_imu_receiver
+from tools.live.runner import LiveReport, LiveRunner, RunnerConfig, StatusLine
+from tools.live.sim_source import PlayerConfig, SimPlayer, SimProcess
+from tools.live.tracker import PipelineTracker, TrackerConfig
+
+# A phone-grade IMU when no imu0/sensor.yaml is given (densities of RECORDING.md's example).
+DEFAULT_IMU_MODEL = ImuModel(200.0, 1.2e-4, 2.0e-5, 1.6e-3, 3.0e-4)
+
+
+@dataclass(frozen=True)
+class OutputOptions:
+    mcap: Path | None = None
+    rrd: Path | None = None
+    serve: bool = False  # live rerun viewer: gRPC server on ``listen``
+    listen: str = "127.0.0.1"
+    grpc_port: int = 0  # 0: a free port
+    status: bool | None = None  # terminal status line; None = when stderr is a TTY
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
+    imu_stream: ImuStreamConfig = field(default_factory=ImuStreamConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    vlp: Any = None  # VlpConfig (None: defaults)
+    fusion: Any = None  # FusionConfig (None: defaults)
+
+    def to_dict(self) -> dict:
+        from fusion.config import FusionConfig
+        from vlp.config import VlpConfig
+
+        return {"tracker": asdict(self.tracker), "runner": asdict(self.runner),
+                "imu_stream": asdict(self.imu_stream), "camera": asdict(self.camera),
+                "vlp": asdict(self.vlp or VlpConfig()), "fusion": (self.fusion or FusionConfig()).to_dict()}
+
+
+def _observers(out: OutputOptions, room: Room, camera: CameraModel, imu_model: ImuModel, config: dict):
+    observers, url = [], None
+    if out.mcap is not None:
+        from tools.live.outputs import mcap_writer
+
+        observers.append(mcap_writer(out.mcap, room=room, camera=camera, imu_model=imu_model, config=config))
+    if out.serve or out.rrd is not None:
+        from tools.live.outputs import LiveRerunObserver, rerun_stream
+
+        stream, url = rerun_stream(rrd=out.rrd, serve=out.serve, listen=out.listen, port=out.grpc_port)
+        observers.append(LiveRerunObserver(stream, room=room, camera=camera))
+    return observers, url
+
+
+def _check_listen(listen: str) -> None:
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(listen)
+    except ValueError:
+        raise ConfigError(f"--listen must be an IP address (e.g. 127.0.0.1), got {listen!r}") from None
+
+
+def live_session(camera_source: str, imu_url: str, room: Room, camera: CameraModel, *,
+                 imu_model: ImuModel = DEFAULT_IMU_MODEL, duration_s: float = 600.0,
+                 config: SessionConfig | None = None, out: OutputOptions | None = None) -> LiveReport:
+    """Track from a camera source and an IMU endpoint for ``duration_s`` (then stop by itself)."""
+    config = config or SessionConfig()
+    out = out or OutputOptions()
+    _check_listen(out.listen)
+    tracker = PipelineTracker(room, camera, imu_model, vlp_config=config.vlp, fusion_config=config.fusion,
+                              config=config.tracker)
+    observers, url = _observers(out, room, camera, imu_model, config.to_dict())
+    if url:
+        print(f"rerun viewer: rerun {url}")
+    status = StatusLine(rate_hz=config.runner.status_hz, enabled=out.status)
+    runner = LiveRunner(tracker, observers=observers, config=config.runner, camera_rate_hz=camera.rate_hz,
+                        status=status)
+    margin = duration_s + 10.0
+    receiver = open_imu_receiver(imu_url, runner.imu_sink, config=config.imu_stream, deadline_s=margin)
+    cam = CameraStream(camera_source, runner.frame_sink, config=config.camera, deadline_s=margin).start()
+    try:
+        report = runner.run(duration_s, until=cam.finished.is_set if cam.kind == "file" else None,
+                            extra=lambda: {"imu_stream": receiver.gate.stats(), "camera": _camera_stats(cam),
+                                           "viewer": url})
+    finally:
+        cam.stop()
+        receiver.stop()
+    return report
+
+
+def _camera_stats(cam: CameraStream) -> dict:
+    return {"source": cam.source, "timestamps": cam.mode, "frames": cam.frames, "reconnects": cam.reconnects,
+            "strip_failures": cam.strip_failures}
+
+
+def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_scheme: str = "udp",
+                config: SessionConfig | None = None, player: PlayerConfig | None = None,
+                out: OutputOptions | None = None, player_process: bool = True) -> LiveReport:
+    """Play ``recording`` in real time through 127.0.0.1 and track it live.
+
+    ``player_process``: run the player and its MJPEG server in a spawned process (default, like
+    a phone: it does not compete with the tracker for this process's GIL), else on threads here.
+    """
+    from datasets.recording import read_recording
+
+    config = config or SessionConfig()
+    out = out or OutputOptions()
+    player = player or PlayerConfig()
+    if imu_scheme not in ("udp", "ws"):
+        raise ConfigError(f"imu_scheme must be 'udp' or 'ws', got {imu_scheme!r}")
+    _check_listen(out.listen)
+    rec = read_recording(recording)
+    if rec.camera is None or rec.frames is None or rec.room is None:
+        raise ConfigError(f"{recording}: live tracking needs a recording with cam0 and room.yaml")
+    tracker = PipelineTracker(rec.room, rec.camera, rec.imu_model, vlp_config=config.vlp,
+                              fusion_config=config.fusion, config=config.tracker)
+    observers, url = _observers(out, rec.room, rec.camera, rec.imu_model, config.to_dict())
+    if url:
+        print(f"rerun viewer: rerun {url}")
+    status = StatusLine(rate_hz=config.runner.status_hz, enabled=out.status)
+    runner = LiveRunner(tracker, observers=observers, config=config.runner, camera_rate_hz=rec.camera.rate_hz,
+                        status=status)
+    length_s = (rec.t_end_ns - rec.t_start_ns) / 1e9 if duration_s is None else duration_s
+    margin = length_s / player.speed + player.lead_s + 15.0
+    receiver = open_imu_receiver(f"{imu_scheme}://{out.listen}:0", runner.imu_sink, config=config.imu_stream,
+                                 deadline_s=margin + 120.0)
+    host, port = receiver.address[:2]
+    imu_url = f"{imu_scheme}://{host}:{port}"
+    server = cam = None
+    if player_process:
+        sim = SimProcess(recording, imu_url, out.listen, config=player, duration_s=duration_s,
+                         deadline_s=margin + 120.0)
+        stream_url = sim.start()
+    else:
+        server = MjpegServer(out.listen, 0, deadline_s=margin).start()
+        sim = SimPlayer(rec, imu_url, server, config=player, duration_s=duration_s)
+        stream_url = server.url
+    try:
+        cam = CameraStream(stream_url, runner.frame_sink, config=config.camera, deadline_s=margin + 120.0).start()
+        if player_process:
+            sim.go()
+        else:
+            connect_by = time.monotonic() + 5.0  # let VideoCapture connect before the first frame
+            while server.clients < 1 and time.monotonic() < connect_by:
+                time.sleep(0.01)
+            sim.start()
+        report = runner.run(margin, until=_settled(runner, sim, cam),
+                            extra=lambda: {"imu_stream": receiver.gate.stats(), "camera": _camera_stats(cam),
+                                           "player": sim.stats(), "viewer": url, "recording": str(recording)})
+    finally:
+        sim.stop()
+        if cam is not None:
+            cam.stop()
+        if server is not None:
+            server.stop()
+        receiver.stop()
+    if player_process:
+        report.extra["player"] = sim.stats()
+    return report
+
+
+def _settled(runner: LiveRunner, sim, cam: CameraStream):
+    """``until`` of the sim run: the player finished and every sent frame and sample has come
+    through the tracker (or 1 s passed since the player finished)."""
+    done_at: list[float] = []
+
+    def until() -> bool:
+        finished = sim.poll() if hasattr(sim, "poll") else sim.finished.is_set()
+        if not finished:
+            return False
+        if not done_at:
+            done_at.append(time.monotonic())
+        all_in = cam.frames >= sim.frames_sent and runner.counts["imu_processed"] >= sim.imu_sent
+        return all_in or time.monotonic() - done_at[0] > 1.0
+
+    return until

@@ -1,0 +1,261 @@
+"""The tracking core of ``refrec live``: a small synchronous object fed one sample at a time.
+
+``LiveTracker`` is the protocol the runner drives (one thread calls it; it never blocks):
+
+- ``on_imu(t_ns, gyro_rad_s, accel_m_s2) -> Estimate | None``
+- ``on_frame(t_ns, image) -> Estimate | None``
+- ``drain_events() -> list[TrackerEvent]``: what happened since the last call (VLP results,
+  fixes handed to the filter, gaps), for logging and latency accounting;
+- ``poll()`` (collect work finished elsewhere, e.g. the VLP worker) and ``close()``.
+
+``PipelineTracker`` is the real pipeline of the offline replay on streams:
+``vlp.estimator.VlpEstimator`` on every frame (``tools.live.vlp_stage``), its fixes queued and handed to
+``fusion.eskf.Eskf`` at the first IMU sample at or after their ``arrival_t_ns`` -- the rule of
+``fusion.run.run_fused`` -- so, given the same frames, IMU samples and configuration, the live
+filter reproduces the offline one (rollback mode applies a fix at the instant it describes,
+whatever the moment it is handed in).  Start-up is ``run_fused``'s too: the first fix and
+the accelerometer mean over ``init.gravity_window_s`` give ``fusion.eskf.initial_state``.
+
+Stream holes (CONVENTIONS/RECORDING: gaps are data):
+- IMU hole longer than ``max_imu_gap_s``: nothing is propagated across it; the filter is
+  dropped and re-initialised like at start-up (newest fix + fresh gravity window) once the
+  IMU is back.  Meanwhile estimates are the VLP fixes themselves (``Estimate.name == "vlp"``).
+- frame hole longer than ``max_frame_gap_periods`` frame periods: the VLP window restarts (a
+  DFT over a window with a hole would alias), the first fix comes ``window_frames`` later.
+"""
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from datasets.errors import ConfigError
+from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+
+
+VLP_MODES = ("sync", "thread", "process")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A pose output: ``name`` "fused" (ESKF) or "vlp" (a fix, while the filter is down)."""
+
+    name: str
+    t_ns: int
+    p_m: np.ndarray  # (3,) body origin in the room frame
+    R_world_from_body: np.ndarray | None  # (3, 3)
+    cov_p: np.ndarray | None = None  # (3, 3)
+
+
+@dataclass(frozen=True)
+class TrackerEvent:
+    """``kind``: "vlp" (payload VlpResult), "fix_fused" (payload PoseMeasurement, fused into
+    the filter), "filter_init", "imu_gap", "frame_gap" (payload: gap in ns), "fix_dropped".
+    ``frame_t_ns`` is the frame whose arrival started the chain (for latency), when known."""
+
+    kind: str
+    t_ns: int
+    payload: Any = None
+    frame_t_ns: int | None = None
+
+
+class LiveTracker(Protocol):
+    def on_imu(self, t_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> Estimate | None: ...
+    def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None: ...
+    def drain_events(self) -> list[TrackerEvent]: ...
+    def poll(self) -> None: ...
+    def close(self) -> None: ...
+    def stats(self) -> dict: ...
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Live-only knobs; the VLP and fusion configurations are the offline ones.
+
+    ``vlp_hop``: frames between VLP estimates (``VlpConfig.hop``).  One estimate costs 60-140
+    ms here; at 50 frames/s ``hop=1`` cannot keep up in real time, so the live default is 5
+    (at most 10 fixes/s).  ``vlp_mode``: "sync" reproduces the offline ``run_vlp`` at the same
+    hop exactly but blocks the tracking loop for each estimate (frames queue up, and drop when
+    the estimate is slower than the hop); "process" (default) and "thread" push every frame
+    into the sliding DFT on the tracking loop (well under a ms) and solve the newest window in
+    a worker process / thread whenever it is free and ``vlp_hop`` frames have passed --
+    real-time under load, at the price of a fix rate that depends on the machine.
+    """
+
+    vlp_hop: int = 5
+    vlp_mode: str = "process"  # "sync" | "thread" | "process" (tools.live.vlp_stage)
+    max_imu_gap_s: float = 0.1
+    max_frame_gap_periods: float = 2.5
+    max_pending_fixes: int = 64  # fixes waiting for the IMU; older ones are dropped (counted)
+
+    def __post_init__(self) -> None:
+        if self.vlp_hop < 1:
+            raise ConfigError(f"vlp_hop must be >= 1, got {self.vlp_hop}")
+        if self.vlp_mode not in VLP_MODES:
+            raise ConfigError(f"vlp_mode must be one of {VLP_MODES}, got {self.vlp_mode!r}")
+        if not (self.max_imu_gap_s > 0 and self.max_frame_gap_periods > 1):
+            raise ConfigError("TrackerConfig needs max_imu_gap_s > 0 and max_frame_gap_periods > 1")
+        if self.max_pending_fixes < 1:
+            raise ConfigError(f"max_pending_fixes must be >= 1, got {self.max_pending_fixes}")
+
+
+@dataclass(frozen=True)
+class _Pending:
+    fix: PoseMeasurement
+    frame_t_ns: int
+
+
+class PipelineTracker:
+    """VlpEstimator + Eskf on streams (module docstring)."""
+
+    def __init__(self, room: Room, camera: CameraModel, imu_model: ImuModel, *, vlp_config: Any = None,
+                 fusion_config: Any = None, config: TrackerConfig | None = None):
+        # Import everything now: a first import inside the stream (filterpy pulls scipy.stats,
+        # seconds) would stall the tracking loop and overflow the queues.
+        from fusion.config import FusionConfig
+        from fusion.eskf import Eskf, initial_state
+        from vlp.config import VlpConfig
+
+        from tools.live.vlp_stage import VlpStage
+
+        self._Eskf, self._initial_state = Eskf, initial_state
+        self.config = config or TrackerConfig()
+        self.room, self.camera, self.imu_model = room, camera, imu_model
+        self.vlp_config = replace(vlp_config or VlpConfig(), hop=self.config.vlp_hop)
+        self.fusion_config = fusion_config or FusionConfig()
+        fc = self.fusion_config
+        step_speed = getattr(fc, "step_speed", None)
+        if fc.zero_velocity.enabled or fc.nonholonomic.enabled or (step_speed is not None and step_speed.enabled):
+            raise ConfigError("live tracking does not run the zero-velocity / non-holonomic / step-speed "
+                              "pseudo-updates (they need whole-array detectors); disable them in the fusion "
+                              "configuration")
+        self._vlp = VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode, hop=self.config.vlp_hop)
+        self._frame_period_ns = 1e9 / camera.rate_hz
+        self._gravity_ns = int(self.fusion_config.init.gravity_window_s * 1e9)
+        self._init_slack_ns = int(2e9 / imu_model.rate_hz)  # two IMU periods
+        self._eskf = None
+        self._window: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
+        self._prev: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._last_frame_t: int | None = None
+        self._pending: deque[_Pending] = deque()
+        self._last_fix: PoseMeasurement | None = None
+        self._events: list[TrackerEvent] = []
+        self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0,
+                       "fixes_dropped": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0}
+
+    # -- protocol ------------------------------------------------------------------------------
+    def drain_events(self) -> list[TrackerEvent]:
+        events, self._events = self._events, []
+        return events
+
+    def stats(self) -> dict:
+        return {**self.counts, "tracking": self._eskf is not None, "pending_fixes": len(self._pending),
+                "vlp_mode": self.config.vlp_mode, "vlp_hop": self.config.vlp_hop,
+                "vlp_skipped_busy": self._vlp.counts["skipped_busy"],
+                "vlp_worker_errors": self._vlp.counts["worker_errors"]}
+
+    def close(self) -> None:
+        self._vlp.close()
+
+    def poll(self) -> None:
+        """Collect the VLP results that finished on the worker ("process" and "thread" modes)."""
+        for result, frame_t_ns in self._vlp.take():
+            self.counts["vlp_results"] += 1
+            self._events.append(TrackerEvent("vlp", int(result.t_ns), result, frame_t_ns))
+            fix = result.measurement
+            if fix is None:
+                continue
+            self.counts["fixes"] += 1
+            if self._last_fix is None or fix.t_ns >= self._last_fix.t_ns:
+                self._last_fix = fix
+            self._pending.append(_Pending(fix, frame_t_ns))
+            while len(self._pending) > self.config.max_pending_fixes:
+                old = self._pending.popleft()
+                self.counts["fixes_dropped"] += 1
+                self._events.append(TrackerEvent("fix_dropped", old.fix.t_ns, old.fix, old.frame_t_ns))
+
+    @property
+    def filter_state(self):
+        return None if self._eskf is None else self._eskf.state
+
+    def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
+        t_ns = int(t_ns)
+        self.counts["frames"] += 1
+        if self._last_frame_t is not None:
+            gap = t_ns - self._last_frame_t
+            if gap > self.config.max_frame_gap_periods * self._frame_period_ns or gap <= 0:
+                self._vlp.restart()
+                self.counts["frame_gaps"] += 1
+                self._events.append(TrackerEvent("frame_gap", t_ns, gap, t_ns))
+        self._last_frame_t = t_ns
+        self._vlp.push(t_ns, image)
+        self.poll()
+        return self.current()
+
+    def current(self) -> Estimate | None:
+        if self._eskf is not None:
+            return self._estimate(self._eskf.state)
+        fix = self._last_fix
+        if fix is None:
+            return None
+        return Estimate("vlp", int(fix.t_ns), fix.p_m, fix.R_world_from_body, np.asarray(fix.cov)[:3, :3])
+
+    def on_imu(self, t_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> Estimate | None:
+        t_ns = int(t_ns)
+        gyro = np.asarray(gyro_rad_s, dtype=float)
+        accel = np.asarray(accel_m_s2, dtype=float)
+        self.counts["imu"] += 1
+        self.poll()
+        if self._prev is not None and t_ns - self._prev[0] > self.config.max_imu_gap_s * 1e9:
+            # Propagate nothing across the hole: drop the filter, start again when the IMU is back.
+            self.counts["imu_gaps"] += 1
+            self._events.append(TrackerEvent("imu_gap", t_ns, t_ns - self._prev[0]))
+            self._eskf = None
+            self._window.clear()
+        self._window.append((t_ns, gyro, accel))
+        while self._window[0][0] < t_ns - self._gravity_ns:
+            self._window.popleft()
+        prev, self._prev = self._prev, (t_ns, gyro, accel)
+        if self._eskf is None:
+            return self._try_init(t_ns)
+        if self.fusion_config.imu_input == "mean":
+            omega, f = 0.5 * (prev[1] + gyro), 0.5 * (prev[2] + accel)
+        else:
+            omega, f = gyro, accel
+        arrived = []
+        while self._pending and self._pending[0].fix.arrival_t_ns <= t_ns:
+            arrived.append(self._pending.popleft())
+        state = self._eskf.step(t_ns, omega, f, fixes=[p.fix for p in arrived])
+        for p in arrived:
+            self.counts["fixes_fused"] += 1
+            self._events.append(TrackerEvent("fix_fused", t_ns, p.fix, p.frame_t_ns))
+        return self._estimate(state)
+
+    # -- internals -----------------------------------------------------------------------------
+    def _try_init(self, t_ns: int) -> Estimate | None:
+        """``run_fused``'s start: the first IMU sample at or after the fix's arrival (and its
+        instant), attitude from the mean specific force of the gravity window."""
+        ready = [p for p in self._pending if max(p.fix.arrival_t_ns, p.fix.t_ns) <= t_ns]
+        if not ready or t_ns - self._window[0][0] < self._gravity_ns - self._init_slack_ns:
+            return None  # no fix yet, or (after an IMU hole) the gravity window is still filling
+        first = ready[-1]  # the newest fix that has arrived (at start-up: the only one)
+        while self._pending and self._pending[0] is not first:
+            self._pending.popleft()  # older fixes describe instants before the filter starts
+        self._pending.popleft()
+        accel_mean = np.mean([a for _, _, a in self._window], axis=0)
+        gyro_mean = np.mean([g for _, g, _ in self._window], axis=0)
+        state0 = self._initial_state(first.fix, t_ns, accel_mean, gyro_mean, self.fusion_config)
+        self._eskf = self._Eskf(self.imu_model, self.fusion_config, state0)
+        self.counts["filter_inits"] += 1
+        self.counts["fixes_fused"] += 1
+        self._events.append(TrackerEvent("filter_init", t_ns, first.fix, first.frame_t_ns))
+        self._events.append(TrackerEvent("fix_fused", t_ns, first.fix, first.frame_t_ns))
+        return self._estimate(state0)
+
+    @staticmethod
+    def _estimate(state) -> Estimate:
+        nom = state.nominal
+        return Estimate("fused", int(nom.t_ns), nom.p_m, nom.R_world_from_body, state.P[0:3, 0:3])
