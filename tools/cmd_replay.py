@@ -13,8 +13,9 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="recording folder (RECORDING.md) or RUN.mcap written by refrec")
     parser.add_argument("--estimators", default="fused,vlp,pdr", help="comma-separated: fused, vlp, pdr, smoothed")
-    parser.add_argument("--motion", default="handheld", choices=("handheld", "cart"),
-                        help="motion preset of the filter (cart: the OB_GINS_VLP cart recordings)")
+    parser.add_argument("--motion", default="handheld", choices=("handheld", "handheld-imu", "cart"),
+                        help="what propagates the fused filter: handheld = PDR steps (default), "
+                             "handheld-imu = strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart")
     parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
     parser.add_argument("--rrd", metavar="RUN.rrd", help="log every stage to this rerun recording")
     parser.add_argument("--tum-dir", metavar="DIR", help="write DIR/NAME.tum for each estimator")

@@ -11,9 +11,14 @@ Estimators, by name:
   attitude); without fixes, from the first waypoint or ground-truth sample (said in the log).
 - ``smoothed``: offline Rauch-Tung-Striebel smoother over the same filter (replay only).
 
-Motion presets (``ReplayConfig.motion``): ``handheld`` (default: a phone carried by a walker)
-and ``cart`` (the OB_GINS_VLP cart of ../shared/data: planar wheeled motion, non-holonomic
-and zero-velocity updates, that dataset's start heading; see tools.real_vlp_eval.cart_config).
+Motion presets (``ReplayConfig.preset``), i.e. what propagates the ``fused`` filter:
+- ``handheld`` (default): a phone carried by a walker, PDR steps as the motion model
+  (fusion.pdr_filter), robust to sparse or biased VLP fixes;
+- ``handheld-imu``: the strapdown ESKF (fusion.run) with zero-velocity and PDR step-speed
+  pseudo-measurements, for good IMUs and frequent, accurate fixes;
+- ``cart``: the strapdown ESKF for the OB_GINS_VLP cart of ../shared/data (planar wheeled
+  motion, non-holonomic and zero-velocity updates, that dataset's start heading; see
+  tools.real_vlp_eval.cart_config).
 """
 from __future__ import annotations
 
@@ -28,7 +33,8 @@ from datasets.records import PoseMeasurement, Recording, Room, Trajectory
 
 ESTIMATORS = ("fused", "vlp", "pdr", "smoothed")
 DEFAULT_ESTIMATORS = ("fused", "vlp", "pdr")
-MOTIONS = ("handheld", "cart")
+MOTIONS = ("handheld", "handheld-imu", "cart")
+FUSED_MODELS = ("pdr", "strapdown")
 
 
 def _vlp_config_default():
@@ -43,6 +49,12 @@ def _fusion_config_default():
     return FusionConfig()
 
 
+def _pdr_filter_default():
+    from fusion.pdr_filter import PdrFilterConfig
+
+    return PdrFilterConfig()
+
+
 def _pdr_config_default():
     from pdr.config import PdrConfig
 
@@ -55,8 +67,12 @@ class ReplayConfig:
     vlp: Any = field(default_factory=_vlp_config_default)
     fusion: Any = field(default_factory=_fusion_config_default)
     pdr: Any = field(default_factory=_pdr_config_default)
+    fused_model: str = "pdr"  # what propagates `fused`: "pdr" steps or "strapdown" IMU (ESKF)
+    pdr_filter: Any = field(default_factory=_pdr_filter_default)
 
     def __post_init__(self) -> None:
+        if self.fused_model not in FUSED_MODELS:
+            raise ConfigError(f"fused_model must be one of {', '.join(FUSED_MODELS)}, got {self.fused_model!r}")
         unknown = [name for name in self.estimators if name not in ESTIMATORS]
         if unknown or not self.estimators:
             raise ConfigError(f"unknown estimator(s) {', '.join(unknown) or '(none given)'}; "
@@ -69,7 +85,14 @@ class ReplayConfig:
         if motion == "cart":
             from tools.real_vlp_eval import cart_config
 
-            return cls(estimators=estimators, fusion=cart_config())
+            return cls(estimators=estimators, fusion=cart_config(), fused_model="strapdown")
+        if motion == "handheld-imu":
+            from dataclasses import replace
+
+            base = _fusion_config_default()
+            fusion = replace(base, zero_velocity=replace(base.zero_velocity, enabled=True),
+                             step_speed=replace(base.step_speed, enabled=True))
+            return cls(estimators=estimators, fusion=fusion, fused_model="strapdown")
         return cls(estimators=estimators)
 
     def to_dict(self) -> dict[str, Any]:
@@ -78,6 +101,8 @@ class ReplayConfig:
             "vlp": _as_dict(self.vlp),
             "fusion": _as_dict(self.fusion),
             "pdr": _as_dict(self.pdr),
+            "fused_model": self.fused_model,
+            "pdr_filter": _as_dict(self.pdr_filter),
         }
 
 
@@ -194,6 +219,11 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
     if "fused" in config.estimators:
         if not fixes:
             notes.append("fused: skipped, no VLP fixes to initialise from")
+        elif config.fused_model == "pdr":
+            from fusion.pdr_filter import run_pdr_fused
+
+            fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter)
+            trajectories["fused"] = fused.trajectory
         else:
             from fusion.run import run_fused
 

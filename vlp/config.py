@@ -23,7 +23,8 @@ class VlpConfig:
 
     - ``window_frames``: N of eq. (3), frames per DFT window.
     - ``hop``: frames between estimates once the window is full (1 = every frame).
-    - ``poi_layout``: ``"paper3x3"`` (Section 5.3 grid scaled to the resolution) or ``"grid:<n>"``
+    - ``poi_layout``: ``"paper3x3"`` (Section 5.3 grid scaled to the resolution), ``"spread:<nu>x<nv>"``
+      (a grid over the whole image, vlp.poi.spread_grid_px) or ``"grid:<n>"``
       (an n x n grid with the same margins); ``poi_size_px`` = 2^n side of each square POI.
     - ``linearize``: undo ``cam0/sensor.yaml`` ``tone_curve`` pixel by pixel before averaging.
     - ``exposure_correction``: divide amplitudes by the exposure sinc (eq. 4, 6) and by the
@@ -87,8 +88,15 @@ class VlpConfig:
         n = int(self.poi_size_px)
         if n < 1 or n & (n - 1):
             raise ConfigError(f"poi_size_px must be a power of two (2^n), got {self.poi_size_px}")
-        if not (self.poi_layout == "paper3x3" or self.poi_layout.startswith("grid:")):
-            raise ConfigError(f"poi_layout must be 'paper3x3' or 'grid:<n>', got {self.poi_layout!r}")
+        if self.poi_layout.startswith("spread:"):
+            try:
+                nu, nv = (int(v) for v in self.poi_layout[7:].split("x"))
+            except ValueError:
+                raise ConfigError(f"poi_layout {self.poi_layout!r}: expected spread:<nu>x<nv>") from None
+            if nu < 2 or nv < 2:
+                raise ConfigError(f"poi_layout {self.poi_layout!r}: need nu, nv >= 2")
+        elif not (self.poi_layout == "paper3x3" or self.poi_layout.startswith("grid:")):
+            raise ConfigError(f"poi_layout must be 'paper3x3', 'grid:<n>' or 'spread:<nu>x<nv>', got {self.poi_layout!r}")
         if self.poi_layout.startswith("grid:"):
             try:
                 g = int(self.poi_layout[5:])

@@ -74,6 +74,22 @@ def make_layout(centers_px: np.ndarray, size_px: int, resolution: tuple[int, int
 
 
 def layout_from_config(layout: str, size_px: int, resolution: tuple[int, int]) -> PoiLayout:
-    """``"paper3x3"`` or ``"grid:<n>"`` (see ``VlpConfig``)."""
+    """``"paper3x3"``, ``"grid:<n>"`` or ``"spread:<nu>x<nv>"`` (see ``VlpConfig``)."""
+    if layout.startswith("spread:"):
+        nu, nv = (int(v) for v in layout.split(":", 1)[1].split("x"))
+        return make_layout(spread_grid_px(resolution, nu, nv, size_px), size_px, resolution)
     n = 3 if layout == "paper3x3" else int(layout.split(":", 1)[1])
     return make_layout(paper_grid_px(resolution, n), size_px, resolution)
+
+
+def spread_grid_px(resolution: tuple[int, int], nu: int, nv: int, size_px: int) -> np.ndarray:
+    """An nu x nv grid over the whole image, one POI size plus 8 px from each border.
+
+    Beyond the paper: the paper's grid covers 600 x 600 px of a 1920 x 1080 frame, a small
+    floor footprint; spreading the POIs lengthens the PnP baselines (the paper's Figure 16
+    shows longer baselines give better yaw).
+    """
+    w, h = resolution
+    margin = size_px + 8.0
+    uu, vv = np.meshgrid(np.linspace(margin, w - 1 - margin, nu), np.linspace(margin, h - 1 - margin, nv))
+    return np.stack([uu.ravel(), vv.ravel()], axis=1)
