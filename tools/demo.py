@@ -42,9 +42,10 @@ def run_demo(out: Path, *, seed: int = 0, walk_duration_s: float | None = None,
     simulate("paper-calib", calib_dir, seed=seed, duration_s=calib_duration_s, progress=progress)
     print(f"   {time.perf_counter() - t0:.1f} s")
 
-    t0 = _step(f"refrec calibrate {calib_dir} --out {room_path}")
+    t0 = _step(f"refrec calibrate {calib_dir} --out {room_path} --max-motion-m 0.3")
     calib = read_recording(calib_dir)
-    calibration = calibrate_recording(calib)
+    config = ReplayConfig(estimators=("fused", "vlp", "pdr"))
+    calibration = calibrate_recording(calib, config.vlp, max_motion_m=0.3)
     write_calibrated_room(room_path, calib.room, calibration)
     print(f"   {time.perf_counter() - t0:.1f} s")
 
@@ -55,7 +56,7 @@ def run_demo(out: Path, *, seed: int = 0, walk_duration_s: float | None = None,
     t0 = _step(f"refrec replay {walk_dir} --room {room_path} --estimators fused,vlp,pdr --tum-dir {run_dir}")
     walk = read_recording(walk_dir)
     room = read_room_yaml(room_path)
-    result = replay(walk, ReplayConfig(estimators=("fused", "vlp", "pdr")), room=room, progress=progress)
+    result = replay(walk, config, room=room, progress=progress)
     for name, traj in result.trajectories.items():
         write_tum(run_dir / f"{name}.tum", traj)
     for note in result.notes:

@@ -37,10 +37,14 @@ MOTIONS = ("handheld", "handheld-imu", "cart")
 FUSED_MODELS = ("pdr", "strapdown")
 
 
-def _vlp_config_default():
+def tracker_vlp_config():
+    """The tracker's VLP: beyond the paper's Section 5.3 set-up, POIs spread over the whole
+    image (longer PnP baselines) and the generalized Lambertian model, which the calibration
+    fit supports better than the sech model on every simulated room (vlp.calibration,
+    ``preferred_model``).  ``VlpConfig()`` itself keeps the paper's defaults."""
     from vlp.config import VlpConfig
 
-    return VlpConfig()
+    return VlpConfig(poi_layout="spread:5x3", model="lambertian")
 
 
 def _fusion_config_default():
@@ -64,7 +68,7 @@ def _pdr_config_default():
 @dataclass(frozen=True)
 class ReplayConfig:
     estimators: tuple[str, ...] = DEFAULT_ESTIMATORS
-    vlp: Any = field(default_factory=_vlp_config_default)
+    vlp: Any = field(default_factory=tracker_vlp_config)
     fusion: Any = field(default_factory=_fusion_config_default)
     pdr: Any = field(default_factory=_pdr_config_default)
     fused_model: str = "pdr"  # what propagates `fused`: "pdr" steps or "strapdown" IMU (ESKF)

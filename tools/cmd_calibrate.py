@@ -1,0 +1,82 @@
+"""`refrec calibrate REC --out ROOM.yaml [--config VLP.yaml]`: per-LED parameters from a
+calibration walk with known poses (``vlp.calibration``), written into a copy of the room.
+
+Prints each LED's fitted parameters of both attenuation models (sech, eq. 5; generalised
+Lambertian) and which one the data supports better (smaller whitened RMS residual).
+``--config``: a YAML mapping of ``vlp.config.VlpConfig`` fields (window_frames, poi_size_px, ...);
+without it, the VLP set-up of `refrec replay` (tools.pipeline.tracker_vlp_config).
+"""
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", help="recording folder with ground truth (e.g. `refrec simulate paper-calib`)")
+    parser.add_argument("--out", required=True, metavar="ROOM.yaml", help="the calibrated room file to write")
+    parser.add_argument("--config", metavar="VLP.yaml", help="VlpConfig fields as a YAML mapping")
+    parser.add_argument("--room", metavar="ROOM.yaml", help="room file overriding the recording's")
+    parser.add_argument("--max-motion-m", type=float, default=0.15,
+                        help="use a (window, POI) sample only if its true floor point moves less than this over "
+                             "the window (default 0.15 m; the library's 0.05 m leaves too few samples on a walk)")
+
+
+def load_config(path: str | None):
+    """``VlpConfig`` from a YAML mapping of its fields (ConfigError on a bad key or value)."""
+    from dataclasses import fields
+
+    from datasets.errors import ConfigError
+    from vlp.config import VlpConfig
+
+    if path is None:  # the same VLP set-up `refrec replay` uses
+        from tools.pipeline import tracker_vlp_config
+
+        return tracker_vlp_config()
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"{path}: cannot read VLP config ({err})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of VlpConfig fields")
+    data = data.get("vlp", data)
+    known = {f.name for f in fields(VlpConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"{path}: unknown VlpConfig key(s) {', '.join(unknown)}")
+    try:
+        return VlpConfig(**data)
+    except TypeError as err:
+        raise ConfigError(f"{path}: {err}") from None
+
+
+def format_calibration(cal, room) -> str:
+    lines = ["LED  freq_Hz  sech_C_rel  sech_sigma_1/m  lamb_P_rel  lamb_m"]
+    for k, led in enumerate(room.leds):
+        lines.append(f"{led.id:>3} {led.frequency_hz:>8g} {cal.sech_c_rel[k]:>11.4f} {cal.sech_sigma_per_m[k]:>15.4f} "
+                     f"{cal.lambertian_power_rel[k]:>11.4f} {cal.lambertian_m[k]:>7.4f}")
+    lines.append(f"whitened RMS residual: sech {cal.sech_rms:.3f}, lambertian {cal.lambertian_rms:.3f} "
+                 f"over {cal.samples} (window, POI) samples")
+    lines.append(f"the data support the {cal.preferred_model} model better")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from datasets.recording import read_recording, read_room_yaml
+    from vlp.calibration import calibrate_recording, write_calibrated_room
+
+    config = load_config(args.config)
+    rec = read_recording(args.recording)
+    warnings: list[str] = list(rec.warnings)
+    room = read_room_yaml(args.room, warnings) if args.room else rec.room
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    cal = calibrate_recording(rec, config, room=room, max_motion_m=args.max_motion_m)
+    path = write_calibrated_room(args.out, room, cal)
+    print(format_calibration(cal, room))
+    print(f"room: {path}")
+    return 0

@@ -1,0 +1,215 @@
+"""Section 5.3: the static 6DoF experiment, the pose grid of Figure 18, and the Cramer-Rao bound.
+
+Scene: ``paper-static`` (1920 x 1080, fx 1560, nine 32 x 32 POIs on the paper's grid, body at
+(1.0, 0.5, 1.15) m, yaw 45 deg, flat).  ``n_est`` disjoint 50-frame windows are rendered through
+the simulator's physics (``common.StaticScene``) and every method runs on the *same* window
+amplitudes (``vlp.estimator.estimate_from_amplitudes``):
+
+- ``paper``: eq. (7-12) two-stage, calibration-free (eq. 8: equal C', one fitted spread);
+- ``joint``: the pose fitted to all POI x LED amplitudes (``vlp.joint``), calibration-free;
+- ``paper_calibrated`` / ``joint_calibrated``: the same with per-LED parameters from a
+  calibration walk in the same room (``calib.calibrate_paper_room``), attenuation model = the
+  one the calibration data supports better (``LedCalibration.preferred_model``).
+
+p90 of |error| per axis (x, y, z in m; pitch, roll, yaw in deg per CONVENTIONS.md).  The CRB:
+``vlp.joint.pose_crb`` with the calibrated model at the true pose, the mean amplitudes of the
+windows as the noise-free values and their spread (std over windows, per POI and LED) as the
+noise; the ratio std(estimate) / sqrt(CRB) per axis (position, and local dtheta for attitude).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from datasets.sim import load_scenario
+from datasets.sim.engine import camera_model
+from datasets.sim.render import World
+from vlp.config import VlpConfig
+from vlp.estimator import estimate_from_amplitudes, resolve_led_model
+from vlp.floorpoint import make_floor_grid
+from vlp.joint import pose_crb
+from vlp.poi import layout_from_config
+from vlp.pose import undistort_pixels
+
+from .calib import calibrate_paper_room, room_with_calibration
+from .common import AXES, StaticScene, clean_json, p90_axes, pose_error, pose_from_ypr_deg, window_amplitudes
+
+PAPER_P90 = {"x_m": 0.2073, "y_m": 0.1713, "z_m": 0.002464, "pitch_deg": 5.78, "roll_deg": 5.69, "yaw_deg": 3.96}
+PAPER_FIG18_MEAN_P90 = {"pitch_deg": 5.78, "roll_deg": 5.69, "yaw_deg": 3.96}
+TARGET_JOINT_CALIBRATED = {"x_m": 0.10, "y_m": 0.10, "pitch_deg": 3.0, "roll_deg": 3.0, "yaw_deg": 3.0}
+GRID_CENTRE_M = (2.1, 1.75, 1.15)  # centre of the LED square: every tilted view stays on the floor
+
+
+def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
+    return {
+        "paper": VlpConfig(method="paper", ranging="calibration_free"),
+        "joint": VlpConfig(method="joint", ranging="calibration_free"),
+        "paper_calibrated": VlpConfig(method="paper", ranging="calibrated", model=preferred_model),
+        "joint_calibrated": VlpConfig(method="joint", ranging="calibrated", model=preferred_model),
+    }
+
+
+class _Runner:
+    """Per-method (config, room, model, grid) resolved once; ``errors`` runs one window."""
+
+    def __init__(self, cases: dict, cam, uv):
+        self.cam, self.uv = cam, uv
+        self.cases = {}
+        for name, (cfg, room) in cases.items():
+            model, cf = resolve_led_model(room, cfg)
+            grid = None if cf else make_floor_grid(model, room.floor_bounds_m)
+            self.cases[name] = (cfg, room, model, cf, grid)
+
+    def estimate(self, name, a, s):
+        cfg, room, model, cf, grid = self.cases[name]
+        return estimate_from_amplitudes(a, s, self.uv, room, self.cam, cfg, model=model, calibration_free=cf,
+                                        undistorted=True, grid=grid)
+
+
+def _method_figures(errs: list, n: int, seconds: float) -> dict:
+    e = np.array(errs).reshape(-1, 9)
+    out = {"p90": p90_axes(e), "accepted": len(e) / n if n else None, "seconds_per_estimate": seconds / max(n, 1)}
+    if len(e):
+        out["std"] = {k: float(np.std(e[:, i])) for i, k in enumerate(AXES)}
+        out["mean"] = {k: float(np.mean(e[:, i])) for i, k in enumerate(AXES)}
+    else:
+        out["reason"] = "no accepted estimate"
+    return out
+
+
+def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estimates: int | None = None) -> dict:
+    """The JSON figures (module docstring).  ``grid``: "none" | "quick" | "coarse" | "full" pose
+    grid (default: "coarse" for full runs, one pose when quick); ``n_estimates`` overrides the
+    number of windows (100, 4 when quick)."""
+    t_start = time.perf_counter()
+    n_est = n_estimates or (4 if quick else 100)
+    sc = load_scenario("paper-static")
+    ss = np.random.SeedSequence([int(seed), 0x6D0F])
+    rng_world, rng_noise, rng_grid = (np.random.default_rng(s) for s in ss.spawn(3))
+    world = World(sc, rng=rng_world)
+    cam = camera_model(sc)
+    pose0 = sc.trajectory[0]
+    p_true, R_true = pose_from_ypr_deg(pose0.position_m, pose0.yaw_deg, pose0.pitch_deg, pose0.roll_deg)
+    base = VlpConfig()
+    layout = layout_from_config(base.poi_layout, base.poi_size_px, cam.resolution)
+    uv = undistort_pixels(cam, layout.patch_centers_px)
+    scene = StaticScene(world, R_true, p_true, layout)
+    amps, sigs = window_amplitudes(scene, world.room, cam, base, n_est, rng_noise)
+
+    cal, cal_info = calibrate_paper_room(seed, quick, base)
+    cal_room = room_with_calibration(world.room, cal)
+    cfgs = method_configs(cal.preferred_model)
+    cases = {name: (cfg, cal_room if name.endswith("calibrated") else world.room) for name, cfg in cfgs.items()}
+    runner = _Runner(cases, cam, uv)
+    methods, std_local = {}, {}
+    for name in cases:
+        t0 = time.perf_counter()
+        errs = []
+        for i in range(n_est):
+            r = runner.estimate(name, amps[i], sigs[i])
+            if r.accepted and r.p_m is not None:
+                errs.append(pose_error(p_true, R_true, r.p_m, r.R_world_from_body))
+        methods[name] = _method_figures(errs, n_est, time.perf_counter() - t0)
+        e = np.array(errs).reshape(-1, 9)
+        std_local[name] = np.concatenate([np.std(e[:, :3], axis=0), np.std(e[:, 6:], axis=0)]) if len(e) > 1 else None
+
+    # Cramer-Rao bound of the same measurements (calibrated model, measured amplitude spread)
+    model_cal = runner.cases["joint_calibrated"][2]
+    a_mean, a_std = amps.mean(axis=0), amps.std(axis=0, ddof=1)
+    crb = pose_crb(model_cal, a_mean, a_std, cam, uv, p_true, R_true)
+    crb_sd = np.sqrt(np.clip(np.diag(crb), 0.0, None))
+    keys = ("x_m", "y_m", "z_m", "dtheta_x_deg", "dtheta_y_deg", "dtheta_z_deg")
+    crb_out = dict(zip(keys, [*crb_sd[:3], *np.degrees(crb_sd[3:])]))
+    ratio = {}
+    for name, sd in std_local.items():
+        ratio[name] = None if sd is None else dict(zip(("x", "y", "z", "dtheta_x", "dtheta_y", "dtheta_z"),
+                                                       (sd / np.where(crb_sd > 0, crb_sd, np.nan)).tolist()))
+
+    # the same methods, flat at yaw 45 deg, at the centre of the LED square (full runs only):
+    # how much of the result is the paper pose's geometry (right below LED 0)
+    centre = None
+    if not quick:
+        p_c, R_c = pose_from_ypr_deg(GRID_CENTRE_M, pose0.yaw_deg)
+        a_c, s_c = window_amplitudes(StaticScene(world, R_c, p_c, layout), world.room, cam, base, n_est, rng_grid)
+        centre = {"position_m": list(GRID_CENTRE_M), "yaw_deg": pose0.yaw_deg, "n_estimates": n_est, "methods": {}}
+        for name in cases:
+            t0 = time.perf_counter()
+            errs = [pose_error(p_c, R_c, r.p_m, r.R_world_from_body)
+                    for r in (runner.estimate(name, a_c[i], s_c[i]) for i in range(n_est)) if r.accepted and r.p_m is not None]
+            centre["methods"][name] = _method_figures(errs, n_est, time.perf_counter() - t0)
+        crb_c = pose_crb(model_cal, a_c.mean(axis=0), a_c.std(axis=0, ddof=1), cam, uv, p_c, R_c)
+        sd_c = np.sqrt(np.clip(np.diag(crb_c), 0.0, None))
+        centre["crb_std"] = dict(zip(keys, [*sd_c[:3], *np.degrees(sd_c[3:])]))
+
+    grid_mode = grid or ("quick" if quick else "coarse")
+    grid_out = pose_grid(world, cam, layout, uv, cal_room, cal.preferred_model, grid_mode,
+                         n_est=2 if quick else 10, rng=rng_grid) if grid_mode != "none" else None
+
+    target_met = {k: (methods["joint_calibrated"]["p90"][k] is not None
+                      and methods["joint_calibrated"]["p90"][k] <= v) for k, v in TARGET_JOINT_CALIBRATED.items()}
+    out = {
+        "methods": methods,
+        "paper": {"p90": PAPER_P90, "note": "the paper's method is calibration-free (its Table 1)"},
+        "target_joint_calibrated": {"p90_max": TARGET_JOINT_CALIBRATED, "met": target_met},
+        "crb": {"std": crb_out, "ratio_std_over_sqrt_crb": ratio,
+                "note": "pose_crb with the calibrated preferred model at the true pose; amplitude noise = "
+                        "std over the windows per POI and LED; mean amplitudes as the noise-free values"},
+        "calibration": cal_info,
+        "attenuation_model": cal.preferred_model,
+        "pose_grid": grid_out,
+        "room_centre": centre,
+        "setup": {"scenario": "paper-static", "n_estimates": n_est, "window_frames": base.window_frames,
+                  "poi_size_px": base.poi_size_px, "seed": seed, "quick": quick,
+                  "true_pose": {"p_m": p_true.tolist(), "yaw_deg": pose0.yaw_deg, "pitch_deg": pose0.pitch_deg,
+                                "roll_deg": pose0.roll_deg}},
+        "seconds": round(time.perf_counter() - t_start, 1),
+    }
+    return clean_json(out)
+
+
+def grid_poses(mode: str) -> list[tuple[float, float, float]]:
+    """(pitch, roll, yaw) in deg.  full: the paper's 10-deg grid (4 x 7 x 10 = 280 poses)."""
+    if mode == "full":
+        return [(p, r, y) for p in range(0, 31, 10) for r in range(-30, 31, 10) for y in range(0, 91, 10)]
+    if mode == "coarse":
+        return [(p, r, y) for p in (0, 10, 20, 30) for r in (-30, -10, 10, 30) for y in (0, 45, 90)]
+    return [(20, -10, 0)]
+
+
+def pose_grid(world, cam, layout, uv, cal_room, model: str, mode: str, *, n_est: int,
+              rng: np.random.Generator) -> dict:
+    """Figure 18: p90 |error| per pose (all six axes; the paper reports the angles) for the
+    calibrated methods at ``GRID_CENTRE_M``; ``mean_p90`` averages the per-pose p90s."""
+    cfgs = {k: v for k, v in method_configs(model).items() if k.endswith("calibrated")}
+    runner = _Runner({k: (c, cal_room) for k, c in cfgs.items()}, cam, uv)
+    base = VlpConfig()
+    rows = []
+    per_method: dict[str, list] = {k: [] for k in cfgs}
+    for pitch, roll, yaw in grid_poses(mode):
+        p, R = pose_from_ypr_deg(GRID_CENTRE_M, yaw, pitch, roll)
+        try:
+            scene = StaticScene(world, R, p, layout)
+        except ValueError:
+            continue
+        amps, sigs = window_amplitudes(scene, world.room, cam, base, n_est, rng)
+        row = {"pitch_deg": pitch, "roll_deg": roll, "yaw_deg": yaw}
+        for name in cfgs:
+            errs = []
+            for i in range(n_est):
+                r = runner.estimate(name, amps[i], sigs[i])
+                if r.accepted and r.p_m is not None:
+                    errs.append(pose_error(p, R, r.p_m, r.R_world_from_body))
+            e = np.array(errs).reshape(-1, 9)
+            p90 = p90_axes(e)
+            row[name] = {"p90": p90, "accepted": len(e) / n_est}
+            if len(e):
+                per_method[name].append([p90[k] for k in AXES])
+        rows.append(row)
+    means = {name: ({k: float(np.mean(np.array(v)[:, j])) for j, k in enumerate(AXES)} if v else None)
+             for name, v in per_method.items()}
+    return {"mode": mode, "note": ("the paper's full 10-deg grid" if mode == "full" else
+                                   "coarser than the paper's 10-deg grid (time): pitch 0/10/20/30, roll -30/-10/10/30, "
+                                   "yaw 0/45/90" if mode == "coarse" else "one pose only (quick)"),
+            "position_m": list(GRID_CENTRE_M), "n_estimates_per_pose": n_est,
+            "mean_p90": means, "paper_mean_p90": PAPER_FIG18_MEAN_P90, "poses": rows}
