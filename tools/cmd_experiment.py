@@ -1,17 +1,21 @@
-"""`refrec experiment NAME --json OUT [--seed N] [--quick]`: one of the paper's experiments on the
-simulator (tools/experiments); prints a compact table and writes the JSON figures."""
+"""`refrec experiment NAME --json OUT [--seed N] [--quick] [--plots DIR]`: one of the paper's
+experiments on the simulator (tools/experiments), or one of issue 5's walking experiments
+(shadow-walk, materials-walk: tools/cmd_experiment_walks.py); prints a compact table and writes
+the JSON figures."""
 from __future__ import annotations
 
 import argparse
 
 NAMES = ("ranging", "poi-size", "exposure", "ambient", "multipath", "static6dof", "combinations")
+WALKS = ("shadow-walk", "materials-walk")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("name", choices=NAMES, help="the experiment")
+    parser.add_argument("name", choices=NAMES + WALKS, help="the experiment")
     parser.add_argument("--json", required=True, metavar="OUT", help="write the figures to this JSON file")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     parser.add_argument("--quick", action="store_true", help="few estimates and settings (seconds, for tests)")
+    parser.add_argument("--plots", default=None, metavar="DIR", help="walk experiments: write error heat maps (PNG) here")
 
 
 def _f(v, nd=3) -> str:
@@ -66,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
+    if args.name in WALKS:
+        from tools import cmd_experiment_walks
+
+        return cmd_experiment_walks.run(args)
     from tools.experiments import run_experiment
 
     result = run_experiment(args.name, seed=args.seed, quick=args.quick)

@@ -1,0 +1,90 @@
+"""End to end on a short seeded walk: frames -> VLP with and without the shadow gate.
+
+The first lane of ``paper-walk`` (y = 0.5 m, walked toward -x with LED 2 at (3.2, 0.5) behind
+the walker: the paper's Section 5.4 failure), frames rendered in memory from 2.0 s to 4.0 s of
+the walk (seed 3).  Both estimators get the same frames and the same ranging model (nominal
+Lambertian with the simulator's fixture parameters, a stand-in for a calibrated room); the gated
+one gets the true pose 5 cm and 2 deg off as its "filter prediction".  The simulator's occlusion
+(true pose, true heading) says which pairs are blocked.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from datasets.frames import matrix_from_euler_ypr
+from datasets.sim import World, load_scenario
+from datasets.sim.engine import camera_model
+from datasets.sim.occlusion import body_cylinder, visibility
+from datasets.sim.walker import WalkPath
+from vlp.config import VlpConfig
+from vlp.estimator import VlpEstimator
+from vlp.gated import GatedVlpEstimator, GatingConfig
+from vlp.joint import floor_points_from_pose
+
+
+@pytest.fixture(scope="module")
+def walk_run():
+    sc = load_scenario("paper-walk")
+    ss = np.random.SeedSequence(3)
+    rng_walk, rng_phase, rng_cam = (np.random.default_rng(s) for s in ss.spawn(3))
+    path = WalkPath(sc.trajectory, rng_walk)
+    world = World(sc, rng=rng_phase)
+    cam = camera_model(sc)
+    fx = world.fixtures
+    room = replace(world.room, leds=tuple(replace(led, power=float(fx.power_factor[i]), lambertian_m=float(fx.lambertian_m[i]))
+                                          for i, led in enumerate(world.room.leds)))
+    cfg = VlpConfig(hop=10, ranging="nominal", model="lambertian")
+    t = 2.0 + np.arange(100) / cam.rate_hz
+    mid = cam.exposure_s / 2 + cam.line_time_s * cam.resolution[1] / 2
+    p_all, R_all = path.pose(t + mid)
+    head = path.heading(t + mid)
+
+    def truth(t_ns):
+        s = (t_ns - 1_000_000_000) / 1e9 + mid
+        p, R = path.pose(np.array([s]))
+        return p[0], R[0], float(path.heading(np.array([s]))[0])
+
+    def predictor(t_ns):
+        p, R, h = truth(t_ns)
+        return p + np.array([0.05, 0.0, 0.0]), matrix_from_euler_ypr(h - np.pi / 2 + np.radians(2.0), np.radians(28.0), 0.0)
+
+    base = VlpEstimator(room, cam, cfg)
+    gated = GatedVlpEstimator(room, cam, cfg, GatingConfig(materials=False), predictor=predictor)
+    rows = []
+    for n in range(len(t)):
+        img = world.render(float(t[n]), R_all[n], p_all[n], heading_rad=float(head[n]), rng=rng_cam)
+        t_ns = 1_000_000_000 + int(round(t[n] * 1e9))
+        rb, rg = base.push(t_ns, img), gated.push(t_ns, img)
+        if rb is None:
+            continue
+        p, R, h = truth(rb.t_ns)
+        cyl = body_cylinder(p, h)
+        out = {}
+        for name, est, r, idx in (("base", base, rb, np.arange(len(base.pixels_px))),
+                                  ("gated", gated, rg, gated.last_log.poi_index)):
+            F = floor_points_from_pose(cam, p, R, est.pixels_undist_px[idx])[0]
+            blocked = np.column_stack([visibility(F, L, (cyl,)) < 0.5 for L in room.led_positions_m])
+            used = r.amplitudes > 0
+            if name == "gated":
+                used &= ~gated.last_log.gated
+            out[name] = (float(np.median(np.linalg.norm(r.floor.xy_m - F[:, :2], axis=1))), int(np.sum(blocked)),
+                         int(np.sum(blocked & used)))
+        rows.append(out)
+    return rows
+
+
+def test_gate_keeps_shadowed_pairs_out_and_floor_points_improve(walk_run):
+    rows = walk_run
+    assert len(rows) == 6
+    n_blocked_base = sum(r["base"][1] for r in rows)
+    assert n_blocked_base >= 15  # the lane is in LED 2's body shadow for most POIs
+    # ungated, every blocked pair enters the floor fit; gated, at most 10 % of them
+    assert sum(r["base"][2] for r in rows) == n_blocked_base
+    n_blocked_gated = sum(r["gated"][1] for r in rows)
+    assert sum(r["gated"][2] for r in rows) <= 0.1 * max(n_blocked_gated, 1)
+    fb = np.median([r["base"][0] for r in rows])
+    fg = np.median([r["gated"][0] for r in rows])
+    assert fg <= 0.85 * fb, (fg, fb)  # measured: 0.45 m gated vs 0.60 m ungated

@@ -1,0 +1,86 @@
+"""`refrec experiment shadow-walk|materials-walk --json OUT [--seed N] [--quick] [--plots DIR]`:
+issue 5's walking experiments (tools/experiments/shadow_walk.py, materials_walk.py).  For the
+lead to merge into tools/cmd_experiment.py (same arguments; ``--plots`` writes the Fig. 19B/C
+heat maps)."""
+from __future__ import annotations
+
+import argparse
+
+NAMES = ("shadow-walk", "materials-walk")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", choices=NAMES, help="the experiment")
+    parser.add_argument("--json", required=True, metavar="OUT", help="write the figures to this JSON file")
+    parser.add_argument("--seed", type=int, default=0, help="first seed (three seeds unless --quick)")
+    parser.add_argument("--quick", action="store_true", help="one seed and a short walk")
+    parser.add_argument("--plots", default=None, metavar="DIR", help="write error heat maps (PNG) here")
+
+
+def run_experiment(name: str, *, seed: int = 0, quick: bool = False, out_dir=None) -> dict:
+    """The library call behind the command."""
+    if name == "shadow-walk":
+        from tools.experiments.shadow_walk import run as run_shadow
+
+        return run_shadow(seed=seed, quick=quick, out_dir=out_dir)
+    if name == "materials-walk":
+        from tools.experiments.materials_walk import run as run_materials
+
+        return run_materials(seed=seed, quick=quick, out_dir=out_dir)
+    from datasets.errors import ConfigError
+
+    raise ConfigError(f"unknown walk experiment {name!r}; choose from {', '.join(NAMES)}")
+
+
+def _f(v, nd=3) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def table(result: dict) -> str:
+    """Estimator x figure table of the median over seeds."""
+    s = result["summary_median_over_seeds"]
+    lines = ["estimator     hor_p90_m  yaw_p90_deg  seg_hor_p90_m  seg_yaw_p90_deg"]
+    for name, v in s.items():
+        lines.append(f"{name:<13} {_f(v['horizontal_p90_m']):>9} {_f(v['yaw_p90_deg'], 2):>12} "
+                     f"{_f(v['segment_horizontal_p90_m']):>14} {_f(v['segment_yaw_p90_deg'], 2):>16}")
+    if "worst_material_p90_m" in result:
+        lines.append("worst material p90 [m]: " + " ".join(f"{k}={_f(v)}" for k, v in result["worst_material_p90_m"].items()))
+    lines.append("targets met: " + " ".join(f"{k}={v}" for k, v in result["targets_met"].items()))
+    return "\n".join(lines)
+
+
+def _jsonable(v):
+    import math
+
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if hasattr(v, "item"):
+        return _jsonable(v.item())
+    return v
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    result = run_experiment(args.name, seed=args.seed, quick=args.quick, out_dir=args.plots)
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    print(table(result))
+    print(f"figures: {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="refrec experiment", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,140 @@
+"""`refrec experiment materials-walk`: floor-material awareness on the seven floors (issue 5;
+the paper's Figure 7).
+
+Same three estimators as ``tools.experiments.shadow_walk`` (``vlp``, ``fused``, ``fused_gated``
+with material awareness and shadow gating) on ``materials-walk``; the segments are the
+material zones: each instant is labelled by the room.yaml material under the image centre's
+floor point at the true pose, and every material's horizontal p90 is reported (target: none
+worse than 0.35 m).  ``difficult_mask`` marks black mat, glossy wood and artificial grass.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tools.experiments.shadow_walk import _p90, run_walk, summarise
+
+DIFFICULT = ("black_mat", "glossy_wood", "artificial_grass")
+
+
+def centre_material(rec, t_ns: np.ndarray) -> np.ndarray:
+    """(N,) material under the image centre's floor point at the true pose."""
+    from tools.evaluation.metrics import interpolate_positions, interpolate_rotations
+    from vlp.joint import floor_points_from_pose
+    from vlp.pose import undistort_pixels
+
+    gt = rec.groundtruth
+    cam = rec.camera
+    uv = undistort_pixels(cam, np.array([[cam.width / 2.0, cam.height / 2.0]]))
+    p = interpolate_positions(gt.t_ns, gt.p_m, t_ns)
+    R = interpolate_rotations(gt.t_ns, gt.q_wxyz, t_ns)
+    xy = np.array([floor_points_from_pose(cam, p[i], R[i], uv)[0][0, :2] for i in range(len(t_ns))]).reshape(-1, 2)
+    return rec.room.material_at(xy)
+
+
+def difficult_mask(rec, t_ns: np.ndarray) -> np.ndarray:
+    return np.isin(centre_material(rec, t_ns).astype(str), DIFFICULT)
+
+
+def per_material(rec, err) -> dict[str, float | None]:
+    mats = centre_material(rec, err.assoc.t_ns).astype(str)
+    h = err.horizontal_m
+    return {m: _p90(h[mats == m]) for m in sorted(set(mats))}
+
+
+def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
+        ranging: str = "oracle_fixtures") -> dict[str, Any]:
+    """The experiment as a JSON-able dict.  ``quick``: one seed, the first 20 s."""
+    from datasets.recording import read_recording
+    from tools.evaluation.metrics import estimator_errors, truth_from
+
+    seeds = [seed] if quick else [seed, seed + 1, seed + 2]
+    duration = 20.0 if quick else None
+    out_path = Path(out_dir) if out_dir is not None else None
+    per_seed = []
+    with tempfile.TemporaryDirectory(prefix="materials_walk_") as tmp:
+        for s in seeds:
+            res = run_walk("materials-walk", s, duration, Path(tmp), segment="materials", out_dir=out_path,
+                           keep=True, ranging=ranging)
+            rec = read_recording(Path(tmp) / f"materials-walk_s{s}")
+            res["per_material_horizontal_p90_m"] = {
+                name: per_material(rec, estimator_errors(truth_from(rec), traj))
+                for name, traj in res.pop("_trajectories").items()}
+            per_seed.append(res)
+    summary = summarise(per_seed)
+    worst = {}
+    for name in ("vlp", "fused", "vlp_gated", "fused_gated"):
+        vals = [v for s in per_seed for v in s["per_material_horizontal_p90_m"].get(name, {}).values() if v is not None]
+        worst[name] = max(vals) if vals else None
+    return {"experiment": "materials-walk", "scenario": "materials-walk", "seeds": seeds, "quick": quick,
+            "ranging": ranging,
+            "summary_median_over_seeds": summary, "worst_material_p90_m": worst,
+            "targets_met": {"fused_gated_no_material_worse_than_0.35_m":
+                            None if worst["fused_gated"] is None else bool(worst["fused_gated"] <= 0.35)},
+            "per_seed": per_seed}
+
+
+def simulated_patches(n_poses: int, rng: np.random.Generator, *, frames_per_pose: int = 2,
+                      scenario: str = "materials-walk", layout: str = "grid:5"):
+    """Labelled simulated floor patches for ``vlp.materials``: (features (N, 5), labels (N,),
+    kappa).  Random hand-held poses (height 1.1-1.2 m, pitch 20-36 deg, any heading) over the
+    scenario's floor, no body; every candidate POI whose footprint (centre and four corners,
+    +-0.05 m around the centre's floor point) is one material inside the floor is a sample.  The
+    window DC is the noise-free mean of the LED terms (``World.source_gains_dn``: what the
+    sliding DFT's mean converges to at a still pose); the spatial statistics come from
+    ``frames_per_pose`` noisy rendered frames.  ``kappa`` is fitted on the white-mat samples."""
+    from dataclasses import replace
+
+    from datasets.frames import matrix_from_euler_ypr
+    from datasets.sim import World, load_scenario
+    from datasets.sim.engine import camera_model
+    from vlp.materials import frame_patch_stats, patch_features, predicted_illumination
+    from vlp.joint import floor_points_from_pose
+    from vlp.poi import layout_from_config
+    from vlp.pose import undistort_pixels
+
+    sc = load_scenario(scenario)
+    world = World(replace(sc, body=replace(sc.body, shadow=False)), rng=rng)
+    cam = camera_model(sc)
+    lay = layout_from_config(layout, 32, cam.resolution)
+    uv = undistort_pixels(cam, lay.patch_centers_px)
+    room = world.room
+    T = cam.exposure_s
+    n_led = world.n_leds_on
+    dcs, illums, stats, labels = [], [], [], []
+    lo, hi = np.array([-0.2, -0.2]), np.array([4.2, 4.2])
+    for _ in range(n_poses):
+        p = np.array([*rng.uniform(lo, hi), rng.uniform(1.1, 1.2)])
+        R = matrix_from_euler_ypr(rng.uniform(-np.pi, np.pi), np.radians(rng.uniform(20, 36)), rng.normal(0, 0.05))
+        F, hit = floor_points_from_pose(cam, p, R, uv)
+        gains = world.source_gains_dn(R, p, body=False)
+        frames = [world.render(float(rng.uniform(0, 10)), R, p, body=False, rng=rng).astype(float)
+                  for _ in range(frames_per_pose)]
+        illum = predicted_illumination(F, room.led_positions_m)
+        for i in range(len(lay)):
+            (v0, v1), (u0, u1) = lay.rows[i], lay.cols[i]
+            corners = F[i, :2] + np.array([[0, 0], [0.05, 0.05], [-0.05, 0.05], [0.05, -0.05], [-0.05, -0.05]])
+            mats = set(room.material_at(corners))
+            b = np.asarray(room.floor_bounds_m)
+            if not hit[i] or len(mats) != 1 or not np.all((corners >= b[0] + 0.05) & (corners <= b[1] - 0.05)):
+                continue
+            dc = None
+            for tile, per in zip(world.tiles, gains):
+                if tile.c0 <= u0 and u1 <= tile.c0 + tile.w and tile.r0 <= v0 and v1 <= tile.r0 + tile.h:
+                    dc = sum(float(per[k][v0 - tile.r0:v1 - tile.r0, u0 - tile.c0:u1 - tile.c0].mean())
+                             for k in range(n_led)) * T
+                    break
+            if dc is None:
+                continue
+            dcs.append(dc)
+            illums.append(illum[i])
+            stats.append([frame_patch_stats(f[v0:v1, u0:u1]) for f in frames])
+            labels.append(mats.pop())
+    dcs, illums, labels = np.array(dcs), np.array(illums), np.array(labels, dtype=object)
+    white = labels == "white_mat"
+    kappa = float(np.median(dcs[white] / (illums[white] * 0.80))) if np.any(white) else 1.0
+    feats = patch_features(dcs, illums, kappa, np.transpose(np.array(stats), (1, 0, 2)))
+    return feats, labels, kappa

@@ -1,0 +1,248 @@
+"""`refrec experiment shadow-walk`: shadow-aware gating on the paper's walk (issue 5, Fig. 19).
+
+For each seed: simulate ``paper-walk`` (``quick``: the first 14 s, the first lane and its
+turn), then three estimators on the same recording:
+
+- ``vlp``: VLP-only, ``vlp.estimator.run_vlp`` (the paper's 3 x 3 POIs, no gating);
+- ``fused``: ``fusion.run.run_fused`` over those fixes (no gating; the same room-plausibility
+  filter of fixes as the gated loop, ``vlp.gated.plausible_fix``, so only the gate differs);
+- ``fused_gated``: ``vlp.gated.run_gated_fusion`` (VLP with body-shadow prediction from the
+  filter, detection, POI placement and material awareness, in one loop with the ESKF), and its
+  own VLP fixes ``vlp_gated``.
+
+Scores (CONVENTIONS.md p90 of absolute errors, by time against the simulator's ground truth):
+horizontal position and yaw, overall and in the *shadowed* segment, the instants where the
+walker's body (``datasets.sim.occlusion.body_cylinder`` at the true pose and heading) blocks at
+least one (paper POI floor point, LED) pair.  ``run`` also measures the gate against that truth
+per window (precision / recall of the gated pairs) and writes heat maps of the error over the
+floor (paper Fig. 19B/C) when ``out_dir`` is given.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VLP_HOP = 5  # estimates every 5 frames (10 Hz) for every estimator: the filter needs no more
+
+
+def room_with_fixtures(room, scenario: str):
+    """``room`` with each LED's ``power`` / ``lambertian_m`` set to the simulator's hidden
+    fixture values (``World.fixtures``): an oracle stand-in for ``refrec calibrate`` (its
+    paper-calib run currently finds too few usable samples), so that the gating is measured on
+    a VLP whose ranging model matches the fixtures (walls' bounce light still unmodelled)."""
+    from dataclasses import replace
+
+    from datasets.sim import World, load_scenario
+
+    fx = World(load_scenario(scenario)).fixtures
+    leds = tuple(replace(led, power=float(fx.power_factor[i]), lambertian_m=float(fx.lambertian_m[i]))
+                 for i, led in enumerate(room.leds))
+    return replace(room, leds=leds)
+
+
+def _p90(x: np.ndarray) -> float | None:
+    x = np.abs(np.asarray(x, float))
+    x = x[np.isfinite(x)]
+    return float(np.percentile(x, 90)) if len(x) else None
+
+
+def _truth_heading(R: np.ndarray) -> np.ndarray:
+    return np.arctan2(R[:, 1, 1], R[:, 0, 1])
+
+
+def shadowed_mask(rec, t_ns: np.ndarray, *, body=None) -> np.ndarray:
+    """(N,) bool at ``t_ns``: the body (true pose) blocks >= 1 (paper-grid POI, LED) pair."""
+    from datasets.sim.occlusion import body_cylinder, visibility
+    from tools.evaluation.metrics import interpolate_positions, interpolate_rotations
+    from vlp.joint import floor_points_from_pose
+    from vlp.poi import layout_from_config
+    from vlp.pose import undistort_pixels
+
+    gt = rec.groundtruth
+    cam = rec.camera
+    lay = layout_from_config("paper3x3", 32, cam.resolution)
+    uv = undistort_pixels(cam, lay.patch_centers_px)
+    p = interpolate_positions(gt.t_ns, gt.p_m, t_ns)
+    R = interpolate_rotations(gt.t_ns, gt.q_wxyz, t_ns)
+    head = _truth_heading(R)
+    leds = rec.room.led_positions_m
+    out = np.zeros(len(t_ns), bool)
+    for i in range(len(t_ns)):
+        F, hit = floor_points_from_pose(cam, p[i], R[i], uv)
+        cyl = body_cylinder(p[i], float(head[i]))
+        F = F[hit]
+        if not len(F):
+            continue
+        out[i] = any(np.any(visibility(F, L, (cyl,)) < 0.5) for L in leds)
+    return out
+
+
+def score(rec, traj, mask_fn=None) -> dict[str, Any]:
+    """p90 horizontal [m] and yaw [deg] of ``traj`` overall and where ``mask_fn(t_ns)`` holds."""
+    from tools.evaluation.metrics import estimator_errors, truth_from
+
+    err = estimator_errors(truth_from(rec), traj)
+    h = err.horizontal_m
+    yaw = None if err.err_ypr_deg is None else err.err_ypr_deg[:, 0]
+    out = {"n": int(len(h)), "horizontal_p90_m": _p90(h), "yaw_p90_deg": None if yaw is None else _p90(yaw)}
+    if mask_fn is not None:
+        m = mask_fn(err.assoc.t_ns)
+        out["segment_n"] = int(np.sum(m))
+        out["segment_horizontal_p90_m"] = _p90(h[m]) if np.any(m) else None
+        out["segment_yaw_p90_deg"] = None if yaw is None or not np.any(m) else _p90(yaw[m])
+    return out, err
+
+
+def gate_truth_scores(rec, run) -> dict[str, Any]:
+    """Precision / recall of the gated pairs against the true body shadow per window: a pair is
+    truly blocked when the body hides the LED from its floor point (true pose, window centre)
+    at >= 3 of 5 instants of the window, truly clear at none; others are not scored."""
+    from datasets.sim.occlusion import body_cylinder, visibility
+    from tools.evaluation.metrics import interpolate_positions, interpolate_rotations
+    from vlp.joint import floor_points_from_pose
+    from vlp.poi import layout_from_config
+    from vlp.pose import undistort_pixels
+
+    gt = rec.groundtruth
+    cam = rec.camera
+    leds = rec.room.led_positions_m
+    lay = layout_from_config(run.candidate_layout, 32, cam.resolution)
+    uv_all = undistort_pixels(cam, lay.patch_centers_px)
+    half = int(0.5e9 * 50 / cam.rate_hz)
+    tp = fp = fn = 0
+    for log in run.logs:
+        if log.t_ns - half < gt.t_ns[0] or log.t_ns + half > gt.t_ns[-1]:
+            continue
+        ts = np.linspace(log.t_ns - half, log.t_ns + half, 5).astype(np.int64)
+        p = interpolate_positions(gt.t_ns, gt.p_m, ts)
+        R = interpolate_rotations(gt.t_ns, gt.q_wxyz, ts)
+        uv = uv_all[log.poi_index]
+        blocked = np.zeros(log.gated.shape)
+        for j in range(5):
+            F, _ = floor_points_from_pose(cam, p[j], R[j], uv)
+            cyl = body_cylinder(p[j], float(_truth_heading(R[j:j + 1])[0]))
+            blocked += np.column_stack([visibility(F, L, (cyl,)) < 0.5 for L in leds])
+        tb, tc = blocked >= 3, blocked == 0
+        tp += int(np.sum(log.gated & tb))
+        fp += int(np.sum(log.gated & tc & (log.reason != "material")))
+        fn += int(np.sum(~log.gated & tb))
+    return {"true_positive": tp, "false_positive": fp, "false_negative": fn,
+            "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
+
+
+def run_walk(scenario: str, seed: int, duration_s: float | None, work: Path, *, segment: str,
+             out_dir: Path | None = None, keep: bool = False, ranging: str = "oracle_fixtures") -> dict[str, Any]:
+    """One seed of one scenario: simulate, run the three estimators, score them.
+
+    ``ranging``: ``"oracle_fixtures"`` (nominal Lambertian ranging with the simulator's fixture
+    parameters, ``room_with_fixtures``) or ``"default"`` (``VlpConfig()``: calibration-free sech
+    on the uncalibrated room.yaml)."""
+    from datasets.recording import read_recording
+    from datasets.sim import simulate
+    from fusion.config import FusionConfig
+    from fusion.run import run_fused
+    from vlp.config import VlpConfig
+    from vlp.estimator import run_vlp
+    from vlp.gated import GatingConfig, run_gated_fusion
+
+    t0 = time.perf_counter()
+    rec_dir = simulate(scenario, work / f"{scenario}_s{seed}", seed=seed, duration_s=duration_s)
+    rec = read_recording(rec_dir)
+    t_sim = time.perf_counter() - t0
+    room = rec.room
+    if ranging == "oracle_fixtures":
+        room = room_with_fixtures(rec.room, scenario)
+        vcfg = VlpConfig(hop=VLP_HOP, ranging="nominal", model="lambertian")
+    else:
+        vcfg = VlpConfig(hop=VLP_HOP)
+    fcfg = FusionConfig()
+    t0 = time.perf_counter()
+    vlp_traj, results = run_vlp(rec, room=room, config=vcfg)
+    from vlp.gated import plausible_fix
+
+    gcfg = GatingConfig()
+    fixes = [r.measurement for r in results if r.measurement is not None
+             and (gcfg.room_margin_m is None or plausible_fix(r.measurement, room, gcfg.room_margin_m))]
+    fused = run_fused(rec.imu, rec.imu_model, fixes, fcfg).trajectory if fixes else None
+    t_base = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    gated = run_gated_fusion(rec, room, vcfg, fcfg, gcfg)
+    t_gated = time.perf_counter() - t0
+    if segment == "shadow":
+        mask_fn = lambda t: shadowed_mask(rec, t)  # noqa: E731
+    else:
+        from tools.experiments.materials_walk import difficult_mask
+
+        mask_fn = lambda t: difficult_mask(rec, t)  # noqa: E731
+    out: dict[str, Any] = {"seed": seed, "duration_s": rec.duration_s, "ranging": ranging, "n_vlp_windows": len(results),
+                           "n_vlp_accepted": len(fixes), "n_gated_windows": len(gated.results),
+                           "n_gated_accepted": gated.n_fixes,
+                           "runtime_s": {"simulate": t_sim, "baseline": t_base, "gated": t_gated},
+                           "estimators": {}}
+    errs = {}
+    for name, traj in (("vlp", vlp_traj), ("fused", fused), ("vlp_gated", gated.vlp), ("fused_gated", gated.fused)):
+        if traj is None or len(traj.t_ns) < 2:
+            out["estimators"][name] = None
+            continue
+        s, e = score(rec, traj, mask_fn)
+        out["estimators"][name] = s
+        errs[name] = e
+    counts: dict[str, int] = {}
+    for log in gated.logs:
+        for k, v in log.counts().items():
+            counts[k] = counts.get(k, 0) + v
+    out["gated_pairs_by_reason"] = counts
+    if keep:
+        out["_trajectories"] = {n: t for n, t in (("vlp", vlp_traj), ("fused", fused), ("vlp_gated", gated.vlp),
+                                                  ("fused_gated", gated.fused)) if t is not None and len(t.t_ns) >= 2}
+    if segment == "shadow":
+        out["gate_vs_truth"] = gate_truth_scores(rec, gated)
+    if out_dir is not None:
+        from tools.evaluation.plots import plot_heatmap
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        out["heatmaps"] = {name: str(plot_heatmap(out_dir / f"{scenario}_s{seed}_{name}_heatmap.png", e, rec.room))
+                           for name, e in errs.items()}
+    return out
+
+
+def summarise(per_seed: list[dict]) -> dict[str, Any]:
+    """Median over seeds of each estimator's figures."""
+    names = ("vlp", "fused", "vlp_gated", "fused_gated")
+    keys = ("horizontal_p90_m", "yaw_p90_deg", "segment_horizontal_p90_m", "segment_yaw_p90_deg")
+    out = {}
+    for n in names:
+        out[n] = {}
+        for k in keys:
+            v = [s["estimators"][n][k] for s in per_seed if s["estimators"].get(n) and s["estimators"][n].get(k) is not None]
+            out[n][k] = float(np.median(v)) if v else None
+    return out
+
+
+def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
+        ranging: str = "oracle_fixtures") -> dict[str, Any]:
+    """The experiment as a JSON-able dict (module docstring).  ``quick``: one seed, 14 s."""
+    seeds = [seed] if quick else [seed, seed + 1, seed + 2]
+    duration = 14.0 if quick else None
+    out_path = Path(out_dir) if out_dir is not None else None
+    with tempfile.TemporaryDirectory(prefix="shadow_walk_") as tmp:
+        per_seed = [run_walk("paper-walk", s, duration, Path(tmp), segment="shadow", out_dir=out_path,
+                             ranging=ranging) for s in seeds]
+    summary = summarise(per_seed)
+    fg, fu = summary["fused_gated"], summary["fused"]
+    targets = {
+        "fused_gated_horizontal_p90_le_0.20_m": _le(fg["horizontal_p90_m"], 0.20),
+        "fused_gated_yaw_p90_le_3_deg": _le(fg["yaw_p90_deg"], 3.0),
+        "shadowed_2x_better_than_without": (None if fg["segment_horizontal_p90_m"] is None or fu["segment_horizontal_p90_m"] is None
+                                            else bool(2.0 * fg["segment_horizontal_p90_m"] <= fu["segment_horizontal_p90_m"])),
+    }
+    return {"experiment": "shadow-walk", "scenario": "paper-walk", "seeds": seeds, "quick": quick, "ranging": ranging,
+            "vlp_hop": VLP_HOP, "summary_median_over_seeds": summary, "targets_met": targets, "per_seed": per_seed}
+
+
+def _le(v, limit):
+    return None if v is None else bool(v <= limit)

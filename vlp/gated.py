@@ -1,0 +1,420 @@
+"""VLP with shadow-aware pair gating and floor-material awareness, fed by the filter (issue 5).
+
+``GatedVlpEstimator`` extends ``vlp.estimator.VlpEstimator`` without changing it: the sliding
+DFT runs over a *candidate* layout (``GatingConfig.candidate_layout``: the paper grid by
+default, a denser ``"grid:5"`` for placement), and ``estimate`` (called by the base class's
+``push`` once per hop) then
+
+1. asks ``predictor(t_ns) -> (p_m, R_world_from_body) | None`` (the filter's pose) for the pose at
+   ``window_samples`` instants of the window, places the body model at each and ray-casts every
+   (candidate floor point, LED) pair (``vlp.shadow.blocked_fraction``);
+2. picks ``n_select`` candidates away from the predicted shadows (``vlp.shadow.place_pois``); all
+   candidates' spectra are tracked, so the choice applies to the window being estimated;
+3. flags the pairs the body model missed: per-POI ratios against the model at the predicted floor
+   points (or against the other POIs without a pose), sudden drops per pair, whitened residuals
+   against the amplitudes predicted from the pose; material gating (``vlp.materials``);
+4. removes every gated pair (amplitude set to 0, which ``vlp.floorpoint.amplitude_weights``
+   weights 0) and inflates the amplitude std of down-weighted floors, then calls the pure
+   ``vlp.estimator.estimate_from_amplitudes`` on the selected POIs.
+
+The gate's decisions are kept per window in ``GateLog`` (``last_log`` / ``logs``).
+
+``run_gated_fusion`` runs VLP and the ESKF in one loop (``fusion.eskf.Eskf`` is steppable): IMU
+samples are fed up to each frame's arrival, the frame is pushed, and the estimator's predictor
+reads the filter's real-time estimates recorded so far, interpolated at the requested instants
+(all in the past: a window describes its centre, half a window before it arrives).  Before the
+filter has started (no fix yet) there is no prediction, and only the pose-free ratio and drop
+tests run.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from datasets.errors import ConfigError, RefrecError
+from datasets.frames import xyzw_to_wxyz
+from datasets.records import CameraModel, Recording, Room, Trajectory
+
+from .config import VlpConfig
+from .estimator import VlpEstimator, VlpResult, estimate_from_amplitudes, trajectory_from_results, window_times_ns
+from .joint import floor_points_from_pose
+from .spectrum import amplitude_noise, amplitudes
+from .shadow import (DropTracker, GateLog, ShadowConfig, blocked_fraction, combine_reasons, confirm_predicted,
+                     pair_deviation, place_pois, ratio_outliers, residual_outliers, unit_gain_log_model)
+
+Predictor = Callable[[int], "tuple[np.ndarray, np.ndarray] | None"]
+
+
+@dataclass(frozen=True)
+class GatingConfig:
+    """Switches and sizes of the gate (``vlp.shadow.ShadowConfig`` holds the thresholds).
+
+    - ``candidate_layout``: POIs whose spectra are tracked (a ``VlpConfig.poi_layout``),
+      ``n_select`` of them used per window (``place``); with ``place`` False the first
+      ``n_select`` of the layout.
+      Defaults: the paper's 3 x 3 grid, no placement and no detrending, because on the shadowed
+      lane of ``tests/test_gating_walk.py`` (seed 3, 2-4 s) the median floor-point error was
+      0.45 m with pair gating alone, 0.63 m with ``grid:5`` + ``place`` + ``detrend_order=2``
+      and 0.60 m without any gating (placement picks far image corners; see the report).
+    - ``predict`` / ``ratio`` / ``drop`` / ``residual``: the detectors of ``vlp.shadow``.
+    - ``materials``: classify each POI's floor and gate / down-weight (``vlp.materials``).
+    """
+
+    candidate_layout: str = "grid:3"
+    n_select: int = 9
+    predict: bool = True
+    ratio: bool = True
+    drop: bool = True
+    residual: bool = True
+    place: bool = False
+    materials: bool = True
+    shadow: ShadowConfig = field(default_factory=ShadowConfig)
+    material: object | None = None  # vlp.materials.MaterialConfig (default when None)
+    detrend_order: int = 0  # polynomial in time fitted with the tones (0 = the base spectrum)
+    max_prediction_sigma_m: float = 0.5  # run_gated_fusion: no prediction from a filter less sure
+    room_margin_m: float | None = 0.5  # run_gated_fusion: drop fixes this far outside the floor
+    # bounds or outside 0 < z < ceiling (``plausible_fix``); None keeps every fix
+
+    def __post_init__(self) -> None:
+        if not (self.candidate_layout == "paper3x3" or self.candidate_layout.startswith(("grid:", "spread:"))):
+            raise ConfigError(f"candidate_layout must be 'paper3x3', 'grid:<n>' or 'spread:<nu>x<nv>', "
+                              f"got {self.candidate_layout!r}")
+        if not 0 <= self.detrend_order <= 3:
+            raise ConfigError(f"detrend_order must be 0..3, got {self.detrend_order}")
+        if self.n_select < 4:
+            raise ConfigError(f"n_select must be >= 4 (PnP), got {self.n_select}")
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        d = asdict(replace(self, material=None))
+        d["material"] = None if self.material is None else asdict(self.material)
+        return d
+
+
+class GatedVlpEstimator(VlpEstimator):
+    """``VlpEstimator`` over candidate POIs, gating (POI, LED) pairs per window (module doc)."""
+
+    def __init__(self, room: Room, camera: CameraModel, config: VlpConfig = VlpConfig(),
+                 gating: GatingConfig = GatingConfig(), predictor: Predictor | None = None):
+        super().__init__(room, camera, replace(config, poi_layout=gating.candidate_layout))
+        self.gating = gating
+        self.predictor = predictor
+        self.led_positions_m = room.led_positions_m
+        K = len(self.led_positions_m)
+        self._drops = DropTracker(len(self.layout), K, gating.shadow)
+        self._shape = float(np.mean(self.model.shape))
+        self.last_log: GateLog | None = None
+        self.logs: list[GateLog] = []
+        self.materials = None
+        if gating.materials:
+            from .materials import MaterialConfig, MaterialTracker
+
+            self.materials = MaterialTracker(room, camera, self.layout, gating.material or MaterialConfig(),
+                                             window_frames=config.window_frames)
+
+    def _intensities(self, frame: np.ndarray) -> np.ndarray:
+        x = super()._intensities(frame)
+        if self.materials is not None:
+            self.materials.push(frame, x)
+        return x
+
+    def spectrum(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(amplitudes, amplitude_sigma, phases) (P, K) of the current window.
+
+        With ``detrend_order`` d > 0 the tones are fitted together with a polynomial of degree d
+        in time (least squares on the window's timing-corrected instants): walking, a POI's
+        floor point slides ~1 m per window, its DC level drifts with the illumination and a
+        ramp leaks into the low bins (a ramp's DFT falls as 1/q, so LED 0 at bin 1 suffers most);
+        the polynomial absorbs the drift.  Otherwise the base class's sliding DFT."""
+        d = self.gating.detrend_order
+        if d == 0 or not self.config.timing_correction:
+            return super().spectrum()
+        xs, tau = self._sdft.window()
+        w = 2.0 * np.pi * np.concatenate([self._freqs, self._noise_freqs])
+        tc = tau - tau.mean()
+        span = max(float(np.ptp(tc)), 1e-9)
+        cols = [(tc / span) ** j for j in range(d + 1)]
+        for wk in w:
+            cols += [np.cos(wk * tau), np.sin(wk * tau)]
+        A = np.column_stack(cols)
+        coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
+        ab = coef[d + 1:].reshape(len(w), 2, -1)  # (M, [cos, sin], P)
+        B = (0.5 * (ab[:, 0] - 1j * ab[:, 1])).T  # x ~ sum 2 Re(B e^{j w t})
+        k = len(self._freqs)
+        return (amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction),
+                np.angle(B[:, :k]))
+
+    def _window_instants(self) -> tuple[int, int]:
+        N = self.config.window_frames
+        c = self._sdft.count
+        return int(self._t[c % N]), int(self._t[(c - 1) % N])
+
+    def _floor_points(self, p, R) -> np.ndarray:
+        return floor_points_from_pose(self.camera, p, R, self.pixels_undist_px)[0]
+
+    def estimate(self) -> VlpResult:
+        amp, sig, ph = self.spectrum()
+        t_first, t_last = self._window_instants()
+        centre, arrival = window_times_ns(t_first, t_last, self.camera, self._mean_row)
+        g = self.gating
+        S = g.shadow
+        C, K = amp.shape
+        poses = []
+        if self.predictor is not None:
+            for t in np.linspace(t_first, t_last, S.window_samples):
+                pr = self.predictor(int(t))
+                if pr is not None:
+                    poses.append(pr)
+        frac = None
+        predicted = None
+        log_pred = None
+        if poses:
+            frac = blocked_fraction(poses, self._floor_points, self.led_positions_m, S.body)
+            predicted = frac >= S.predict_fraction
+            pc = self.predictor(int(centre))
+            if pc is not None:
+                F = self._floor_points(*pc)
+                if self.calibration_free:
+                    self._shape = fit_shape_at_points(self.model, amp, sig, F, predicted, self._shape)
+                    log_pred = unit_gain_log_model(self.model.with_shape(self._shape), F)
+                else:
+                    log_pred = unit_gain_log_model(self.model, F)
+            predicted = confirm_predicted(predicted, amp, sig, log_pred, S)
+        mat_gate = mat_inflate = None
+        mat_info = None
+        if self.materials is not None:
+            p_pred = None if not poses else self._floor_points(*poses[len(poses) // 2])
+            mat_info = self.materials.assess(p_pred)
+            mat_gate, mat_inflate = mat_info.gate, mat_info.sigma_inflation
+        exclude = predicted if (g.predict and predicted is not None) else np.zeros((C, K), bool)
+        ratio = ratio_outliers(amp, sig, log_pred, S, exclude, self.config.min_snr) if g.ratio else None
+        excl2 = exclude | (ratio if ratio is not None else False)
+        drop = None
+        if g.drop:
+            # a drop counts when the pair also sits below its POI now (the phone turning changes
+            # every pair's history; a real shadow also shows in the POI's LED profile)
+            dev_now = pair_deviation(amp, sig, log_pred, excl2)
+            with np.errstate(invalid="ignore"):
+                drop = self._drops.update(amp, sig, excl2) & (dev_now < -S.drop_confirm_log)
+        resid = residual_outliers(amp, sig, log_pred, S, excl2) if (g.residual and log_pred is not None) else None
+        mat_pairs = None if mat_gate is None else np.repeat(np.asarray(mat_gate, bool)[:, None], K, axis=1)
+        gated, reason = combine_reasons([("predicted_shadow", predicted if g.predict else None),
+                                         ("material", mat_pairs), ("ratio", ratio), ("drop", drop),
+                                         ("residual", resid)], (C, K))
+        if g.place:
+            cost = None if frac is None else np.maximum(frac, gated.astype(float))
+            if cost is None:
+                cost = gated.astype(float)
+            sel = place_pois(self.layout.centers_px, cost, g.n_select,
+                             exclude_poi=np.sum(~gated, axis=1) < 3)
+        else:
+            sel = np.arange(min(g.n_select, C))
+        a = np.where(gated, 0.0, amp)[sel]
+        s = sig[sel] * (1.0 if mat_inflate is None else np.asarray(mat_inflate, float)[sel, None])
+        res = estimate_from_amplitudes(a, s, self.pixels_undist_px[sel], self.room, self.camera, self.config,
+                                       model=self.model, calibration_free=self.calibration_free, t_ns=centre,
+                                       arrival_t_ns=arrival, phases_rad=ph[sel], undistorted=True, grid=self._grid)
+        if res.shape_fit is not None and np.isfinite(res.shape_fit):
+            self._shape = float(res.shape_fit)
+        log = GateLog(int(centre), gated[sel], reason[sel], sel, None if frac is None else frac[sel])
+        if mat_info is not None:
+            self.materials.update_models(res, sel, gated[sel])
+        self.last_log = log
+        self.logs.append(log)
+        return res
+
+
+def fit_shape_at_points(model, amp: np.ndarray, amp_sigma: np.ndarray, p_floor_m: np.ndarray,
+                        exclude: np.ndarray | None, shape0: float) -> float:
+    """The calibration-free spread (eq. 8: equal C', one sigma or m) that best explains the
+    window's amplitudes at the *predicted* floor points, each POI with its own gain (closed
+    form): a scan over shape0 x [1/2, 2] (the gate's model; the pose fit refits it anyway)."""
+    a = np.asarray(amp, float)
+    s = np.maximum(np.asarray(amp_sigma, float), 1e-12)
+    ok = np.isfinite(a) & (a > 2.0 * s)
+    if exclude is not None:
+        ok &= ~np.asarray(exclude, bool)
+    w2 = np.where(ok, (a / s) ** 2, 0.0)
+    y = np.log(np.maximum(a, 1e-12))
+    best, best_cost = shape0, np.inf
+    for shape in shape0 * np.geomspace(0.5, 2.0, 13):
+        e = np.where(ok, y - unit_gain_log_model(model.with_shape(shape), p_floor_m), 0.0)
+        sw = np.maximum(w2.sum(axis=1, keepdims=True), 1e-300)
+        cost = float(np.sum(w2 * (e - (w2 * e).sum(axis=1, keepdims=True) / sw) ** 2))
+        if cost < best_cost:
+            best, best_cost = float(shape), cost
+    return best
+
+
+# -------------------------------------------------------------------------------------------
+# VLP and the ESKF in one loop
+
+
+class GatedFusionError(RefrecError):
+    """The recording cannot be run through the gated loop (no camera, no IMU, no fix)."""
+
+
+@dataclass(frozen=True)
+class GatedRun:
+    fused: Trajectory
+    vlp: Trajectory
+    logs: list[GateLog]
+    results: list[VlpResult]
+    n_fixes: int
+    candidate_layout: str = "grid:3"
+
+
+class _History:
+    """The filter's real-time estimates so far; interpolated at past instants.  No prediction
+    (None) before the filter starts or while its horizontal position std exceeds
+    ``max_sigma_m`` or its position leaves the floor: a wrong pose would gate the wrong pairs."""
+
+    def __init__(self, max_sigma_m: float = 0.5, bounds_m: np.ndarray | None = None) -> None:
+        self.t: list[int] = []
+        self.p: list[np.ndarray] = []
+        self.R: list[np.ndarray] = []
+        self.ok: list[bool] = []
+        self.max_sigma_m = max_sigma_m
+        self.bounds_m = None if bounds_m is None else np.asarray(bounds_m, float)
+
+    def add(self, t_ns: int, p: np.ndarray, R: np.ndarray, cov_p: np.ndarray | None = None) -> None:
+        self.t.append(int(t_ns))
+        self.p.append(np.asarray(p, float).copy())
+        self.R.append(np.asarray(R, float).copy())
+        ok = bool(np.all(np.isfinite(p)))
+        if cov_p is not None:
+            ok &= bool(np.sqrt(max(cov_p[0, 0] + cov_p[1, 1], 0.0)) <= self.max_sigma_m)
+        if self.bounds_m is not None:
+            ok &= bool(np.all(p[:2] >= self.bounds_m[0]) and np.all(p[:2] <= self.bounds_m[1]))
+        self.ok.append(ok)
+
+    def __call__(self, t_ns: int):
+        if not self.t or t_ns < self.t[0] - 20_000_000:
+            return None
+        i = int(np.searchsorted(self.t, t_ns))
+        if not self.ok[min(i, len(self.t) - 1)]:
+            return None
+        if i >= len(self.t):
+            return self.p[-1], self.R[-1]
+        if i == 0 or self.t[i] == t_ns:
+            return self.p[i], self.R[i]
+        t0, t1 = self.t[i - 1], self.t[i]
+        a = (t_ns - t0) / (t1 - t0)
+        rots = Rotation.from_matrix(np.stack([self.R[i - 1], self.R[i]]))
+        R = Slerp([0.0, 1.0], rots)([a]).as_matrix()[0]
+        return (1 - a) * self.p[i - 1] + a * self.p[i], R
+
+
+def plausible_fix(fix, room: Room, margin_m: float) -> bool:
+    """A VLP fix the room allows: horizontal position within ``margin_m`` of the floor bounds,
+    0 < z < ceiling, finite covariance.  (A fix hundreds of metres away is a failed PnP, and one
+    such fix forced into the filter after its rejections can make it diverge.)"""
+    p = np.asarray(fix.p_m, float)
+    b = np.asarray(room.floor_bounds_m, float)
+    return bool(np.all(np.isfinite(p)) and np.all(p[:2] >= b[0] - margin_m) and np.all(p[:2] <= b[1] + margin_m)
+                and 0.0 < p[2] < room.ceiling_height_m and np.all(np.isfinite(fix.cov)))
+
+
+def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config: VlpConfig = VlpConfig(),
+                     fusion_config=None, gating_config: GatingConfig = GatingConfig(), *,
+                     progress: bool = False) -> GatedRun:
+    """VLP with gating and the ESKF in one loop (module docstring); returns a ``GatedRun``
+    (fused Trajectory at the IMU rate from the first fix, VLP Trajectory, gate logs, results)."""
+    from fusion.config import FusionConfig
+    from fusion.eskf import Eskf, initial_state
+    from fusion.run import _every, imu_inputs, step_speeds
+
+    fusion_config = fusion_config or FusionConfig()
+    room = room if room is not None else recording.room
+    if room is None or recording.camera is None or recording.frames is None or recording.imu is None:
+        raise GatedFusionError("run_gated_fusion needs a recording with cam0, imu0 and room.yaml")
+    imu = recording.imu
+    t = np.asarray(imu.t_ns, np.int64)
+    n = len(t)
+    if n < 2:
+        raise GatedFusionError("run_gated_fusion needs at least two IMU samples")
+    cfg = fusion_config
+    omega_in, f_in = imu_inputs(imu, cfg.imu_input)
+    zupt = np.zeros(n, bool)
+    if cfg.zero_velocity.enabled:
+        from pdr.tracker import zero_velocity
+
+        zupt = zero_velocity(imu, cfg.zero_velocity.detector) & _every(t, cfg.zero_velocity.rate_hz)
+    nhc = _every(t, cfg.nonholonomic.rate_hz) if cfg.nonholonomic.enabled else np.zeros(n, bool)
+    step_speed = step_speeds(imu, cfg) if cfg.step_speed.enabled else np.full(n, np.nan)
+
+    hist = _History(gating_config.max_prediction_sigma_m, room.floor_bounds_m)
+    est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=hist)
+    cam = recording.camera
+    exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
+    read_ns = int(round(cam.height * cam.line_time_s * 1e9))
+    eskf = None
+    k = 0  # next IMU sample to feed
+    pending: list = []
+    results: list[VlpResult] = []
+    out_t, out_p, out_R, out_cov = [], [], [], []
+    n_fixes = 0
+
+    def advance_to(t_stop: int) -> None:
+        nonlocal k, pending
+        while eskf is not None and k < n and t[k] <= t_stop:
+            arrived = [f for f in pending if int(f.arrival_t_ns) <= t[k]]
+            pending = [f for f in pending if int(f.arrival_t_ns) > t[k]]
+            sp = float(step_speed[k])
+            st = eskf.step(int(t[k]), omega_in[k], f_in[k], zero_velocity=bool(zupt[k]),
+                           nonholonomic=bool(nhc[k]), step_speed_m_s=sp if sp == sp else None, fixes=arrived)
+            nom = st.nominal
+            hist.add(int(t[k]), nom.p_m, nom.R_world_from_body, st.P[0:3, 0:3])
+            out_t.append(int(t[k]))
+            out_p.append(nom.p_m.copy())
+            out_R.append(nom.R_world_from_body.copy())
+            out_cov.append(st.P[0:3, 0:3].copy())
+            k += 1
+
+    frames = range(len(recording.frames))
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc="gated vlp+eskf", unit="frame")
+    for i in frames:
+        t_frame = int(recording.frames.t_ns[i])
+        arrival = t_frame + exp_ns + read_ns
+        advance_to(arrival)
+        r = est.push(t_frame, recording.frames.load(i))
+        if r is None:
+            continue
+        results.append(r)
+        m = r.measurement
+        if m is None or (gating_config.room_margin_m is not None
+                         and not plausible_fix(m, room, gating_config.room_margin_m)):
+            continue
+        n_fixes += 1
+        if eskf is None:
+            start_ns = max(int(m.arrival_t_ns), int(m.t_ns))
+            k0 = int(np.searchsorted(t, start_ns, side="left"))
+            if k0 >= n - 1:
+                break
+            lo = int(np.searchsorted(t, t[k0] - int(cfg.init.gravity_window_s * 1e9), side="left"))
+            state0 = initial_state(m, int(t[k0]), np.mean(imu.accel_m_s2[lo:k0 + 1], axis=0),
+                                   np.mean(imu.gyro_rad_s[lo:k0 + 1], axis=0), cfg)
+            eskf = Eskf(recording.imu_model, cfg, state0)
+            nom = state0.nominal
+            hist.add(int(t[k0]), nom.p_m, nom.R_world_from_body, state0.P[0:3, 0:3])
+            out_t.append(int(t[k0]))
+            out_p.append(nom.p_m.copy())
+            out_R.append(nom.R_world_from_body.copy())
+            out_cov.append(state0.P[0:3, 0:3].copy())
+            k = k0 + 1
+        else:
+            pending.append(m)
+    advance_to(int(t[-1]))
+    if not out_t:
+        raise GatedFusionError("no accepted VLP fix: the filter never started")
+    q = xyzw_to_wxyz(Rotation.from_matrix(np.stack(out_R)).as_quat())
+    fused = Trajectory("fused_gated", np.array(out_t, np.int64), np.stack(out_p), q, np.stack(out_cov))
+    return GatedRun(fused, trajectory_from_results(results, "vlp_gated"), est.logs, results, n_fixes,
+                    gating_config.candidate_layout)
