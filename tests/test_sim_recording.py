@@ -120,3 +120,13 @@ def test_dropped_frames_are_gaps_not_errors(tmp_path):
     assert set(np.unique(steps % 20_000_000).tolist()) == {0} and steps.max() >= 40_000_000
     assert any(g.stream.startswith("cam") for g in rec.gaps)
     assert len(rec.imu) == 121  # the IMU keeps running
+
+
+def test_simulated_walk_follows_recording_md_to_the_letter(tmp_path):
+    from conformance import check_recording_folder
+
+    root = simulate("paper-walk", tmp_path / "walk", seed=2, duration_s=0.2)
+    assert check_recording_folder(root) == []
+    files = {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and p.suffix != ".png"}
+    assert files == {"room.yaml", "mav0/cam0/sensor.yaml", "mav0/cam0/data.csv", "mav0/imu0/sensor.yaml",
+                     "mav0/imu0/data.csv", "mav0/state_groundtruth_estimate0/data.csv", "mav0/waypoints0/data.csv"}
