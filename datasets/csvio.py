@@ -9,6 +9,16 @@ import numpy as np
 from datasets.errors import RecordingError
 
 
+def read_text(path: Path, encoding: str = "utf-8") -> str:
+    """The text of an input file, or one RecordingError: missing file, or not UTF-8 text."""
+    if not path.is_file():
+        raise RecordingError(path, "missing file")
+    try:
+        return path.read_text(encoding=encoding)
+    except UnicodeDecodeError as err:
+        raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
+
+
 @dataclass(frozen=True)
 class Table:
     """A numeric CSV table: int64 timestamps, float columns (NaN only where empties are allowed)."""
@@ -32,13 +42,7 @@ def read_table(
     (starting with '#') must name at least that many.  Cells whose index is in
     ``optional_empty`` may be empty (read as NaN).  Timestamps must increase strictly.
     """
-    if not path.is_file():
-        raise RecordingError(path, "missing file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as err:
-        raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
-    raw_lines = text.splitlines()
+    raw_lines = read_text(path).splitlines()
     n_required = len(columns)
     n_allowed = n_required + len(extra_columns)
     header_seen = False

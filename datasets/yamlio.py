@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from datasets.csvio import read_text
 from datasets.errors import RecordingError
 
 
@@ -58,12 +59,7 @@ _LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_SEQUENCE_TAG, _co
 
 def load_yaml(path: Path) -> LineDict:
     """Load a YAML mapping; any syntax problem becomes one RecordingError with its line."""
-    if not path.is_file():
-        raise RecordingError(path, "missing file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as err:
-        raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
+    text = read_text(path)
     try:
         loader = _LineLoader(text)
         loader.name = str(path)

@@ -29,6 +29,7 @@ from typing import Callable, Iterable, Iterator, Sequence
 import cv2
 import numpy as np
 
+from datasets.csvio import read_text
 from datasets.errors import RecordingError
 from datasets.records import CameraModel, ImuData, ImuModel, Room
 
@@ -114,12 +115,7 @@ def _pick_delimiter(header: str) -> str:
 def read_header_csv(path: str | Path, *, comment_prefix: str | None = None) -> HeaderCsv:
     """Read ``path``; ``comment_prefix`` lines (other than a header starting with it) are skipped."""
     path = Path(path)
-    if not path.is_file():
-        raise RecordingError(path, "missing file")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
+    text = read_text(path, encoding="utf-8-sig")
     raw = text.splitlines()
     header_line = None
     for number, line in enumerate(raw, start=1):
