@@ -194,7 +194,11 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
     """
     config = config or ReplayConfig()
     notes: list[str] = []
-    room = room or rec.room
+    if room is not None and room is not rec.room:
+        from dataclasses import replace
+
+        rec = replace(rec, room=room)  # the log then carries the room the estimates used
+    room = rec.room
     trajectories: dict[str, Trajectory] = {}
     vlp_results: list[Any] = []
     fused = pdr_result = None
