@@ -30,3 +30,23 @@ def test_replay_from_mcap_equals_replay_from_folder_with_room_override(tmp_path:
         a, b = first.trajectories[name], again.trajectories[name]
         np.testing.assert_array_equal(a.t_ns, b.t_ns)
         np.testing.assert_array_equal(a.p_m, b.p_m)
+
+
+def test_replay_config_round_trips_through_its_dict() -> None:
+    import json
+
+    for motion in ("handheld", "handheld-imu", "cart"):
+        config = ReplayConfig.preset(motion, ("fused", "vlp"))
+        logged = json.loads(json.dumps(config.to_dict()))  # as stored in the MCAP
+        assert ReplayConfig.from_dict(logged) == config
+
+
+def test_replay_config_rejects_unknown_keys() -> None:
+    import pytest
+
+    from datasets.errors import ConfigError
+
+    logged = ReplayConfig().to_dict()
+    logged["fusion"]["gate_probabilty"] = 0.9
+    with pytest.raises(ConfigError, match="gate_probabilty"):
+        ReplayConfig.from_dict(logged)

@@ -12,8 +12,9 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="recording folder (RECORDING.md) or RUN.mcap written by refrec")
-    parser.add_argument("--estimators", default="fused,vlp,pdr", help="comma-separated: fused, vlp, pdr, smoothed")
-    parser.add_argument("--motion", default="handheld", choices=("handheld", "handheld-imu", "cart"),
+    parser.add_argument("--estimators", default=None, help="comma-separated: fused, vlp, pdr, smoothed "
+                        "(default fused,vlp,pdr; an MCAP input defaults to its logged configuration)")
+    parser.add_argument("--motion", default=None, choices=("handheld", "handheld-imu", "cart"),
                         help="what propagates the fused filter: handheld = PDR steps (default), "
                              "handheld-imu = strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart")
     parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
@@ -44,9 +45,17 @@ def run(args: argparse.Namespace) -> int:
     from datasets.recording import read_room_yaml, write_tum
     from tools.pipeline import ReplayConfig, replay
 
-    names = tuple(n.strip() for n in args.estimators.split(",") if n.strip())
-    config = ReplayConfig.preset(args.motion, names)
-    rec, _logged_config = load_input(args.input)
+    rec, logged_config = load_input(args.input)
+    names = tuple(n.strip() for n in (args.estimators or "fused,vlp,pdr").split(",") if n.strip())
+    if logged_config is not None and args.motion is None:
+        config = ReplayConfig.from_dict(logged_config)  # replay the log as it was run
+        if args.estimators:
+            from dataclasses import replace
+
+            config = replace(config, estimators=names)
+        print("configuration: the one logged in the MCAP")
+    else:
+        config = ReplayConfig.preset(args.motion or "handheld", names)
     warnings: list[str] = []
     room = read_room_yaml(args.room, warnings) if args.room else None
     for warning in (*rec.warnings, *warnings):

@@ -99,6 +99,25 @@ class ReplayConfig:
             return cls(estimators=estimators, fusion=fusion, fused_model="strapdown")
         return cls(estimators=estimators)
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ReplayConfig":
+        """The inverse of ``to_dict`` (e.g. the resolved configuration logged in an MCAP)."""
+        from fusion.config import FusionConfig
+        from fusion.pdr_filter import PdrFilterConfig
+        from pdr.config import PdrConfig
+        from vlp.config import VlpConfig
+
+        parts = {"vlp": VlpConfig, "fusion": FusionConfig, "pdr": PdrConfig, "pdr_filter": PdrFilterConfig}
+        unknown = sorted(set(data) - set(parts) - {"estimators", "fused_model"})
+        if unknown:
+            raise ConfigError(f"replay configuration: unknown key(s) {', '.join(unknown)}")
+        kwargs: dict[str, Any] = {k: dataclass_from_dict(c, data[k]) for k, c in parts.items() if k in data}
+        if "estimators" in data:
+            kwargs["estimators"] = tuple(data["estimators"])
+        if "fused_model" in data:
+            kwargs["fused_model"] = data["fused_model"]
+        return cls(**kwargs)
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "estimators": list(self.estimators),
@@ -108,6 +127,33 @@ class ReplayConfig:
             "fused_model": self.fused_model,
             "pdr_filter": _as_dict(self.pdr_filter),
         }
+
+
+def dataclass_from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild a (nested) frozen config dataclass from its ``asdict`` form.
+
+    Unknown keys are a ConfigError (a log written by another version says so rather than
+    being silently half-applied); tuples come back as tuples.
+    """
+    import dataclasses
+    import typing
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{cls.__name__}: unknown key(s) {', '.join(unknown)}")
+    values = {}
+    for name, value in data.items():
+        hint = hints.get(name)
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            value = dataclass_from_dict(hint, value)
+        elif isinstance(value, list) and typing.get_origin(hint) is tuple:
+            value = tuple(value)
+        values[name] = value
+    return cls(**values)
 
 
 def _as_dict(config: Any) -> dict[str, Any]:
