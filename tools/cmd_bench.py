@@ -19,17 +19,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--only", choices=PARTS, action="append", help="run only these parts")
 
 
-def _one_core() -> None:
-    """Pin to one core (the targets are per core) where the OS allows it."""
-    if hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-        except OSError:
-            pass
+def _one_core() -> bool:
+    """Pin to one core (the targets are per core) where the OS allows it; True if pinned."""
+    if not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    except OSError:
+        return False
+    return True
 
 
 def run(args: argparse.Namespace) -> int:
-    _one_core()
+    pinned = _one_core()
+    print(f"pinned to one core: {'yes' if pinned else 'no (the OS refused; figures may use more cores)'}")
     results: dict[str, dict] = {}
     for part in args.only or PARTS:
         try:
