@@ -148,7 +148,22 @@ def phases(spectrum_leds: np.ndarray) -> np.ndarray:
     return np.angle(spectrum_leds)
 
 
-class SlidingDft:
+class _FrameWindow:
+    """Fill state shared by the sliding spectra: ``n_window`` frames, ``_count`` pushed so far."""
+
+    n_window: int
+    _count: int
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.n_window
+
+    @property
+    def count(self) -> int:
+        return self._count
+
+
+class SlidingDft(_FrameWindow):
     """eq. (3) at fixed bins, updated per frame (O(bins x POIs) per push).
 
     ``push(x)`` with the (P,) POI means of a new frame; ``full`` once N frames are in;
@@ -167,13 +182,6 @@ class SlidingDft:
         self._count = 0
         self._resync = int(resync) if resync else 20 * self.n_window
 
-    @property
-    def full(self) -> bool:
-        return self._count >= self.n_window
-
-    @property
-    def count(self) -> int:
-        return self._count
 
     def window(self) -> np.ndarray:
         """(N, P) intensities of the current window, oldest first."""
@@ -276,7 +284,7 @@ def corrected_window_spectrum(x: np.ndarray, t_s: np.ndarray, led_frequencies_hz
     return timed_dft(x, t + delta, f_all), delta
 
 
-class SlidingTimedDft:
+class SlidingTimedDft(_FrameWindow):
     """``timed_dft`` over the last N frames, updated per frame.
 
     The fit's normal equations A^T A ((1 + 2M)^2) and A^T x ((1 + 2M) x P) are sliding sums:
@@ -298,13 +306,6 @@ class SlidingTimedDft:
         self._count = 0
         self._resync = int(resync) if resync else 20 * self.n_window
 
-    @property
-    def full(self) -> bool:
-        return self._count >= self.n_window
-
-    @property
-    def count(self) -> int:
-        return self._count
 
     def window(self) -> tuple[np.ndarray, np.ndarray]:
         """((N, P) intensities, (N,) instants) oldest first."""
