@@ -45,7 +45,10 @@ class StepEvents:
 
     def between(self, t0_ns: int, t1_ns: int) -> "StepEvents":
         """The steps whose peak lies in (t0_ns, t1_ns]."""
-        keep = (self.t_ns > t0_ns) & (self.t_ns <= t1_ns)
+        return self.select((self.t_ns > t0_ns) & (self.t_ns <= t1_ns))
+
+    def select(self, keep: np.ndarray) -> "StepEvents":
+        """The steps where the boolean (or index) array ``keep`` says so."""
         return StepEvents(
             t_ns=self.t_ns[keep],
             start_t_ns=self.start_t_ns[keep],

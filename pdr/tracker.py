@@ -27,7 +27,6 @@ from pdr.heading import Attitude, heading_from_attitude, heading_to_direction, r
 from pdr.length import StepLengthModel
 from pdr.steps import StepEvents, detect_steps, sample_rate_hz
 
-
 @dataclass(frozen=True)
 class StepLog:
     """One row per step: when, how long, which way, and where the walker was after it."""
@@ -41,7 +40,6 @@ class StepLog:
     def __len__(self) -> int:
         return len(self.t_ns)
 
-
 @dataclass(frozen=True)
 class PdrResult:
     """``trajectory``: the start pose then one row per step (attitude from the AHRS)."""
@@ -51,7 +49,6 @@ class PdrResult:
     log: StepLog
     attitude: Attitude
     standing: np.ndarray  # (N,) bool per IMU sample
-
 
 def step_headings(attitude: Attitude, steps: StepEvents, config: PdrConfig) -> np.ndarray:
     """Walking direction per step: circular mean of the phone heading over the step, plus offset."""
@@ -68,11 +65,9 @@ def step_headings(attitude: Attitude, steps: StepEvents, config: PdrConfig) -> n
     mean = np.arctan2(cs[hi] - cs[lo], cc[hi] - cc[lo])
     return mean + config.heading_offset_rad
 
-
 def step_displacements(lengths_m: np.ndarray, headings_rad: np.ndarray) -> np.ndarray:
     """(K, 2) world xy displacement per step: L (-sin psi, cos psi)."""
     return np.asarray(lengths_m, dtype=float)[:, None] * heading_to_direction(headings_rad)
-
 
 def displacement_covariance(lengths_m: np.ndarray, headings_rad: np.ndarray, length_sigma_m: np.ndarray | float,
                             heading_sigma_rad: np.ndarray | float) -> np.ndarray:
@@ -89,7 +84,6 @@ def displacement_covariance(lengths_m: np.ndarray, headings_rad: np.ndarray, len
     u = heading_to_direction(psi)
     du = np.stack([-np.cos(psi), -np.sin(psi)], axis=-1)
     return (sl**2)[:, None, None] * u[:, :, None] * u[:, None, :] + ((L * sp) ** 2)[:, None, None] * du[:, :, None] * du[:, None, :]
-
 
 def zero_velocity(imu: ImuData, config: ZeroVelocityConfig | None = None) -> np.ndarray:
     """Standing detector: True per IMU sample where the phone (and walker) stand still.
@@ -114,7 +108,6 @@ def zero_velocity(imu: ImuData, config: ZeroVelocityConfig | None = None) -> np.
     still = binary_closing(np.pad(still, close, mode="edge"), structure=np.ones(close, dtype=bool))[close:-close]
     return _drop_short(still, imu.t_ns, int(config.min_duration_s * 1e9))
 
-
 def gyro_bias_from_standing(imu: ImuData, standing: np.ndarray, min_duration_s: float = 0.5,
                             max_bias_rad_s: float = 0.05) -> np.ndarray:
     """(3,) gyro bias: the mean rate over all usable standing stretches (offline, whole walk).
@@ -138,7 +131,6 @@ def gyro_bias_from_standing(imu: ImuData, standing: np.ndarray, min_duration_s: 
             count += int(sel.sum())
     return total / count if count else total
 
-
 def standing_intervals(t_ns: np.ndarray, standing: np.ndarray) -> np.ndarray:
     """(M, 2) int64 [start_ns, end_ns] of each standing stretch."""
     s = np.asarray(standing, dtype=bool)
@@ -147,7 +139,6 @@ def standing_intervals(t_ns: np.ndarray, standing: np.ndarray) -> np.ndarray:
     ends = np.flatnonzero(edges == -1) - 1
     return np.stack([t_ns[starts], t_ns[ends]], axis=1).astype(np.int64) if len(starts) else np.zeros((0, 2), dtype=np.int64)
 
-
 def _drop_short(mask: np.ndarray, t_ns: np.ndarray, min_ns: int) -> np.ndarray:
     out = mask.copy()
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -155,7 +146,6 @@ def _drop_short(mask: np.ndarray, t_ns: np.ndarray, min_ns: int) -> np.ndarray:
         if t_ns[b - 1] - t_ns[a] < min_ns:
             out[a:b] = False
     return out
-
 
 def run_pdr(
     imu: ImuData,
@@ -194,7 +184,7 @@ def run_pdr(
     steps = detect_steps(imu.t_ns, imu.accel_m_s2, config.steps)
     if len(steps):
         idx = np.clip(np.searchsorted(imu.t_ns, steps.t_ns), 0, len(imu) - 1)
-        steps = _select(steps, ~standing[idx])
+        steps = steps.select(~standing[idx])
     model = length_model or StepLengthModel(config.length)
     lengths = model.lengths(steps)
     headings = step_headings(attitude, steps, config)
@@ -210,12 +200,3 @@ def run_pdr(
     trajectory = Trajectory(name="pdr", t_ns=t_out, p_m=p_out, q_wxyz=attitude.q_wxyz[idx])
     return PdrResult(trajectory=trajectory, steps=steps, log=log, attitude=attitude, standing=standing)
 
-
-def _select(steps: StepEvents, keep: np.ndarray) -> StepEvents:
-    return StepEvents(
-        t_ns=steps.t_ns[keep],
-        start_t_ns=steps.start_t_ns[keep],
-        accel_peak_to_peak=steps.accel_peak_to_peak[keep],
-        accel_max_m_s2=steps.accel_max_m_s2[keep],
-        accel_min_m_s2=steps.accel_min_m_s2[keep],
-    )
