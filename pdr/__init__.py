@@ -1,13 +1,15 @@
-"""Pedestrian dead reckoning: steps, Weinberg step length, AHRS heading, PDR-only tracker.
+"""Pedestrian dead reckoning: steps, Weinberg / inverted-pendulum step length, AHRS heading, PDR-only tracker.
 
 Public API (all pure functions on frozen dataclasses, plus two small stateful shells):
 
 - ``pdr.config``: ``PdrConfig``, ``StepDetectorConfig``, ``StepLengthConfig``, ``AhrsConfig``,
   ``ZeroVelocityConfig``.
 - ``pdr.steps``: ``detect_steps(t_ns, accel_m_s2, config) -> StepEvents``.
-- ``pdr.length``: ``weinberg_length``, ``StepLengthModel`` (``lengths``, ``update``), ``update_k``.
+- ``pdr.length``: ``weinberg_length``, ``inverted_pendulum_chord``, ``vertical_position_m``,
+  ``vertical_bounce_m``, ``step_length_feature``, ``StepLengthModel`` (``lengths``, ``update``),
+  ``update_k``; ``StepLengthConfig.model`` picks Weinberg (default) or the inverted pendulum.
 - ``pdr.heading``: ``run_ahrs(...) -> Attitude``, ``heading_from_attitude``, ``tilt_from_accel``.
-- ``pdr.tracker``: ``run_pdr(imu, start_p_m, start_yaw_rad, config) -> PdrResult``,
+- ``pdr.tracker``: ``run_pdr(imu, start_p_m, start_yaw_rad, config, *, length_model, attitude) -> PdrResult``,
   ``zero_velocity(imu, config)``, ``standing_intervals``, ``gyro_bias_from_standing``,
   ``step_headings``, ``step_displacements``, ``displacement_covariance``.
 

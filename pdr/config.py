@@ -58,11 +58,18 @@ class StepDetectorConfig:
         _require(self.max_step_interval_s > self.min_step_interval_s, "steps.max_step_interval_s", "must exceed min_step_interval_s")
 
 
+STEP_LENGTH_MODELS = ("weinberg", "inverted-pendulum")
+
+
 @dataclass(frozen=True)
 class StepLengthConfig:
-    """Weinberg step length L = K (a_max - a_min)^(1/4) and the online calibration of K.
+    """Step length L = K x per step and the online calibration of K.
 
-    ``weinberg_k`` is in m / (m/s^2)^(1/4) (accelerations in m/s^2, not in g).  The online
+    ``model="weinberg"``: x = (a_max - a_min)^(1/4), K = ``weinberg_k`` in m / (m/s^2)^(1/4)
+    (accelerations in m/s^2, not in g).  ``model="inverted-pendulum"`` (Zijlstra & Hof 2003):
+    x = 2 sqrt(2 l h - h^2) with h the vertical bounce of the phone over the step (m, from the
+    band-passed vertical acceleration integrated twice, ``bounce_band_hz``) and l =
+    ``leg_length_m``; K = ``pendulum_k`` (dimensionless, 1 for the ideal pendulum).  The online
     calibration is a scalar Kalman filter on K (see ``pdr.length``): ``k_sigma`` is the prior
     standard deviation of K, ``reference_sigma_m`` the noise of one reference distance and
     ``reference_sigma_fraction`` a further noise proportional to the distance (a chord between
@@ -70,6 +77,10 @@ class StepLengthConfig:
     """
 
     weinberg_k: float = 0.37
+    model: str = "weinberg"  # "weinberg" or "inverted-pendulum" (see pdr.length)
+    pendulum_k: float = 0.95  # dimensionless K of the inverted-pendulum model
+    leg_length_m: float = 0.9  # pendulum length l of the inverted-pendulum model
+    bounce_band_hz: tuple[float, float] = (0.7, 3.0)  # band of the vertical acceleration that is integrated
     min_length_m: float = 0.2
     max_length_m: float = 1.4
     k_sigma: float = 0.1
@@ -80,6 +91,12 @@ class StepLengthConfig:
 
     def __post_init__(self) -> None:
         _positive("length.weinberg_k", self.weinberg_k)
+        _require(self.model in STEP_LENGTH_MODELS, "length.model", f"must be one of {', '.join(STEP_LENGTH_MODELS)}, got {self.model!r}")
+        _positive("length.pendulum_k", self.pendulum_k)
+        _positive("length.leg_length_m", self.leg_length_m)
+        band = tuple(float(v) for v in self.bounce_band_hz)
+        _require(len(band) == 2 and all(math.isfinite(v) and v > 0 for v in band) and band[0] < band[1],
+                 "length.bounce_band_hz", f"must be two positive frequencies (low, high) with low < high, got {self.bounce_band_hz!r}")
         _positive("length.min_length_m", self.min_length_m)
         _positive("length.max_length_m", self.max_length_m)
         _require(self.max_length_m > self.min_length_m, "length.max_length_m", "must exceed min_length_m")
@@ -145,6 +162,9 @@ class PdrConfig:
     ``heading_offset_rad`` a constant angle from that direction to the walking direction
     (positive counter-clockwise seen from above).  See ``pdr.heading``.  Yaw comes from the gyro
     alone, so ``gyro_bias_from_standing`` removes the gyro bias measured while standing.
+    ``heading_delay_s`` shifts the window over which a step's heading is averaged later in time
+    (0: the step itself, previous peak to this peak); an empirical knob for walkers whose phone
+    yaw trails their path (tools.real_pdr_eval chooses it on half of the real walks).
     """
 
     steps: StepDetectorConfig = field(default_factory=StepDetectorConfig)
@@ -153,6 +173,7 @@ class PdrConfig:
     zupt: ZeroVelocityConfig = field(default_factory=ZeroVelocityConfig)
     right_axis_body: tuple[float, float, float] = (1.0, 0.0, 0.0)
     heading_offset_rad: float = 0.0
+    heading_delay_s: float = 0.0  # a step's heading is taken over [start, peak] shifted later by this
     gyro_bias_from_standing: bool = False  # subtract the mean gyro over the standing stretches
     gyro_bias_min_standing_s: float = 0.5  # ... at least this long
     gyro_bias_max_rad_s: float = 0.05  # ... and quieter than this (else the walker was turning)
@@ -162,5 +183,7 @@ class PdrConfig:
         _require(len(axis) == 3 and all(math.isfinite(v) for v in axis), "right_axis_body", "must be three finite numbers")
         _require(math.hypot(*axis) > 1e-9, "right_axis_body", "must not be the zero vector")
         _require(math.isfinite(self.heading_offset_rad), "heading_offset_rad", "must be finite")
+        _require(math.isfinite(self.heading_delay_s) and abs(self.heading_delay_s) <= 5.0, "heading_delay_s",
+                 f"must be a finite number of seconds within +-5, got {self.heading_delay_s!r}")
         _positive("gyro_bias_min_standing_s", self.gyro_bias_min_standing_s)
         _positive("gyro_bias_max_rad_s", self.gyro_bias_max_rad_s)

@@ -15,7 +15,7 @@ step's peak to this one), the inputs of Weinberg's step length (``pdr.length``).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -32,6 +32,9 @@ class StepEvents:
     previous step's peak, or ``t_ns`` minus the typical step period for the first step of a
     walking bout).  ``accel_max_m_s2``/``accel_min_m_s2`` are the filtered |a| at the peak and
     at the lowest point of the step; ``accel_peak_to_peak`` their difference (m/s^2).
+    ``vertical_bounce_m`` is the phone's vertical displacement range over the step (m) when the
+    attitude was known (``pdr.length.vertical_bounce_m``, the inverted-pendulum model's input),
+    else None.
     """
 
     t_ns: np.ndarray  # (K,) int64
@@ -39,6 +42,7 @@ class StepEvents:
     accel_peak_to_peak: np.ndarray  # (K,) m/s^2
     accel_max_m_s2: np.ndarray  # (K,)
     accel_min_m_s2: np.ndarray  # (K,)
+    vertical_bounce_m: np.ndarray | None = None  # (K,) or None
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -55,7 +59,15 @@ class StepEvents:
             accel_peak_to_peak=self.accel_peak_to_peak[keep],
             accel_max_m_s2=self.accel_max_m_s2[keep],
             accel_min_m_s2=self.accel_min_m_s2[keep],
+            vertical_bounce_m=None if self.vertical_bounce_m is None else self.vertical_bounce_m[keep],
         )
+
+    def with_bounce(self, vertical_bounce_m: np.ndarray) -> "StepEvents":
+        """The same steps carrying one vertical bounce (m) each."""
+        h = np.asarray(vertical_bounce_m, dtype=float)
+        if h.shape != self.t_ns.shape:
+            raise ValueError(f"need one bounce per step: {h.shape} vs {self.t_ns.shape}")
+        return replace(self, vertical_bounce_m=h)
 
     @property
     def duration_s(self) -> np.ndarray:

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from datasets.records import ImuData, Trajectory
 from pdr.config import PdrConfig, ZeroVelocityConfig
 from pdr.heading import Attitude, heading_from_attitude, heading_to_direction, run_ahrs, tilt_from_accel
-from pdr.length import StepLengthModel
+from pdr.length import StepLengthModel, vertical_bounce_m
 from pdr.steps import StepEvents, detect_steps, sample_rate_hz
 
 @dataclass(frozen=True)
@@ -51,14 +51,18 @@ class PdrResult:
     standing: np.ndarray  # (N,) bool per IMU sample
 
 def step_headings(attitude: Attitude, steps: StepEvents, config: PdrConfig) -> np.ndarray:
-    """Walking direction per step: circular mean of the phone heading over the step, plus offset."""
+    """Walking direction per step: circular mean of the phone heading over the step, plus offset.
+
+    The window is [start_t_ns, t_ns] shifted by ``config.heading_delay_s`` (clamped to the record).
+    """
     psi = heading_from_attitude(attitude.R_world_from_body, config.right_axis_body)
     c, s = np.cos(psi), np.sin(psi)
     # Cumulative sums give every step's window mean in O(N).
     cc = np.concatenate([[0.0], np.cumsum(c)])
     cs = np.concatenate([[0.0], np.cumsum(s)])
-    lo = np.searchsorted(attitude.t_ns, steps.start_t_ns, side="left")
-    hi = np.searchsorted(attitude.t_ns, steps.t_ns, side="right")
+    delay_ns = int(round(config.heading_delay_s * 1e9))
+    lo = np.searchsorted(attitude.t_ns, steps.start_t_ns + delay_ns, side="left")
+    hi = np.searchsorted(attitude.t_ns, steps.t_ns + delay_ns, side="right")
     hi = np.maximum(hi, lo + 1)
     hi = np.minimum(hi, len(psi))
     lo = np.minimum(lo, hi - 1)
@@ -147,6 +151,15 @@ def _drop_short(mask: np.ndarray, t_ns: np.ndarray, min_ns: int) -> np.ndarray:
             out[a:b] = False
     return out
 
+def _attitude_on(attitude: Attitude, t_ns: np.ndarray, start_yaw_rad: float,
+                 right_axis_body: tuple[float, float, float]) -> Attitude:
+    """An external attitude resampled at ``t_ns`` (slerp) and yawed to ``start_yaw_rad`` at t_ns[0]."""
+    R = attitude.at(t_ns)
+    psi0 = float(heading_from_attitude(R[0], right_axis_body))
+    R = Rotation.from_euler("z", start_yaw_rad - psi0).as_matrix()[None] @ R
+    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    return Attitude(np.asarray(t_ns, dtype=np.int64), q)
+
 def run_pdr(
     imu: ImuData,
     start_p_m: np.ndarray,
@@ -154,6 +167,7 @@ def run_pdr(
     config: PdrConfig | None = None,
     *,
     length_model: StepLengthModel | None = None,
+    attitude: Attitude | None = None,
 ) -> PdrResult:
     """PDR-only track of a walk from its IMU stream.
 
@@ -164,6 +178,11 @@ def run_pdr(
     Steps detected while the standing detector fires are dropped.  With
     ``config.gyro_bias_from_standing`` the gyro bias measured while standing
     (``gyro_bias_from_standing``) is subtracted before the attitude is integrated.
+    ``attitude``: an external R_world_from_body (e.g. the phone's own magnetometer-aided
+    rotation vector) used instead of the AHRS, turned about the vertical so that its heading
+    at the first IMU sample is ``start_yaw_rad``.  With ``config.length.model ==
+    "inverted-pendulum"`` every step carries its vertical bounce (``pdr.length.vertical_bounce_m``
+    on the attitude used).
     """
     config = config or PdrConfig()
     start = np.zeros(3)
@@ -179,12 +198,18 @@ def run_pdr(
     gyro = imu.gyro_rad_s
     if config.gyro_bias_from_standing:
         gyro = gyro - gyro_bias_from_standing(imu, standing, config.gyro_bias_min_standing_s, config.gyro_bias_max_rad_s)
-    attitude = run_ahrs(imu.t_ns, gyro, imu.accel_m_s2, config.ahrs, R0_world_from_body=R0)
+    if attitude is None:
+        attitude = run_ahrs(imu.t_ns, gyro, imu.accel_m_s2, config.ahrs, R0_world_from_body=R0)
+    else:
+        attitude = _attitude_on(attitude, imu.t_ns, start_yaw_rad, config.right_axis_body)
 
     steps = detect_steps(imu.t_ns, imu.accel_m_s2, config.steps)
     if len(steps):
         idx = np.clip(np.searchsorted(imu.t_ns, steps.t_ns), 0, len(imu) - 1)
         steps = steps.select(~standing[idx])
+    if config.length.model == "inverted-pendulum":
+        steps = steps.with_bounce(vertical_bounce_m(imu.t_ns, imu.accel_m_s2, attitude.R_world_from_body, steps,
+                                                    config.length.bounce_band_hz))
     model = length_model or StepLengthModel(config.length)
     lengths = model.lengths(steps)
     headings = step_headings(attitude, steps, config)

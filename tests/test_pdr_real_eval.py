@@ -58,18 +58,34 @@ def test_score_trace_closed_form():
 
 @pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
 def test_real_smartphone_walks_pdr_figure():
-    result = evaluate_indoor_competition(DATA)
-    assert len(result["traces"]) == 15
+    result = evaluate_indoor_competition(DATA)  # method "pendulum": K fitted on the tune half only
+    assert result["method"] == "pendulum" and len(result["traces"]) == 15
     pct = np.array([f["error_pct"] for f in result["traces"].values()])
+    split = np.array([f["split"] for f in result["traces"].values()])
+    assert (split == "tune").sum() == 8 and (split[::2] == "tune").all()
     assert np.median(pct) == pytest.approx(result["median_error_pct"])
-    # Leave-one-out K stays close to one value for this one phone.
+    assert np.median(pct[split == "test"]) == pytest.approx(result["test_median_error_pct"])
+    # One K for every trace, the physical pendulum's within 10 %.
     ks = np.array(list(result["k_per_trace"].values()))
-    assert np.ptp(ks) < 0.05
-    # Measured figure (see the report): the target is <= 3 %.
+    assert np.ptp(ks) == 0.0 and 0.9 < ks[0] < 1.1
+    # Measured figures (see the report): the target is <= 3 %, not met.
     assert result["median_error_pct"] <= MEASURED_MEDIAN_PCT + 0.05
+    assert result["test_median_error_pct"] <= MEASURED_TEST_MEDIAN_PCT + 0.05
 
 
-MEASURED_MEDIAN_PCT = 5.52
+@pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
+def test_real_walks_previous_weinberg_figure_is_reproduced():
+    result = evaluate_indoor_competition(DATA, calibration="leave-one-out")
+    assert result["method"] == "weinberg-loo"
+    ks = np.array(list(result["k_per_trace"].values()))
+    assert np.ptp(ks) < 0.05  # leave-one-out K stays close to one value for this one phone
+    assert result["median_error_pct"] == pytest.approx(PREVIOUS_MEDIAN_PCT, abs=0.01)
+    assert result["test_median_error_pct"] > MEASURED_TEST_MEDIAN_PCT + 0.5  # the pendulum is better on the test half
+
+
+MEASURED_MEDIAN_PCT = 4.36  # method "pendulum", all 15 walks
+MEASURED_TEST_MEDIAN_PCT = 5.37  # ... the 7 walks of the test half
+PREVIOUS_MEDIAN_PCT = 5.52  # Weinberg, leave-one-out K (session 1)
 
 
 @pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")

@@ -2,35 +2,69 @@
 
 For every trace of ../shared/data/indoor-location-competition-20 the PDR-only tracker
 (``pdr.tracker.run_pdr``, started at the origin with heading 0: the floor plan's frame is
-unknown to the phone) is interpolated at the waypoint times and aligned to the waypoints by a
-2-D rigid transform (rotation + translation, least squares; Umeyama 1991 without scale).  The
-figure per trace is
+unknown to the phone) is interpolated (linearly between step instants) at the waypoint times
+and aligned to the waypoints by a 2-D rigid transform (rotation + translation, least squares
+over all waypoints of the trace; Umeyama 1991 without scale).  The figure per trace is
 
     error_pct = 100 * mean_i |R p_i + t - w_i| / (sum of distances between successive waypoints)
 
-i.e. the mean waypoint error after alignment as a percentage of the distance walked (the
-surveyed path, straight between waypoints).  RMS, maximum and final errors are reported too.
+i.e. "waypoint error" = the MEAN over the trace's waypoints of the horizontal distance between
+the aligned PDR position and the surveyed waypoint, and "distance walked" = the surveyed path
+(straight between waypoints, a lower bound of what was walked).  The headline is the median of
+error_pct over the 15 traces.  This is the definition the previous session used and it matches
+the issue's wording, so it is kept; RMS, maximum and final errors and the median with the PDR
+track's own length as the distance are printed beside it.
 
-Weinberg's K for this phone: ``calibration="leave-one-out"`` (default) fits K on the OTHER 14
-traces (least squares of waypoint path length against the sum of Weinberg roots) and applies it
-to the held-out trace, so no trace is scored with a K fitted on itself; ``"default"`` uses
-``PdrConfig().length.weinberg_k`` unchanged.  ``"oracle-segments"`` is a DIAGNOSTIC that cheats:
-every step between two waypoints gets the length (chord / number of steps) that makes that
-segment exactly as long as surveyed, so what error remains comes from the headings, the
-non-straight walking between waypoints and the waypoints themselves - a floor for any
-step-length model under this metric.
+Methods (``METHODS``), each a fixed configuration for this phone:
+
+- ``weinberg-loo`` (the previous headline, 5.52 %): Weinberg's L = K (a_max - a_min)^(1/4) with
+  K fitted (least squares of surveyed distance against the sum of roots) on the OTHER 14 traces.
+- ``pendulum``: the inverted-pendulum step length of Zijlstra & Hof (2003),
+  L = K 2 sqrt(2 l h - h^2) with h the phone's vertical bounce per step (``pdr.length``),
+  l = 0.9 m (the result hardly depends on l: K absorbs it), K fitted on the TUNE half only (``tune_indices``) and scored on every trace; the
+  TEST half was never used to choose anything in it.
+  Headings: the gyro AHRS, each step's window shifted ``PENDULUM_HEADING_DELAY_S`` later
+  (chosen on the tune half; ``pendulum-d0`` is the same without the shift).  Why a later
+  heading fits better is not known: the phone's yaw may trail the walked path in turns, or the
+  waypoint taps may lag the IMU clock (shifting the waypoint times by +0.5 s helps the tune half
+  too, but not the test half).
+- ``pendulum-rv``: the same with the heading (and vertical) of the phone's own magnetometer-aided
+  TYPE_ROTATION_VECTOR instead of our gyro AHRS.
+- ``weinberg-online``: CAUSAL calibration from the waypoints (reported separately, it uses the
+  ground truth): the steps between waypoints j and j+1 get the K that the scalar Kalman filter of
+  ``pdr.length.StepLengthModel`` had after absorbing segments 0..j-1 (surveyed chord against the
+  sum of Weinberg roots, reference noise ``ONLINE_*``); the first segment uses the default K.
+- Diagnostics that CHEAT (not PDR results, bounds on what a step-length model can give under
+  this metric): ``oracle-segments`` gives every step between two waypoints the length that makes
+  that segment as long as surveyed (headings unchanged); ``oracle-scale`` multiplies the
+  ``pendulum`` lengths of each trace by the single factor that minimises that trace's error.
+
+Tune/test split: traces sorted by floor/name, even positions tune, odd positions test (8 / 7).
 
     python -m tools.real_pdr_eval [DATA_DIR]
 """
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 TRACE_GLOB = "site1/*/path_data_files/*.txt"
+METHODS = ("weinberg-loo", "pendulum-d0", "pendulum", "pendulum-rv", "weinberg-online", "oracle-segments", "oracle-scale")
+DIAGNOSTICS = ("weinberg-online", "oracle-segments", "oracle-scale")
+CALIBRATIONS = ("leave-one-out", "default", "oracle-segments")  # the previous API's names (``calibration=``)
+PENDULUM_LEG_LENGTH_M = 0.9
+# Heading window shifted 0.4 s later (``PdrConfig.heading_delay_s``), chosen on the tune half
+# from 0, 0.2, ..., 1.0 s (tune medians 4.24, 4.18, 4.16, 4.16, 4.20, 4.25 %: the smaller of the tie).
+PENDULUM_HEADING_DELAY_S = 0.4
+# Noise of one waypoint-chord reference for ``weinberg-online`` (chosen on the tune half among
+# (0.15 m, 5 %, K sigma 0.1), (1 m, 10 %, 0.1) and (1 m, 20 %, 0.05): taps on the plan are ~1 m off
+# and the walk between two waypoints is not straight).
+ONLINE_REFERENCE_SIGMA_M = 1.0
+ONLINE_REFERENCE_SIGMA_FRACTION = 0.2
+ONLINE_K_SIGMA = 0.05
 
 
 def rigid_align_2d(source_xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -57,6 +91,11 @@ def trace_files(data_dir: str | Path) -> list[Path]:
     if (root / "indoor-location-competition-20").is_dir():
         root = root / "indoor-location-competition-20"
     return sorted(root.glob(TRACE_GLOB))
+
+
+def tune_indices(n: int) -> np.ndarray:
+    """Positions (in ``trace_files`` order) of the tuning half: the even ones."""
+    return np.arange(0, n, 2)
 
 
 def _positions_at(t_track_ns: np.ndarray, p_track: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
@@ -92,92 +131,204 @@ def score_trace(track_t_ns: np.ndarray, track_xy: np.ndarray, waypoints_t_ns: np
     }
 
 
-CALIBRATIONS = ("leave-one-out", "default", "oracle-segments")
+@dataclass(frozen=True)
+class _Walk:
+    """One trace with a PDR run whose lengths can be recomputed for any K (L = clip(K x))."""
+
+    name: str
+    trace: object  # IndoorTrace
+    run: object  # PdrResult
+    feature: np.ndarray  # x per step (Weinberg root or pendulum chord)
+
+    @property
+    def wp_t(self) -> np.ndarray:
+        return self.trace.waypoints.t_ns
+
+    @property
+    def wp_xy(self) -> np.ndarray:
+        return self.trace.waypoints.p_m[:, :2]
+
+    def distance_m(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.wp_xy, axis=0), axis=1)))
+
+    def feature_sum(self) -> float:
+        inside = (self.run.steps.t_ns > self.wp_t[0]) & (self.run.steps.t_ns <= self.wp_t[-1])
+        return float(np.sum(self.feature[inside]))
+
+    def score(self, lengths_m: np.ndarray) -> dict:
+        from pdr.tracker import step_displacements
+
+        track = np.vstack([np.zeros((1, 2)), np.cumsum(step_displacements(lengths_m, self.run.log.heading_rad), axis=0)])
+        figures = score_trace(self.run.trajectory.t_ns, track, self.wp_t, self.wp_xy)
+        figures["n_steps"] = int(len(self.run.steps))
+        return figures
 
 
-def _oracle_segment_track(run, waypoints_t_ns: np.ndarray, waypoints_xy: np.ndarray) -> np.ndarray:
-    """The PDR track re-built with per-segment lengths taken from the waypoints (diagnostic)."""
-    from pdr.tracker import step_displacements
+def rotation_vector_attitude(trace):
+    """The phone's TYPE_ROTATION_VECTOR (R_enu_from_device) as a ``pdr.heading.Attitude``."""
+    from pdr.heading import Attitude
 
-    lengths = run.log.length_m.copy()
-    for j in range(len(waypoints_t_ns) - 1):
-        in_seg = (run.log.t_ns > waypoints_t_ns[j]) & (run.log.t_ns <= waypoints_t_ns[j + 1])
-        if in_seg.any():
-            lengths[in_seg] = np.linalg.norm(waypoints_xy[j + 1] - waypoints_xy[j]) / in_seg.sum()
-    disp = step_displacements(lengths, run.log.heading_rad)
-    return np.vstack([np.zeros((1, 2)), np.cumsum(disp, axis=0)])
+    return Attitude(trace.rotation_t_ns, trace.rotation_q_wxyz)
 
 
-def evaluate_indoor_competition(data_dir: str | Path, *, calibration: str = "leave-one-out", config=None) -> dict:
-    """PDR-only waypoint error (% of distance walked) per trace and the median over traces.
+def method_config(method: str):
+    """The ``PdrConfig`` of a method (K is set per trace by ``evaluate_indoor_competition``)."""
+    from pdr.config import PdrConfig, StepLengthConfig
 
-    ``data_dir``: ../shared/data or ../shared/data/indoor-location-competition-20.
-    Returns ``{"traces": {name: figures}, "median_error_pct": float, "k_per_trace": {...},
-    "calibration": str}``.
-    """
-    from datasets.importers.indoor_competition import read_indoor_competition
-    from pdr.config import PdrConfig
-    from pdr.length import StepLengthModel, fit_k, weinberg_root
+    if method.startswith("pendulum") or method == "oracle-scale":
+        delay = 0.0 if method == "pendulum-d0" else PENDULUM_HEADING_DELAY_S
+        return PdrConfig(length=StepLengthConfig(model="inverted-pendulum", leg_length_m=PENDULUM_LEG_LENGTH_M),
+                         heading_delay_s=delay)
+    if method == "weinberg-online":
+        return PdrConfig(length=StepLengthConfig(reference_sigma_m=ONLINE_REFERENCE_SIGMA_M, k_sigma=ONLINE_K_SIGMA,
+                                                 reference_sigma_fraction=ONLINE_REFERENCE_SIGMA_FRACTION))
+    return PdrConfig()
+
+
+def _walks(traces, names, config, heading: str) -> list[_Walk]:
+    from pdr.length import step_length_feature
     from pdr.tracker import run_pdr
 
-    if calibration not in CALIBRATIONS:
-        raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}, got {calibration!r}")
-    config = config or PdrConfig()
+    out = []
+    for name, tr in zip(names, traces):
+        attitude = rotation_vector_attitude(tr) if heading == "rotation-vector" else None
+        run = run_pdr(tr.imu, np.zeros(2), 0.0, config, attitude=attitude)
+        out.append(_Walk(name, tr, run, step_length_feature(run.steps, config.length)))
+    return out
+
+
+def _online_lengths(walk: _Walk, config) -> tuple[np.ndarray, float]:
+    """Causal K per waypoint segment (see ``weinberg-online``); returns lengths and the final K."""
+    from pdr.length import StepLengthModel
+
+    model = StepLengthModel(config.length)
+    steps = walk.run.steps
+    k = np.full(len(steps), model.k)
+    for j in range(len(walk.wp_t) - 1):
+        k[steps.t_ns > walk.wp_t[j]] = model.k
+        in_seg = (steps.t_ns > walk.wp_t[j]) & (steps.t_ns <= walk.wp_t[j + 1])
+        model.update(float(np.linalg.norm(walk.wp_xy[j + 1] - walk.wp_xy[j])), steps.select(in_seg))
+    c = config.length
+    return np.clip(k * walk.feature, c.min_length_m, c.max_length_m), model.k
+
+
+def _oracle_segment_lengths(walk: _Walk, lengths: np.ndarray) -> np.ndarray:
+    out = lengths.copy()
+    t = walk.run.steps.t_ns
+    for j in range(len(walk.wp_t) - 1):
+        in_seg = (t > walk.wp_t[j]) & (t <= walk.wp_t[j + 1])
+        if in_seg.any():
+            out[in_seg] = np.linalg.norm(walk.wp_xy[j + 1] - walk.wp_xy[j]) / in_seg.sum()
+    return out
+
+
+def _oracle_scale(walk: _Walk, lengths: np.ndarray) -> tuple[dict, float]:
+    from scipy.optimize import minimize_scalar
+
+    res = minimize_scalar(lambda s: walk.score(s * lengths)["error_pct"], bounds=(0.3, 2.5), method="bounded",
+                          options={"xatol": 1e-4})
+    return walk.score(res.x * lengths), float(res.x)
+
+
+def evaluate_indoor_competition(data_dir: str | Path, *, method: str = "pendulum", calibration: str | None = None,
+                                config=None) -> dict:
+    """PDR-only waypoint error (% of distance walked) per trace and the medians over traces.
+
+    ``data_dir``: ../shared/data or ../shared/data/indoor-location-competition-20.  ``method``:
+    one of ``METHODS`` (module docstring); ``calibration`` is the previous API (``"leave-one-out"``
+    = ``weinberg-loo``, ``"oracle-segments"``, ``"default"`` = Weinberg with the default K).
+    Returns ``{"traces": {name: figures}, "median_error_pct", "tune_median_error_pct",
+    "test_median_error_pct", "k_per_trace", "method", "calibration", ...}``; every trace's figures
+    carry ``split`` ("tune" or "test") and ``weinberg_k`` (the K used, whatever the model).
+    """
+    from datasets.importers.indoor_competition import read_indoor_competition
+    from pdr.length import fit_k
+
+    if calibration is not None:
+        if calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}, got {calibration!r}")
+        method = {"leave-one-out": "weinberg-loo", "default": "weinberg-default", "oracle-segments": "oracle-segments"}[calibration]
+    if method not in METHODS + ("weinberg-default",):
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    config = config or method_config(method)
     files = trace_files(data_dir)
     if not files:
         raise FileNotFoundError(f"no traces matching {TRACE_GLOB} under {data_dir}")
     traces = [read_indoor_competition(f) for f in files]
     names = [f"{f.parts[-3]}/{f.stem}" for f in files]
-    runs = [run_pdr(tr.imu, np.zeros(2), 0.0, config) for tr in traces]
+    walks = _walks(traces, names, config, "rotation-vector" if method == "pendulum-rv" else "gyro")
+    n = len(walks)
+    tune = np.zeros(n, dtype=bool)
+    tune[tune_indices(n)] = True
+    dists = np.array([w.distance_m() for w in walks])
+    sums = np.array([w.feature_sum() for w in walks])
+    c = config.length
 
-    # Per trace: sum of Weinberg roots over the steps between the first and last waypoint, and
-    # the surveyed distance over the same span.
-    sums, dists = [], []
-    for tr, run in zip(traces, runs):
-        wp_t = tr.waypoints.t_ns
-        inside = run.steps.between(int(wp_t[0]), int(wp_t[-1]))
-        sums.append(float(np.sum(weinberg_root(inside.accel_peak_to_peak))))
-        dists.append(float(np.sum(np.linalg.norm(np.diff(tr.waypoints.p_m[:, :2], axis=0), axis=1))))
-    sums_a, dists_a = np.array(sums), np.array(dists)
-
-    out: dict = {"traces": {}, "k_per_trace": {}, "calibration": calibration}
-    for i, (name, tr) in enumerate(zip(names, traces)):
-        if calibration == "default":
-            k = config.length.weinberg_k
+    out: dict = {"traces": {}, "k_per_trace": {}, "method": method, "calibration": calibration or method}
+    for i, walk in enumerate(walks):
+        if method in ("weinberg-loo", "oracle-segments"):
+            k = fit_k(dists[np.arange(n) != i], sums[np.arange(n) != i])
+        elif method in ("weinberg-default", "weinberg-online"):
+            k = c.weinberg_k
+        else:  # the pendulum methods: K from the tune half only
+            k = fit_k(dists[tune], sums[tune])
+        lengths = np.clip(k * walk.feature, c.min_length_m, c.max_length_m)
+        extra = {}
+        if method == "weinberg-online":
+            lengths, k_final = _online_lengths(walk, config)
+            extra["final_k"] = k_final
+        elif method == "oracle-segments":
+            lengths = _oracle_segment_lengths(walk, lengths)
+        if method == "oracle-scale":
+            figures, scale = _oracle_scale(walk, lengths)
+            extra["oracle_scale"] = scale
         else:
-            others = np.arange(len(traces)) != i
-            k = fit_k(dists_a[others], sums_a[others])
-        model = StepLengthModel(replace(config.length, weinberg_k=k))
-        run = run_pdr(tr.imu, np.zeros(2), 0.0, config, length_model=model)
-        track_t, track_xy = run.trajectory.t_ns, run.trajectory.p_m[:, :2]
-        if calibration == "oracle-segments":
-            track_xy = _oracle_segment_track(run, tr.waypoints.t_ns, tr.waypoints.p_m[:, :2])
-        figures = score_trace(track_t, track_xy, tr.waypoints.t_ns, tr.waypoints.p_m[:, :2])
-        figures["n_steps"] = int(len(run.steps))
+            figures = walk.score(lengths)
+        figures.update(extra)
         figures["weinberg_k"] = float(k)
-        out["traces"][name] = figures
-        out["k_per_trace"][name] = float(k)
-    pct = np.array([f["error_pct"] for f in out["traces"].values()])
+        figures["split"] = "tune" if tune[i] else "test"
+        out["traces"][walk.name] = figures
+        out["k_per_trace"][walk.name] = float(k)
+    f_all = list(out["traces"].values())
+    pct = np.array([f["error_pct"] for f in f_all])
     out["median_error_pct"] = float(np.median(pct))
+    out["tune_median_error_pct"] = float(np.median(pct[tune]))
+    out["test_median_error_pct"] = float(np.median(pct[~tune]))
     out["mean_error_pct"] = float(np.mean(pct))
     out["max_error_pct"] = float(np.max(pct))
-    out["median_error_pct_of_pdr_distance"] = float(np.median([f["error_pct_of_pdr_distance"] for f in out["traces"].values()]))
-    out["median_final_error_pct"] = float(np.median([f["final_error_pct"] for f in out["traces"].values()]))
+    out["median_error_pct_of_pdr_distance"] = float(np.median([f["error_pct_of_pdr_distance"] for f in f_all]))
+    out["median_final_error_pct"] = float(np.median([f["final_error_pct"] for f in f_all]))
     return out
 
 
 def format_report(result: dict) -> str:
-    title = f"PDR-only, waypoint error after 2-D rigid alignment (calibration: {result['calibration']})"
-    if result["calibration"] == "oracle-segments":
-        title += "  [DIAGNOSTIC: step lengths fitted to the waypoints, not a PDR result]"
+    method = result["method"]
+    title = f"PDR-only, mean waypoint error after 2-D rigid alignment, % of surveyed distance (method: {method})"
+    if method in DIAGNOSTICS:
+        title += "  [uses the waypoints: not a PDR-only result]"
     lines = [title,
-             f"{'trace':34s} {'dist_m':>7s} {'pdr_m':>6s} {'wp':>3s} {'steps':>5s} {'K':>6s} {'mean_m':>7s} {'max_m':>7s} {'err_%':>6s} {'%pdr':>6s}"]
+             f"{'trace':34s} {'split':5s} {'dist_m':>7s} {'pdr_m':>6s} {'wp':>3s} {'steps':>5s} {'K':>6s} {'mean_m':>7s} {'max_m':>7s} {'err_%':>6s} {'%pdr':>6s}"]
     for name, f in result["traces"].items():
-        lines.append(f"{name:34s} {f['distance_m']:7.1f} {f['pdr_distance_m']:6.1f} {f['n_waypoints']:3d} {f['n_steps']:5d} {f['weinberg_k']:6.3f} "
-                     f"{f['mean_error_m']:7.2f} {f['max_error_m']:7.2f} {f['error_pct']:6.2f} {f['error_pct_of_pdr_distance']:6.2f}")
-    lines.append(f"median error: {result['median_error_pct']:.2f} %  (mean {result['mean_error_pct']:.2f} %, worst {result['max_error_pct']:.2f} %; "
+        lines.append(f"{name:34s} {f['split']:5s} {f['distance_m']:7.1f} {f['pdr_distance_m']:6.1f} {f['n_waypoints']:3d} {f['n_steps']:5d} "
+                     f"{f['weinberg_k']:6.3f} {f['mean_error_m']:7.2f} {f['max_error_m']:7.2f} {f['error_pct']:6.2f} {f['error_pct_of_pdr_distance']:6.2f}")
+    lines.append(f"median error: {result['median_error_pct']:.2f} %  (tune half {result['tune_median_error_pct']:.2f} %, "
+                 f"test half {result['test_median_error_pct']:.2f} %; mean {result['mean_error_pct']:.2f} %, worst {result['max_error_pct']:.2f} %; "
                  f"median of the final waypoint's error: {result['median_final_error_pct']:.2f} %; "
                  f"median with the PDR track length as distance: {result['median_error_pct_of_pdr_distance']:.2f} %)")
+    return "\n".join(lines)
+
+
+def format_comparison(results: dict[str, dict]) -> str:
+    """One row per trace, one column per method (error_pct), then the medians."""
+    methods = list(results)
+    first = results[methods[0]]
+    head = f"{'trace':34s} {'split':5s} " + " ".join(f"{m:>16s}" for m in methods)
+    lines = ["Per-walk error_pct by method (before = weinberg-loo, after = pendulum)", head]
+    for name in first["traces"]:
+        lines.append(f"{name:34s} {first['traces'][name]['split']:5s} " + " ".join(f"{results[m]['traces'][name]['error_pct']:16.2f}" for m in methods))
+    for key, label in (("median_error_pct", "median (all 15)"), ("tune_median_error_pct", "median (tune 8)"),
+                       ("test_median_error_pct", "median (test 7)")):
+        lines.append(f"{label:40s} " + " ".join(f"{results[m][key]:16.2f}" for m in methods))
     return "\n".join(lines)
 
 
@@ -185,9 +336,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     default = Path(__file__).resolve().parents[1].parent / "shared" / "data"
     data_dir = Path(argv[0]) if argv else default
-    for calibration in CALIBRATIONS:
-        print(format_report(evaluate_indoor_competition(data_dir, calibration=calibration)))
+    results = {m: evaluate_indoor_competition(data_dir, method=m) for m in METHODS}
+    for m in ("weinberg-loo", "pendulum"):
+        print(format_report(results[m]))
         print()
+    print(format_comparison(results))
     return 0
 
 
