@@ -2,34 +2,102 @@
 
 Nine 32 x 32 POIs, four LEDs, the paper's two-stage method, frames of a static pose rendered by
 ``vlp.synthetic`` (generalised-Lambertian LEDs; the estimator uses that model with the room's
-nominal power / order, so the estimate is a real, accepted one).  Measured in one run on one core (``refrec bench``
-pins the process):
-- ``latency_median_ms``: ``VlpEstimator.push`` (POI means, sliding DFT update, amplitudes,
-  floor points, PnP, refinement, covariance) per frame once the window is full.
-- ``latency_no_timing_correction_median_ms``: the same with ``timing_correction=False`` (eq. 3
-  by the sliding DFT alone); ``naive_latency_median_ms``: those stages (same warm starts) but
-  the window's spectrum recomputed each frame by ``numpy.fft.rfft`` over all N frames (the
-  paper's Section 5.3); ``latency_ratio_naive_over_sliding`` compares these two.
-- ``spectrum_*``: the spectrum stage alone, sliding DFT vs per-frame FFT, and their ratio;
-  ``spectrum_timed_sliding_median_ms``: the timing-corrected sliding fit the estimator uses by
-  default (``VlpConfig.timing_correction``), push + solve.
+nominal power / order, so the estimate is a real, accepted one).  Everything is measured in one
+run on one core (``refrec bench`` pins the process; ``cpu_affinity`` says how many cores this
+process may use), median and p95 over the frames once the window is full:
+- ``latency_*``: ``VlpEstimator.push`` (POI means, frame-timing offset, sliding timed DFT,
+  amplitudes, floor points, PnP, refinement, covariance) per frame: our default pipeline.
+- ``latency_no_timing_correction_*``: the same with ``timing_correction=False`` (eq. 3 by the
+  sliding DFT alone).
+- ``naive_latency_*``: the same stages (same warm starts) but the window's spectrum recomputed
+  each frame by ``numpy.fft.rfft`` over all N frames (the paper's Section 5.3), no timing
+  correction.  ``latency_ratio_ours_over_naive`` = ours / naive (below 1: ours is faster);
+  ``latency_ratio_naive_over_sliding`` = naive / no-timing-correction (the sliding DFT's gain).
+- ``naive_timed_latency_*``: our algorithm done naively: the new frame's timing offset as ours,
+  then the timed fit (``vlp.spectrum.timed_dft``, least squares) of the whole window recomputed
+  each frame; ``latency_ratio_ours_over_naive_timed`` = ours / that.
+- ``stage_<name>_median_ms``: our pipeline's per-frame CPU time in each stage (a separate pass
+  with a clock around each stage function; ``stage_other`` is the rest of ``push``: the
+  estimator's own bookkeeping, result records).  ``pnp_refine`` is the part of ``pnp`` spent in
+  the weighted Gauss-Newton refinement and covariance, the rest being SQPNP and the start check.
+- ``spectrum_*``: the spectrum stage alone on random POI means, sliding DFT vs per-frame FFT
+  and their ratio; ``spectrum_timed_sliding_*``: the timing-corrected sliding fit (push +
+  solve), ``spectrum_timed_with_offset_*`` that plus the per-frame timing offset, i.e. the whole
+  spectrum stage of our pipeline.
 
 Latencies are the thread's CPU time (``time.thread_time``), so other processes sharing the core
 do not inflate them; ``latency_wall_median_ms`` is the wall-clock figure of the same calls.
 """
 from __future__ import annotations
 
+import os
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 
 import numpy as np
 
 
+def _median_ms(v) -> float:
+    return float(np.median(v) * 1e3)
+
+
+def _p95_ms(v) -> float:
+    return float(np.percentile(v, 95) * 1e3)
+
+
+def _timed(fn, stage: str, acc: dict):
+    def wrapper(*args, **kwargs):
+        t0 = time.thread_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            acc[stage] = acc.get(stage, 0.0) + time.thread_time() - t0
+    return wrapper
+
+
+@contextmanager
+def _stage_clock(targets):
+    """Wrap ``(owner, attribute, stage)`` callables with a CPU clock for the duration; yields
+    the per-stage accumulator (seconds).  Targets whose attribute does not exist are skipped."""
+    acc: dict[str, float] = {}
+    saved = []
+    try:
+        for owner, attr, stage in targets:
+            fn = getattr(owner, attr, None)
+            if fn is None:
+                continue
+            saved.append((owner, attr, fn))
+            setattr(owner, attr, _timed(fn, stage, acc))
+        yield acc
+    finally:
+        for owner, attr, fn in reversed(saved):
+            setattr(owner, attr, fn)
+
+
+# top-level stages of VlpEstimator.push (sum + "other" = push); "pnp_refine" is inside "pnp"
+_TOP_STAGES = ("poi_means", "timing_offset", "sliding_update", "spectrum_solve", "amplitudes",
+               "floor_points", "pnp")
+
+
+def _stage_targets():
+    import vlp.estimator as E
+    import vlp.pose as P
+    from vlp.spectrum import SlidingTimedDft
+
+    return [(E, "poi_means", "poi_means"), (E, "timing_offset", "timing_offset"),
+            (SlidingTimedDft, "push", "sliding_update"), (SlidingTimedDft, "mean", "sliding_update"),
+            (SlidingTimedDft, "spectrum", "spectrum_solve"),
+            (E, "amplitudes", "amplitudes"), (E, "amplitude_noise", "amplitudes"),
+            (E, "solve_floor_points", "floor_points"), (E, "fit_calibration_free", "floor_points"),
+            (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine")]
+
+
 def bench(n_frames: int = 400, seed: int = 0) -> dict:
     from vlp.config import VlpConfig
     from vlp.estimator import VlpEstimator, estimate_from_amplitudes
-    from vlp.intensity import poi_means
-    from vlp.spectrum import amplitude_noise, amplitudes
+    from vlp.intensity import linearisation_lut, patch_index, poi_means
+    from vlp.spectrum import amplitude_noise, amplitudes, timed_dft, timing_offset
     from vlp.synthetic import paper_camera, paper_room, pose_from_ypr_deg, render_frames
 
     rng = np.random.default_rng(seed)
@@ -40,13 +108,16 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     config = VlpConfig(ranging="nominal", model="lambertian", poi_size_px=32)
     N = config.window_frames
 
+    def stamp(i: int) -> int:
+        return int(t_ns[0] + i * 20_000_000)
+
+    # ours: the default pipeline (timing correction on)
     est = VlpEstimator(room, camera, config)
-    lat, wall, lat_spec = [], [], []
+    lat, wall = [], []
     for i in range(n_frames):
         fr = frames[i % len(frames)]
-        t = int(t_ns[0] + i * 20_000_000)
         w0, t0 = time.perf_counter(), time.thread_time()
-        res = est.push(t, fr)
+        res = est.push(stamp(i), fr)
         t1, w1 = time.thread_time(), time.perf_counter()
         if i >= N:
             lat.append(t1 - t0)
@@ -59,26 +130,28 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     for i in range(n_frames):
         fr = frames[i % len(frames)]
         t0 = time.thread_time()
-        est_plain.push(int(t_ns[0] + i * 20_000_000), fr)
+        est_plain.push(stamp(i), fr)
         if i >= N:
             lat_plain.append(time.thread_time() - t0)
 
-    # naive: FFT of the whole window every frame, then the same estimation stages
-    lut = None
-    ring = np.zeros((N, 9))
+    # naive: FFT of the whole window every frame, then the same estimation stages (and the same
+    # POI means as ours: linearised through the tone curve, one gather)
+    lut = linearisation_lut(8, camera.tone_curve) if config.linearize else None
+    index = patch_index(est.layout, camera.width)
+    ring = np.zeros((N, len(est.layout)))
     k = len(est.led_bins)
     bins = np.concatenate([est.led_bins, est.noise_bins]).astype(int)
-    naive = []
+    naive, lat_fft = [], []
     prev_xy = None
     for i in range(n_frames):
         fr = frames[i % len(frames)]
         t0 = time.thread_time()
         ring = np.roll(ring, -1, axis=0)
-        ring[-1] = poi_means(fr, est.layout, lut)
+        ring[-1] = poi_means(fr, est.layout, lut, index)
         if i >= N:
             ts = time.thread_time()
             B = np.fft.rfft(ring, axis=0).T[:, bins] / N
-            lat_spec.append(time.thread_time() - ts)
+            lat_fft.append(time.thread_time() - ts)
             amp, sig = amplitudes(B[:, :k], est.correction), amplitude_noise(B[:, k:], est.correction)
             r = estimate_from_amplitudes(amp, sig, est.pixels_undist_px, room, camera, config, model=est.model,
                                          calibration_free=False, undistorted=True, grid=est._grid,
@@ -86,10 +159,57 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
             prev_xy = r.floor.xy_m if np.all(r.floor.valid) else None
             naive.append(time.thread_time() - t0)
 
+    # naive with our timing correction: each frame's offset against the previous window's fit
+    # (as ours), then the timed fit of the whole window recomputed (least squares over N frames)
+    f_led = room.led_frequencies_hz
+    f_all = np.concatenate([f_led, est.noise_bins * camera.rate_hz / N])
+    ring = np.zeros((N, len(est.layout)))
+    tau_ring = np.zeros(N)
+    naive_timed = []
+    prev_xy, B = None, None
+    for i in range(n_frames):
+        fr = frames[i % len(frames)]
+        t0 = time.thread_time()
+        xi = poi_means(fr, est.layout, lut, index)
+        tau = (stamp(i) - stamp(0)) * 1e-9
+        if B is not None:
+            d = float(timing_offset(xi[None], np.array([tau]), B[:, :k], f_led, ring.mean(axis=0))[0])
+            tau += min(max(d, -config.max_timing_offset_s), config.max_timing_offset_s)
+        ring = np.roll(ring, -1, axis=0)
+        tau_ring = np.roll(tau_ring, -1)
+        ring[-1], tau_ring[-1] = xi, tau
+        if i >= N - 1:
+            B = timed_dft(ring, tau_ring, f_all)
+        if i >= N:
+            amp, sig = amplitudes(B[:, :k], est.correction), amplitude_noise(B[:, k:], est.correction)
+            r = estimate_from_amplitudes(amp, sig, est.pixels_undist_px, room, camera, config, model=est.model,
+                                         calibration_free=False, undistorted=True, grid=est._grid,
+                                         xy_init=prev_xy)
+            prev_xy = r.floor.xy_m if np.all(r.floor.valid) else None
+            naive_timed.append(time.thread_time() - t0)
+
+    # per-stage CPU time of our pipeline (separate pass: the clocks cost a little)
+    est_staged = VlpEstimator(room, camera, config)
+    per_stage: dict[str, list[float]] = {s: [] for s in _TOP_STAGES + ("pnp_refine", "other")}
+    with _stage_clock(_stage_targets()) as acc:
+        for i in range(n_frames):
+            acc.clear()
+            t0 = time.thread_time()
+            res_staged = est_staged.push(stamp(i), frames[i % len(frames)])
+            total = time.thread_time() - t0
+            if i >= N:
+                for s in _TOP_STAGES + ("pnp_refine",):
+                    per_stage[s].append(acc.get(s, 0.0))
+                per_stage["other"].append(total - sum(acc.get(s, 0.0) for s in _TOP_STAGES))
+    staged_identical = bool(res_staged is not None and res is not None and res.p_m is not None
+                            and np.array_equal(res_staged.p_m, res.p_m))
+
     # spectrum stage alone: sliding update vs FFT of the window
-    from vlp.spectrum import SlidingDft
-    sd = SlidingDft(N, bins.astype(float), 9)
-    x = rng.standard_normal((n_frames, 9))
+    from vlp.spectrum import SlidingDft, SlidingTimedDft
+
+    n_poi = len(est.layout)
+    sd = SlidingDft(N, bins.astype(float), n_poi)
+    x = rng.standard_normal((n_frames, n_poi))
     slide = []
     for i in range(n_frames):
         t0 = time.thread_time()
@@ -98,32 +218,56 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
             sd.spectrum()
         if i >= N:
             slide.append(time.thread_time() - t0)
-    from vlp.spectrum import SlidingTimedDft
-    st = SlidingTimedDft(N, np.concatenate([room.led_frequencies_hz, est.noise_bins]), 9)
-    timed = []
-    for i in range(n_frames):
-        t0 = time.thread_time()
-        st.push(x[i], i / 50.0)
-        if st.full:
-            st.spectrum()
-        if i >= N:
-            timed.append(time.thread_time() - t0)
-    med = lambda v: float(np.median(v) * 1e3)  # noqa: E731
-    return {
-        "latency_median_ms": med(lat),
+    timed, timed_offset = [], []
+    for with_offset, out in ((False, timed), (True, timed_offset)):
+        st = SlidingTimedDft(N, f_all, n_poi)
+        for i in range(n_frames):
+            t0 = time.thread_time()
+            tau = i / 50.0
+            if with_offset and st.full:
+                tau += float(timing_offset(x[i][None], np.array([tau]), st.spectrum()[:, :k], f_led, st.mean())[0])
+            st.push(x[i], tau)
+            if st.full:
+                st.spectrum()
+            if i >= N:
+                out.append(time.thread_time() - t0)
+
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        affinity = os.cpu_count() or 0
+    out = {
+        "latency_median_ms": _median_ms(lat),
+        "latency_p95_ms": _p95_ms(lat),
         "latency_p90_ms": float(np.percentile(lat, 90) * 1e3),
-        "latency_wall_median_ms": med(wall),
-        "naive_latency_median_ms": med(naive),
-        "latency_no_timing_correction_median_ms": med(lat_plain),
-        "latency_ratio_naive_over_sliding": med(naive) / med(lat_plain),
-        "spectrum_sliding_median_ms": med(slide),
-        "spectrum_fft_median_ms": med(lat_spec),
-        "spectrum_ratio_fft_over_sliding": med(lat_spec) / med(slide),
-        "spectrum_timed_sliding_median_ms": med(timed),
-        "pois": 9, "poi_size_px": 32, "leds": 4, "window_frames": N,
+        "latency_wall_median_ms": _median_ms(wall),
+        "latency_no_timing_correction_median_ms": _median_ms(lat_plain),
+        "latency_no_timing_correction_p95_ms": _p95_ms(lat_plain),
+        "naive_latency_median_ms": _median_ms(naive),
+        "naive_latency_p95_ms": _p95_ms(naive),
+        "latency_ratio_ours_over_naive": _median_ms(lat) / _median_ms(naive),
+        "latency_ratio_naive_over_sliding": _median_ms(naive) / _median_ms(lat_plain),
+        "naive_timed_latency_median_ms": _median_ms(naive_timed),
+        "naive_timed_latency_p95_ms": _p95_ms(naive_timed),
+        "latency_ratio_ours_over_naive_timed": _median_ms(lat) / _median_ms(naive_timed),
+    }
+    for s in _TOP_STAGES + ("pnp_refine", "other"):
+        out[f"stage_{s}_median_ms"] = _median_ms(per_stage[s])
+    out.update({
+        "stages_pass_identical_estimate": staged_identical,
+        "spectrum_sliding_median_ms": _median_ms(slide),
+        "spectrum_fft_median_ms": _median_ms(lat_fft),
+        "spectrum_ratio_fft_over_sliding": _median_ms(lat_fft) / _median_ms(slide),
+        "spectrum_timed_sliding_median_ms": _median_ms(timed),
+        "spectrum_timed_with_offset_median_ms": _median_ms(timed_offset),
+        "spectrum_timed_with_offset_p95_ms": _p95_ms(timed_offset),
+        "frames_timed": len(lat),
+        "pois": n_poi, "poi_size_px": config.poi_size_px, "leds": k, "window_frames": N,
+        "cpu_affinity": affinity,
         "estimate_accepted": bool(ok),
         "target_ms": 1.0,
-    }
+    })
+    return out
 
 
 if __name__ == "__main__":

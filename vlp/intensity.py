@@ -12,6 +12,7 @@ pixel^g.  sRGB follows IEC 61966-2-1.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from datasets import tonecurve
@@ -56,7 +57,13 @@ def poi_means(frame: np.ndarray, layout: PoiLayout, lut: np.ndarray | None = Non
     """
     if index is not None:
         px = np.ravel(frame)[index]
-        return (lut[px] if lut is not None else px).mean(axis=1)
+        if lut is None:
+            return px.mean(axis=1)
+        if px.dtype == np.uint8 and lut.shape == (256,) and lut.dtype == np.float64:
+            values = cv2.LUT(px, lut)  # the same table look-up, without numpy's index conversion
+        else:
+            values = lut[px]
+        return np.add.reduce(values, axis=1) / px.shape[1]  # = values.mean(axis=1)
     out = np.empty(len(layout))
     for i, ((v0, v1), (u0, u1)) in enumerate(zip(layout.rows, layout.cols)):
         patch = frame[v0:v1, u0:u1]

@@ -15,11 +15,20 @@ Camera point of a floor point P_w: X_c = R_cam_from_body (R_world_from_body^T (P
 with T_body_from_camera = [R_bc | t_bc]; dX_c/ddp = -R_cb R^T, dX_c/ddtheta = R_cb [Y]_x with
 Y = R^T (P_w - p) (the point in the body frame), dX_c/dP_w = R_cb R^T.
 
+Speed (issue 3: <= 1 ms per frame for the whole pipeline): at 4-16 points numpy's per-call
+overhead, not arithmetic, is the cost, so each pose evaluation is one ``cv2.projectPoints`` call
+(residuals and d r / d[rotation, translation] in C++) mapped to [dp, dtheta] by one 6 x 6
+product (``_Projection``); the weighted normal equations, gradient and chi-square come from one
+7 x 7 product; the 6 x 6 solves and the covariance inverse are Cholesky (cv2) with a numpy
+fallback.  The iterations, step control and results are those of the plain formulas above
+(tests/test_vlp_pose_fast.py compares them to rounding).
+
 The reprojection check is ours: the unweighted RMS of the refined pixel residuals; a pose above
 ``max_rms_px`` is returned with ``accepted`` False.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -85,46 +94,109 @@ def _camera_points(camera, p_m, R_wb, Pw):
     return Xc, Y, R_bc.T
 
 
+# Skew map: [v]_x = reshape(v @ _SKEW, (3, 3)) for a row vector v (3,) (Sola 2017 eq. 9).
+_SKEW = np.zeros((3, 9))
+_SKEW[2, 1], _SKEW[1, 2], _SKEW[0, 5] = -1.0, 1.0, -1.0
+_SKEW[2, 3], _SKEW[1, 6], _SKEW[0, 7] = 1.0, -1.0, 1.0
+_ZERO3 = np.zeros(3)
+
+
+@dataclass(frozen=True)
+class _Projection:
+    """The camera's constants of the hot loop, built once per ``solve_pnp`` / ``refine_pose``.
+
+    Residuals and Jacobians come from one ``cv2.projectPoints`` call per pose (pinhole, no
+    distortion: the pixels are undistorted), on the points already rotated into the camera,
+    Y'_i = R_cw P_w,i with R_cw = R_cb R^T, and t = -R_cw p - c (c = R_cb t_bc), so
+    X_c = Exp(psi) Y' + t at psi = 0 and cv2 returns d r / d psi (a left perturbation of R_cw)
+    and d r / d t.  The body perturbation p + dp, R Exp(dtheta) (Sola 2017 eq. 169) moves them by
+    psi = -R_cb dtheta and t = -R_cw dp + [R_cw p]_x psi, so
+        d r / d[dp, dtheta] = [d r / d psi, d r / d t] T,
+        T = [[0, -R_cb], [-R_cw, -[R_cw p]_x R_cb]]   (6 x 6),
+    and d r / d P_w = d r / d t R_cw = -d r / d dp (the floor point moves the other way).
+    """
+
+    K: np.ndarray  # (3, 3)
+    R_cb: np.ndarray  # (3, 3) R_camera_from_body
+    c_m: np.ndarray  # (3,) R_cb t_bc
+    neg_skew_R_cb: np.ndarray  # (3, 9): v -> vec(-[v]_x R_cb)
+    T_template: np.ndarray  # (6, 6) the constant blocks of T
+
+    @staticmethod
+    def of(camera: CameraModel) -> "_Projection":
+        T_bc = np.asarray(camera.T_body_from_camera, float)
+        R_cb = T_bc[:3, :3].T.copy()
+        T = np.zeros((6, 6))
+        T[:3, 3:] = -R_cb
+        return _Projection(camera.K, R_cb, R_cb @ T_bc[:3, 3],
+                           -(_SKEW.reshape(3, 3, 3) @ R_cb).reshape(3, 9), T)
+
+
+def _terms(pr: _Projection, p_m: np.ndarray, R_wb: np.ndarray, Pw: np.ndarray, uv_flat: np.ndarray) -> np.ndarray:
+    """Jr (2P, 7), rows (u_0, v_0, u_1, ...): [d r / d[dp, dtheta] | r] with the pixel
+    residuals r = pi(X_c) - uv (``uv_flat`` (2P,) undistorted pixels); see ``_Projection``."""
+    A = pr.R_cb @ R_wb.T  # R_cw
+    Ap = A @ p_m
+    img, jac = cv2.projectPoints(Pw @ A.T, _ZERO3, -Ap - pr.c_m, pr.K, None)
+    T = pr.T_template.copy()
+    T[3:, :3] = -A
+    T[3:, 3:] = (Ap @ pr.neg_skew_R_cb).reshape(3, 3)
+    Jr = np.empty((len(uv_flat), 7))
+    np.matmul(jac[:, :6], T, out=Jr[:, :6])
+    np.subtract(img.reshape(-1), uv_flat, out=Jr[:, 6])
+    return Jr
+
+
 def _residuals_jacobians(camera, p_m, R_wb, Pw, uv):
     """Pixel residuals (P, 2), d r / d[dp, dtheta] (P, 2, 6), d r / d floor xy (P, 2, 2), depth."""
-    Xc, Y, R_cb = _camera_points(camera, p_m, R_wb, Pw)
-    fx, fy, cx, cy = camera.intrinsics
-    iz = 1.0 / Xc[:, 2]
-    xn, yn = Xc[:, 0] * iz, Xc[:, 1] * iz
-    r = np.column_stack([fx * xn + cx - uv[:, 0], fy * yn + cy - uv[:, 1]])
-    # M = d pi / d X_c  R_cb  (P, 2, 3); rows of d pi / d X_c: f/z [1, 0, -x/z], f/z [0, 1, -y/z]
-    M = np.empty((len(Pw), 2, 3))
-    M[:, 0, :] = (fx * iz)[:, None] * (R_cb[0] - xn[:, None] * R_cb[2])
-    M[:, 1, :] = (fy * iz)[:, None] * (R_cb[1] - yn[:, None] * R_cb[2])
-    J = np.empty((len(Pw), 2, 6))
-    MRt = M @ R_wb.T  # d r / d P_w
-    J[:, :, :3] = -MRt  # d X_c / d dp = -R_cb R^T
-    # m^T [Y]_x = (m x Y)^T per row m of M
-    y0, y1, y2 = Y[:, None, 0], Y[:, None, 1], Y[:, None, 2]
-    J[:, :, 3] = M[:, :, 1] * y2 - M[:, :, 2] * y1
-    J[:, :, 4] = M[:, :, 2] * y0 - M[:, :, 0] * y2
-    J[:, :, 5] = M[:, :, 0] * y1 - M[:, :, 1] * y0
-    return r, J, MRt[:, :, :2], Xc[:, 2]
+    Pw, p_m, R_wb = np.asarray(Pw, float), np.asarray(p_m, float), np.asarray(R_wb, float)
+    Jr = _terms(_Projection.of(camera), p_m, R_wb, Pw, np.asarray(uv, float).reshape(-1)).reshape(-1, 2, 7)
+    depth = _camera_points(camera, p_m, R_wb, Pw)[0][:, 2]
+    return Jr[:, :, 6].copy(), Jr[:, :, :6].copy(), -Jr[:, :, :2], depth
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula Exp(phi) (Sola 2017 eq. 77), numpy only (hot loop; scipy is slower)."""
-    phi = np.asarray(phi, float)
-    th = float(np.sqrt(phi @ phi))
-    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    """Rodrigues' formula Exp(phi) (Sola 2017 eq. 77) on floats: I + a [phi]_x + b [phi]_x^2,
+    [phi]_x^2 = phi phi^T - |phi|^2 I (hot loop; numpy and scipy are slower at 3 x 3)."""
+    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    t2 = x * x + y * y + z * z
+    th = math.sqrt(t2)
     if th < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array([[1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
+                     [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
+                     [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)]])
+
+
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:
-    """Closed-form inverse of (P, 2, 2) symmetric matrices."""
-    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
-    det = a * c - b * b
-    out = np.empty_like(S)
-    out[:, 0, 0], out[:, 1, 1] = c / det, a / det
-    out[:, 0, 1] = out[:, 1, 0] = -b / det
-    return out
+    """Closed-form inverse of (P, 2, 2) symmetric matrices: [[c, -b], [-b, a]] / (a c - b^2)."""
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 0, 1]
+    return S[:, ::-1, ::-1] * (_ADJ_SIGN / det[:, None, None])
+
+
+def _solve_spd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """H x = g for the 6 x 6 normal matrix (Cholesky by cv2: numpy.linalg.solve's call overhead
+    is most of its cost at this size); numpy when H is not finite / not positive definite."""
+    if math.isfinite(float(H.sum())):
+        ok, x = cv2.solve(H, g[:, None], flags=cv2.DECOMP_CHOLESKY)
+        if ok:
+            return x[:, 0]
+    return np.linalg.solve(H, g)
+
+
+def _inv_spd(H: np.ndarray) -> np.ndarray:
+    """H^-1 as ``_solve_spd`` (raises numpy.linalg.LinAlgError when singular)."""
+    if math.isfinite(float(H.sum())):
+        ok, Hi = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)
+        if ok:
+            return Hi
+    return np.linalg.inv(H)
 
 
 def refine_pose(camera: CameraModel, p_m: np.ndarray, R_world_from_body: np.ndarray,
@@ -132,52 +204,73 @@ def refine_pose(camera: CameraModel, p_m: np.ndarray, R_world_from_body: np.ndar
                 floor_cov_xy: np.ndarray | None = None, pixel_sigma_px: float = 1.0,
                 iterations: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Weighted Gauss-Newton on the body pose; returns (p, R, cov 6x6, residuals_px)."""
-    Pw = np.asarray(floor_points_m, float)
-    uv = np.asarray(pixels_undist_px, float)
-    n = len(Pw)
-    covF = np.zeros((n, 2, 2)) if floor_cov_xy is None else np.asarray(floor_cov_xy, float)
+    pr = _Projection.of(camera)
+    Pw = np.ascontiguousarray(floor_points_m, dtype=np.float64)
+    uv_flat = np.asarray(pixels_undist_px, float).reshape(-1)
     p, R = np.asarray(p_m, float).copy(), np.asarray(R_world_from_body, float).copy()
-    eye2 = np.eye(2) * pixel_sigma_px**2
+    return _refine(pr, p, R, Pw, uv_flat, _terms(pr, p, R, Pw, uv_flat), floor_cov_xy, pixel_sigma_px,
+                   iterations)
 
-    def normal(p, R, W=None):
-        r, J, J_F, _ = _residuals_jacobians(camera, p, R, Pw, uv)
-        if W is None:
-            W = _inv2(J_F @ covF @ np.transpose(J_F, (0, 2, 1)) + eye2)
-        J2 = J.reshape(-1, 6)
-        WJ = (W @ J).reshape(-1, 6)  # (2P, 6)
-        Wr = (W @ r[:, :, None]).reshape(-1)
-        return r, J2.T @ WJ, J2.T @ Wr, float(r.reshape(-1) @ Wr), W, (J, J_F)
+
+def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_flat: np.ndarray,
+            Jr: np.ndarray, floor_cov_xy, pixel_sigma_px: float, iterations: int):
+    """``refine_pose`` from ``Jr`` = ``_terms`` at (p, R).
+
+    With Jr = [J | r], one product Jr^T W Jr = [[H, g], [g^T, chi2]] gives the normal matrix
+    H = J^T W J, the gradient g = J^T W r and chi2 = r^T W r together (W block-diagonal, 2 x 2
+    per POI).
+    """
+    n = len(Pw)
+    covF = None if floor_cov_xy is None else np.asarray(floor_cov_xy, float)
+    s2 = float(pixel_sigma_px) ** 2
+
+    def weights(Jr):
+        # W_i = (J_F,i Sigma_F,i J_F,i^T + sigma_px^2 I)^-1 with J_F = d r / d floor xy = -d r / d dp_xy
+        if covF is None:
+            S = np.zeros((n, 2, 2))
+        else:
+            J_F = Jr[:, :2].reshape(n, 2, 2)  # the sign cancels in J_F Sigma J_F^T
+            S = J_F @ covF @ np.transpose(J_F, (0, 2, 1))
+        S[:, 0, 0] += s2
+        S[:, 1, 1] += s2
+        return _inv2(S)
+
+    def normal(Jr, W):
+        N = Jr.T @ (W @ Jr.reshape(n, 2, 7)).reshape(-1, 7)  # (7, 7)
+        return N[:6, :6], N[:6, 6], float(N[6, 6])
 
     # The weights are frozen during the iterations (re-evaluated at the end): letting them
     # follow the pose turns Gauss-Newton into a slow fixed-point iteration.
-    r, H, g, chi2, W, jacs = normal(p, R)
-    reg = 1e-9 * np.eye(6)
+    W = weights(Jr)
+    H, g, chi2 = normal(Jr, W)
     for _ in range(iterations):
+        Hr = H.copy()
+        Hr.flat[::7] += 1e-9 * (float(H.trace()) / 6.0 + 1e-12)  # H + reg, reg = 1e-9 (tr H / 6 + 1e-12) I
         try:
-            step = -np.linalg.solve(H + reg * (np.trace(H) / 6.0 + 1e-12), g)
+            step = -_solve_spd(Hr, g)
         except np.linalg.LinAlgError:
             break
         for _halving in range(6):  # backtracking: large floor-point noise makes the problem curved
             p2, R2 = p + step[:3], R @ so3_exp(step[3:])
-            r2, H2, g2, chi2_2, _, jacs2 = normal(p2, R2, W)
+            Jr2 = _terms(pr, p2, R2, Pw, uv_flat)
+            H2, g2, chi2_2 = normal(Jr2, W)
             if chi2_2 <= chi2:
                 break
             step = 0.5 * step
         if not chi2_2 <= chi2:
             break
         done = chi2 - chi2_2 <= 1e-2 + 1e-6 * chi2  # chi-square units: further gains are noise
-        p, R, r, H, g, chi2, jacs = p2, R2, r2, H2, g2, chi2_2, jacs2
+        p, R, Jr, H, g, chi2 = p2, R2, Jr2, H2, g2, chi2_2
         if done:
             break
-    J, J_F = jacs  # information with the weights at the solution
-    W = _inv2(J_F @ covF @ np.transpose(J_F, (0, 2, 1)) + eye2)
-    H = J.reshape(-1, 6).T @ (W @ J).reshape(-1, 6)
+    # information with the weights at the solution
+    H = normal(Jr, weights(Jr))[0]
     try:
-        cov = np.linalg.inv(H)
+        cov = _inv_spd(np.ascontiguousarray(H))
     except np.linalg.LinAlgError:
         cov = np.full((6, 6), np.inf)
     cov = 0.5 * (cov + cov.T)
-    return p, R, cov, r
+    return p, R, cov, Jr[:, 6].reshape(n, 2)
 
 
 def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.ndarray, *,
@@ -188,42 +281,47 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
 
     ``pixels_px`` are raw (distorted) pixels unless ``undistorted``.
     """
-    Pw = np.asarray(floor_points_m, dtype=np.float64).reshape(-1, 3)
+    Pw = np.ascontiguousarray(np.asarray(floor_points_m, dtype=np.float64).reshape(-1, 3))
     n = len(Pw)
     if n < 4:
         return None
     uv = np.asarray(pixels_px, float) if undistorted else undistort_pixels(camera, pixels_px)
     flag = {"sqpnp": cv2.SOLVEPNP_SQPNP, "iterative": cv2.SOLVEPNP_ITERATIVE,
             "ippe": cv2.SOLVEPNP_IPPE}[method]
-    K = camera.K
-    centre = np.array([Pw[:, 0].mean(), Pw[:, 1].mean(), 0.0])  # centred object points: better conditioned
-    Pc = np.ascontiguousarray(Pw - centre)
+    pr = _Projection.of(camera)
+    centre = np.zeros(3)  # centred object points: better conditioned
+    centre[:2] = np.add.reduce(Pw[:, :2], axis=0) / n
+    Pc = Pw - centre
     img = np.ascontiguousarray(uv.reshape(-1, 1, 2))
+    uv_flat = img.reshape(-1)
     candidates = []
     for f in (flag, cv2.SOLVEPNP_IPPE):  # IPPE (planar, both solutions) when the first one fails
         try:
-            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(Pc, img, K, None, flags=f)
+            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(Pc, img, pr.K, None, flags=f)
         except cv2.error:
             continue
         for rv, tv in zip(rvecs[:count], tvecs[:count]):
             R_cw = cv2.Rodrigues(rv)[0]
             R_wc = R_cw.T
-            c_w = -R_wc @ tv.reshape(3) + centre
+            c_w = centre - R_wc @ tv.reshape(3)
             if not c_w[2] > 0:
                 continue  # a mirror below the floor
             p, R = body_from_camera_pose(R_wc, c_w, camera.T_body_from_camera)
-            with np.errstate(all="ignore"):
-                res = project_body(camera, p, R, Pw) - uv
-            rms0 = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-            if np.isfinite(rms0):
-                candidates.append((rms0, p, R))
+            Jr = _terms(pr, p, R, Pw, uv_flat)
+            rms0 = _rms(Jr[:, 6])
+            if math.isfinite(rms0):
+                candidates.append((rms0, p, R, Jr))
         if candidates:
             break
     if not candidates:
         return None
-    _, p0, R0 = min(candidates, key=lambda c: c[0])
-    p, R, cov, r = refine_pose(camera, p0, R0, Pw, uv, floor_cov_xy, pixel_sigma_px,
-                               iterations=refine_iterations)
-    rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
-    ok = bool(np.isfinite(rms) and rms <= max_rms_px and np.all(np.isfinite(cov)))
+    _, p0, R0, Jr0 = min(candidates, key=lambda c: c[0])
+    p, R, cov, r = _refine(pr, p0, R0, Pw, uv_flat, Jr0, floor_cov_xy, pixel_sigma_px, refine_iterations)
+    rms = _rms(r.reshape(-1))
+    ok = bool(math.isfinite(rms) and rms <= max_rms_px and np.isfinite(cov).all())
     return PoseFit(p, R, cov, rms, r, ok, n)
+
+
+def _rms(r_flat: np.ndarray) -> float:
+    """sqrt(mean_i |r_i|^2) of the (2P,) pixel residuals (u_0, v_0, u_1, ...)."""
+    return math.sqrt(float(r_flat @ r_flat) / (len(r_flat) // 2))

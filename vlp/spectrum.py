@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -139,7 +140,8 @@ def amplitude_noise(spectrum_noise: np.ndarray, correction: AmplitudeCorrection)
     White noise of variance s^2 gives E|B|^2 = s^2 / N at every bin, and an amplitude 2|B| whose
     in-phase part has std 2 sqrt(s^2 / 2N) = sqrt(2 E|B|^2).
     """
-    p = np.mean(np.abs(spectrum_noise) ** 2, axis=-1)  # (…, P)
+    a = np.abs(spectrum_noise)
+    p = np.add.reduce(a * a, axis=-1) / a.shape[-1]  # (…, P) mean |B|^2
     return np.sqrt(2.0 * p)[..., None] / correction.gain
 
 
@@ -225,19 +227,45 @@ class SlidingDft(_FrameWindow):
 def timing_offset(x: np.ndarray, t_s: np.ndarray, B: np.ndarray, frequencies_hz: np.ndarray,
                   mean: np.ndarray, iterations: int = 2) -> np.ndarray:
     """Per-frame offsets delta (T,) [s] of frames ``x`` (T, P) at nominal ``t_s`` (T,), given the
-    window's time-referenced spectrum ``B`` (P, K) at ``frequencies_hz`` (K,) and POI means (P,)."""
+    window's time-referenced spectrum ``B`` (P, K) at ``frequencies_hz`` (K,) and POI means (P,).
+
+    Gauss-Newton on pred_n = mean + 2 Re(sum_k B_k e^{j w_k (t_n + delta_n)}), one scalar per
+    frame: with z = e^{j w (t + delta)} (T, K), pred = mean + 2 Re(z B^T) and
+    d pred / d delta = -2 Im((z w) B^T), both from one (T, K) x (K, 2P) product per iteration.
+    """
     x = np.atleast_2d(np.asarray(x, float))
     t = np.atleast_1d(np.asarray(t_s, float))
     w = 2.0 * np.pi * np.asarray(frequencies_hz, float)  # (K,)
+    B = np.asarray(B)
+    n_poi = B.shape[0]
+    C = np.concatenate([B, B * w], axis=0).T  # (K, 2P): [B^T | (B w)^T]
+    xm = x - mean
+    if len(t) == 1:  # the streaming case: one frame, scalar arithmetic (same steps)
+        return np.array([_timing_offset_one(xm[0], float(t[0]), C, w, n_poi, iterations)])
     delta = np.zeros(len(t))
     for _ in range(iterations):
-        ph = np.exp(1j * np.outer(t + delta, w))  # (T, K)
-        z = B[None, :, :] * ph[:, None, :]  # (T, P, K)
-        pred = mean[None, :] + 2.0 * z.real.sum(-1)
-        g = -2.0 * (z.imag * w).sum(-1)  # d pred / d delta
-        den = np.sum(g * g, axis=1)
-        step = np.where(den > 0, np.sum((x - pred) * g, axis=1) / np.where(den > 0, den, 1.0), 0.0)
+        Z = np.exp(1j * np.outer(t + delta, w)) @ C  # (T, 2P)
+        res = xm - 2.0 * Z.real[:, :n_poi]  # x - pred
+        g = Z.imag[:, n_poi:]  # -(d pred / d delta) / 2
+        den = np.add.reduce(g * g, axis=1)
+        num = np.add.reduce(res * g, axis=1)
+        # step = sum(res * dpred) / sum(dpred^2) with dpred = -2 g
+        step = np.where(den > 0, -0.5 * num / np.where(den > 0, den, 1.0), 0.0)
         delta = delta + step
+    return delta
+
+
+def _timing_offset_one(xm: np.ndarray, t: float, C: np.ndarray, w: np.ndarray, n_poi: int,
+                       iterations: int) -> float:
+    """``timing_offset`` of one frame: ``xm`` (P,) = x - mean, ``C`` (K, 2P) as there."""
+    delta = 0.0
+    for _ in range(iterations):
+        Z = np.exp((1j * (t + delta)) * w) @ C  # (2P,)
+        res = xm - 2.0 * Z.real[:n_poi]
+        g = Z.imag[n_poi:]
+        den = float(g @ g)
+        if den > 0:
+            delta += -0.5 * float(res @ g) / den
     return delta
 
 
@@ -284,28 +312,43 @@ def corrected_window_spectrum(x: np.ndarray, t_s: np.ndarray, led_frequencies_hz
     return timed_dft(x, t + delta, f_all), delta
 
 
+def _solve_spd(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A X = B for a small symmetric positive-definite A (Cholesky, cv2: a fraction of the call
+    overhead of numpy.linalg.solve at this size); numpy.linalg.solve when A is not SPD."""
+    ok, X = cv2.solve(A, B, flags=cv2.DECOMP_CHOLESKY)
+    if ok:
+        return X
+    return np.linalg.solve(A, B)
+
+
 class SlidingTimedDft(_FrameWindow):
     """``timed_dft`` over the last N frames, updated per frame.
 
-    The fit's normal equations A^T A ((1 + 2M)^2) and A^T x ((1 + 2M) x P) are sliding sums:
-    ``push(x, tau_s)`` adds the newest frame at (corrected) instant ``tau_s`` and drops the
-    oldest, O(M^2 + M P) work; ``spectrum()`` solves the small system.  With uniform instants and
-    integer bins it equals eq. (3) at the aliased bins (``frequencies`` may be any alias).
+    The fit's normal equations A^T A ((1 + 2M)^2) and A^T x ((1 + 2M) x P) are sliding sums,
+    kept side by side as G = A^T [A | X] ((1 + 2M) x (1 + 2M + P)): ``push(x, tau_s)`` adds
+    the newest frame's row a_new = [1, cos(w tau), sin(w tau)] and drops the oldest one in a
+    single rank-2 product G += [a_new; a_old]^T [[a_new, x_new]; -[a_old, x_old]], O(M^2 + M P)
+    work; ``spectrum()`` solves the small system once per push (Cholesky) and caches B.  With
+    uniform instants and integer bins it equals eq. (3) at the aliased bins (``frequencies`` may
+    be any alias).  G is re-summed from the window every ``resync`` frames.
     """
 
     def __init__(self, n_window: int, frequencies_hz: np.ndarray, n_poi: int, resync: int | None = None):
         self.n_window = int(n_window)
         self.frequencies_hz = np.asarray(frequencies_hz, float)
         self._w = 2.0 * np.pi * self.frequencies_hz
-        m = 1 + 2 * len(self._w)
-        self._ring = np.zeros((self.n_window, n_poi))
-        self._rows = np.zeros((self.n_window, m))
+        self._m = m = 1 + 2 * len(self._w)
+        self._n_freq = len(self._w)
+        self._buf = np.zeros((self.n_window, m + n_poi))  # rows [a_n | x_n], by slot
+        self._rows = self._buf[:, :m]  # views
+        self._ring = self._buf[:, m:]
         self._tau = np.zeros(self.n_window)
-        self._AtA = np.zeros((m, m))
-        self._Atx = np.zeros((m, n_poi))
+        self._G = np.zeros((m, m + n_poi))
+        self._pair = np.zeros((2, m + n_poi))  # [a_new, x_new], [a_old, x_old] of one push
+        self._sign = np.array([[1.0], [-1.0]])
+        self._B: np.ndarray | None = None
         self._count = 0
         self._resync = int(resync) if resync else 20 * self.n_window
-
 
     def window(self) -> tuple[np.ndarray, np.ndarray]:
         """((N, P) intensities, (N,) instants) oldest first."""
@@ -314,38 +357,44 @@ class SlidingTimedDft(_FrameWindow):
 
     def mean(self) -> np.ndarray:
         n = max(min(self._count, self.n_window), 1)
-        return self._ring.sum(axis=0) / n if self._count < self.n_window else self._ring.mean(axis=0)
+        return np.add.reduce(self._ring, axis=0) / n
 
     def push(self, x: np.ndarray, tau_s: float) -> None:
-        x = np.asarray(x, float)
         slot = self._count % self.n_window
+        m, k = self._m, self._n_freq
+        pair = self._pair
+        new = pair[0]
+        new[0] = 1.0
         wt = self._w * tau_s
-        row = np.concatenate([[1.0], np.cos(wt), np.sin(wt)])
+        np.cos(wt, out=new[1:1 + k])
+        np.sin(wt, out=new[1 + k:m])
+        new[m:] = x
         if self._count >= self.n_window:
-            old = self._rows[slot]
-            self._AtA -= np.outer(old, old)
-            self._Atx -= np.outer(old, self._ring[slot])
-        self._AtA += np.outer(row, row)
-        self._Atx += np.outer(row, x)
-        self._rows[slot] = row
-        self._ring[slot] = x
+            pair[1] = self._buf[slot]
+            self._G += pair[:, :m].T @ (pair * self._sign)
+        else:
+            self._G += new[:m, None] * new
+        self._buf[slot] = new
         self._tau[slot] = tau_s
         self._count += 1
+        self._B = None
         if self._count % self._resync == 0:
-            self._AtA = self._rows.T @ self._rows
-            self._Atx = self._rows.T @ self._ring
+            self._G = self._rows.T @ self._buf
 
     def retime(self, tau_s: np.ndarray) -> None:
         """Replace the instants of the frames in the window (oldest first) and re-sum."""
         k = self._count % self.n_window
         self._tau = np.roll(np.asarray(tau_s, float), k)
-        self._rows = _design(self._tau, self._w)
-        self._AtA = self._rows.T @ self._rows
-        self._Atx = self._rows.T @ self._ring
+        self._rows[:] = _design(self._tau, self._w)
+        self._G = self._rows.T @ self._buf
+        self._B = None
 
     def spectrum(self) -> np.ndarray:
-        """(P, M) B of ``timed_dft`` over the window."""
+        """(P, M) B of ``timed_dft`` over the window (cached until the next push / retime)."""
         if not self.full:
             raise ValueError(f"sliding DFT holds {self._count} of {self.n_window} frames")
-        coef = np.linalg.solve(self._AtA, self._Atx)
-        return _coefficients_to_B(coef, len(self._w))
+        if self._B is None:
+            G = self._G
+            coef = _solve_spd(G[:, : self._m], G[:, self._m:])
+            self._B = _coefficients_to_B(coef, self._n_freq)
+        return self._B.copy()
