@@ -33,6 +33,8 @@ class InitConfig:
     gravity_window_s: float = 0.5  # accelerometer average before the first fix -> roll, pitch
     initial_yaw_rad: float | None = None  # ZXY yaw; None -> from a pose fix, else 0
     sigma_p_m: float | None = None  # None -> the first fix's own covariance
+    # A known start position (world, m), e.g. from the run's set-up; None -> the first fix
+    initial_position_m: tuple[float, float, float] | None = None
     sigma_v_m_s: float = 1.0  # a walker may already move at the first fix
     sigma_roll_pitch_rad: float = 0.02
     sigma_yaw_rad: float = 0.1
@@ -47,6 +49,13 @@ class InitConfig:
             _positive(f"init.{name}", getattr(self, name))
         if self.sigma_p_m is not None:
             _positive("init.sigma_p_m", self.sigma_p_m)
+        if self.initial_position_m is not None:
+            if len(self.initial_position_m) != 3:
+                raise ConfigError("FusionConfig.init.initial_position_m needs 3 values (x, y, z),"
+                                  f" got {self.initial_position_m!r}")
+            # a list from a JSON/MCAP round trip becomes the tuple again
+            object.__setattr__(self, "initial_position_m",
+                               tuple(float(v) for v in self.initial_position_m))
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,10 @@ class ZeroVelocityConfig:
     sigma_m_s: float = 0.01  # 1-sigma of the v = 0 pseudo-measurement
     rate_hz: float = 20.0  # at most this many ZUPTs per second
     detector: PdrZeroVelocityConfig = field(default_factory=PdrZeroVelocityConfig)
+    # True: a trailing window (``fusion.run.causal_standing``): a sample is flagged only after
+    # the IMU has been still for ``detector.min_duration_s`` up to it, so no future data is
+    # used.  False: PDR's centred, offline detector.
+    causal: bool = False
 
     def __post_init__(self) -> None:
         _positive("zero_velocity.sigma_m_s", self.sigma_m_s)
@@ -89,11 +102,38 @@ class NonHolonomicConfig:
     # The IMU is not on the rear axle: turning at rate w moves it sideways at ~w * lever, so
     # the constraint's sigma grows to sqrt(sigma^2 + (|w_z| lever)^2).
     turn_lever_m: float = 0.0
+    # Or model it: the IMU sits this far ahead (body +y, m; negative = behind) of the point
+    # that does not slip sideways, so the constraint is v_b,x + w_z l = 0
+    # (``fusion.update.nonholonomic_model``).
+    lever_forward_m: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("nonholonomic.sigma_m_s", self.sigma_m_s)
         _positive("nonholonomic.rate_hz", self.rate_hz)
         _non_negative("nonholonomic.turn_lever_m", self.turn_lever_m)
+        if not abs(self.lever_forward_m) < 10.0:
+            raise ConfigError("FusionConfig.nonholonomic.lever_forward_m must lie in (-10, 10) m,"
+                              f" got {self.lever_forward_m!r}")
+
+
+@dataclass(frozen=True)
+class FixBiasConfig:
+    """Time-correlated error of the position fixes as a first-order Gauss-Markov bias state.
+
+    Real VLP errors are correlated over seconds (they depend on where the receiver is): a
+    filter that treats them as white follows them.  Enabled, the error state grows to 18
+    (``fusion.state.DBFIX``): z = p + b + w with b' = -b / tau + noise (stationary 1-sigma
+    ``sigma_m``) and w white with the fix's own covariance.  ``horizontal_only`` keeps z
+    unbiased (a VLP receiver on a cart has a known height)."""
+
+    enabled: bool = False
+    sigma_m: float = 0.15  # stationary 1-sigma of the bias per axis
+    correlation_time_s: float = 10.0
+    horizontal_only: bool = True
+
+    def __post_init__(self) -> None:
+        _positive("fix_bias.sigma_m", self.sigma_m)
+        _positive("fix_bias.correlation_time_s", self.correlation_time_s)
 
 
 @dataclass(frozen=True)
@@ -114,6 +154,7 @@ class FusionConfig:
     zero_velocity: ZeroVelocityConfig = field(default_factory=ZeroVelocityConfig)
     nonholonomic: NonHolonomicConfig = field(default_factory=NonHolonomicConfig)
     step_speed: StepSpeedConfig = field(default_factory=StepSpeedConfig)
+    fix_bias: FixBiasConfig = field(default_factory=FixBiasConfig)
 
     def __post_init__(self) -> None:
         if not (0.0 < self.gate_probability < 1.0):

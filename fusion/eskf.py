@@ -19,8 +19,18 @@ from scipy.spatial.transform import Rotation
 from datasets.records import ImuModel, PoseMeasurement
 from fusion.buffer import FixStep, ImuStep, StateBuffer, Step
 from fusion.config import FusionConfig
-from fusion.propagation import ProcessNoise, propagate
-from fusion.state import DP, DV, FilterState, NominalState, inflate, initial_covariance
+from fusion.propagation import FixBiasModel, ProcessNoise, propagate
+from fusion.state import (
+    AUGMENTED_DIM,
+    DBFIX,
+    DP,
+    DV,
+    ERROR_DIM,
+    FilterState,
+    NominalState,
+    inflate,
+    initial_covariance,
+)
 from fusion.update import (
     Innovation,
     horizontal_speed_model,
@@ -73,8 +83,9 @@ def initial_state(fix: PoseMeasurement, t_ns: int, accel_mean_body: np.ndarray,
         yaw = 0.0
     R0 = attitude_from_gravity(accel_mean_body, yaw)
     bg = np.asarray(gyro_mean_body, dtype=float) if ic.gyro_bias_from_window else np.zeros(3)
-    nominal = NominalState(int(t_ns), np.asarray(fix.p_m, dtype=float).copy(), np.zeros(3), R0,
-                           np.zeros(3), bg.copy())
+    known_p = ic.initial_position_m is not None
+    p0 = np.asarray(ic.initial_position_m if known_p else fix.p_m, dtype=float).copy()
+    nominal = NominalState(int(t_ns), p0, np.zeros(3), R0, np.zeros(3), bg.copy())
     if ic.sigma_p_m is not None:
         sp = np.full(3, ic.sigma_p_m)
     else:
@@ -83,7 +94,34 @@ def initial_state(fix: PoseMeasurement, t_ns: int, accel_mean_body: np.ndarray,
         sp, np.full(3, ic.sigma_v_m_s),
         [ic.sigma_roll_pitch_rad, ic.sigma_roll_pitch_rad, ic.sigma_yaw_rad],
         np.full(3, ic.sigma_accel_bias_m_s2), np.full(3, ic.sigma_gyro_bias_rad_s)])
-    return FilterState(nominal, initial_covariance(sig))
+    P0 = initial_covariance(sig)
+    model = fix_bias_model(config)
+    if model is None:
+        return FilterState(nominal, P0)
+    # From the first fix: z0 = p + b + w with b ~ N(0, sb^2), so p = z0 - b - w: var(p) =
+    # var(w) + sb^2 and cov(p, b) = -sb^2 (the first fix's bias is unknown, not zero).  From
+    # a known start position p and b are independent.
+    var_b = model.mask() * model.sigma_m**2
+    P = np.zeros((AUGMENTED_DIM, AUGMENTED_DIM))
+    P[:ERROR_DIM, :ERROR_DIM] = P0
+    ib = np.arange(DBFIX.offset, DBFIX.offset + 3)
+    P[ib, ib] = var_b
+    if not known_p:
+        ip = np.arange(DP.offset, DP.offset + 3)
+        P[ip, ip] += var_b
+        P[ip, ib] = P[ib, ip] = -var_b
+    return FilterState(NominalState(nominal.t_ns, nominal.p_m, nominal.v_m_s,
+                                    nominal.R_world_from_body, nominal.accel_bias_m_s2,
+                                    nominal.gyro_bias_rad_s, np.zeros(3)), P)
+
+
+def fix_bias_model(config: FusionConfig) -> FixBiasModel | None:
+    """The Gauss-Markov fix-bias model of ``config.fix_bias`` (None when disabled)."""
+    fb = config.fix_bias
+    if not fb.enabled:
+        return None
+    return FixBiasModel(fb.sigma_m, fb.correlation_time_s, (0, 1) if fb.horizontal_only
+                        else (0, 1, 2))
 
 
 class Eskf:
@@ -94,6 +132,7 @@ class Eskf:
         self.noise = ProcessNoise.from_imu_model(imu_model, noise_scale=config.imu_noise_scale,
                                                  walk_scale=config.imu_bias_walk_scale)
         self._gravity = np.array([0.0, 0.0, -config.gravity_m_s2])
+        self._fix_bias = fix_bias_model(config)
         self._gate = config.gate_probability if config.gate_enabled else None
         self._state = initial
         self._buffer = StateBuffer(initial, int(config.buffer_horizon_s * 1e9))
@@ -172,14 +211,15 @@ class Eskf:
     def _advance(self, step: Step, replay: bool = False) -> None:
         if isinstance(step, ImuStep):
             state = propagate(self._state, step.omega_rad_s, step.f_m_s2, step.t_ns, self.noise,
-                              self._gravity)
+                              self._gravity, self._fix_bias)
             if step.zero_velocity:
                 y, H = zero_velocity_model(state)
                 state, inn = update(state, y, H, self._R_zupt, kind="zero_velocity",
                                     gate_probability=self._gate)
                 self._count(inn, replay)
             if step.nonholonomic:
-                y, H = nonholonomic_model(state)
+                y, H = nonholonomic_model(state, step.omega_rad_s,
+                                          self.config.nonholonomic.lever_forward_m)
                 R_nhc = self._R_nhc
                 lever = self.config.nonholonomic.turn_lever_m
                 if lever > 0.0:

@@ -23,6 +23,7 @@ import numpy as np
 from datasets.errors import ConfigError
 from datasets.records import ImuModel
 from fusion.state import (
+    DBFIX,
     ERROR_DIM,
     FilterState,
     NominalState,
@@ -94,6 +95,38 @@ class ProcessNoise:
         return self.rate_vector * dt
 
 
+@dataclass(frozen=True)
+class FixBiasModel:
+    """First-order Gauss-Markov bias of the position fixes (the augmented block ``DBFIX``).
+
+    b' = -b / tau + w, stationary 1-sigma ``sigma_m`` per axis; discretised exactly:
+    b_k+1 = phi b_k + w_k, phi = exp(-dt / tau), var(w_k) = sigma^2 (1 - phi^2).
+    ``axes`` selects which world axes carry a bias; the others keep a negligible variance
+    (1e-8 of it: the covariance stays invertible for the RTS smoother).
+    """
+
+    sigma_m: float
+    correlation_time_s: float
+    axes: tuple[int, ...] = (0, 1)
+
+    def __post_init__(self) -> None:
+        if not self.sigma_m > 0.0 or not self.correlation_time_s > 0.0:
+            raise ConfigError("FixBiasModel needs sigma_m > 0 and correlation_time_s > 0, got "
+                              f"{self.sigma_m!r}, {self.correlation_time_s!r}")
+
+    def mask(self) -> np.ndarray:
+        m = np.full(3, 1e-8)
+        m[list(self.axes)] = 1.0
+        return m
+
+    def decay(self, dt: float) -> float:
+        return math.exp(-dt / self.correlation_time_s)
+
+    def step_variance(self, dt: float) -> np.ndarray:
+        phi = self.decay(dt)
+        return self.mask() * self.sigma_m**2 * (1.0 - phi * phi)
+
+
 def continuous_noise_model(noise: ProcessNoise, nominal: NominalState):
     """(A, G) of the continuous error dynamics dx' = A dx + G w, w unit white noise.
 
@@ -124,6 +157,7 @@ def integrate_nominal(nominal: NominalState, omega_rad_s: np.ndarray, f_m_s2: np
         R_world_from_body=R @ so3_exp((omega_rad_s - nominal.gyro_bias_rad_s) * dt),
         accel_bias_m_s2=nominal.accel_bias_m_s2,
         gyro_bias_rad_s=nominal.gyro_bias_rad_s,
+        fix_bias_m=nominal.fix_bias_m,
     )
 
 
@@ -174,27 +208,51 @@ def _exp_and_right_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def propagate(state: FilterState, omega_rad_s: np.ndarray, f_m_s2: np.ndarray, t_end_ns: int,
-              noise: ProcessNoise, gravity_world: np.ndarray) -> FilterState:
+              noise: ProcessNoise, gravity_world: np.ndarray,
+              fix_bias: FixBiasModel | None = None) -> FilterState:
     """One strapdown step of nominal state and covariance (see ``propagate_with_transition``)."""
     return propagate_with_transition(state, omega_rad_s, f_m_s2, t_end_ns, noise,
-                                     gravity_world)[0]
+                                     gravity_world, fix_bias)[0]
+
+
+def _propagate_fix_bias(state: FilterState, F: np.ndarray, new_nominal: NominalState,
+                        dt: float, noise: ProcessNoise,
+                        fix_bias: FixBiasModel) -> tuple[FilterState, np.ndarray]:
+    """The augmented step: F_aug = blockdiag(F, phi I), Q_aug = blockdiag(Q, q I)."""
+    n = state.P.shape[0]
+    phi = fix_bias.decay(dt)
+    F_aug = np.eye(n)
+    F_aug[:ERROR_DIM, :ERROR_DIM] = F
+    F_aug[DBFIX.slice, DBFIX.slice] *= phi
+    P = F_aug @ state.P @ F_aug.T
+    P[:ERROR_DIM, :ERROR_DIM] += noise.impulse_matrix(dt)
+    idx = np.arange(DBFIX.offset, DBFIX.offset + DBFIX.size)
+    P[idx, idx] += fix_bias.step_variance(dt)
+    nominal = NominalState(new_nominal.t_ns, new_nominal.p_m, new_nominal.v_m_s,
+                           new_nominal.R_world_from_body, new_nominal.accel_bias_m_s2,
+                           new_nominal.gyro_bias_rad_s, state.nominal.fix_bias_m * phi)
+    return FilterState(nominal, P), F_aug
 
 
 def propagate_with_transition(state: FilterState, omega_rad_s: np.ndarray, f_m_s2: np.ndarray,
                               t_end_ns: int, noise: ProcessNoise,
-                              gravity_world: np.ndarray) -> tuple[FilterState, np.ndarray]:
+                              gravity_world: np.ndarray,
+                              fix_bias: FixBiasModel | None = None
+                              ) -> tuple[FilterState, np.ndarray]:
     """One strapdown step of nominal state and covariance from ``state.t_ns`` to ``t_end_ns``.
 
     Same maths as ``integrate_nominal`` + ``error_transition`` + ``impulse_variances`` (the
     tests hold them equal), written with few numpy calls: this is the hot loop
     (``tools/bench_fusion.py``).  Exp(phi) and J_r(phi) are formed from scalars.  Returns
-    the new state and the transition F of the step (read-only identity for dt = 0).
+    the new state and the transition F of the step (read-only identity for dt = 0).  With an
+    18x18 state (fix bias, ``FixBiasModel``) the bias block decays as a Gauss-Markov process
+    and F is the 18x18 augmented transition.
     """
     dt = (int(t_end_ns) - state.nominal.t_ns) * 1e-9
     if dt < 0.0:
         raise ValueError(f"cannot propagate backwards ({dt:.3e} s)")
     if dt == 0.0:
-        return state, _EYE15
+        return state, (_EYE15 if state.P.shape[0] == ERROR_DIM else np.eye(state.P.shape[0]))
     nominal = state.nominal
     R = nominal.R_world_from_body
     a = f_m_s2 - nominal.accel_bias_m_s2
@@ -240,6 +298,10 @@ def propagate_with_transition(state: FilterState, omega_rad_s: np.ndarray, f_m_s
     np.multiply(M, -h, out=F[0:3, 6:12])
     np.multiply(M, nd, out=F[3:6, 6:12])
     F[6:9, 6:15] = rot_rows
+    if state.P.shape[0] > ERROR_DIM:
+        if fix_bias is None or state.nominal.fix_bias_m is None:
+            raise ValueError("an augmented (fix-bias) state needs its FixBiasModel")
+        return _propagate_fix_bias(state, F, new_nominal, dt, noise, fix_bias)
     # F P F^T is symmetric up to round-off; updates re-symmetrise (state.joseph_update).
     P = np.dot(np.dot(F, state.P), F.T)
     P += noise.impulse_matrix(dt)

@@ -39,6 +39,7 @@ class FusedResult:
     pseudo_counts: dict  # {"zero_velocity": [accepted, gated], "nonholonomic": [...]}
     final_state: FilterState
     config: FusionConfig
+    fix_bias_m: np.ndarray | None = None  # (N, 3) estimated fix bias (config.fix_bias), or None
 
     @property
     def n_rejected(self) -> int:
@@ -90,6 +91,37 @@ def _every(t_ns: np.ndarray, rate_hz: float) -> np.ndarray:
     return keep
 
 
+def causal_standing(imu: ImuData, detector) -> np.ndarray:
+    """(N,) causal standing detector for ZUPTs: sample k is flagged when, over every trailing
+    window of ``detector.window_s`` ending in the last ``detector.min_duration_s`` up to k,
+    std(|a|) < ``accel_std_max_m_s2`` and mean |w| < ``gyro_max_rad_s`` (the thresholds of
+    PDR's centred detector ``pdr.tracker.zero_velocity``, which also looks ahead).  Uses IMU
+    samples up to k only."""
+    t = np.asarray(imu.t_ns, dtype=np.int64)
+    n = len(t)
+    if n < 2:
+        return np.zeros(n, dtype=bool)
+    rate = 1e9 / float(np.median(np.diff(t)))
+    w = max(3, int(round(detector.window_s * rate)))
+
+    def trailing_mean(x: np.ndarray) -> np.ndarray:
+        c = np.concatenate([[0.0], np.cumsum(x)])
+        k = np.arange(1, n + 1)
+        lo = np.maximum(k - w, 0)
+        return (c[k] - c[lo]) / (k - lo)
+
+    mag = np.linalg.norm(imu.accel_m_s2, axis=1)
+    mean = trailing_mean(mag)
+    std = np.sqrt(np.maximum(trailing_mean(mag * mag) - mean * mean, 0.0))
+    gyro = trailing_mean(np.linalg.norm(imu.gyro_rad_s, axis=1))
+    still = (std < detector.accel_std_max_m_s2) & (gyro < detector.gyro_max_rad_s)
+    still[:w - 1] = False  # a window must be full
+    # still for min_duration_s up to k: the last non-still sample is at least that old
+    last_moving = np.maximum.accumulate(np.where(still, -1, np.arange(n)))
+    since = np.where(last_moving < 0, t - t[0], t - t[np.maximum(last_moving, 0)])
+    return still & (since >= int(detector.min_duration_s * 1e9))
+
+
 def step_speeds(imu: ImuData, config: FusionConfig) -> np.ndarray:
     """(N,) PDR horizontal speed at the IMU sample of each detected step's peak, NaN elsewhere:
     Weinberg length (``pdr.length``) over the step duration (``pdr.steps``)."""
@@ -108,6 +140,15 @@ def step_speeds(imu: ImuData, config: FusionConfig) -> np.ndarray:
     k = np.clip(k, 0, len(imu) - 1)
     out[k] = lengths[ok] / duration[ok]
     return out
+
+
+def standing_mask(imu: ImuData, config: FusionConfig) -> np.ndarray:
+    """Where ZUPTs may apply: the causal detector or PDR's centred one (``zero_velocity.causal``)."""
+    if config.zero_velocity.causal:
+        return causal_standing(imu, config.zero_velocity.detector)
+    from pdr.tracker import zero_velocity  # PDR's standing detector
+
+    return zero_velocity(imu, config.zero_velocity.detector)
 
 
 def run_fused(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurement],
@@ -140,10 +181,7 @@ def run_fused(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurement
     omega_in, f_in = imu_inputs(imu, config.imu_input)
     zupt = np.zeros(n, dtype=bool)
     if config.zero_velocity.enabled:
-        from pdr.tracker import zero_velocity  # PDR's standing detector
-
-        zupt = zero_velocity(imu, config.zero_velocity.detector) & _every(
-            t, config.zero_velocity.rate_hz)
+        zupt = standing_mask(imu, config) & _every(t, config.zero_velocity.rate_hz)
     nhc = _every(t, config.nonholonomic.rate_hz) if config.nonholonomic.enabled else zupt & False
     step_speed = step_speeds(imu, config) if config.step_speed.enabled else np.full(n, np.nan)
 
@@ -155,6 +193,7 @@ def run_fused(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurement
     Rs = np.empty((m, 3, 3))
     cov_p = np.empty((m, 3, 3))
     cov_diag = np.empty((m, 15))
+    fix_bias = np.zeros((m, 3)) if config.fix_bias.enabled else None
 
     def record(j: int, s: FilterState) -> None:
         nom = s.nominal
@@ -164,7 +203,9 @@ def run_fused(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurement
         bg[j] = nom.gyro_bias_rad_s
         Rs[j] = nom.R_world_from_body
         cov_p[j] = s.P[0:3, 0:3]
-        cov_diag[j] = np.diag(s.P)
+        cov_diag[j] = np.diag(s.P)[:15]
+        if fix_bias is not None:
+            fix_bias[j] = nom.fix_bias_m
 
     record(0, eskf.state)
     pending = [fixes[i] for i in order[1:]]
@@ -189,7 +230,8 @@ def run_fused(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurement
     q_wxyz = xyzw_to_wxyz(Rotation.from_matrix(Rs).as_quat())
     traj = Trajectory(name="fused", t_ns=t[k0:].copy(), p_m=p, q_wxyz=q_wxyz, cov_p=cov_p)
     return FusedResult(traj, v, ba, bg, cov_diag, tuple(logs),
-                       {k: list(c) for k, c in eskf.pseudo_counts.items()}, eskf.state, config)
+                       {k: list(c) for k, c in eskf.pseudo_counts.items()}, eskf.state, config,
+                       fix_bias)
 
 
 def run_vlp_only(fixes: Sequence[PoseMeasurement], *, stamp: str = "t") -> Trajectory:

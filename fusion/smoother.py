@@ -27,7 +27,8 @@ from datasets.records import ImuData, ImuModel, PoseMeasurement, Trajectory
 from fusion.config import FusionConfig
 from fusion.eskf import initial_state
 from fusion.propagation import ProcessNoise, propagate_with_transition
-from fusion.run import FusionInputError, _every, imu_inputs
+from fusion.eskf import fix_bias_model
+from fusion.run import FusionInputError, _every, imu_inputs, standing_mask
 from fusion.state import FilterState, difference, inject
 from fusion.update import nonholonomic_model, pose_model, position_model, update
 from fusion.update import zero_velocity_model
@@ -58,10 +59,7 @@ def run_smoothed(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurem
     n = len(t)
     zupt = np.zeros(n, dtype=bool)
     if config.zero_velocity.enabled:
-        from pdr.tracker import zero_velocity
-
-        zupt = zero_velocity(imu, config.zero_velocity.detector) & _every(
-            t, config.zero_velocity.rate_hz)
+        zupt = standing_mask(imu, config) & _every(t, config.zero_velocity.rate_hz)
     nhc = _every(t, config.nonholonomic.rate_hz) if config.nonholonomic.enabled else zupt & False
     R_zupt = np.eye(3) * config.zero_velocity.sigma_m_s**2
     R_nhc = np.eye(2) * config.nonholonomic.sigma_m_s**2
@@ -69,16 +67,18 @@ def run_smoothed(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurem
     j = 1
     priors: list[FilterState] = [state]
     posts: list[FilterState] = [state]
-    Fs: list[np.ndarray] = [np.eye(15)]
+    Fs: list[np.ndarray] = [np.eye(state.P.shape[0])]
+    bias_model = fix_bias_model(config)
     for k in range(k0 + 1, n):
-        state, F = propagate_with_transition(state, omega_in[k], f_in[k], int(t[k]), noise, g)
+        state, F = propagate_with_transition(state, omega_in[k], f_in[k], int(t[k]), noise, g,
+                                             bias_model)
         priors.append(state)
         Fs.append(F)
         if zupt[k]:
             y, H = zero_velocity_model(state)
             state, _ = update(state, y, H, R_zupt, kind="zero_velocity", gate_probability=gate)
         if nhc[k]:
-            y, H = nonholonomic_model(state)
+            y, H = nonholonomic_model(state, omega_in[k], config.nonholonomic.lever_forward_m)
             state, _ = update(state, y, H, R_nhc, kind="nonholonomic", gate_probability=gate)
         hi = int(np.searchsorted(fix_t, int(t[k]), side="right"))
         for fix in fx[j:hi]:

@@ -36,6 +36,12 @@ DTHETA = Block("dtheta", 6)
 DBA = Block("dba", 9)
 DBG = Block("dbg", 12)
 BLOCKS = (DP, DV, DTHETA, DBA, DBG)
+# Optional augmented block (present when P is 18 x 18): a first-order Gauss-Markov bias of the
+# position fixes, z = p + b_fix + w (``FusionConfig.fix_bias``; state augmentation with a shaping
+# filter for time-correlated measurement noise, Gelb 1974 "Applied Optimal Estimation").  Its nominal value lives in
+# ``NominalState.fix_bias_m``.
+DBFIX = Block("dbfix", ERROR_DIM)
+AUGMENTED_DIM = ERROR_DIM + DBFIX.size
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -93,11 +99,13 @@ class NominalState:
     R_world_from_body: np.ndarray  # (3, 3)
     accel_bias_m_s2: np.ndarray  # (3,) body
     gyro_bias_rad_s: np.ndarray  # (3,) body
+    fix_bias_m: np.ndarray | None = None  # (3,) world: bias of the position fixes, if modelled
 
 
 @dataclass(frozen=True)
 class FilterState:
-    """Nominal state plus the 15x15 error covariance (order of ``BLOCKS``)."""
+    """Nominal state plus the 15x15 error covariance (order of ``BLOCKS``), or 18x18 with the
+    fix-bias block ``DBFIX`` appended when ``nominal.fix_bias_m`` is set."""
 
     nominal: NominalState
     P: np.ndarray
@@ -108,7 +116,12 @@ class FilterState:
 
 
 def inject(nominal: NominalState, dx: np.ndarray) -> NominalState:
-    """Box-plus: x_true = x_nominal [+] dx, Sola (2017) eq. (283) with the local dtheta."""
+    """Box-plus: x_true = x_nominal [+] dx, Sola (2017) eq. (283) with the local dtheta.
+
+    A 15-vector leaves the fix bias (if any) unchanged; an 18-vector also corrects it."""
+    fix_bias = nominal.fix_bias_m
+    if fix_bias is not None and dx.shape[0] > ERROR_DIM:
+        fix_bias = fix_bias + dx[DBFIX.slice]
     return NominalState(
         t_ns=nominal.t_ns,
         p_m=nominal.p_m + dx[DP.slice],
@@ -116,27 +129,32 @@ def inject(nominal: NominalState, dx: np.ndarray) -> NominalState:
         R_world_from_body=nominal.R_world_from_body @ so3_exp(dx[DTHETA.slice]),
         accel_bias_m_s2=nominal.accel_bias_m_s2 + dx[DBA.slice],
         gyro_bias_rad_s=nominal.gyro_bias_rad_s + dx[DBG.slice],
+        fix_bias_m=fix_bias,
     )
 
 
 def difference(a: NominalState, b: NominalState) -> np.ndarray:
-    """Box-minus: the error dx with a = b [+] dx (attitude error local to b)."""
-    dx = np.empty(ERROR_DIM)
+    """Box-minus: the error dx with a = b [+] dx (attitude error local to b); 18-vector when
+    both carry a fix bias."""
+    both = a.fix_bias_m is not None and b.fix_bias_m is not None
+    dx = np.empty(AUGMENTED_DIM if both else ERROR_DIM)
     dx[DP.slice] = a.p_m - b.p_m
     dx[DV.slice] = a.v_m_s - b.v_m_s
     dx[DTHETA.slice] = so3_log(b.R_world_from_body.T @ a.R_world_from_body)
     dx[DBA.slice] = a.accel_bias_m_s2 - b.accel_bias_m_s2
     dx[DBG.slice] = a.gyro_bias_rad_s - b.gyro_bias_rad_s
+    if both:
+        dx[DBFIX.slice] = a.fix_bias_m - b.fix_bias_m
     return dx
 
 
-def reset_jacobian(dtheta: np.ndarray) -> np.ndarray:
+def reset_jacobian(dtheta: np.ndarray, dim: int = ERROR_DIM) -> np.ndarray:
     """G = d(dx_new)/d(dx) after injecting dtheta, Sola (2017) eq. (287): I - [dtheta/2]x.
 
     After injection the true attitude is R_new Exp(dtheta_new) with R_new = R Exp(dtheta);
     so dtheta_new = Log(Exp(-dtheta) Exp(dtheta + d)) ~ (I - [dtheta]x / 2) d to first order.
     """
-    G = np.eye(ERROR_DIM)
+    G = np.eye(dim)  # the fix-bias block (dim 18) is additive: its reset is the identity
     G[DTHETA.slice, DTHETA.slice] -= 0.5 * skew(dtheta)
     return G
 
@@ -159,7 +177,7 @@ def joseph_update(P: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray) ->
 
 def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     """P <- G P G^T after injection, Sola (2017) eq. (285)."""
-    G = reset_jacobian(dtheta)
+    G = reset_jacobian(dtheta, P.shape[0])
     return symmetrize(G @ P @ G.T)
 
 

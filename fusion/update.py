@@ -14,7 +14,17 @@ import numpy as np
 from filterpy.stats import mahalanobis
 from scipy.stats import chi2
 
-from fusion.state import DP, DTHETA, DV, ERROR_DIM, FilterState, correct, joseph_update
+from fusion.state import (
+    DBFIX,
+    DBG,
+    DP,
+    DTHETA,
+    DV,
+    ERROR_DIM,
+    FilterState,
+    correct,
+    joseph_update,
+)
 from fusion.state import skew, so3_log
 
 
@@ -45,10 +55,25 @@ def gate_threshold(probability: float, dof: int) -> float:
 # ---- measurement models: (y, H) with y = z (-) h(x) ------------------------------------------
 
 def position_model(state: FilterState, p_meas_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """z = p (world): H = [I 0 0 0 0]."""
-    H = np.zeros((3, ERROR_DIM))
+    """z = p (world): H = [I 0 0 0 0]; with a modelled fix bias (18-state) z = p + b_fix:
+    H = [I 0 0 0 0 I]."""
+    fix_bias = state.nominal.fix_bias_m
+    H = np.zeros((3, state.P.shape[0] if fix_bias is not None else ERROR_DIM))
     H[:, DP.slice] = np.eye(3)
-    return np.asarray(p_meas_m, dtype=float) - state.nominal.p_m, H
+    y = np.asarray(p_meas_m, dtype=float) - state.nominal.p_m
+    if fix_bias is not None:
+        H[:, DBFIX.slice] = np.eye(3)
+        y = y - fix_bias
+    return y, H
+
+
+def pad_columns(H: np.ndarray, dim: int) -> np.ndarray:
+    """A 15-column Jacobian widened with zero columns for augmented states (the fix bias)."""
+    if H.shape[1] == dim:
+        return H
+    out = np.zeros((H.shape[0], dim))
+    out[:, :H.shape[1]] = H
+    return out
 
 
 def pose_model(state: FilterState, p_meas_m: np.ndarray,
@@ -61,6 +86,10 @@ def pose_model(state: FilterState, p_meas_m: np.ndarray,
     y = np.empty(6)
     y[0:3] = np.asarray(p_meas_m, dtype=float) - state.nominal.p_m
     y[3:6] = so3_log(state.nominal.R_world_from_body.T @ R_meas_world_from_body)
+    if state.nominal.fix_bias_m is not None:  # z_p = p + b_fix, as in ``position_model``
+        H = pad_columns(H, state.P.shape[0])
+        H[0:3, DBFIX.slice] = np.eye(3)
+        y[0:3] -= state.nominal.fix_bias_m
     return y, H
 
 
@@ -71,11 +100,17 @@ def zero_velocity_model(state: FilterState) -> tuple[np.ndarray, np.ndarray]:
     return -state.nominal.v_m_s, H
 
 
-def nonholonomic_model(state: FilterState) -> tuple[np.ndarray, np.ndarray]:
+def nonholonomic_model(state: FilterState, omega_rad_s: np.ndarray | None = None,
+                       lever_forward_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Cart constraint: body velocity v_b = R^T v has zero x (sideways) and z (up) parts.
 
     With R_true = R Exp(dtheta): v_b,true ~ v_b + R^T dv + [v_b]x dtheta, so
     H = rows x and z of [0, R^T, [v_b]x, 0, 0].
+
+    Lever arm: an IMU ``lever_forward_m`` ahead (body +y) of the point that does not slip
+    (the rear axle) moves sideways at w x r = (-w_z l, 0, 0) when the cart turns, so the x row
+    becomes v_b,x + w_z l = 0 with w_z = omega_z - b_g,z (measured rate, ``omega_rad_s``):
+    its Jacobian gains -l on dbg_z.
     """
     R = state.nominal.R_world_from_body
     v_b = R.T @ state.nominal.v_m_s
@@ -83,7 +118,12 @@ def nonholonomic_model(state: FilterState) -> tuple[np.ndarray, np.ndarray]:
     H_full[:, DV.slice] = R.T
     H_full[:, DTHETA.slice] = skew(v_b)
     rows = [0, 2]
-    return -v_b[rows], H_full[rows]
+    h = v_b[rows]
+    if lever_forward_m != 0.0 and omega_rad_s is not None:
+        w_z = float(omega_rad_s[2] - state.nominal.gyro_bias_rad_s[2])
+        h = h + np.array([w_z * lever_forward_m, 0.0])
+        H_full[0, DBG.offset + 2] = -lever_forward_m
+    return -h, H_full[rows]
 
 
 def horizontal_speed_model(state: FilterState,
@@ -110,6 +150,7 @@ def horizontal_speed_model(state: FilterState,
 def innovation(state: FilterState, y: np.ndarray, H: np.ndarray, R: np.ndarray, *, kind: str,
                gate_probability: float | None) -> Innovation:
     """NIS and gate decision; ``gate_probability=None`` accepts everything (threshold inf)."""
+    H = pad_columns(H, state.P.shape[0])
     S = H @ state.P @ H.T + R
     S = 0.5 * (S + S.T)
     nis = float(mahalanobis(y, np.zeros(len(y)), S) ** 2)
@@ -123,6 +164,7 @@ def innovation(state: FilterState, y: np.ndarray, H: np.ndarray, R: np.ndarray, 
 def apply_innovation(state: FilterState, inn: Innovation, H: np.ndarray,
                      R: np.ndarray) -> FilterState:
     """K = P H^T S^-1, dx = K y, Joseph covariance, inject and reset (Sola 2017 eq. 274-287)."""
+    H = pad_columns(H, state.P.shape[0])
     PHt = state.P @ H.T
     K = np.linalg.solve(inn.S, PHt.T).T
     dx = K @ inn.y
