@@ -14,7 +14,9 @@ from datasets.sim.walker import StaticPose
 from tools import cmd_calibrate, cmd_experiment
 
 CAL_KEYS = {"sech_c_rel", "sech_sigma_per_m", "lambertian_power_rel", "lambertian_m", "sech_rms",
-            "lambertian_rms", "preferred_model", "samples"}
+            "lambertian_rms", "preferred_model", "samples", "multipath_origin_xy_m", "multipath_step_m",
+            "sech_multipath_log_coef", "lambertian_multipath_log_coef", "sech_log_sigma_model",
+            "lambertian_log_sigma_model"}
 
 
 def _args(module, argv):

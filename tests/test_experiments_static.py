@@ -20,7 +20,7 @@ def static_quick():
 def test_static6dof_json_shape(static_quick):
     r = static_quick
     json.dumps(r, allow_nan=False)
-    assert set(r["methods"]) == {"paper", "joint", "paper_calibrated", "joint_calibrated"}
+    assert set(r["methods"]) == {"paper", "joint", "paper_calibrated", "joint_calibrated", "joint_calibrated_gravity"}
     for m in r["methods"].values():
         assert set(m["p90"]) == set(AXES)
     assert set(r["paper"]["p90"]) == set(AXES)
@@ -36,6 +36,18 @@ def test_static6dof_joint_calibrated_within_generous_bounds(static_quick):
     assert p["x_m"] < 1.5 and p["y_m"] < 1.5 and p["z_m"] < 1.2
     assert p["yaw_deg"] < 30.0
     assert all(math.isfinite(p[a]) for a in AXES)
+
+
+def test_static6dof_gravity_prior_fixes_the_tilt_and_reports_consistency(static_quick):
+    g = static_quick["methods"]["joint_calibrated_gravity"]
+    assert g["accepted"] >= 0.75
+    # the prior's std is 0.01 rad (0.57 deg) about each axis: tilt errors stay within ~3 sigma
+    assert g["p90"]["pitch_deg"] < 2.0 and g["p90"]["roll_deg"] < 2.0
+    c = g["consistency"]
+    assert c["claimed_std_median"]["dtheta_x_deg"] < 0.6 and c["nees_mean"] > 0
+    for k in ("x_m", "y_m", "z_m"):
+        # ratio of RMS error to claimed std: finite, and the claimed std is not absurdly large
+        assert 0.05 < c["ratio_rms_error_over_claimed"][k] < 1e3
 
 
 def test_static6dof_calibration_and_crb(static_quick):

@@ -101,7 +101,9 @@ def test_calibrate_recording_on_rendered_frames_recovers_lambertian_fixtures():
     cam = paper_camera((160, 90), exposure_s=0.002)
     rec = stop_and_go_recording(room, cam, random_poses(rng, 6), 50, rng, bit_depth=16, albedo_texture=0.2)
     cal = calibrate_recording(rec, VlpConfig(poi_size_px=8), hop=50)
-    assert cal.samples == 6 * 9
+    # 6 stops x 9 POIs, less the 3 whose floor points lie outside the room's floor bounds (a ray
+    # past the walls would see a wall: vlp.calibration.calibration_samples drops them)
+    assert cal.samples == 6 * 9 - 3
     np.testing.assert_allclose(cal.lambertian_power_rel, np.array([1.0, 0.8, 1.25, 0.9]), rtol=0.03)
     np.testing.assert_allclose(cal.lambertian_m, [1.0, 1.6, 1.2, 2.2], atol=0.1)
     assert cal.preferred_model == "lambertian"

@@ -24,7 +24,36 @@ room.yaml: each LED's ``calibration`` mapping holds
     lambertian_rms        RMS whitened residual of the Lambertian fit
     preferred_model       the model with the smaller RMS ("sech" | "lambertian")
     samples               (window, POI) samples used
+and, from this session on (optional: older files read as no correction, no model error),
+    multipath_origin_xy_m, multipath_step_m, sech_multipath_log_coef,
+    lambertian_multipath_log_coef   the learnt per-LED multipath factor c_k(x, y) of each law
+                                    (``vlp.multipath``: cubic B-spline grid of log A)
+    sech_log_sigma_model, lambertian_log_sigma_model
+                                    std of log A the law (with c_k) leaves on the walk's
+                                    slowest windows: the model error the estimator adds to
+                                    the amplitude noise (``vlp.ranging.inflate_sigma``)
 ``vlp.ranging.models_from_calibration`` reads them back.
+
+Motion-aware samples (``calibrate_recording``): a walking window's POI sweeps a path of floor
+points, and its DFT amplitude is (to first order in the envelope's variation) the mean of the
+light along that path, so the model of a sample is log mean_t A_k(path_t) over ``path_samples``
+instants of the window, not A_k at the window centre.  Every window is then usable, not only
+the few where the phone stands still (the old ``max_motion_m`` filter, still available).
+
+The fit alternates (``fit_models``): the law's per-LED parameters with the current correction
+as an offset, then the correction (P-spline, ``vlp.multipath.fit_floor_correction``) on the
+law's residuals, then the weights (amplitude noise plus a per-LED model-error floor that grows
+with the window's motion, ``_error_floor``).  Samples whose floor path leaves the room's floor
+bounds are dropped (the POI would see a wall), and walking windows' amplitudes are fitted with
+a polynomial trend (``detrended_amplitudes``).
+
+Measured on the simulated paper room (paper-calib seed 0, tracker layout spread:5x3, 2156
+samples), against the simulator's own direct + one-bounce light (diagnostic only): the law fitted
+this way is within 0.017 rms of the truth in log A over the LED square (session 1's still-window
+calibration: 0.018), fixture powers 1 / 0.85 / 0.79 / 0.92 against the hidden 1 / 0.90 / 0.81 /
+1.01; the law plus the learnt correction is worse (0.029): the walk's residuals carry
+position-dependent per-LED errors that are not the room's light.  Hence the estimator ignores the
+correction unless ``VlpConfig.multipath_correction`` is set.
 """
 from __future__ import annotations
 
@@ -39,7 +68,10 @@ from datasets.errors import ConfigError
 from datasets.records import CameraModel, Recording, Room
 
 from .config import VlpConfig
+from .multipath import FloorCorrection, MultipathFitConfig, empty_correction, fit_floor_correction
 from .estimator import batch_amplitudes, window_times_ns
+from .spectrum import (AmplitudeCorrection, amplitude_noise, amplitudes, corrected_window_spectrum,
+                       led_bins_checked, noise_bins_for, window_end_indices)
 from .floorpoint import amplitude_weights
 from .intensity import linearisation_lut, poi_means
 from .joint import floor_points_from_pose
@@ -61,6 +93,11 @@ class LedCalibration:
     sech_rms: float
     lambertian_rms: float
     samples: int
+    sech_correction: FloorCorrection | None = None
+    lambertian_correction: FloorCorrection | None = None
+    sech_log_sigma_model: float = 0.0
+    lambertian_log_sigma_model: float = 0.0
+    info: dict | None = None  # fit diagnostics (cross-validated lambdas, RMS before / after)
 
     @property
     def preferred_model(self) -> str:
@@ -88,23 +125,46 @@ def _log_lamb(d, p_log, m, h):
     return p_log + np.log(m + 1.0) - LOG_2PI + (m + 1.0) * np.log(h) - 0.5 * (m + 3.0) * np.log(d * d + h * h)
 
 
+def _path_log_model(kind, d, scale_log, shape, h, offset):
+    """log mean_t exp(f(d_t) + offset_t) over the path axis -2 of (S, T, K) (T = 1: f + offset)."""
+    f = _log_sech(d, scale_log, shape) if kind == "sech" else _log_lamb(d, scale_log, shape, h)
+    if offset is not None:
+        f = f + offset
+    if f.shape[-2] == 1:
+        return f[..., 0, :]
+    fm = f.max(axis=-2, keepdims=True)
+    return (fm + np.log(np.mean(np.exp(f - fm), axis=-2, keepdims=True)))[..., 0, :]
+
+
 def fit_led_parameters(amp: np.ndarray, amp_sigma: np.ndarray, d_m: np.ndarray, height_m: np.ndarray,
-                       kind: str, *, min_snr: float = 2.0, loss: str = "linear", f_scale: float = 3.0
+                       kind: str, *, min_snr: float = 2.0, loss: str = "linear", f_scale: float = 3.0,
+                       offset: np.ndarray | None = None, log_sigma_floor: float | np.ndarray = 0.0
                        ) -> tuple[np.ndarray, np.ndarray, float]:
     """(scale_rel (K,), shape (K,), rms) of one model from (S, K) samples, one free gain per row.
 
+    ``d_m``: (S, K) distances, or (S, T, K) along each sample's path (the model is then the
+    path mean, module docstring); ``offset``: log-amplitude term added to the law at each
+    (sample[, instant], LED), e.g. the multipath correction; ``log_sigma_floor``: model-error
+    std (scalar or (S, K)) added to the noise of log A in the weights.
     ``loss``/``f_scale``: scipy ``least_squares`` robust loss on the whitened residuals
     (``"soft_l1"`` for real walks with shadows and smeared windows; ``"linear"`` is exact on
     noiseless data).
     """
     a = np.asarray(amp, float)
-    w = amplitude_weights(a, amp_sigma, min_snr)
+    s_amp = np.asarray(amp_sigma, float)
+    if np.any(log_sigma_floor):
+        s_amp = np.sqrt(s_amp * s_amp + (log_sigma_floor * a) ** 2)
+    w = amplitude_weights(a, s_amp, min_snr)
     y = np.log(np.maximum(a, _TINY))
     d = np.asarray(d_m, float)
+    if d.ndim == 2:
+        d = d[:, None, :]
+    off = None if offset is None else np.asarray(offset, float).reshape(d.shape)
     h = np.asarray(height_m, float)
     K = a.shape[1]
     keep = np.sum(w > 0, axis=1) >= 2
     a, w, y, d = a[keep], w[keep], y[keep], d[keep]
+    off = None if off is None else off[keep]
     if len(a) < K:
         raise ConfigError(f"calibration needs more samples: {len(a)} usable (window, POI) pairs")
     w2 = w * w
@@ -115,15 +175,14 @@ def fit_led_parameters(amp: np.ndarray, amp_sigma: np.ndarray, d_m: np.ndarray, 
 
     def fun(x):
         scale_log, shape = unpack(x)
-        f = _log_sech(d, scale_log, shape) if kind == "sech" else _log_lamb(d, scale_log, shape, h)
-        e = y - f
+        e = y - _path_log_model(kind, d, scale_log, shape, h, off)
         lg = (w2 * e).sum(1) / np.maximum(w2.sum(1), _TINY)
         return (w * (e - lg[:, None])).ravel()
 
     best = None
     scan = np.geomspace(0.1, 5.0, 15) if kind == "sech" else np.geomspace(0.3, 20.0, 15)
-    for s in scan:  # common spread first: the cost is not convex in it
-        x0 = np.concatenate([np.zeros(K - 1), np.full(K, np.log(s))])
+    for sc in scan:  # common spread first: the cost is not convex in it
+        x0 = np.concatenate([np.zeros(K - 1), np.full(K, np.log(sc))])
         c = float(np.sum(fun(x0) ** 2))
         if best is None or c < best[0]:
             best = (c, x0)
@@ -135,20 +194,130 @@ def fit_led_parameters(amp: np.ndarray, amp_sigma: np.ndarray, d_m: np.ndarray, 
     return np.exp(scale_log), shape, rms
 
 
+@dataclass(frozen=True)
+class CalibrationSamples:
+    """(window, POI) samples with known geometry: amplitudes (S, K) and their noise, each
+    sample's floor path (S, T, 2) and LED distances along it (S, T, K), and how far its floor
+    point moved over the window (S,) (0 for static samples)."""
+
+    amplitude: np.ndarray
+    amplitude_sigma: np.ndarray
+    path_xy_m: np.ndarray
+    path_d_m: np.ndarray
+    motion_m: np.ndarray
+    window: np.ndarray | None = None  # (S,) window index of each sample (cross-validation groups)
+
+    def subset(self, mask: np.ndarray) -> "CalibrationSamples":
+        return CalibrationSamples(self.amplitude[mask], self.amplitude_sigma[mask], self.path_xy_m[mask],
+                                  self.path_d_m[mask], self.motion_m[mask],
+                                  None if self.window is None else self.window[mask])
+
+
+def _log_sigma_model(y_res: np.ndarray, rel_noise: np.ndarray, used: np.ndarray, K: int) -> float:
+    """Robust std of the unwhitened gain-projected log residuals beyond the amplitude noise."""
+    r = y_res[used]
+    if r.size < 8:
+        return 0.0
+    var = (1.4826 * np.median(np.abs(r))) ** 2 * K / max(K - 1, 1)  # the gain absorbs 1 of K
+    return float(np.sqrt(max(var - float(np.median(rel_noise[used] ** 2)), 0.0)))
+
+
+def _error_floor(res: np.ndarray, rel_noise: np.ndarray, used: np.ndarray, motion_m: np.ndarray,
+                 n_bins: int = 6) -> np.ndarray:
+    """(S, K) model-error std of log A per LED as a step function of the window's floor motion
+    (quantile bins): a walking window smears the footprint and leaks the moving DC level into
+    the low LED bins (LED 0's aliased 1 Hz above all), so its error grows with the motion."""
+    S, K = res.shape
+    edges = np.quantile(motion_m, np.linspace(0.0, 1.0, n_bins + 1))
+    idx = np.clip(np.searchsorted(edges, motion_m, side="right") - 1, 0, n_bins - 1)
+    out = np.zeros((S, K))
+    for b in range(n_bins):
+        rows = idx == b
+        for k in range(K):
+            u = used[rows, k]
+            r = res[rows, k][u]
+            if r.size < 8:
+                continue
+            var = (1.4826 * np.median(np.abs(r))) ** 2 * K / max(K - 1, 1)
+            out[rows, k] = np.sqrt(max(var - float(np.median(rel_noise[rows, k][u] ** 2)), 1e-6))
+    return out
+
+
+def fit_models(samples: CalibrationSamples, room: Room, *, min_snr: float = 2.0, loss: str = "linear",
+               multipath: MultipathFitConfig | None = MultipathFitConfig(), rounds: int = 2,
+               still_m: float = 0.15) -> LedCalibration:
+    """Both laws' per-LED parameters, each with its multipath correction and model error.
+
+    ``multipath`` None: the laws only (the pre-correction calibration).  ``still_m``: the model
+    error is measured on samples whose floor point moved less than this (the estimator's case
+    for a phone held still; walking windows also carry the smearing of the motion).
+    """
+    a, s = samples.amplitude, samples.amplitude_sigma
+    h = room.led_positions_m[:, 2]
+    K = a.shape[1]
+    y = np.log(np.maximum(a, _TINY))
+    rel = np.asarray(s, float) / np.maximum(a, _TINY)
+    out, info = {}, {}
+    for kind in ("sech", "lambertian"):
+        corr, sigma_floor, offset, kinfo = None, 0.0, None, {}
+        grid = None if multipath is None else empty_correction(room.floor_bounds_m, K, multipath.step_m)
+        n_rounds = max(1, rounds)
+        for it in range(n_rounds):
+            scale, shape, rms = fit_led_parameters(a, s, samples.path_d_m, h, kind, min_snr=min_snr, loss=loss,
+                                                   offset=offset, log_sigma_floor=sigma_floor)
+            scale_log = np.log(scale)
+            f_t = (_log_sech(samples.path_d_m, scale_log, shape) if kind == "sech"
+                   else _log_lamb(samples.path_d_m, scale_log, shape, h))  # (S, T, K)
+            if multipath is not None:
+                s_in = np.sqrt(s * s + (sigma_floor * a) ** 2)
+                w = amplitude_weights(a, s_in, min_snr)
+                fbar = _path_log_model(kind, samples.path_d_m, scale_log, shape, h, None)
+                pi = np.exp(f_t - f_t.max(axis=1, keepdims=True))
+                pi /= pi.sum(axis=1, keepdims=True)  # (S, T, K) weights along the path
+                rows = grid.design(samples.path_xy_m)  # (S, T, nb)
+                phi = np.einsum("stk,stb->skb", pi, rows)
+                if multipath.max_motion_m is not None:
+                    w = w * (samples.motion_m < multipath.max_motion_m)[:, None]
+                corr, kinfo = fit_floor_correction(y - fbar, w, phi, grid, multipath, groups=samples.window)
+                offset = corr.log_factor(samples.path_xy_m)  # (S, T, K)
+            pred = _path_log_model(kind, samples.path_d_m, scale_log, shape, h, offset)
+            w = amplitude_weights(a, s, min_snr)
+            used = (w > 0) & (np.sum(w > 0, axis=1, keepdims=True) >= 2)
+            e = np.where(used, y - pred, 0.0)
+            # gain projected out with the noise weights of this round
+            s_in = np.sqrt(s * s + (sigma_floor * a) ** 2)
+            ww = amplitude_weights(a, s_in, min_snr) ** 2
+            lg = (ww * e).sum(1) / np.maximum(ww.sum(1), _TINY)
+            res = e - lg[:, None]
+            still = (samples.motion_m < still_m)[:, None] & used
+            sigma_all = _log_sigma_model(res, rel, used, K)
+            sigma_still = _log_sigma_model(res, rel, still, K) if np.sum(still) >= 8 else sigma_all
+            sigma_floor = _error_floor(res, rel, used, samples.motion_m)  # the weights of the next round
+        wn = amplitude_weights(a, s, min_snr) * used
+        n_used = max(int(np.sum(wn > 0)) - int(np.sum(np.any(wn > 0, axis=1))) - (2 * K - 1), 1)
+        rms = float(np.sqrt(np.sum((wn * res) ** 2) / n_used))  # whitened by the noise alone
+        kinfo = dict(kinfo, rms=rms, log_sigma_all=sigma_all, log_sigma_still=sigma_still,
+                     still_samples=int(np.sum(np.any(still, axis=1))))
+        out[kind] = (scale, shape, rms, corr, sigma_still)
+        info[kind] = kinfo
+    (c, sig, rs, cs, ss), (pw, m, rl, cl, sl) = out["sech"], out["lambertian"]
+    return LedCalibration(c, sig, pw, m, rs, rl, int(len(a)), cs, cl, ss, sl, info)
+
+
 def calibrate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray,
                               poses: list[tuple[np.ndarray, np.ndarray]], camera: CameraModel,
                               pixels_undist_px: np.ndarray, room: Room, *, min_snr: float = 2.0,
-                              sample_mask: np.ndarray | None = None, loss: str = "linear") -> LedCalibration:
-    """Both models' per-LED parameters from (W, P, K) amplitudes at W known body poses."""
+                              sample_mask: np.ndarray | None = None, loss: str = "linear",
+                              multipath: MultipathFitConfig | None = MultipathFitConfig()) -> LedCalibration:
+    """Both models' per-LED parameters (and multipath corrections) from (W, P, K) amplitudes at
+    W known static body poses."""
     d, hits = true_distances(camera, poses, pixels_undist_px, room)
     mask = hits if sample_mask is None else hits & sample_mask
-    a = np.asarray(amp, float)[mask]
-    s = np.asarray(amp_sigma, float)[mask]
-    dd = d[mask]
-    h = room.led_positions_m[:, 2]
-    c, sig, rs = fit_led_parameters(a, s, dd, h, "sech", min_snr=min_snr, loss=loss)
-    pw, m, rl = fit_led_parameters(a, s, dd, h, "lambertian", min_snr=min_snr, loss=loss)
-    return LedCalibration(c, sig, pw, m, rs, rl, int(len(a)))
+    xy = np.array([floor_points_from_pose(camera, p, R, pixels_undist_px)[0][:, :2] for p, R in poses])
+    samples = CalibrationSamples(np.asarray(amp, float)[mask], np.asarray(amp_sigma, float)[mask],
+                                 xy[mask][:, None, :], d[mask][:, None, :], np.zeros(int(mask.sum())),
+                                 np.nonzero(mask)[0])
+    return fit_models(samples, room, min_snr=min_snr, loss=loss, multipath=multipath)
 
 
 def calibrated_room(room: Room, cal: LedCalibration) -> Room:
@@ -165,6 +334,11 @@ def calibrated_room(room: Room, cal: LedCalibration) -> Room:
             "preferred_model": cal.preferred_model,
             "samples": int(cal.samples),
         }
+        for kind in ("sech", "lambertian"):
+            corr = getattr(cal, f"{kind}_correction")
+            if corr is not None:
+                entry.update(corr.led_entry(k, kind))
+            entry[f"{kind}_log_sigma_model"] = round(float(getattr(cal, f"{kind}_log_sigma_model")), 5)
         leds.append(replace(led, calibration=entry))
     return replace(room, leds=tuple(leds))
 
@@ -178,14 +352,53 @@ def _interpolate_poses(gt, t_ns: np.ndarray) -> list[tuple[np.ndarray, np.ndarra
     return [(p[i], R[i]) for i in range(len(tq))]
 
 
-def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *,
-                        room: Room | None = None, hop: int | None = None,
-                        max_motion_m: float = 0.05, loss: str = "soft_l1") -> LedCalibration:
-    """``refrec calibrate``: per-LED parameters from a walk with ground truth.
+def detrended_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: CameraModel,
+                         config: VlpConfig, hop: int, degree: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``vlp.estimator.batch_amplitudes`` with a polynomial trend of ``degree`` in the fit.
 
-    Windows every ``hop`` frames (default N / 2); a (window, POI) sample is used only when that
-    POI's true floor point moves less than ``max_motion_m`` over the window (a moving footprint
-    smears the DFT amplitude).
+    A walking window's POI sweeps floor of changing brightness: its DC level drifts, and a drift
+    leaks into the low bins of eq. (3) (LED 0's 101 Hz aliases to 1 cycle per window at 50 fps).
+    Here each window is fitted by least squares with columns [1, tau, ..., tau^degree, cos(w t),
+    sin(w t)] at the LED and noise frequencies (tau = time from the window's middle, scaled to
+    +-1) on the timing-corrected instants of ``vlp.spectrum.corrected_window_spectrum``; the
+    sinusoid coefficients give the amplitudes exactly as ``vlp.spectrum.amplitudes`` (eq. 4, 6
+    corrections included).  Same returns as ``batch_amplitudes``.
+    """
+    N = config.window_frames
+    f = room.led_frequencies_hz
+    q = led_bins_checked(f, camera.rate_hz, N)
+    qn = noise_bins_for(q, N, config.noise_bins)
+    corr = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s, config.poi_size_px,
+                                          config.exposure_correction)
+    ends = window_end_indices(len(x), N, hop)
+    t_s = (np.asarray(t_ns, np.int64) - int(t_ns[0])) * 1e-9
+    fn = qn * camera.rate_hz / N
+    w = 2.0 * np.pi * np.concatenate([f, fn])
+    M = len(w)
+    B = np.empty((len(ends), x.shape[1], M), complex)
+    for i, e in enumerate(ends):
+        xs, ts = np.asarray(x[e - N + 1: e + 1], float), t_s[e - N + 1: e + 1]
+        if config.timing_correction:
+            ts = ts + corrected_window_spectrum(xs, ts, f, fn)[1]
+        tau = (ts - 0.5 * (ts[0] + ts[-1])) / max(0.5 * (ts[-1] - ts[0]), 1e-9)
+        wt = np.outer(ts, w)
+        A = np.concatenate([np.cos(wt), np.sin(wt), tau[:, None] ** np.arange(degree + 1)], axis=1)
+        coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
+        B[i] = ((coef[:M] - 1j * coef[M:2 * M]) / 2.0).T  # x ~ sum 2 Re(B exp(j w t)) + trend
+    k = len(q)
+    return amplitudes(B[..., :k], corr), amplitude_noise(B[..., k:], corr), ends
+
+
+def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *, room: Room | None = None,
+                        hop: int | None = None, poi_layout: str | None = None,
+                        path_samples: int = 11, detrend_degree: int | None = 2) -> CalibrationSamples:
+    """Every (window, POI) sample of a walk with ground truth whose ray hits the floor inside the
+    room's floor bounds throughout the window, with its floor path at ``path_samples`` instants (module docstring).
+
+    Windows every ``hop`` frames (default N / 2); ``poi_layout`` overrides ``config.poi_layout``
+    (the calibration may use more POIs than the tracker: more floor per window);
+    ``detrend_degree``: polynomial trend fitted with the sinusoids (``detrended_amplitudes``;
+    None: the estimator's own ``batch_amplitudes``).
     """
     room = room if room is not None else recording.room
     cam, frames, gt = recording.camera, recording.frames, recording.groundtruth
@@ -193,9 +406,11 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
         raise ConfigError("calibration needs cam0 and a room")
     if gt is None or len(gt) < 2:
         raise ConfigError("calibration needs state_groundtruth_estimate0 (known poses)")
+    if path_samples < 1:
+        raise ConfigError(f"path_samples must be >= 1, got {path_samples}")
     N = config.window_frames
     hop = hop or max(1, N // 2)
-    layout = layout_from_config(config.poi_layout, config.poi_size_px, cam.resolution)
+    layout = layout_from_config(poi_layout or config.poi_layout, config.poi_size_px, cam.resolution)
     lut = None
     x = np.empty((len(frames), len(layout)))
     for i in range(len(frames)):
@@ -203,21 +418,54 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
         if config.linearize and lut is None:
             lut = linearisation_lut(8 if fr.dtype == np.uint8 else 16, cam.tone_curve)
         x[i] = poi_means(fr, layout, lut if config.linearize else None)
-    amp, sig, ends = batch_amplitudes(x, frames.t_ns, room, cam, config, hop)
-    t = frames.t_ns
-    mean_row = float(np.mean(layout.patch_centers_px[:, 1]))
-    centres = np.array([window_times_ns(t[e - N + 1], t[e], cam, mean_row)[0] for e in ends])
+    if detrend_degree is None:
+        amp, sig, ends = batch_amplitudes(x, frames.t_ns, room, cam, config, hop)
+    else:
+        amp, sig, ends = detrended_amplitudes(x, frames.t_ns, room, cam, config, hop, detrend_degree)
+    t = frames.t_ns.astype(np.int64)
+    exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
+    rows_ns = layout.patch_centers_px[:, 1] * cam.line_time_s * 1e9  # rolling shutter, per POI
     uv = undistort_pixels(cam, layout.patch_centers_px)
-    poses = _interpolate_poses(gt, centres)
-    first = _interpolate_poses(gt, t[ends - N + 1])
-    last = _interpolate_poses(gt, t[ends])
-    f0 = [floor_points_from_pose(cam, p, R, uv) for p, R in first]
-    f1 = [floor_points_from_pose(cam, p, R, uv) for p, R in last]
-    pts0, h0 = np.array([a for a, _ in f0]), np.array([b for _, b in f0])
-    pts1, h1 = np.array([a for a, _ in f1]), np.array([b for _, b in f1])
-    still = (np.linalg.norm(pts1 - pts0, axis=-1) < max_motion_m) & h0 & h1
-    return calibrate_from_amplitudes(amp, sig, poses, cam, uv, room, min_snr=config.min_snr,
-                                     sample_mask=still, loss=loss)
+    led_xy = room.led_positions_m[:, :2]
+    W, P = len(ends), len(layout)
+    frac = np.linspace(0.0, 1.0, path_samples) if path_samples > 1 else np.array([0.5])
+    # instants across each window: first .. last frame's mid-exposure (mean POI row)
+    t_first, t_last = t[ends - N + 1].astype(float), t[ends].astype(float)
+    tq = (t_first[:, None] + frac[None] * (t_last - t_first)[:, None] + exp_ns / 2
+          + float(np.mean(rows_ns))).ravel()
+    poses = _interpolate_poses(gt, tq)
+    pts = np.empty((W * path_samples, P, 2))
+    hits = np.empty((W * path_samples, P), dtype=bool)
+    for i, (p, R) in enumerate(poses):
+        f, hh = floor_points_from_pose(cam, p, R, uv)
+        pts[i], hits[i] = f[:, :2], hh
+    pts = pts.reshape(W, path_samples, P, 2).transpose(0, 2, 1, 3)  # (W, P, T, 2)
+    lo, hi = np.asarray(room.floor_bounds_m, float)
+    inside = np.all((pts >= lo) & (pts <= hi), axis=-1)  # (W, P, T): a ray past the walls sees a wall
+    hits = hits.reshape(W, path_samples, P).transpose(0, 2, 1).all(axis=-1) & inside.all(axis=-1)  # (W, P)
+    motion = np.linalg.norm(pts[:, :, -1] - pts[:, :, 0], axis=-1)
+    d = np.linalg.norm(pts[..., None, :] - led_xy[None, None, None], axis=-1)  # (W, P, T, K)
+    return CalibrationSamples(amp[hits], sig[hits], pts[hits], d[hits], motion[hits], np.nonzero(hits)[0])
+
+
+def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *,
+                        room: Room | None = None, hop: int | None = None,
+                        max_motion_m: float | None = None, loss: str = "soft_l1",
+                        poi_layout: str | None = None, path_samples: int = 11, detrend_degree: int | None = 2,
+                        multipath: MultipathFitConfig | None = MultipathFitConfig()) -> LedCalibration:
+    """``refrec calibrate``: per-LED parameters from a walk with ground truth.
+
+    ``calibration_samples`` (motion-aware: every window is used) then ``fit_models``.
+    ``max_motion_m``: keep only samples whose true floor point moves less than this over the
+    window (None: all; the pre-motion-aware calibration needed 0.15-0.3 m on walks).
+    ``multipath`` None fits the attenuation laws alone (no correction).
+    """
+    room = room if room is not None else recording.room
+    samples = calibration_samples(recording, config, room=room, hop=hop, poi_layout=poi_layout,
+                                  path_samples=path_samples, detrend_degree=detrend_degree)
+    if max_motion_m is not None:
+        samples = samples.subset(samples.motion_m < max_motion_m)
+    return fit_models(samples, room, min_snr=config.min_snr, loss=loss, multipath=multipath)
 
 
 def write_calibrated_room(path: str | Path, room: Room, cal: LedCalibration) -> Path:

@@ -54,6 +54,14 @@ class VlpConfig:
       spectrum and evaluate the DFT on the corrected instants (``vlp.spectrum``; beyond the
       paper: frame jitter otherwise spreads the strongest LED over every bin).
     - ``max_timing_offset_s``: offsets are clipped to +- this.
+    - ``multipath_correction``: apply the learnt per-LED log-amplitude correction over the floor
+      stored by ``refrec calibrate`` (``vlp.multipath``).  Off by default: on the simulated paper
+      room the correction learnt from the ``paper-calib`` walk made the model worse than the law
+      alone (against the simulator's own direct + bounce light: 0.029 vs 0.017 rms in log A over
+      the LED square) and static6dof's joint_calibrated p90 2.3 / 2.8 m instead of 0.9 m; the
+      calibration still fits it, as a nuisance term that de-biases the law's parameters.
+    - ``model_error``: add the calibration's model-error std (``log_sigma_model``) to the
+      amplitude noise in the fits, so that covariances include the model error.
     """
 
     window_frames: int = 50
@@ -79,6 +87,8 @@ class VlpConfig:
     floor_iterations: int = 12
     timing_correction: bool = True
     max_timing_offset_s: float = 0.002
+    multipath_correction: bool = False
+    model_error: bool = True
 
     def __post_init__(self) -> None:
         if self.window_frames < 4:

@@ -21,7 +21,7 @@ is not on that clock and is not added).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +37,7 @@ from .intensity import linearisation_lut, patch_index, poi_means
 from .joint import JointFit, fit_joint
 from .poi import PoiLayout, layout_from_config
 from .pose import PoseFit, project_body, solve_pnp, undistort_pixels
-from .ranging import LedModel, models_from_calibration, nominal_lambertian_model, uniform_model
+from .ranging import LedModel, inflate_sigma, models_from_calibration, nominal_lambertian_model, uniform_model
 from .synthetic import pose_from_ypr_deg
 from .spectrum import (AmplitudeCorrection, SlidingDft, SlidingTimedDft, amplitude_noise, amplitudes,
                        corrected_window_spectrum, led_bins_checked, noise_bins_for, timing_offset,
@@ -97,7 +97,12 @@ def resolve_led_model(room: Room, config: VlpConfig) -> tuple[LedModel, bool]:
         if calibrated is None:
             raise ConfigError("ranging='calibrated' but room.yaml LEDs carry no `calibration` "
                               "(run `refrec calibrate` and pass --room)")
-        return calibrated[config.model], False
+        model = calibrated[config.model]
+        if not config.multipath_correction:
+            model = replace(model, correction=None)
+        if not config.model_error:
+            model = replace(model, log_sigma_model=0.0)
+        return model, False
     if ranging == "nominal":
         return nominal_lambertian_model(room), False
     init = config.sigma_init_per_m if config.model == "sech" else config.lambertian_m_init
@@ -110,17 +115,26 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
                              t_ns: int = 0, arrival_t_ns: int = 0,
                              phases_rad: np.ndarray | None = None,
                              undistorted: bool = False, grid: FloorGrid | None = None,
-                             xy_init: np.ndarray | None = None, shape_init: float | None = None) -> VlpResult:
+                             xy_init: np.ndarray | None = None, shape_init: float | None = None,
+                             up_in_body: np.ndarray | None = None, up_sigma_rad: float = 0.02) -> VlpResult:
     """One window's (P, K) amplitudes -> pose, by ``config.method`` (stateless).
 
     ``pixels_px``: (P, 2) POI centres (raw pixels unless ``undistorted``).  ``grid`` and
     ``xy_init`` only speed up the floor-point start (``vlp.floorpoint.solve_floor_points``);
     ``shape_init`` (e.g. the previous window's fitted spread) narrows the calibration-free scan.
+
+    Model error: a calibrated model carries ``log_sigma_model`` (the std of log A the learnt law,
+    multipath correction included, leaves on the calibration walk, ``vlp.calibration``); the
+    fits then weight each amplitude by sqrt(s^2 + (log_sigma_model A)^2) instead of s, so that
+    floor-point and pose covariances include the model error (``vlp.ranging.inflate_sigma``).
+    The result's ``amplitude_sigma`` stays the measured noise.  ``up_in_body`` (joint method
+    only): the gravity prior of ``vlp.joint.fit_joint`` with std ``up_sigma_rad``.
     """
     if model is None:
         model, calibration_free = resolve_led_model(room, config)
     amp = np.asarray(amp, float)
-    amp_sigma = np.asarray(amp_sigma, float)
+    amp_sigma_measured = np.asarray(amp_sigma, float)
+    amp_sigma = amp_sigma_measured if calibration_free else inflate_sigma(model, amp, amp_sigma_measured)
     uv = np.asarray(pixels_px, float) if undistorted else undistort_pixels(camera, pixels_px)
     bounds = room.floor_bounds_m
     if calibration_free:
@@ -142,7 +156,7 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
                         refine_iterations=config.pnp_refine_iterations)
     phases = np.full(amp.shape, np.nan) if phases_rad is None else phases_rad
     common = dict(t_ns=int(t_ns), arrival_t_ns=int(arrival_t_ns), amplitudes=amp,
-                  amplitude_sigma=amp_sigma, phases_rad=phases,
+                  amplitude_sigma=amp_sigma_measured, phases_rad=phases,
                   floor_cov_xy=floor.cov_xy, poi_valid=valid, floor=floor, two_stage=pnp)
     if config.method == "paper":
         if pnp is None:
@@ -162,7 +176,8 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
     shape_init = floor.shape_fit if calibration_free else None
     jf = fit_joint(fit_model if calibration_free else model, amp, amp_sigma, camera, uv, starts,
                    loss=config.joint_loss, f_scale=config.joint_f_scale, min_snr=config.min_snr,
-                   free_shape=bool(calibration_free), shape_init=shape_init, n_starts=config.joint_starts)
+                   free_shape=bool(calibration_free), shape_init=shape_init, n_starts=config.joint_starts,
+                   up_in_body=up_in_body, up_sigma_rad=up_sigma_rad)
     if jf is None:
         return VlpResult(method="joint", floor_points_m=floor.points_m, residuals=floor.residuals,
                          p_m=None, R_world_from_body=None, cov=None, reprojection_rms_px=np.nan,
@@ -251,6 +266,14 @@ class VlpEstimator:
         self._grid = None if self.calibration_free else make_floor_grid(self.model, room.floor_bounds_m)
         self._prev_xy: np.ndarray | None = None
         self._index = patch_index(self.layout, camera.width)
+        self._up_in_body: np.ndarray | None = None
+        self._up_sigma_rad = 0.02
+
+    def set_gravity(self, up_in_body: np.ndarray | None, sigma_rad: float = 0.02) -> None:
+        """Gravity prior for the next joint estimates (``vlp.joint.fit_joint``): the world's up
+        direction in the body frame (e.g. the low-passed accelerometer), or None to drop it."""
+        self._up_in_body = None if up_in_body is None else np.asarray(up_in_body, float).copy()
+        self._up_sigma_rad = float(sigma_rad)
 
     def _intensities(self, frame: np.ndarray) -> np.ndarray:
         if self.config.linearize:
@@ -304,7 +327,8 @@ class VlpEstimator:
                                        self.config, model=self.model,
                                        calibration_free=self.calibration_free, t_ns=centre,
                                        arrival_t_ns=arrival, phases_rad=ph, undistorted=True,
-                                       grid=self._grid, xy_init=self._prev_xy)
+                                       grid=self._grid, xy_init=self._prev_xy,
+                                       up_in_body=self._up_in_body, up_sigma_rad=self._up_sigma_rad)
         self._prev_xy = res.floor.xy_m if res.floor is not None and np.all(res.floor.valid) else None
         return res
 

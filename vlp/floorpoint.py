@@ -26,7 +26,7 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import least_squares
 
-from .ranging import LedModel, dlog_dd_over_d, dlog_dshape, log_model, range_from_amplitude
+from .ranging import LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy, range_from_amplitude
 
 _TINY = 1e-300
 
@@ -48,8 +48,12 @@ class FloorFit:
 
     @cached_property
     def ranges_m(self) -> np.ndarray:
-        """(P, K) eq. (7) ranges at each POI's fitted gain (computed on first use)."""
-        return range_from_amplitude(self.model, self.amplitude, np.exp(self.log_gain))
+        """(P, K) eq. (7) ranges at each POI's fitted gain (computed on first use); with a
+        multipath correction the amplitudes are first divided by its factor at the fitted point."""
+        a = self.amplitude
+        if self.model.correction is not None:
+            a = a * np.exp(-self.model.correction.log_factor(self.xy_m))
+        return range_from_amplitude(self.model, a, np.exp(self.log_gain))
 
     @property
     def points_m(self) -> np.ndarray:
@@ -72,10 +76,11 @@ def _geometry(model: LedModel, xy: np.ndarray):
 
 
 def _residuals_jac(model: LedModel, y: np.ndarray, w: np.ndarray, theta: np.ndarray):
-    diff, d = _geometry(model, theta[:, :2])
-    f = log_model(model, d)
+    xy = theta[:, :2]
+    diff, d = _geometry(model, xy)
+    f = log_model_xy(model, xy, d)
     r = w * (y - theta[:, 2:3] - f)
-    g = dlog_dd_over_d(model, d)[..., None] * diff  # d f / d xy, (P, K, 2)
+    g = dlog_dxy(model, diff, d, xy)  # d f / d xy, (P, K, 2), with the multipath term
     J = np.empty(r.shape + (3,))
     J[..., :2] = -w[..., None] * g
     J[..., 2] = -w
@@ -96,7 +101,7 @@ def make_floor_grid(model: LedModel, bounds_xy: np.ndarray, n_grid: int = 25, ma
     hi = np.asarray(bounds_xy, float)[1] + margin_m
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n_grid), np.linspace(lo[1], hi[1], n_grid))
     pts = np.column_stack([gx.ravel(), gy.ravel()])
-    return FloorGrid(pts, log_model(model, _geometry(model, pts)[1]))
+    return FloorGrid(pts, log_model_xy(model, pts, _geometry(model, pts)[1]))
 
 
 def _best_gain_cost(f: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,7 +144,7 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     if xy_init is not None:
         # the previous solution is kept when it already fits to within ~3 sigma per amplitude
         xy0 = np.asarray(xy_init, float).reshape(-1, 2)
-        lg0, c0 = _best_gain_cost(log_model(model, _geometry(model, xy0)[1])[:, None, :], y, w)
+        lg0, c0 = _best_gain_cost(log_model_xy(model, xy0, _geometry(model, xy0)[1])[:, None, :], y, w)
         lg0, c0 = lg0[:, 0], c0[:, 0]
         warm_ok = bool(np.all(c0 <= 9.0 * np.maximum(np.sum(w > 0, axis=1), 1)))
     if warm_ok:

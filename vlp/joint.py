@@ -14,6 +14,13 @@ the floor-plane PnP ambiguity), a level pose and yaw-rotated copies; the lowest 
 
 ``free_shape=True`` adds one spread shared by all LEDs (the calibration-free variant, equal C').
 The covariance is 6 x 6 over [dp_world, dtheta_body] (attitude error local).
+
+With a learnt multipath correction (``vlp.multipath``) the model is log_model_xy: the direct law
+plus c_k at each POI's floor point.  ``up_in_body`` (optional): the world's up direction seen in
+the body frame, e.g. the normalised accelerometer of a phone at rest (specific force
+R^T (0, 0, +g)); it adds the prior residual (R^T e_z - up_in_body) / up_sigma_rad (three
+components, rank two: pitch and roll), which removes the tilt-shift ambiguity of the floor
+plane and the mirror solution; the covariance then includes it.
 """
 from __future__ import annotations
 
@@ -27,7 +34,7 @@ from datasets.records import CameraModel
 
 from .floorpoint import amplitude_weights
 from .pose import camera_from_body_pose
-from .ranging import LedModel, log_model
+from .ranging import LedModel, log_model_xy
 
 _TINY = 1e-300
 
@@ -69,7 +76,7 @@ def _projected_residuals(model, y, w, camera, p, R, uv, penalty=10.0):
     amplitudes a log error of ``penalty`` (a factor e^10), more than any real mismatch."""
     pts, hits = floor_points_from_pose(camera, p, R, uv)
     d = np.linalg.norm(pts[:, None, :2] - model.led_xy_m[None], axis=-1)
-    e = y - log_model(model, d)
+    e = y - log_model_xy(model, pts[:, :2], d)
     w2 = w * w
     lg = (w2 * e).sum(-1) / np.maximum(w2.sum(-1), _TINY)
     r = w * (e - lg[:, None])
@@ -87,7 +94,8 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
               camera: CameraModel, pixels_undist_px: np.ndarray,
               starts: list[tuple[np.ndarray, np.ndarray]], *, loss: str = "soft_l1",
               f_scale: float = 3.0, min_snr: float = 2.0, free_shape: bool = False,
-              shape_init: float | None = None, n_starts: int = 4) -> JointFit | None:
+              shape_init: float | None = None, n_starts: int = 4,
+              up_in_body: np.ndarray | None = None, up_sigma_rad: float = 0.02) -> JointFit | None:
     """Fit (p, R[, shared spread]) to the (P, K) amplitudes from the given and derived starts.
 
     ``starts``: [(p_m, R_world_from_body), ...], e.g. the two-stage pose; for each of the first
@@ -101,6 +109,11 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
     if np.sum(np.sum(w > 0, axis=1) >= 2) < 3 or not starts:
         return None
     s_init = float(np.mean(model.shape) if shape_init is None else shape_init)
+    up = None
+    if up_in_body is not None:
+        up = np.asarray(up_in_body, float)
+        up = up / np.linalg.norm(up)
+        starts = [(p0, _align_up(R0, up)) for p0, R0 in starts]
     all_starts = []
     for p0, R0 in starts:
         yaw, pitch, roll = euler_ypr_from_matrix(R0)
@@ -116,7 +129,10 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
         def fun(x):
             p, R = x[:3], R_ref @ so3_exp(x[3:6])
             m = model.with_shape(np.exp(x[6])) if free_shape else model
-            return _projected_residuals(m, y, w, camera, p, R, uv)[0].ravel()
+            r = _projected_residuals(m, y, w, camera, p, R, uv)[0].ravel()
+            if up is None:
+                return r
+            return np.concatenate([r, (R[2] - up) / up_sigma_rad])  # R^T e_z = third row of R
         return fun
 
     best = None
@@ -137,12 +153,22 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
     p, R = sol.x[:3], R0 @ so3_exp(sol.x[3:6])
     m = model.with_shape(np.exp(sol.x[6])) if free_shape else model
     # Covariance: re-linearise at the solution with the local attitude error (central differences).
-    cov = _covariance(make_fun(R), np.concatenate([p, np.zeros(3), sol.x[6:]]), a.size)
+    cov = _covariance(make_fun(R), np.concatenate([p, np.zeros(3), sol.x[6:]]), a.size + (0 if up is None else 3))
     r, lg, pts, hits = _projected_residuals(m, y, w, camera, p, R, uv)
     residuals = np.where(w > 0, r, np.nan)
     return JointFit(p, R, cov, lg, pts, residuals, float(sol.cost),
                     float(np.exp(sol.x[6])) if free_shape else None,
                     bool(sol.success and np.all(hits)), len(all_starts))
+
+
+def _align_up(R0: np.ndarray, up_in_body: np.ndarray) -> np.ndarray:
+    """R0 @ Q with the smallest body rotation Q such that (R0 Q)^T e_z = up_in_body (Rodrigues)."""
+    a = np.asarray(R0, float)[2]
+    v = np.cross(up_in_body, a)
+    s, c = np.linalg.norm(v), float(np.dot(up_in_body, a))
+    if s < 1e-12:
+        return np.asarray(R0, float).copy() if c > 0 else np.asarray(R0, float) @ np.diag([1.0, -1.0, -1.0])
+    return np.asarray(R0, float) @ so3_exp(v / s * np.arctan2(s, c))
 
 
 def _covariance(fun, x_star: np.ndarray, n_res: int) -> np.ndarray:

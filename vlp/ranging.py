@@ -15,7 +15,10 @@ POIs, and only ratios between LEDs at one POI carry geometry):
   Inverse: D = (g P_k (m_k + 1) h^(m_k + 1) / (2 pi A))^(1 / (m_k + 3)), d = sqrt(D^2 - h^2).
 
 ``LedModel`` holds per-LED ``scale`` (C'_k or P_k, relative: a POI gain absorbs any common
-factor) and ``shape`` (sigma_k in 1/m, or m_k).  The calibration-free fit of eq. (8) assumes
+factor) and ``shape`` (sigma_k in 1/m, or m_k), and optionally ``correction``, the learnt
+multipath factor of ``vlp.multipath`` (log A_k gains c_k(x, y) at floor point (x, y):
+``log_model_xy``), and ``log_sigma_model``, the std of the law's remaining error in log A
+(both from the calibration walk).  The calibration-free fit of eq. (8) assumes
 equal C' for all LEDs and one shared spread; ``fit_calibration_free`` fits that spread jointly
 over all POIs of a window (each POI keeping its own gain and floor point; ``vlp.floorpoint``).
 """
@@ -27,6 +30,8 @@ import numpy as np
 
 from datasets.errors import ConfigError
 from datasets.records import Room
+
+from .multipath import FloorCorrection, correction_from_calibration
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -40,6 +45,8 @@ class LedModel:
     shape: np.ndarray  # (K,) sigma_k [1/m] (sech) or m_k (lambertian)
     height_m: np.ndarray  # (K,)
     led_xy_m: np.ndarray  # (K, 2) foot of each LED on the floor
+    correction: FloorCorrection | None = None  # learnt multipath factor c_k(x, y) (vlp.multipath)
+    log_sigma_model: float = 0.0  # std of the law's remaining error in log A (calibration walk)
 
     def __post_init__(self) -> None:
         if self.kind not in ("sech", "lambertian"):
@@ -78,6 +85,28 @@ def log_model(model: LedModel, d_m: np.ndarray) -> np.ndarray:
     m, h = model.shape, model.height_m
     return (np.log(model.scale) + np.log(m + 1.0) - LOG_2PI + (m + 1.0) * np.log(h)
             - 0.5 * (m + 3.0) * np.log(d * d + h * h))
+
+
+def log_model_xy(model: LedModel, xy_m: np.ndarray, d_m: np.ndarray) -> np.ndarray:
+    """log A at unit gain at floor points ``xy_m`` (…, 2) whose distances to the LED feet are
+    ``d_m`` (…, K): ``log_model`` plus the learnt multipath term c_k(x, y) when the model has one."""
+    f = log_model(model, d_m)
+    return f if model.correction is None else f + model.correction.log_factor(xy_m)
+
+
+def dlog_dxy(model: LedModel, diff_m: np.ndarray, d_m: np.ndarray, xy_m: np.ndarray) -> np.ndarray:
+    """d log_model_xy / d (x, y) (…, K, 2); ``diff_m`` (…, K, 2) = xy - LED foot, ``d_m`` its norm."""
+    g = dlog_dd_over_d(model, d_m)[..., None] * diff_m
+    return g if model.correction is None else g + model.correction.gradient(xy_m)
+
+
+def inflate_sigma(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarray) -> np.ndarray:
+    """Amplitude std including the model error: sqrt(s^2 + (log_sigma_model A)^2) (first order:
+    a relative model error e adds e A to A)."""
+    s = np.asarray(amplitude_sigma, float)
+    if not model.log_sigma_model:
+        return s
+    return np.sqrt(s * s + (model.log_sigma_model * np.asarray(amplitude, float)) ** 2)
 
 
 def model_amplitude(model: LedModel, d_m: np.ndarray, gain: np.ndarray | float = 1.0) -> np.ndarray:
@@ -137,7 +166,9 @@ def range_sigma(model: LedModel, d_m: np.ndarray, amplitude: np.ndarray, amplitu
 
 
 def models_from_calibration(room: Room) -> dict[str, LedModel] | None:
-    """The ``sech`` and ``lambertian`` models stored by ``vlp.calibration`` in room.yaml.
+    """The ``sech`` and ``lambertian`` models stored by ``vlp.calibration`` in room.yaml, each
+    with its multipath correction and model-error std when the file has them (optional keys
+    ``<kind>_multipath_log_coef`` and ``<kind>_log_sigma_model``; ``vlp.multipath``).
 
     None when any LED lacks a ``calibration`` mapping.
     """
@@ -145,15 +176,16 @@ def models_from_calibration(room: Room) -> dict[str, LedModel] | None:
         return None
     pos = room.led_positions_m
     out = {}
+    entries = [led.calibration for led in room.leds]
+    keys = {"sech": ("sech_c_rel", "sech_sigma_per_m"), "lambertian": ("lambertian_power_rel", "lambertian_m")}
     try:
-        out["sech"] = LedModel("sech",
-                               np.array([float(l.calibration["sech_c_rel"]) for l in room.leds]),
-                               np.array([float(l.calibration["sech_sigma_per_m"]) for l in room.leds]),
-                               pos[:, 2].copy(), pos[:, :2].copy())
-        out["lambertian"] = LedModel("lambertian",
-                                     np.array([float(l.calibration["lambertian_power_rel"]) for l in room.leds]),
-                                     np.array([float(l.calibration["lambertian_m"]) for l in room.leds]),
-                                     pos[:, 2].copy(), pos[:, :2].copy())
+        for kind, (k_scale, k_shape) in keys.items():
+            sig = [float(e.get(f"{kind}_log_sigma_model", 0.0)) for e in entries]
+            out[kind] = LedModel(kind, np.array([float(e[k_scale]) for e in entries]),
+                                 np.array([float(e[k_shape]) for e in entries]),
+                                 pos[:, 2].copy(), pos[:, :2].copy(),
+                                 correction=correction_from_calibration(entries, kind),
+                                 log_sigma_model=float(np.max(sig)))
     except KeyError as exc:
         raise ConfigError(f"room.yaml LED calibration lacks key {exc.args[0]!r} "
                           "(run `refrec calibrate` again)") from None

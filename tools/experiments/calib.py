@@ -29,10 +29,14 @@ from vlp.pose import undistort_pixels
 from .common import StaticScene, pose_from_ypr_deg, window_amplitudes, with_camera
 
 
-# calibrate_recording's default (0.05 m of floor-point motion per window) leaves 3 usable samples
-# on the paper-calib walk (0.8 m/s, only the stops at the waypoints are still), so it refuses;
-# 0.15 m keeps the stops and slow turns (61 samples, seed 0) and fits the fixture powers within ~4 %.
-MAX_MOTION_M = 0.15
+# Motion-aware calibration (vlp.calibration, this session): every window of the walk is used, its
+# model being the mean light along each POI's floor path; amplitudes fitted with a quadratic trend
+# (a walking POI's DC drift otherwise leaks into LED 0's 1-cycle-per-window bin).  Before, only
+# windows whose floor points moved < 0.15 m were used (61 samples with seed 0).
+MAX_MOTION_M = None
+# More POIs than the paper's 3 x 3 for the calibration only: the correction describes the room,
+# so the more floor each window covers, the better (8 x 5 over the 640 x 360 image).
+CALIB_POI_LAYOUT = "spread:8x5"
 
 
 def calibration_summary(cal: LedCalibration) -> dict:
@@ -41,6 +45,8 @@ def calibration_summary(cal: LedCalibration) -> dict:
         "lambertian_power_rel": cal.lambertian_power_rel.tolist(), "lambertian_m": cal.lambertian_m.tolist(),
         "sech_rms": cal.sech_rms, "lambertian_rms": cal.lambertian_rms,
         "preferred_model": cal.preferred_model, "samples": cal.samples,
+        "sech_log_sigma_model": cal.sech_log_sigma_model, "lambertian_log_sigma_model": cal.lambertian_log_sigma_model,
+        "multipath": cal.info,
     }
 
 
@@ -90,9 +96,10 @@ def calibrate_paper_room(seed: int, quick: bool, config: VlpConfig = VlpConfig()
         with tempfile.TemporaryDirectory(prefix="refrec-calib-") as tmp:
             out = simulate("paper-calib", Path(tmp) / "paper-calib", seed=seed)
             rec = read_recording(out)
-            cal = calibrate_recording(rec, config, max_motion_m=MAX_MOTION_M)
+            cal = calibrate_recording(rec, config, max_motion_m=MAX_MOTION_M, poi_layout=CALIB_POI_LAYOUT)
         info = {"source": f"paper-calib recording simulated with seed {seed}, vlp.calibration.calibrate_recording "
-                          f"(max_motion_m={MAX_MOTION_M})"}
+                          f"(max_motion_m={MAX_MOTION_M}, poi_layout={CALIB_POI_LAYOUT}, motion-aware, detrended, "
+                          "multipath correction)"}
     info["seconds"] = round(time.perf_counter() - t0, 1)
     info["fit"] = calibration_summary(cal)
     return cal, info

@@ -9,7 +9,18 @@ amplitudes (``vlp.estimator.estimate_from_amplitudes``):
 - ``joint``: the pose fitted to all POI x LED amplitudes (``vlp.joint``), calibration-free;
 - ``paper_calibrated`` / ``joint_calibrated``: the same with per-LED parameters from a
   calibration walk in the same room (``calib.calibrate_paper_room``), attenuation model = the
-  one the calibration data supports better (``LedCalibration.preferred_model``).
+  one the calibration data supports better (``LedCalibration.preferred_model``), with the
+  calibration's model-error std in the weights and covariances (the learnt multipath correction
+  of ``vlp.multipath`` is fitted but not applied: ``VlpConfig.multipath_correction`` is off by
+  default, see its docstring);
+- ``joint_calibrated_gravity`` (beyond the paper): ``joint_calibrated`` with the gravity prior
+  of ``vlp.joint.fit_joint`` -- the up direction in the body frame as a phone's accelerometer at
+  rest gives it, simulated as the true one tilted by ``GRAVITY_NOISE_RAD`` rms per axis (seeded),
+  prior std the same.
+
+Covariance check per method (``consistency``): the median claimed std sqrt(diag cov) per axis
+(x, y, z, local dtheta), the RMS actual error, their ratio, and the mean NEES e^T cov^-1 e
+(6 for a consistent 6-DoF estimate).
 
 p90 of |error| per axis (x, y, z in m; pitch, roll, yaw in deg per CONVENTIONS.md).  The CRB:
 ``vlp.joint.pose_crb`` with the calibrated model at the true pose, the mean amplitudes of the
@@ -39,6 +50,7 @@ PAPER_P90 = {"x_m": 0.2073, "y_m": 0.1713, "z_m": 0.002464, "pitch_deg": 5.78, "
 PAPER_FIG18_MEAN_P90 = {"pitch_deg": 5.78, "roll_deg": 5.69, "yaw_deg": 3.96}
 TARGET_JOINT_CALIBRATED = {"x_m": 0.10, "y_m": 0.10, "pitch_deg": 3.0, "roll_deg": 3.0, "yaw_deg": 3.0}
 GRID_CENTRE_M = (2.1, 1.75, 1.15)  # centre of the LED square: every tilted view stays on the floor
+GRAVITY_NOISE_RAD = 0.01  # ~0.6 deg: a phone accelerometer averaged over a 1 s window at rest
 
 
 def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
@@ -47,6 +59,7 @@ def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
         "joint": VlpConfig(method="joint", ranging="calibration_free"),
         "paper_calibrated": VlpConfig(method="paper", ranging="calibrated", model=preferred_model),
         "joint_calibrated": VlpConfig(method="joint", ranging="calibrated", model=preferred_model),
+        "joint_calibrated_gravity": VlpConfig(method="joint", ranging="calibrated", model=preferred_model),
     }
 
 
@@ -61,18 +74,64 @@ class _Runner:
             grid = None if cf else make_floor_grid(model, room.floor_bounds_m)
             self.cases[name] = (cfg, room, model, cf, grid)
 
-    def estimate(self, name, a, s):
+    def estimate(self, name, a, s, up_in_body=None):
         cfg, room, model, cf, grid = self.cases[name]
+        up = up_in_body if name.endswith("_gravity") else None
         return estimate_from_amplitudes(a, s, self.uv, room, self.cam, cfg, model=model, calibration_free=cf,
-                                        undistorted=True, grid=grid)
+                                        undistorted=True, grid=grid, up_in_body=up, up_sigma_rad=GRAVITY_NOISE_RAD)
 
 
-def _method_figures(errs: list, n: int, seconds: float) -> dict:
+def noisy_up(R_true: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) accelerometer-like up directions in the body frame: the true one, tilted by
+    ``GRAVITY_NOISE_RAD`` rms about each body axis."""
+    from datasets.frames import so3_exp
+
+    return np.array([so3_exp(rng.normal(0.0, GRAVITY_NOISE_RAD, 3)).T @ R_true[2] for _ in range(n)])
+
+
+def _run_method(runner, name, amps, sigs, p_true, R_true, ups):
+    errs, covs = [], []
+    for i in range(len(amps)):
+        r = runner.estimate(name, amps[i], sigs[i], ups[i])
+        if r.accepted and r.p_m is not None:
+            errs.append(pose_error(p_true, R_true, r.p_m, r.R_world_from_body))
+            covs.append(r.cov)
+    return errs, covs
+
+
+def consistency(errs: list, covs: list) -> dict | None:
+    """Claimed std vs actual error (module docstring)."""
+    if len(errs) < 2:
+        return None
+    e = np.array(errs).reshape(-1, 9)
+    e6 = np.concatenate([e[:, :3], e[:, 6:]], axis=1)
+    C = np.array(covs)
+    sd = np.sqrt(np.clip(np.diagonal(C, axis1=1, axis2=2), 0.0, None))
+    claimed = np.median(sd, axis=0)
+    rms = np.sqrt(np.mean(e6 ** 2, axis=0))
+    nees = []
+    for ei, ci in zip(e6, C):
+        try:
+            nees.append(float(ei @ np.linalg.solve(ci, ei)))
+        except np.linalg.LinAlgError:
+            continue
+    keys = ("x_m", "y_m", "z_m", "dtheta_x_deg", "dtheta_y_deg", "dtheta_z_deg")
+    deg = np.array([1, 1, 1, *([np.degrees(1.0)] * 3)])
+    return {"claimed_std_median": dict(zip(keys, (claimed * deg).tolist())),
+            "rms_error": dict(zip(keys, (rms * deg).tolist())),
+            "ratio_rms_error_over_claimed": dict(zip(keys, (rms / np.where(claimed > 0, claimed, np.nan)).tolist())),
+            "nees_mean": float(np.mean(nees)) if nees else None,
+            "nees_median": float(np.median(nees)) if nees else None}
+
+
+def _method_figures(errs: list, n: int, seconds: float, covs: list | None = None) -> dict:
     e = np.array(errs).reshape(-1, 9)
     out = {"p90": p90_axes(e), "accepted": len(e) / n if n else None, "seconds_per_estimate": seconds / max(n, 1)}
     if len(e):
         out["std"] = {k: float(np.std(e[:, i])) for i, k in enumerate(AXES)}
         out["mean"] = {k: float(np.mean(e[:, i])) for i, k in enumerate(AXES)}
+        if covs is not None:
+            out["consistency"] = consistency(errs, covs)
     else:
         out["reason"] = "no accepted estimate"
     return out
@@ -86,7 +145,7 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
     n_est = n_estimates or (4 if quick else 100)
     sc = load_scenario("paper-static")
     ss = np.random.SeedSequence([int(seed), 0x6D0F])
-    rng_world, rng_noise, rng_grid = (np.random.default_rng(s) for s in ss.spawn(3))
+    rng_world, rng_noise, rng_grid, rng_up = (np.random.default_rng(s) for s in ss.spawn(4))
     world = World(sc, rng=rng_world)
     cam = camera_model(sc)
     pose0 = sc.trajectory[0]
@@ -100,17 +159,14 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
     cal, cal_info = calibrate_paper_room(seed, quick, base)
     cal_room = room_with_calibration(world.room, cal)
     cfgs = method_configs(cal.preferred_model)
-    cases = {name: (cfg, cal_room if name.endswith("calibrated") else world.room) for name, cfg in cfgs.items()}
+    cases = {name: (cfg, cal_room if "_calibrated" in name else world.room) for name, cfg in cfgs.items()}
     runner = _Runner(cases, cam, uv)
     methods, std_local = {}, {}
+    ups = noisy_up(R_true, n_est, rng_up)
     for name in cases:
         t0 = time.perf_counter()
-        errs = []
-        for i in range(n_est):
-            r = runner.estimate(name, amps[i], sigs[i])
-            if r.accepted and r.p_m is not None:
-                errs.append(pose_error(p_true, R_true, r.p_m, r.R_world_from_body))
-        methods[name] = _method_figures(errs, n_est, time.perf_counter() - t0)
+        errs, covs = _run_method(runner, name, amps, sigs, p_true, R_true, ups)
+        methods[name] = _method_figures(errs, n_est, time.perf_counter() - t0, covs)
         e = np.array(errs).reshape(-1, 9)
         std_local[name] = np.concatenate([np.std(e[:, :3], axis=0), np.std(e[:, 6:], axis=0)]) if len(e) > 1 else None
 
@@ -133,11 +189,11 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
         p_c, R_c = pose_from_ypr_deg(GRID_CENTRE_M, pose0.yaw_deg)
         a_c, s_c = window_amplitudes(StaticScene(world, R_c, p_c, layout), world.room, cam, base, n_est, rng_grid)
         centre = {"position_m": list(GRID_CENTRE_M), "yaw_deg": pose0.yaw_deg, "n_estimates": n_est, "methods": {}}
+        ups_c = noisy_up(R_c, n_est, rng_up)
         for name in cases:
             t0 = time.perf_counter()
-            errs = [pose_error(p_c, R_c, r.p_m, r.R_world_from_body)
-                    for r in (runner.estimate(name, a_c[i], s_c[i]) for i in range(n_est)) if r.accepted and r.p_m is not None]
-            centre["methods"][name] = _method_figures(errs, n_est, time.perf_counter() - t0)
+            errs, covs = _run_method(runner, name, a_c, s_c, p_c, R_c, ups_c)
+            centre["methods"][name] = _method_figures(errs, n_est, time.perf_counter() - t0, covs)
         crb_c = pose_crb(model_cal, a_c.mean(axis=0), a_c.std(axis=0, ddof=1), cam, uv, p_c, R_c)
         sd_c = np.sqrt(np.clip(np.diag(crb_c), 0.0, None))
         centre["crb_std"] = dict(zip(keys, [*sd_c[:3], *np.degrees(sd_c[3:])]))
