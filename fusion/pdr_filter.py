@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from datasets.errors import ConfigError
-from datasets.frames import euler_ypr_from_matrix
+from datasets.frames import euler_ypr_from_matrix, wrap_angle_rad
 from datasets.records import ImuData, PoseMeasurement, Trajectory
 
 
@@ -43,9 +43,18 @@ class PdrFilterConfig:
     fix_sigma_floor_m: float = 0.3  # added in quadrature to every fix's own sigma
     gate_probability: float = 0.999
     max_consecutive_rejections: int = 5
+    # a fix whose attitude tilts more than this from the AHRS (gravity) tilt is dropped before
+    # the position gate (a VLP pose with a wrong pitch / roll has a wrong position too);
+    # None = off (the default, so ``run_pdr_fused`` keeps its figures)
+    max_tilt_error_rad: float | None = None
+    # fixes with an attitude also update dpsi through their heading, z = psi_fix - psi_AHRS(t)
+    # (``update_heading``), with this sigma floor added in quadrature; None = off (the default)
+    fix_heading_sigma_floor_rad: float | None = None
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
+            if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad") and value is None:
+                continue
             if name == "max_consecutive_rejections":
                 if value < 1:
                     raise ConfigError("PdrFilterConfig.max_consecutive_rejections must be >= 1")
@@ -64,7 +73,7 @@ class PdrFixLog:
     nis: float
     threshold: float
     accepted: bool
-    reason: str  # "init" | "accepted" | "gated" | "reanchor"
+    reason: str  # "init" | "accepted" | "gated" | "reanchor" | "tilt"
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,13 @@ class PdrFusedResult:
     @property
     def n_rejected(self) -> int:
         return sum(1 for log in self.logs if not log.accepted)
+
+
+def tilt_error_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle between the up directions R_a^T e_z and R_b^T e_z in the body frame (the tilt
+    part of the rotation error; blind to yaw)."""
+    ua, ub = np.asarray(R_a, float)[2], np.asarray(R_b, float)[2]
+    return float(np.arccos(np.clip(np.dot(ua, ub) / (np.linalg.norm(ua) * np.linalg.norm(ub)), -1.0, 1.0)))
 
 
 def _u(psi: float) -> np.ndarray:
@@ -119,88 +135,343 @@ def update_position(x: np.ndarray, P: np.ndarray, z_xy: np.ndarray, R: np.ndarra
     return x + K @ y, 0.5 * (P_new + P_new.T), nis, True
 
 
-def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=None,
-                  config: PdrFilterConfig = PdrFilterConfig()) -> PdrFusedResult:
-    """The PDR-propagated filter over a whole recording (offline, in time order of the fixes)."""
-    from pdr.tracker import run_pdr
+@dataclass(frozen=True)
+class PdrStep:
+    """One detected step for ``PdrFilter.predict``: its instant, PDR length and heading."""
 
-    if not fixes:
-        raise ConfigError("run_pdr_fused needs at least one fix to start from")
-    fixes = sorted(fixes, key=lambda f: int(f.t_ns))
-    first = fixes[0]
-    has_attitude = first.R_world_from_body is not None
-    yaw0 = float(euler_ypr_from_matrix(first.R_world_from_body)[0]) if has_attitude else 0.0
-    pdr = run_pdr(imu, first.p_m, yaw0, pdr_config)
-    log = pdr.log
-    threshold = float(chi2.ppf(config.gate_probability, df=2))
+    t_ns: int
+    length_m: float
+    heading_rad: float  # walking direction, (-sin, cos) convention of pdr.heading
 
-    sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
-    x = np.array([first.p_m[0], first.p_m[1], 0.0, 1.0])
-    P = np.diag([0.0, 0.0, sig_h**2, config.initial_sigma_scale**2])
-    P[:2, :2] = first.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
-    logs = [PdrFixLog(int(first.t_ns), 0.0, threshold, True, "init")]
-    z_values = [float(first.p_m[2])]
 
-    step_t = np.asarray(log.t_ns, dtype=np.int64)
-    keep = step_t > first.t_ns
-    step_t, lengths, headings = step_t[keep], log.length_m[keep], log.heading_rad[keep]
-    states = np.empty((len(step_t), 4))
-    rejections = 0
-    fi, t_prev = 1, int(first.t_ns)
+@dataclass(frozen=True)
+class PdrPose:
+    """``PdrFilter.pose_at``: position (z = median of the accepted fixes' heights), attitude
+    R_world_from_body (AHRS pitch / roll, yaw corrected by dpsi) and horizontal covariance."""
 
-    def apply_fix(f: PoseMeasurement) -> None:
-        nonlocal x, P, rejections
-        R = f.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
-        x_new, P_new, nis, ok = update_position(x, P, f.p_m[:2], R, threshold)
+    p_m: np.ndarray
+    R_world_from_body: np.ndarray
+    cov_xy: np.ndarray
+
+
+class PdrFilter:
+    """The PDR-propagated filter, steppable (STYLE.md 4: a thin shell over ``predict_step`` and
+    ``update_position``).
+
+    Started from a first fix and the AHRS attitude of ``pdr.tracker.run_pdr`` (its yaw set from
+    that fix).  ``predict(step)`` applies one step; ``update(fix)`` one position fix at its own
+    time ``fix.t_ns``: a fix older than the last step (a VLP window describes its centre, half a
+    window before it arrives) is inserted in time order and the later steps are predicted again
+    (rollback, exact: the same result as feeding fixes and steps in time order, which
+    ``run_pdr_fused`` does).  ``pose_at(t_ns)`` gives the pose between steps (linear in the step
+    states) and after the last one (extrapolated at the last step's velocity for at most
+    ``max_extrapolation_s``)."""
+
+    def __init__(self, first: PoseMeasurement, attitude, config: PdrFilterConfig = PdrFilterConfig(),
+                 *, max_extrapolation_s: float = 1.0):
+        self.config = config
+        self.attitude = attitude
+        self.max_extrapolation_s = float(max_extrapolation_s)
+        self.threshold = float(chi2.ppf(config.gate_probability, df=2))
+        self.threshold_heading = float(chi2.ppf(config.gate_probability, df=1))
+        has_attitude = first.R_world_from_body is not None
+        self._sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
+        x = np.array([first.p_m[0], first.p_m[1], 0.0, 1.0])
+        P = np.diag([0.0, 0.0, self._sig_h**2, config.initial_sigma_scale**2])
+        P[:2, :2] = first.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+        self.t0_ns = int(first.t_ns)
+        self.first_p_m = np.asarray(first.p_m, float).copy()
+        # time-ordered events ("step" PdrStep | "fix" PoseMeasurement) and the state after each:
+        # (x, P, consecutive rejections, log or None)
+        self._events: list[tuple[str, int, object]] = []
+        self._after: list[tuple[np.ndarray, np.ndarray, int, PdrFixLog | None]] = []
+        self._start = (x, P, 0)
+        self._init_log = PdrFixLog(int(first.t_ns), 0.0, self.threshold, True, "init")
+        self._z0 = float(first.p_m[2])
+
+    # -- state ------------------------------------------------------------------------------
+    def _state(self, i: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """State after event i (-1: the start)."""
+        if i < 0:
+            return self._start
+        x, P, rej, _ = self._after[i]
+        return x, P, rej
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._state(len(self._after) - 1)[0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._state(len(self._after) - 1)[1].copy()
+
+    @property
+    def t_last_step_ns(self) -> int:
+        ts = [t for kind, t, _ in self._events if kind == "step"]
+        return ts[-1] if ts else self.t0_ns
+
+    def _apply(self, kind: str, t_ns: int, item, x, P, rej, t_prev_step: int):
+        cfg = self.config
+        if kind == "step":
+            x, P = predict_step(x, P, float(item.length_m), float(item.heading_rad),
+                                (int(t_ns) - t_prev_step) * 1e-9, cfg)
+            return x, P, rej, None
+        f = item
+        if cfg.max_tilt_error_rad is not None and f.R_world_from_body is not None:
+            tilt = tilt_error_rad(f.R_world_from_body, self.ahrs_at(int(f.t_ns)))
+            if tilt > cfg.max_tilt_error_rad:  # not counted toward re-anchoring
+                return x, P, rej, PdrFixLog(int(f.t_ns), np.nan, self.threshold, False, "tilt")
+        R = f.cov[:2, :2] + np.eye(2) * cfg.fix_sigma_floor_m**2
+        x_new, P_new, nis, ok = update_position(x, P, f.p_m[:2], R, self.threshold)
         if ok:
-            x, P, rejections = x_new, P_new, 0
-            z_values.append(float(f.p_m[2]))
-            logs.append(PdrFixLog(int(f.t_ns), nis, threshold, True, "accepted"))
-        elif rejections + 1 >= config.max_consecutive_rejections:
+            if cfg.fix_heading_sigma_floor_rad is not None and f.R_world_from_body is not None:
+                z, var = fix_heading_offset(f, self.ahrs_at(int(f.t_ns)))
+                x_new, P_new, _, _ = update_heading(x_new, P_new, z, var + cfg.fix_heading_sigma_floor_rad**2,
+                                                    self.threshold_heading)
+            return x_new, P_new, 0, PdrFixLog(int(f.t_ns), nis, self.threshold, True, "accepted")
+        if rej + 1 >= cfg.max_consecutive_rejections:
             x = x.copy()
             x[:2] = f.p_m[:2]
             P = P.copy()
             P[:2, :] = 0.0
             P[:, :2] = 0.0
             P[:2, :2] = R
-            P[2, 2] = max(P[2, 2], sig_h**2)
-            rejections = 0
-            logs.append(PdrFixLog(int(f.t_ns), nis, threshold, True, "reanchor"))
+            P[2, 2] = max(P[2, 2], self._sig_h**2)
+            return x, P, 0, PdrFixLog(int(f.t_ns), nis, self.threshold, True, "reanchor")
+        return x, P, rej + 1, PdrFixLog(int(f.t_ns), nis, self.threshold, False, "gated")
+
+    def _replay_from(self, i: int) -> None:
+        """Recompute the states of events i, i+1, ... from the state before event i."""
+        x, P, rej = self._state(i - 1)
+        t_prev = self.t0_ns
+        for j in range(i - 1, -1, -1):
+            if self._events[j][0] == "step":
+                t_prev = self._events[j][1]
+                break
+        del self._after[i:]
+        for kind, t, item in self._events[i:]:
+            x, P, rej, log = self._apply(kind, t, item, x, P, rej, t_prev)
+            if kind == "step":
+                t_prev = t
+            self._after.append((x, P, rej, log))
+
+    def predict(self, step: PdrStep) -> None:
+        """Apply one step after the first fix (placed in time order: after the fixes at or
+        before its instant; normally the newest event, so nothing is recomputed)."""
+        t = int(step.t_ns)
+        if t <= self.t0_ns:
+            raise ConfigError(f"PdrFilter.predict: step at {t} ns is not after the first fix ({self.t0_ns} ns)")
+        i = len(self._events)
+        while i > 0 and self._events[i - 1][1] > t:
+            i -= 1
+        self._events.insert(i, ("step", t, step))
+        self._replay_from(i)
+
+    def update(self, fix: PoseMeasurement) -> PdrFixLog:
+        """Apply a position fix at its time ``fix.t_ns`` (before any step at or after that time);
+        returns its log entry."""
+        t = int(fix.t_ns)
+        i = len(self._events)
+        while i > 0 and (self._events[i - 1][1] > t if self._events[i - 1][0] == "fix" else self._events[i - 1][1] >= t):
+            i -= 1
+        self._events.insert(i, ("fix", t, fix))
+        self._replay_from(i)
+        return self._after[i][3]
+
+    def ahrs_at(self, t_ns: int) -> np.ndarray:
+        """R_world_from_body of the AHRS at the first sample at or after ``t_ns`` (clamped)."""
+        att = self.attitude
+        i = int(np.clip(np.searchsorted(att.t_ns, int(t_ns)), 0, len(att.t_ns) - 1))
+        return Rotation.from_quat(att.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
+
+    # -- outputs ----------------------------------------------------------------------------
+    @property
+    def logs(self) -> tuple[PdrFixLog, ...]:
+        return (self._init_log,) + tuple(a[3] for a in self._after if a[3] is not None)
+
+    def _z(self) -> float:
+        z = [self._z0] + [float(item.p_m[2]) for (kind, _, item), a in zip(self._events, self._after)
+                          if kind == "fix" and a[3].accepted and a[3].reason == "accepted"]
+        return float(np.median(z))
+
+    def step_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(step instants (K,), state after each step (K, 4))."""
+        idx = [i for i, e in enumerate(self._events) if e[0] == "step"]
+        t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
+        x = np.array([self._after[i][0] for i in idx]).reshape(len(idx), 4)
+        return t, x
+
+    def _knots(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        t, xs = self.step_states()
+        start = np.array([self.first_p_m[0], self.first_p_m[1], 0.0, 1.0])
+        covs = [self._start[1]] + [self._after[i][1] for i, e in enumerate(self._events) if e[0] == "step"]
+        return np.concatenate([[self.t0_ns], t]).astype(np.int64), np.vstack([start, xs]), covs
+
+    def pose_at(self, t_ns: int) -> PdrPose | None:
+        """The pose at ``t_ns`` (class doc); None before the first fix or beyond the
+        extrapolation limit.  The state after the last event (fixes included) is the last
+        knot."""
+        t_ns = int(t_ns)
+        if t_ns < self.t0_ns:
+            return None
+        kt, kx, covs = self._knots()
+        if self._events and self._events[-1][0] == "fix":  # fixes after the last step move it
+            kx = kx.copy()
+            kx[-1] = self._after[-1][0]
+            covs[-1] = self._after[-1][1]
+        if t_ns <= kt[-1]:
+            j = int(np.searchsorted(kt, t_ns, side="left"))
+            if kt[j] == t_ns or j == 0:
+                xy, dpsi, cov = kx[j, :2], kx[j, 2], covs[j]
+            else:
+                a = (t_ns - kt[j - 1]) / (kt[j] - kt[j - 1])
+                xy = (1 - a) * kx[j - 1, :2] + a * kx[j, :2]
+                dpsi = (1 - a) * kx[j - 1, 2] + a * kx[j, 2]
+                cov = covs[j]
         else:
-            rejections += 1
-            logs.append(PdrFixLog(int(f.t_ns), nis, threshold, False, "gated"))
+            dt = (t_ns - kt[-1]) * 1e-9
+            if dt > self.max_extrapolation_s:
+                return None
+            xy, dpsi, cov = kx[-1, :2].copy(), kx[-1, 2], covs[-1]
+            if len(kt) >= 2:
+                v = (kx[-1, :2] - kx[-2, :2]) / max((kt[-1] - kt[-2]) * 1e-9, 1e-3)
+                xy = xy + v * dt
+        R_ahrs = Rotation.from_matrix(self.ahrs_at(t_ns))
+        R = (Rotation.from_euler("z", float(dpsi)) * R_ahrs).as_matrix()
+        return PdrPose(np.array([xy[0], xy[1], self._z()]), R, np.asarray(cov)[:2, :2].copy())
 
-    for i, (t, length, heading) in enumerate(zip(step_t, lengths, headings)):
-        while fi < len(fixes) and fixes[fi].t_ns <= t:
-            apply_fix(fixes[fi])
-            fi += 1
-        x, P = predict_step(x, P, float(length), float(heading), (int(t) - t_prev) * 1e-9, config)
-        t_prev = int(t)
-        states[i] = x
-    while fi < len(fixes):
-        apply_fix(fixes[fi])
-        fi += 1
+    def result(self, imu_t_ns: np.ndarray) -> PdrFusedResult:
+        """The trajectory at the IMU instants from the first fix on (positions linear between the
+        step states, the last state held after the last step, attitude = AHRS with the yaw
+        offset of the time), the step states and the fix logs."""
+        step_t, states = self.step_states()
+        t_imu = np.asarray(imu_t_ns, dtype=np.int64)
+        t_imu = t_imu[t_imu >= self.t0_ns]
+        if len(states):
+            knots_t = np.concatenate([[self.t0_ns], step_t]).astype(np.int64)
+            knots = np.vstack([[self.first_p_m[0], self.first_p_m[1], 0.0, 1.0], states])
+        else:
+            knots_t = np.array([self.t0_ns], dtype=np.int64)
+            knots = self.x[None]
+        tt = (t_imu - knots_t[0]).astype(float)
+        kt = (knots_t - knots_t[0]).astype(float)
+        px = np.interp(tt, kt, knots[:, 0])
+        py = np.interp(tt, kt, knots[:, 1])
+        dpsi = np.interp(tt, kt, knots[:, 2])
+        p = np.column_stack([px, py, np.full(len(t_imu), self._z())])
+        att = self.attitude
+        idx = np.clip(np.searchsorted(att.t_ns, t_imu), 0, len(att.t_ns) - 1)
+        R_ahrs = Rotation.from_quat(att.q_wxyz[idx][:, [1, 2, 3, 0]])
+        R = Rotation.from_euler("z", dpsi[:, None]) * R_ahrs
+        q_xyzw = R.as_quat()
+        trajectory = Trajectory("fused", t_imu, p, q_xyzw[:, [3, 0, 1, 2]])
+        return PdrFusedResult(trajectory, step_t, states, self.logs)
 
-    # Output at the IMU rate: positions between step instants interpolated linearly; the last
-    # state holds after the last step; attitude = AHRS with the yaw offset of the time.
-    t_imu = np.asarray(imu.t_ns, dtype=np.int64)
-    t_imu = t_imu[t_imu >= first.t_ns]
-    knots_t = np.concatenate([[int(first.t_ns)], step_t]).astype(np.int64)
-    knots = np.vstack([[first.p_m[0], first.p_m[1], 0.0, 1.0], states]) if len(states) else \
-        np.array([[x[0], x[1], x[2], x[3]]])
-    if not len(states):
-        knots_t = np.array([int(first.t_ns)], dtype=np.int64)
-    tt = (t_imu - knots_t[0]).astype(float)
-    kt = (knots_t - knots_t[0]).astype(float)
-    px = np.interp(tt, kt, knots[:, 0])
-    py = np.interp(tt, kt, knots[:, 1])
-    dpsi = np.interp(tt, kt, knots[:, 2])
-    z = float(np.median(z_values))
-    p = np.column_stack([px, py, np.full(len(t_imu), z)])
+
+def pdr_steps_after(log, t_ns: int) -> list[PdrStep]:
+    """The steps of a ``pdr.tracker.StepLog`` strictly after ``t_ns`` as ``PdrStep``s."""
+    step_t = np.asarray(log.t_ns, dtype=np.int64)
+    keep = np.nonzero(step_t > int(t_ns))[0]
+    return [PdrStep(int(step_t[i]), float(log.length_m[i]), float(log.heading_rad[i])) for i in keep]
+
+
+def start_pdr(imu: ImuData, first: PoseMeasurement, pdr_config=None):
+    """``pdr.tracker.run_pdr`` started at the first fix: its position, and its heading AT THE
+    FIX'S INSTANT when it has an attitude (else 0 at the start).
+
+    ``run_pdr`` sets the yaw of the AHRS at the first IMU sample; the walker may have turned
+    before the first fix (a fix 7 s into a walk, after a lane's end: the heading was then
+    180 deg off).  The AHRS is equivariant under a rotation about world z (gyro integration
+    R_k+1 = R_k Exp(w dt) and the gravity feedback through R^T e_z both commute with it), so a
+    second run with the start yaw shifted by the heading error at the fix's instant is the run
+    started at that heading; without a turn the first run is kept as it is."""
+    from pdr.config import PdrConfig
+    from pdr.heading import heading_from_attitude
+    from pdr.tracker import run_pdr
+
+    has_attitude = first.R_world_from_body is not None
+    yaw0 = float(euler_ypr_from_matrix(first.R_world_from_body)[0]) if has_attitude else 0.0
+    pdr = run_pdr(imu, first.p_m, yaw0, pdr_config)
+    if not has_attitude or pdr.attitude is None or not len(pdr.attitude.t_ns):
+        return pdr
+    axis = (pdr_config or PdrConfig()).right_axis_body
     att = pdr.attitude
-    idx = np.clip(np.searchsorted(att.t_ns, t_imu), 0, len(att.t_ns) - 1)
-    R_ahrs = Rotation.from_quat(att.q_wxyz[idx][:, [1, 2, 3, 0]])
-    R = Rotation.from_euler("z", dpsi[:, None]) * R_ahrs
-    q_xyzw = R.as_quat()
-    trajectory = Trajectory("fused", t_imu, p, q_xyzw[:, [3, 0, 1, 2]])
-    return PdrFusedResult(trajectory, step_t, states, tuple(logs))
+    i = int(np.clip(np.searchsorted(att.t_ns, int(first.t_ns)), 0, len(att.t_ns) - 1))
+    R_i = Rotation.from_quat(att.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
+    delta = float(wrap_angle_rad(heading_from_attitude(first.R_world_from_body, axis) - heading_from_attitude(R_i, axis)))
+    if abs(delta) <= np.radians(5.0):
+        return pdr
+    return run_pdr(imu, first.p_m, yaw0 + delta, pdr_config)
+
+
+def first_consistent_fix(imu: ImuData, fixes: Sequence[PoseMeasurement], max_tilt_error_rad: float,
+                         pdr_config=None, attitude=None) -> int:
+    """Index of the first fix whose tilt agrees with the AHRS (``tilt_error_rad``; fixes
+    without attitude agree); the last index when none does.  ``attitude``: the AHRS run to
+    compare with (default: ``pdr.tracker.run_pdr`` from yaw 0: the tilt does not depend on it)."""
+    if attitude is None:
+        from pdr.tracker import run_pdr
+
+        attitude = run_pdr(imu, np.zeros(3), 0.0, pdr_config).attitude
+    for i, f in enumerate(fixes):
+        if f.R_world_from_body is None:
+            return i
+        j = int(np.clip(np.searchsorted(attitude.t_ns, int(f.t_ns)), 0, len(attitude.t_ns) - 1))
+        R = Rotation.from_quat(attitude.q_wxyz[j][[1, 2, 3, 0]]).as_matrix()
+        if tilt_error_rad(f.R_world_from_body, R) <= max_tilt_error_rad:
+            return i
+    return len(fixes) - 1
+
+
+def update_heading(x: np.ndarray, P: np.ndarray, z_rad: float, r_rad2: float,
+                   threshold: float) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Gated scalar update of the heading offset dpsi = x[2] by a measured offset ``z_rad``
+    (wrapped innovation, Joseph form): (x, P, nis, accepted)."""
+    y = float(wrap_angle_rad(z_rad - x[2]))
+    S = float(P[2, 2] + r_rad2)
+    nis = y * y / S
+    if nis > threshold:
+        return x, P, nis, False
+    K = P[:, 2] / S
+    I_KH = np.eye(4)
+    I_KH[:, 2] -= K
+    P_new = I_KH @ P @ I_KH.T + r_rad2 * np.outer(K, K)
+    return x + K * y, 0.5 * (P_new + P_new.T), nis, True
+
+
+def fix_heading_offset(fix: PoseMeasurement, R_ahrs: np.ndarray, right_axis_body=(1.0, 0.0, 0.0)) -> tuple[float, float]:
+    """(z, var): the fix's heading minus the AHRS heading (pdr.heading convention) and the
+    fix's variance of a rotation about world z (the body-frame attitude block of its (6, 6)
+    covariance along u = R^T e_z)."""
+    from pdr.heading import heading_from_attitude
+
+    R = np.asarray(fix.R_world_from_body, float)
+    z = float(wrap_angle_rad(heading_from_attitude(R, right_axis_body) - heading_from_attitude(R_ahrs, right_axis_body)))
+    u = R[2]  # world z in the body frame
+    C = np.asarray(fix.cov, float)
+    var = float(u @ C[3:6, 3:6] @ u) if C.shape == (6, 6) else 0.0
+    return z, var if np.isfinite(var) else 1e6
+
+
+def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=None,
+                  config: PdrFilterConfig = PdrFilterConfig()) -> PdrFusedResult:
+    """The PDR-propagated filter over a whole recording (offline, steps and fixes in time order:
+    a fix at or before a step's instant is applied before that step)."""
+    if not fixes:
+        raise ConfigError("run_pdr_fused needs at least one fix to start from")
+    fixes = sorted(fixes, key=lambda f: int(f.t_ns))
+    if config.max_tilt_error_rad is not None:
+        fixes = fixes[first_consistent_fix(imu, fixes, config.max_tilt_error_rad, pdr_config):]
+    first = fixes[0]
+    pdr = start_pdr(imu, first, pdr_config)
+    filt = PdrFilter(first, pdr.attitude, config)
+    fi = 1
+    for step in pdr_steps_after(pdr.log, int(first.t_ns)):
+        while fi < len(fixes) and fixes[fi].t_ns <= step.t_ns:
+            filt.update(fixes[fi])
+            fi += 1
+        filt.predict(step)
+    while fi < len(fixes):
+        filt.update(fixes[fi])
+        fi += 1
+    return filt.result(imu.t_ns)

@@ -4,6 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from datasets.errors import ConfigError
+
 from fusion.pdr_filter import PdrFilterConfig, predict_step, update_position
 
 
@@ -94,3 +96,163 @@ def test_filter_recovers_heading_offset_and_scale_from_fixes(monkeypatch) -> Non
     gated = [log for log in res.logs if not log.accepted]
     assert len(gated) == 1 and gated[0].t_ns == int(step_t[61] - 1)
     assert np.all(np.diff(res.trajectory.t_ns) == 5_000_000)
+
+
+def _fake_walk(rng_seed: int = 7):
+    """A fake PDR result (steps with a 0.3 rad heading error and 20 % short lengths), the true
+    positions after each step, and fixes every 4 steps (0.1 m noise, one 2 m outlier)."""
+    from datasets.records import ImuData, PoseMeasurement
+    from pdr.heading import Attitude
+    from pdr.steps import StepEvents
+    from pdr.tracker import PdrResult, StepLog
+
+    rng = np.random.default_rng(rng_seed)
+    n_steps = 120
+    step_t = (1_000_000_000 + 500_000_000 * np.arange(1, n_steps + 1)).astype(np.int64)
+    true_heading = np.where(np.arange(n_steps) < 60, -np.pi / 2, np.pi / 2)
+    d = np.stack([-np.sin(true_heading), np.cos(true_heading)], 1) * 0.7
+    truth = np.vstack([[0.0, 0.0], np.cumsum(d, axis=0)])
+    log = StepLog(step_t, np.full(n_steps, 0.56), true_heading - 0.3, d, np.zeros((n_steps, 3)))
+    t_imu = np.arange(0, 62_000_000_000, 5_000_000, dtype=np.int64) + 1_000_000_000
+    att = Attitude(t_imu, np.tile([1.0, 0, 0, 0], (len(t_imu), 1)))
+    fake = PdrResult(None, StepEvents(step_t, step_t, np.ones(n_steps), np.ones(n_steps), np.ones(n_steps)),
+                     log, att, np.zeros(len(t_imu), bool))
+    fixes = []
+    for k in range(0, n_steps, 4):
+        p = np.array([*truth[k], 1.1]) + np.r_[rng.normal(0, 0.1, 2), 0]
+        # the fix describes 1 ms before step k and arrives 0.9 s later (two steps on)
+        fixes.append(PoseMeasurement(int(step_t[k] - 1_000_000), int(step_t[k] + 900_000_000), p, None,
+                                     np.eye(3) * 0.01))
+    imu = ImuData(t_imu, np.zeros((len(t_imu), 3)), np.zeros((len(t_imu), 3)))
+    return fake, truth, fixes, imu
+
+
+def test_streaming_filter_with_late_fixes_equals_the_offline_run(monkeypatch) -> None:
+    """Fixes applied at their arrival, two steps after the instant they describe (rollback),
+    give exactly the states of ``run_pdr_fused``, which sees fixes and steps in time order."""
+    from fusion import pdr_filter
+
+    fake, truth, fixes, imu = _fake_walk()
+    monkeypatch.setattr("pdr.tracker.run_pdr", lambda *a, **k: fake)
+    offline = pdr_filter.run_pdr_fused(imu, fixes)
+    pdr = pdr_filter.start_pdr(imu, fixes[0])
+    filt = pdr_filter.PdrFilter(fixes[0], pdr.attitude)
+    steps = pdr_filter.pdr_steps_after(pdr.log, fixes[0].t_ns)
+    si, rolled_back = 0, 0
+    for f in fixes[1:]:
+        while si < len(steps) and steps[si].t_ns <= f.arrival_t_ns:
+            filt.predict(steps[si])
+            si += 1
+        rolled_back += filt.t_last_step_ns > f.t_ns
+        filt.update(f)
+    for s in steps[si:]:
+        filt.predict(s)
+    online = filt.result(imu.t_ns)
+    assert rolled_back == len(fixes) - 1  # every fix was older than the newest step
+    np.testing.assert_array_equal(online.step_state, offline.step_state)
+    np.testing.assert_array_equal(online.trajectory.p_m, offline.trajectory.p_m)
+    assert online.logs == offline.logs
+    err = np.linalg.norm(online.step_state[:, :2] - truth[1:], axis=1)
+    assert np.percentile(err[80:], 90) < 0.12
+
+
+def test_pose_at_interpolates_extrapolates_and_keeps_the_ahrs_tilt() -> None:
+    from datasets.frames import euler_ypr_from_matrix, matrix_from_euler_ypr
+    from datasets.records import PoseMeasurement
+    from fusion.pdr_filter import PdrFilter, PdrStep
+    from pdr.heading import Attitude
+    from scipy.spatial.transform import Rotation
+
+    yaw, pitch, roll = 0.4, np.radians(28.0), np.radians(-3.0)
+    R_ahrs = matrix_from_euler_ypr(yaw, pitch, roll)
+    q = Rotation.from_matrix(R_ahrs).as_quat()[[3, 0, 1, 2]]
+    t_att = np.arange(0, 5_000_000_000, 10_000_000, dtype=np.int64)
+    att = Attitude(t_att, np.tile(q, (len(t_att), 1)))
+    first = PoseMeasurement(1_000_000_000, 1_000_000_000, np.array([1.0, 2.0, 1.2]), R_ahrs, np.eye(3) * 0.01)
+    f = PdrFilter(first, att)
+    assert f.pose_at(999_999_999) is None
+    f.predict(PdrStep(1_500_000_000, 0.6, 0.0))  # heading 0: +y
+    f.predict(PdrStep(2_000_000_000, 0.6, -np.pi / 2))  # then +x
+    np.testing.assert_allclose(f.pose_at(1_500_000_000).p_m, [1.0, 2.6, 1.2], atol=1e-12)
+    np.testing.assert_allclose(f.pose_at(1_750_000_000).p_m, [1.3, 2.6, 1.2], atol=1e-12)
+    np.testing.assert_allclose(f.pose_at(1_250_000_000).p_m, [1.0, 2.3, 1.2], atol=1e-12)
+    # after the last step: the last step's velocity (0.6 m in 0.5 s along +x), for <= 1 s
+    np.testing.assert_allclose(f.pose_at(2_250_000_000).p_m, [1.9, 2.6, 1.2], atol=1e-12)
+    assert f.pose_at(3_000_000_001) is None
+    # a heading offset learnt from fixes turns the AHRS yaw and keeps its pitch and roll
+    f._after[-1][0][2] = 0.1
+    ypr = euler_ypr_from_matrix(f.pose_at(2_000_000_000).R_world_from_body)
+    np.testing.assert_allclose(ypr, [yaw + 0.1, pitch, roll], atol=1e-9)
+    cov = f.pose_at(2_000_000_000).cov_xy
+    np.testing.assert_allclose(cov, f.P[:2, :2], atol=0)
+    with pytest.raises(ConfigError, match="not after the first fix"):
+        f.predict(PdrStep(900_000_000, 0.6, 0.0))
+
+
+def _level_attitude(yaw_rad: float, n: int = 500):
+    from pdr.heading import Attitude
+    from scipy.spatial.transform import Rotation
+
+    t = np.arange(n, dtype=np.int64) * 10_000_000
+    q = Rotation.from_euler("z", yaw_rad).as_quat()[[3, 0, 1, 2]]
+    return Attitude(t, np.tile(q, (n, 1)))
+
+
+def test_tilt_check_drops_a_fix_and_heading_update_has_the_closed_form_gain() -> None:
+    from datasets.frames import matrix_from_euler_ypr
+    from datasets.records import PoseMeasurement
+    from fusion.pdr_filter import PdrFilter, PdrStep
+
+    att = _level_attitude(0.3)
+    cfg = PdrFilterConfig(max_tilt_error_rad=np.radians(20.0), fix_heading_sigma_floor_rad=0.1)
+    cov = np.eye(6) * 0.0
+    cov[:3, :3] = np.eye(3) * 0.01
+    first = PoseMeasurement(100_000_000, 100_000_000, np.array([1.0, 1.0, 1.1]), matrix_from_euler_ypr(0.3, 0, 0), cov)
+    f = PdrFilter(first, att, cfg)
+    f.predict(PdrStep(500_000_000, 0.6, 0.3))
+    P22 = f.P[2, 2]
+    tilted = PoseMeasurement(600_000_000, 600_000_000, np.r_[f.x[:2], 1.1],
+                             matrix_from_euler_ypr(0.3, np.radians(25.0), 0.0), cov)
+    log = f.update(tilted)
+    assert log.reason == "tilt" and not log.accepted
+    # a level fix at the filter's position whose heading is 0.2 rad left of the AHRS: the
+    # position innovation is zero (the position update only shrinks P), then dpsi moves by
+    # K y with K = P22 / (P22 + 0.1^2) on the position-updated P
+    level = PoseMeasurement(700_000_000, 700_000_000, np.r_[f.x[:2], 1.1], matrix_from_euler_ypr(0.5, 0.0, 0.0), cov)
+    x_before = f.x
+    _, P1, _, _ = update_position(f.x, f.P, f.x[:2], np.eye(2) * (0.01 + 0.3**2), 1e9)
+    p22 = P1[2, 2]
+    assert p22 < P22
+    log = f.update(level)
+    assert log.reason == "accepted"
+    # the whole state moves along the gain column P1[:, 2] / S (position through its
+    # correlation with dpsi)
+    np.testing.assert_allclose(f.x - x_before, P1[:, 2] / (p22 + 0.01) * 0.2, rtol=1e-9, atol=1e-14)
+    assert f.x[2] - x_before[2] == pytest.approx(p22 / (p22 + 0.01) * 0.2, rel=1e-9)
+    assert f.P[2, 2] == pytest.approx(p22 * 0.01 / (p22 + 0.01), rel=1e-9)
+
+
+def test_start_pdr_sets_the_heading_at_the_first_fix_not_at_the_start() -> None:
+    """The phone turns by 90 deg in the first second, then rests; the first fix comes at 1.5 s
+    with yaw 0.4 rad: the AHRS heading at 1.5 s is the fix's, not 90 deg away from it."""
+    from datasets.frames import euler_ypr_from_matrix, matrix_from_euler_ypr
+    from datasets.records import ImuData, PoseMeasurement
+    from fusion.pdr_filter import start_pdr
+    from scipy.spatial.transform import Rotation
+
+    t = np.arange(0, 3_000_000_000, 5_000_000, dtype=np.int64)
+    gyro = np.zeros((len(t), 3))
+    gyro[t < 1_000_000_000, 2] = np.pi / 2
+    accel = np.tile([0.0, 0.0, 9.80665], (len(t), 1))
+    imu = ImuData(t, accel, gyro)
+    first = PoseMeasurement(1_500_000_000, 1_500_000_000, np.array([1.0, 1.0, 1.1]), matrix_from_euler_ypr(0.4, 0, 0),
+                            np.eye(6) * 0.01)
+    pdr = start_pdr(imu, first)
+    i = int(np.searchsorted(pdr.attitude.t_ns, first.t_ns))
+    R = Rotation.from_quat(pdr.attitude.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
+    assert euler_ypr_from_matrix(R)[0] == pytest.approx(0.4, abs=np.radians(1.0))
+    from pdr.tracker import run_pdr
+
+    old = run_pdr(imu, first.p_m, 0.4)  # the fix's yaw set at the first IMU sample
+    R_old = Rotation.from_quat(old.attitude.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
+    assert abs(euler_ypr_from_matrix(R_old)[0] - 0.4) > np.radians(30.0)

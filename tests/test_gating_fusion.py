@@ -1,29 +1,36 @@
-"""``vlp.gated.run_gated_fusion``: VLP and the ESKF in one loop, the filter feeding the gate."""
+"""``vlp.gated.run_gated_fusion``: VLP and the PDR-propagated filter in one loop, the filter
+feeding the gate."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from datasets.errors import ConfigError
 from vlp.config import VlpConfig
-from vlp.gated import GatingConfig, _History, run_gated_fusion
+from vlp.gated import FilterPredictor, GatingConfig, run_gated_fusion
 
 
-def test_history_interpolates_and_refuses_unsure_or_outside_poses():
-    h = _History(max_sigma_m=0.5, bounds_m=np.array([[0.0, 0.0], [4.0, 4.0]]))
-    assert h(5) is None
-    R0 = np.eye(3)
-    R1 = Rotation.from_rotvec([0, 0, 0.2]).as_matrix()
-    h.add(1_000_000_000, np.array([1.0, 1.0, 1.0]), R0, np.eye(3) * 0.01)
-    h.add(1_100_000_000, np.array([2.0, 1.0, 1.0]), R1, np.eye(3) * 0.01)
-    p, R = h(1_025_000_000)
-    np.testing.assert_allclose(p, [1.25, 1.0, 1.0], atol=1e-12)
-    np.testing.assert_allclose(Rotation.from_matrix(R).as_rotvec(), [0, 0, 0.05], atol=1e-12)
-    h.add(1_200_000_000, np.array([2.0, 1.0, 1.0]), R1, np.eye(3) * 1.0)  # sigma 1.4 m: unsure
-    assert h(1_200_000_000) is None
-    h.add(1_300_000_000, np.array([5.0, 1.0, 1.0]), R1, np.eye(3) * 0.01)  # off the floor
-    assert h(1_300_000_000) is None
+class _FakeFilter:
+    def __init__(self, poses):
+        self.poses = poses
+
+    def pose_at(self, t_ns):
+        return self.poses.get(t_ns)
+
+
+def test_filter_predictor_refuses_unsure_or_outside_poses():
+    from fusion.pdr_filter import PdrPose
+
+    pred = FilterPredictor(max_sigma_m=0.5, bounds_m=np.array([[0.0, 0.0], [4.0, 4.0]]))
+    assert pred(5) is None  # no filter yet
+    R = np.eye(3)
+    pred.filter = _FakeFilter({1: PdrPose(np.array([1.0, 1.0, 1.1]), R, np.eye(2) * 0.1),  # sigma 0.45 m
+                               2: PdrPose(np.array([1.0, 1.0, 1.1]), R, np.eye(2) * 0.2),  # sigma 0.63 m
+                               3: PdrPose(np.array([5.0, 1.0, 1.1]), R, np.eye(2) * 0.01)})  # off the floor
+    p, R1 = pred(1)
+    np.testing.assert_array_equal(p, [1.0, 1.0, 1.1])
+    assert R1 is R
+    assert pred(2) is None and pred(3) is None and pred(4) is None
 
 
 def test_gating_config_is_validated():
@@ -35,13 +42,17 @@ def test_gating_config_is_validated():
         GatingConfig(detrend_order=5)
 
 
-def test_run_gated_fusion_on_a_short_recording(tmp_path):
+@pytest.fixture(scope="module")
+def short_walk(tmp_path_factory):
     from datasets.recording import read_recording
     from datasets.sim import simulate
 
-    rec = read_recording(simulate("paper-walk", tmp_path / "pw", seed=2, duration_s=2.4))
-    vcfg = VlpConfig(hop=10)
-    run = run_gated_fusion(rec, rec.room, vcfg, None, GatingConfig())
+    return read_recording(simulate("paper-walk", tmp_path_factory.mktemp("pw") / "pw", seed=2, duration_s=3.0))
+
+
+def test_run_gated_fusion_on_a_short_recording(short_walk):
+    rec = short_walk
+    run = run_gated_fusion(rec, rec.room, VlpConfig(hop=10), None, GatingConfig())
     n_frames = len(rec.frames)
     assert len(run.results) == len(run.logs) == 1 + (n_frames - 50) // 10
     # every log holds a reason for each gated pair and nothing else
@@ -49,12 +60,26 @@ def test_run_gated_fusion_on_a_short_recording(tmp_path):
         assert np.array_equal(log.gated, log.reason != "")
         assert log.gated.shape == (9, 4)
     # before the first fix there is no prediction; the fused trajectory starts at that fix's
-    # arrival and then follows every IMU sample
+    # instant (the window centre) and then follows every IMU sample
     assert run.logs[0].predicted_fraction is None
-    assert run.n_fixes >= 1
+    assert run.n_fixes == len(run.fixes) >= 1
     t_imu = np.asarray(rec.imu.t_ns)
-    first = next(r for r in run.results if r.measurement is not None)
-    k0 = int(np.searchsorted(t_imu, max(first.arrival_t_ns, first.t_ns)))
-    np.testing.assert_array_equal(run.fused.t_ns, t_imu[k0:])
+    np.testing.assert_array_equal(run.fused.t_ns, t_imu[t_imu >= run.fixes[0].t_ns])
     assert np.all(np.isfinite(run.fused.p_m))
     assert len(run.vlp.t_ns) == sum(r.accepted and r.p_m is not None for r in run.results)
+
+
+def test_ungated_loop_is_run_pdr_fused_on_the_same_fixes(short_walk):
+    """With every gate off, the loop's filter (steps fed up to each frame's arrival, fixes
+    applied late by rollback) is exactly the offline PDR-propagated filter on its fixes."""
+    from fusion.pdr_filter import run_pdr_fused
+
+    rec = short_walk
+    off = GatingConfig(predict=False, ratio=False, drop=False, residual=False, materials=False)
+    run = run_gated_fusion(rec, rec.room, VlpConfig(hop=10), None, off)
+    assert len(run.fixes) >= 2
+    assert all(f.arrival_t_ns > f.t_ns for f in run.fixes)
+    offline = run_pdr_fused(rec.imu, run.fixes)
+    np.testing.assert_array_equal(run.fused.p_m, offline.trajectory.p_m)
+    np.testing.assert_array_equal(run.filter_result.step_state, offline.step_state)
+    assert run.filter_result.logs == offline.logs

@@ -1,4 +1,5 @@
-"""`refrec experiment NAME --json OUT [--seed N] [--quick] [--plots DIR]`: one of the paper's
+"""`refrec experiment NAME --json OUT [--seed N] [--quick] [--plots DIR] [--room ROOM.yaml]
+[--ranging R] [--seeds N] [--recordings DIR]`: one of the paper's
 experiments on the simulator (tools/experiments), or one of issue 5's walking experiments
 (shadow-walk, materials-walk: tools/cmd_experiment_walks.py); prints a compact table and writes
 the JSON figures."""
@@ -16,6 +17,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     parser.add_argument("--quick", action="store_true", help="few estimates and settings (seconds, for tests)")
     parser.add_argument("--plots", default=None, metavar="DIR", help="walk experiments: write error heat maps (PNG) here")
+    parser.add_argument("--room", default=None, metavar="ROOM.yaml",
+                        help="walk experiments: a room calibrated by `refrec calibrate` for the VLP ranging "
+                             "(default: the simulator's fixture parameters, oracle)")
+    parser.add_argument("--ranging", default="oracle_fixtures", choices=("oracle_fixtures", "default"),
+                        help="walk experiments without --room: oracle fixtures or calibration-free sech")
+    parser.add_argument("--seeds", type=int, default=3, help="walk experiments: number of seeds from --seed")
+    parser.add_argument("--recordings", default=None, metavar="DIR",
+                        help="walk experiments: keep the simulated recordings here and reuse them")
 
 
 def _f(v, nd=3) -> str:

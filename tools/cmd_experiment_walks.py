@@ -1,7 +1,8 @@
-"""`refrec experiment shadow-walk|materials-walk --json OUT [--seed N] [--quick] [--plots DIR]`:
-issue 5's walking experiments (tools/experiments/shadow_walk.py, materials_walk.py).  For the
-lead to merge into tools/cmd_experiment.py (same arguments; ``--plots`` writes the Fig. 19B/C
-heat maps)."""
+"""`refrec experiment shadow-walk|materials-walk --json OUT [--seed N] [--quick] [--plots DIR]
+[--room ROOM.yaml] [--ranging oracle_fixtures|default] [--seeds N] [--recordings DIR]`: issue 5's
+walking experiments (tools/experiments/shadow_walk.py, materials_walk.py); ``--plots`` writes the
+Fig. 19B/C heat maps.  ``python -m tools.cmd_experiment_walks`` takes every option;
+``refrec experiment`` (tools/cmd_experiment.py) defines the same options and passes them here."""
 from __future__ import annotations
 
 import argparse
@@ -15,18 +16,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first seed (three seeds unless --quick)")
     parser.add_argument("--quick", action="store_true", help="one seed and a short walk")
     parser.add_argument("--plots", default=None, metavar="DIR", help="write error heat maps (PNG) here")
+    parser.add_argument("--room", default=None, metavar="ROOM.yaml",
+                        help="a room calibrated by `refrec calibrate` (e.g. on paper-calib) for the VLP ranging; "
+                             "default: the simulator's fixture parameters (oracle)")
+    parser.add_argument("--ranging", default="oracle_fixtures", choices=("oracle_fixtures", "default"),
+                        help="ranging without --room: oracle fixtures or calibration-free sech")
+    parser.add_argument("--seeds", type=int, default=3, help="number of seeds from --seed (without --quick)")
+    parser.add_argument("--recordings", default=None, metavar="DIR",
+                        help="keep the simulated recordings here and reuse them on the next run")
 
 
-def run_experiment(name: str, *, seed: int = 0, quick: bool = False, out_dir=None) -> dict:
+def run_experiment(name: str, *, seed: int = 0, quick: bool = False, out_dir=None, room=None,
+                   ranging: str = "oracle_fixtures", seeds: int = 3, recordings=None) -> dict:
     """The library call behind the command."""
+    kw = dict(seed=seed, quick=quick, out_dir=out_dir, ranging=ranging, room_path=room, n_seeds=seeds,
+              recordings=recordings)
     if name == "shadow-walk":
         from tools.experiments.shadow_walk import run as run_shadow
 
-        return run_shadow(seed=seed, quick=quick, out_dir=out_dir)
+        return run_shadow(**kw)
     if name == "materials-walk":
         from tools.experiments.materials_walk import run as run_materials
 
-        return run_materials(seed=seed, quick=quick, out_dir=out_dir)
+        return run_materials(**kw)
     from datasets.errors import ConfigError
 
     raise ConfigError(f"unknown walk experiment {name!r}; choose from {', '.join(NAMES)}")
@@ -67,7 +79,14 @@ def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    result = run_experiment(args.name, seed=args.seed, quick=args.quick, out_dir=args.plots)
+    # `refrec experiment` (tools/cmd_experiment.py) may not define the walk-only options yet
+    seeds = getattr(args, "seeds", 3)
+    if seeds < 1:
+        print("refrec experiment: --seeds must be >= 1")
+        return 2
+    result = run_experiment(args.name, seed=args.seed, quick=args.quick, out_dir=args.plots,
+                            room=getattr(args, "room", None), ranging=getattr(args, "ranging", "oracle_fixtures"),
+                            seeds=seeds, recordings=getattr(args, "recordings", None))
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n", encoding="utf-8")

@@ -10,21 +10,23 @@ default, a denser ``"grid:5"`` for placement), and ``estimate`` (called by the b
    (candidate floor point, LED) pair (``vlp.shadow.blocked_fraction``);
 2. picks ``n_select`` candidates away from the predicted shadows (``vlp.shadow.place_pois``); all
    candidates' spectra are tracked, so the choice applies to the window being estimated;
-3. flags the pairs the body model missed: per-POI ratios against the model at the predicted floor
-   points (or against the other POIs without a pose), sudden drops per pair, whitened residuals
-   against the amplitudes predicted from the pose; material gating (``vlp.materials``);
+3. flags the pairs the body model missed (``ratio`` / ``drop`` / ``residual``, off by default:
+   on walks they gate mostly clear pairs, ``GatingConfig``): per-POI ratios against the model at
+   the predicted floor points (or against the other POIs without a pose), sudden drops per pair,
+   whitened residuals against the amplitudes predicted from the pose; material gating
+   (``vlp.materials``);
 4. removes every gated pair (amplitude set to 0, which ``vlp.floorpoint.amplitude_weights``
    weights 0) and inflates the amplitude std of down-weighted floors, then calls the pure
    ``vlp.estimator.estimate_from_amplitudes`` on the selected POIs.
 
 The gate's decisions are kept per window in ``GateLog`` (``last_log`` / ``logs``).
 
-``run_gated_fusion`` runs VLP and the ESKF in one loop (``fusion.eskf.Eskf`` is steppable): IMU
-samples are fed up to each frame's arrival, the frame is pushed, and the estimator's predictor
-reads the filter's real-time estimates recorded so far, interpolated at the requested instants
-(all in the past: a window describes its centre, half a window before it arrives).  Before the
-filter has started (no fix yet) there is no prediction, and only the pose-free ratio and drop
-tests run.
+``run_gated_fusion`` runs VLP and the PDR-propagated filter (``fusion.pdr_filter.PdrFilter``,
+steppable) in one loop: the filter is fed the PDR steps up to each frame's arrival, the frame is
+pushed, and the estimator's predictor (``FilterPredictor``) asks the filter for its pose at the
+requested instants (all in the past: a window describes its centre, half a window before it
+arrives); a new fix is applied at its own time by the filter's rollback.  Before the filter has
+started (no fix yet) there is no prediction, and only the pose-free ratio and drop tests run.
 """
 from __future__ import annotations
 
@@ -32,10 +34,8 @@ from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from datasets.errors import ConfigError, RefrecError
-from datasets.frames import xyzw_to_wxyz
 from datasets.records import CameraModel, Recording, Room, Trajectory
 
 from .config import VlpConfig
@@ -60,15 +60,22 @@ class GatingConfig:
       0.45 m with pair gating alone, 0.63 m with ``grid:5`` + ``place`` + ``detrend_order=2``
       and 0.60 m without any gating (placement picks far image corners; see the report).
     - ``predict`` / ``ratio`` / ``drop`` / ``residual``: the detectors of ``vlp.shadow``.
+      Default: the body-model prediction only.  On shadow-walk (paper-walk seeds 0-2,
+      calibrated room, scored against the true body) the pose-free detectors gated mostly clear
+      pairs (seed 0, precision by first reason: ratio 0.02, drop 0.11, residual 0.00; the
+      prediction 0.52): a walking window smears each POI's floor point over ~1 m, which breaks
+      the per-POI LED-ratio model they were tuned on (static windows: 0.98 / 1.00).  With the
+      prediction only: gate precision 0.50-0.56, fused_gated p90 0.93 m / 8.7 deg against
+      0.97 m / 10.7 deg with every detector (docs/experiments.md).
     - ``materials``: classify each POI's floor and gate / down-weight (``vlp.materials``).
     """
 
     candidate_layout: str = "grid:3"
     n_select: int = 9
     predict: bool = True
-    ratio: bool = True
-    drop: bool = True
-    residual: bool = True
+    ratio: bool = False
+    drop: bool = False
+    residual: bool = False
     place: bool = False
     materials: bool = True
     shadow: ShadowConfig = field(default_factory=ShadowConfig)
@@ -251,7 +258,7 @@ def fit_shape_at_points(model, amp: np.ndarray, amp_sigma: np.ndarray, p_floor_m
 
 
 # -------------------------------------------------------------------------------------------
-# VLP and the ESKF in one loop
+# VLP and the PDR-propagated filter in one loop
 
 
 class GatedFusionError(RefrecError):
@@ -266,47 +273,33 @@ class GatedRun:
     results: list[VlpResult]
     n_fixes: int
     candidate_layout: str = "grid:3"
+    fixes: list = field(default_factory=list)  # the plausible VLP fixes given to the filter
+    filter_result: object | None = None  # fusion.pdr_filter.PdrFusedResult (fix logs, step states)
 
 
-class _History:
-    """The filter's real-time estimates so far; interpolated at past instants.  No prediction
-    (None) before the filter starts or while its horizontal position std exceeds
-    ``max_sigma_m`` or its position leaves the floor: a wrong pose would gate the wrong pairs."""
+class FilterPredictor:
+    """The gate's ``Predictor`` from a ``fusion.pdr_filter.PdrFilter`` (set ``filter`` once it
+    starts): ``(p_m, R_world_from_body)`` at a past instant, or None before the filter starts,
+    while its horizontal position std sqrt(trace P_xy) exceeds ``max_sigma_m`` or when the
+    position leaves the floor bounds (a wrong pose would gate the wrong pairs)."""
 
     def __init__(self, max_sigma_m: float = 0.5, bounds_m: np.ndarray | None = None) -> None:
-        self.t: list[int] = []
-        self.p: list[np.ndarray] = []
-        self.R: list[np.ndarray] = []
-        self.ok: list[bool] = []
-        self.max_sigma_m = max_sigma_m
+        self.filter = None
+        self.max_sigma_m = float(max_sigma_m)
         self.bounds_m = None if bounds_m is None else np.asarray(bounds_m, float)
 
-    def add(self, t_ns: int, p: np.ndarray, R: np.ndarray, cov_p: np.ndarray | None = None) -> None:
-        self.t.append(int(t_ns))
-        self.p.append(np.asarray(p, float).copy())
-        self.R.append(np.asarray(R, float).copy())
-        ok = bool(np.all(np.isfinite(p)))
-        if cov_p is not None:
-            ok &= bool(np.sqrt(max(cov_p[0, 0] + cov_p[1, 1], 0.0)) <= self.max_sigma_m)
-        if self.bounds_m is not None:
-            ok &= bool(np.all(p[:2] >= self.bounds_m[0]) and np.all(p[:2] <= self.bounds_m[1]))
-        self.ok.append(ok)
-
     def __call__(self, t_ns: int):
-        if not self.t or t_ns < self.t[0] - 20_000_000:
+        if self.filter is None:
             return None
-        i = int(np.searchsorted(self.t, t_ns))
-        if not self.ok[min(i, len(self.t) - 1)]:
+        pose = self.filter.pose_at(int(t_ns))
+        if pose is None or not np.all(np.isfinite(pose.p_m)):
             return None
-        if i >= len(self.t):
-            return self.p[-1], self.R[-1]
-        if i == 0 or self.t[i] == t_ns:
-            return self.p[i], self.R[i]
-        t0, t1 = self.t[i - 1], self.t[i]
-        a = (t_ns - t0) / (t1 - t0)
-        rots = Rotation.from_matrix(np.stack([self.R[i - 1], self.R[i]]))
-        R = Slerp([0.0, 1.0], rots)([a]).as_matrix()[0]
-        return (1 - a) * self.p[i - 1] + a * self.p[i], R
+        if np.sqrt(max(float(np.trace(pose.cov_xy)), 0.0)) > self.max_sigma_m:
+            return None
+        if self.bounds_m is not None and not (np.all(pose.p_m[:2] >= self.bounds_m[0])
+                                              and np.all(pose.p_m[:2] <= self.bounds_m[1])):
+            return None
+        return pose.p_m, pose.R_world_from_body
 
 
 def plausible_fix(fix, room: Room, margin_m: float) -> bool:
@@ -320,70 +313,55 @@ def plausible_fix(fix, room: Room, margin_m: float) -> bool:
 
 
 def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config: VlpConfig = VlpConfig(),
-                     fusion_config=None, gating_config: GatingConfig = GatingConfig(), *,
-                     progress: bool = False) -> GatedRun:
-    """VLP with gating and the ESKF in one loop (module docstring); returns a ``GatedRun``
-    (fused Trajectory at the IMU rate from the first fix, VLP Trajectory, gate logs, results)."""
-    from fusion.config import FusionConfig
-    from fusion.eskf import Eskf, initial_state
-    from fusion.run import _every, imu_inputs, step_speeds
+                     filter_config=None, gating_config: GatingConfig = GatingConfig(), *,
+                     pdr_config=None, progress: bool = False) -> GatedRun:
+    """VLP with gating and the PDR-propagated filter (``fusion.pdr_filter.PdrFilter``) in one
+    loop (module docstring); returns a ``GatedRun`` (fused Trajectory at the IMU rate from the
+    first fix, VLP Trajectory, gate logs, results).
 
-    fusion_config = fusion_config or FusionConfig()
+    Per frame: the filter is fed the PDR steps up to the frame's arrival (end of readout), the
+    frame is pushed, and a new fix is applied at its own time (the window centre, by the
+    filter's rollback).  The filter starts at the first plausible fix (``plausible_fix``):
+    ``pdr.tracker.run_pdr`` is started at that fix (``fusion.pdr_filter.start_pdr``), as
+    ``fusion.pdr_filter.run_pdr_fused`` does, so with every gate off the loop's fused track is
+    ``run_pdr_fused`` on the same fixes.  Without any fix the filter can start from, the fused
+    trajectory is empty (``n_fixes`` 0, ``filter_result`` None)."""
+    from fusion.pdr_filter import PdrFilter, PdrFilterConfig, first_consistent_fix, pdr_steps_after, start_pdr
+
+    filter_config = filter_config or PdrFilterConfig()
     room = room if room is not None else recording.room
     if room is None or recording.camera is None or recording.frames is None or recording.imu is None:
         raise GatedFusionError("run_gated_fusion needs a recording with cam0, imu0 and room.yaml")
     imu = recording.imu
-    t = np.asarray(imu.t_ns, np.int64)
-    n = len(t)
-    if n < 2:
+    if len(imu.t_ns) < 2:
         raise GatedFusionError("run_gated_fusion needs at least two IMU samples")
-    cfg = fusion_config
-    omega_in, f_in = imu_inputs(imu, cfg.imu_input)
-    zupt = np.zeros(n, bool)
-    if cfg.zero_velocity.enabled:
-        from pdr.tracker import zero_velocity
+    ahrs = None  # the AHRS tilt for the first fix's check (its yaw does not matter)
+    if filter_config.max_tilt_error_rad is not None:
+        from pdr.tracker import run_pdr
 
-        zupt = zero_velocity(imu, cfg.zero_velocity.detector) & _every(t, cfg.zero_velocity.rate_hz)
-    nhc = _every(t, cfg.nonholonomic.rate_hz) if cfg.nonholonomic.enabled else np.zeros(n, bool)
-    step_speed = step_speeds(imu, cfg) if cfg.step_speed.enabled else np.full(n, np.nan)
-
-    hist = _History(gating_config.max_prediction_sigma_m, room.floor_bounds_m)
-    est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=hist)
+        ahrs = run_pdr(imu, np.zeros(3), 0.0, pdr_config).attitude
+    predictor = FilterPredictor(gating_config.max_prediction_sigma_m, room.floor_bounds_m)
+    est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=predictor)
     cam = recording.camera
     exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
     read_ns = int(round(cam.height * cam.line_time_s * 1e9))
-    eskf = None
-    k = 0  # next IMU sample to feed
-    pending: list = []
+    filt = None
+    steps: list = []
+    si = 0
     results: list[VlpResult] = []
-    out_t, out_p, out_R, out_cov = [], [], [], []
-    n_fixes = 0
-
-    def advance_to(t_stop: int) -> None:
-        nonlocal k, pending
-        while eskf is not None and k < n and t[k] <= t_stop:
-            arrived = [f for f in pending if int(f.arrival_t_ns) <= t[k]]
-            pending = [f for f in pending if int(f.arrival_t_ns) > t[k]]
-            sp = float(step_speed[k])
-            st = eskf.step(int(t[k]), omega_in[k], f_in[k], zero_velocity=bool(zupt[k]),
-                           nonholonomic=bool(nhc[k]), step_speed_m_s=sp if sp == sp else None, fixes=arrived)
-            nom = st.nominal
-            hist.add(int(t[k]), nom.p_m, nom.R_world_from_body, st.P[0:3, 0:3])
-            out_t.append(int(t[k]))
-            out_p.append(nom.p_m.copy())
-            out_R.append(nom.R_world_from_body.copy())
-            out_cov.append(st.P[0:3, 0:3].copy())
-            k += 1
+    fixes: list = []
 
     frames = range(len(recording.frames))
     if progress:
         from tqdm import tqdm
 
-        frames = tqdm(frames, desc="gated vlp+eskf", unit="frame")
+        frames = tqdm(frames, desc="gated vlp+pdr filter", unit="frame")
     for i in frames:
         t_frame = int(recording.frames.t_ns[i])
         arrival = t_frame + exp_ns + read_ns
-        advance_to(arrival)
+        while filt is not None and si < len(steps) and steps[si].t_ns <= arrival:
+            filt.predict(steps[si])
+            si += 1
         r = est.push(t_frame, recording.frames.load(i))
         if r is None:
             continue
@@ -392,29 +370,28 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         if m is None or (gating_config.room_margin_m is not None
                          and not plausible_fix(m, room, gating_config.room_margin_m)):
             continue
-        n_fixes += 1
-        if eskf is None:
-            start_ns = max(int(m.arrival_t_ns), int(m.t_ns))
-            k0 = int(np.searchsorted(t, start_ns, side="left"))
-            if k0 >= n - 1:
-                break
-            lo = int(np.searchsorted(t, t[k0] - int(cfg.init.gravity_window_s * 1e9), side="left"))
-            state0 = initial_state(m, int(t[k0]), np.mean(imu.accel_m_s2[lo:k0 + 1], axis=0),
-                                   np.mean(imu.gyro_rad_s[lo:k0 + 1], axis=0), cfg)
-            eskf = Eskf(recording.imu_model, cfg, state0)
-            nom = state0.nominal
-            hist.add(int(t[k0]), nom.p_m, nom.R_world_from_body, state0.P[0:3, 0:3])
-            out_t.append(int(t[k0]))
-            out_p.append(nom.p_m.copy())
-            out_R.append(nom.R_world_from_body.copy())
-            out_cov.append(state0.P[0:3, 0:3].copy())
-            k = k0 + 1
+        if filt is None and ahrs is not None and first_consistent_fix(
+                imu, [m, m], filter_config.max_tilt_error_rad, pdr_config, ahrs) != 0:
+            continue  # the filter starts at a fix whose tilt agrees with the AHRS
+        fixes.append(m)
+        if filt is None:
+            pdr = start_pdr(imu, m, pdr_config)
+            filt = PdrFilter(m, pdr.attitude, filter_config)
+            predictor.filter = filt
+            steps = pdr_steps_after(pdr.log, int(m.t_ns))
+            while si < len(steps) and steps[si].t_ns <= arrival:
+                filt.predict(steps[si])
+                si += 1
         else:
-            pending.append(m)
-    advance_to(int(t[-1]))
-    if not out_t:
-        raise GatedFusionError("no accepted VLP fix: the filter never started")
-    q = xyzw_to_wxyz(Rotation.from_matrix(np.stack(out_R)).as_quat())
-    fused = Trajectory("fused_gated", np.array(out_t, np.int64), np.stack(out_p), q, np.stack(out_cov))
-    return GatedRun(fused, trajectory_from_results(results, "vlp_gated"), est.logs, results, n_fixes,
-                    gating_config.candidate_layout)
+            filt.update(m)
+    if filt is None:  # no fix the filter could start from: an empty fused trajectory
+        fused = Trajectory("fused_gated", np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4)))
+        return GatedRun(fused, trajectory_from_results(results, "vlp_gated"), est.logs, results, 0,
+                        gating_config.candidate_layout, fixes, None)
+    for step in steps[si:]:
+        filt.predict(step)
+    res = filt.result(imu.t_ns)
+    tr = res.trajectory
+    fused = Trajectory("fused_gated", tr.t_ns, tr.p_m, tr.q_wxyz, tr.cov_p)
+    return GatedRun(fused, trajectory_from_results(results, "vlp_gated"), est.logs, results, len(fixes),
+                    gating_config.candidate_layout, fixes, res)

@@ -27,9 +27,13 @@ the paper's Figure 7: black mats, glossy wood and artificial grass break the ran
    predicted floor point; ``disagree`` marks POIs whose classifier label is confident and
    differs from the map.
 3. **Adapt**: per material, the calibration-free spread of eq. (8) (``MaterialModels``, a running
-   median of the spreads fitted on windows whose POIs were all that material) and an amplitude-
-   noise inflation; unreliable floors (``gate_materials``: artificial grass, black mat) are gated,
-   specular ones (glossy wood, marble) down-weighted by ``MaterialConfig.inflation``.
+   median of the spreads fitted on windows whose POIs were all that material) and the
+   measurement noise, learnt online from the whitened residuals of the pose fits on its POIs
+   (``MaterialModels.relative_inflation``: the amplitude std of a material is inflated by its
+   robust residual scale over the best material's); unreliable floors (``gate_materials``:
+   artificial grass, black mat) are gated, POIs showing a specular hot spot (``hot_gate``) too,
+   and specular floors (glossy wood, marble) down-weighted by at least
+   ``MaterialConfig.inflation``.
 """
 from __future__ import annotations
 
@@ -37,6 +41,7 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from datasets.errors import ConfigError
 from datasets.records import MATERIALS, CameraModel, Room
@@ -57,10 +62,20 @@ class MaterialConfig:
     gate_materials: tuple[str, ...] = ("artificial_grass", "black_mat")
     inflation: tuple[tuple[str, float], ...] = (("glossy_wood", 3.0), ("marble", 1.5), ("matte_wood", 1.2),
                                                 (UNKNOWN, 2.0))
-    unknown_mahalanobis: float = 6.0
+    unknown_mahalanobis: float = 8.0
     kappa: float | None = None
     trust_map: bool = True
     bin_px: int = 4
+    # a POI whose binned patch has a highlight this bright over its median (``hot``, median over
+    # the window's frames) sees a specular reflection of an LED: gated (reason "material")
+    # whatever its material; None = off
+    hot_gate: float | None = 1.0
+    # learned per-material measurement noise (``MaterialModels.noise_scale``): a material's
+    # amplitude std is inflated by its robust residual scale over the best-fitting material's,
+    # once ``learn_min_samples`` residuals are in, capped at ``learn_max_inflation``
+    learn_noise: bool = True
+    learn_min_samples: int = 40
+    learn_max_inflation: float = 5.0
 
     def __post_init__(self) -> None:
         for m in self.gate_materials:
@@ -77,6 +92,10 @@ class MaterialConfig:
             raise ConfigError(f"kappa must be > 0, got {self.kappa}")
         if self.bin_px < 1:
             raise ConfigError("bin_px must be >= 1")
+        if self.hot_gate is not None and not self.hot_gate > 0:
+            raise ConfigError(f"hot_gate must be > 0 or None, got {self.hot_gate}")
+        if self.learn_min_samples < 1 or not self.learn_max_inflation >= 1.0:
+            raise ConfigError("learn_min_samples must be >= 1 and learn_max_inflation >= 1")
 
     def inflation_of(self, material: str) -> float:
         return dict(self.inflation).get(material, 1.0)
@@ -96,8 +115,8 @@ def frame_patch_stats(patch: np.ndarray, bin_px: int = 4) -> tuple[float, float,
     """(contrast, noise-free binned contrast, hot-spot index, coherence) of one frame's linear
     patch (h, w).
 
-    Coherence: (l1 - l2) / (l1 + l2) of the structure tensor summed over the 2 x 2-binned patch
-    (Bigun and Granlund 1987): sensor noise and mat fibres are isotropic (about 0), wood grain
+    Coherence: (l1 - l2) / (l1 + l2) of the structure tensor summed over the patch smoothed by a
+    1.25 px Gaussian (Bigun and Granlund 1987): sensor noise and mat fibres are isotropic (about 0), wood grain
     and planks are oriented (toward 1)."""
     x = np.asarray(patch, float)
     m = float(x.mean())
@@ -106,18 +125,40 @@ def frame_patch_stats(patch: np.ndarray, bin_px: int = 4) -> tuple[float, float,
     b = _bin(x, bin_px)
     med = float(np.median(b))
     hot = (float(b.max()) - med) / med if med > 0 else np.nan
+    # the irradiance falls across the patch's ~0.1 m footprint (a few % per patch, oriented
+    # along the LED's direction): a least-squares plane in (u, v) is removed before the
+    # texture and orientation measures, so they see the floor and not the lighting
+    x = detrend_plane(x)
+    b = _bin(x, bin_px)
     b2 = _bin(x, 2)
-    gx = 0.5 * (b2[1:-1, 2:] - b2[1:-1, :-2])  # central differences: no pixel shared by gx, gy
-    gy = 0.5 * (b2[2:, 1:-1] - b2[:-2, 1:-1])
-    jxx, jyy, jxy = float(np.sum(gx * gx)), float(np.sum(gy * gy)), float(np.sum(gx * gy))
-    tr = jxx + jyy
-    coh = float(np.sqrt((jxx - jyy) ** 2 + 4 * jxy * jxy) / tr) if tr > 0 else 0.0
     # white sensor noise of relative variance s2 adds s2 / n^2 after n x n binning; texture
     # smooth over 2 px does not change: s2 = (c1^2 - c2^2) 4 / 3, texture = c_n^2 - s2 / n^2
     c1, c2, cn = float(x.std()) / m, float(b2.std()) / m, float(b.std()) / m
     s2 = max(c1 * c1 - c2 * c2, 0.0) * 4.0 / 3.0
     tex = np.sqrt(max(cn * cn - s2 / bin_px**2, 1e-8))
+    # orientation at full resolution after a Gaussian of 1.25 px: it keeps wood grain (a period
+    # of ~8 px at hand-held distances) and averages the sensor noise down; on the held-out
+    # simulated patches it separates gray mat from matte wood by d' = 2.3 (the 2 x 2-binned
+    # gradients of the first version: 1.2)
+    g = gaussian_filter(x, 1.25, mode="reflect")
+    gx = 0.5 * (g[1:-1, 2:] - g[1:-1, :-2])  # central differences: no pixel shared by gx, gy
+    gy = 0.5 * (g[2:, 1:-1] - g[:-2, 1:-1])
+    jxx, jyy, jxy = float(np.sum(gx * gx)), float(np.sum(gy * gy)), float(np.sum(gx * gy))
+    tr = jxx + jyy
+    coh = float(np.sqrt((jxx - jyy) ** 2 + 4 * jxy * jxy) / tr) if tr > 0 else 0.0
     return c1, float(tex), hot, coh
+
+
+def detrend_plane(x: np.ndarray) -> np.ndarray:
+    """``x`` minus its least-squares plane a + b u + c v, plus its mean (closed form: the
+    centred coordinates are orthogonal on a full grid)."""
+    x = np.asarray(x, float)
+    h, w = x.shape
+    v = np.arange(h, dtype=float)[:, None] - (h - 1) / 2.0
+    u = np.arange(w, dtype=float)[None, :] - (w - 1) / 2.0
+    bu = float(np.sum(x * u)) / (h * float(np.sum(u * u))) if w > 1 else 0.0
+    bv = float(np.sum(x * v)) / (w * float(np.sum(v * v))) if h > 1 else 0.0
+    return x - bu * u - bv * v
 
 
 def _bin(x: np.ndarray, n: int) -> np.ndarray:
@@ -143,7 +184,7 @@ class MaterialClassifier:
     labels: tuple[str, ...]
     means: np.ndarray
     covs: np.ndarray
-    unknown_mahalanobis: float = 6.0
+    unknown_mahalanobis: float = 8.0
 
     def scores(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """((N, C) log-likelihoods, (N, C) squared Mahalanobis distances)."""
@@ -171,7 +212,7 @@ class MaterialClassifier:
 
 
 def fit_classifier(features: np.ndarray, labels: np.ndarray, *, ridge: float = 1e-3,
-                   unknown_mahalanobis: float = 6.0) -> MaterialClassifier:
+                   unknown_mahalanobis: float = 8.0) -> MaterialClassifier:
     """Class means and (ridge-regularised) covariances from labelled features (N, 5)."""
     x = np.asarray(features, float)
     lab = np.asarray(labels, dtype=object)
@@ -231,9 +272,14 @@ class MaterialAssessment:
 
 @dataclass
 class MaterialModels:
-    """Per material: calibration-free spreads fitted on windows dominated by that material."""
+    """Per material, learnt on the walk: the calibration-free spreads (eq. 8) fitted on windows
+    dominated by that material, and the whitened amplitude residuals of the final pose fit on
+    its POIs (the measurement noise the floor really has: a specular lobe or the grass canopy
+    changes the LEDs' ratios at a POI, which the ranging model does not know)."""
 
     shapes: dict = field(default_factory=dict)
+    residuals2: dict = field(default_factory=dict)
+    history: int = 4000
 
     def add(self, material: str, shape: float) -> None:
         if shape is not None and np.isfinite(shape):
@@ -242,6 +288,31 @@ class MaterialModels:
     def shape(self, material: str) -> float | None:
         v = self.shapes.get(material)
         return float(np.median(v)) if v else None
+
+    def add_residuals(self, material: str, whitened: np.ndarray) -> None:
+        r = np.asarray(whitened, float).ravel()
+        r = r[np.isfinite(r)]
+        if len(r):
+            v = self.residuals2.setdefault(material, [])
+            v.extend((r * r).tolist())
+            del v[:-self.history]
+
+    def noise_scale(self, material: str, min_samples: int = 40) -> float | None:
+        """Robust residual scale sqrt(median(r^2) / 0.4549) (0.4549: median of chi-square(1)),
+        or None with fewer than ``min_samples`` residuals."""
+        v = self.residuals2.get(material)
+        if not v or len(v) < min_samples:
+            return None
+        return float(np.sqrt(np.median(v) / 0.4549))
+
+    def relative_inflation(self, min_samples: int = 40, cap: float = 5.0) -> dict[str, float]:
+        """Per material: its noise scale over the smallest one, in [1, cap]."""
+        scales = {m: self.noise_scale(m, min_samples) for m in self.residuals2}
+        scales = {m: v for m, v in scales.items() if v is not None and v > 0}
+        if len(scales) < 2:
+            return {}
+        best = min(scales.values())
+        return {m: float(min(max(v / best, 1.0), cap)) for m, v in scales.items()}
 
 
 class MaterialTracker:
@@ -308,16 +379,29 @@ class MaterialTracker:
             disagree = np.zeros(C, bool)
             used = label
         gate = np.isin(used.astype(str), cfg.gate_materials)
-        infl = np.array([cfg.inflation_of(str(m)) for m in used])
+        if cfg.hot_gate is not None:
+            with np.errstate(invalid="ignore"):
+                gate |= np.asarray(feats[:, 3] > cfg.hot_gate)
+        learned = self.models.relative_inflation(cfg.learn_min_samples, cfg.learn_max_inflation) if cfg.learn_noise else {}
+        infl = np.array([max(cfg.inflation_of(str(m)), learned.get(str(m), 1.0)) for m in used])
         self.last = MaterialAssessment(label, map_label, used, disagree, gate, infl, feats, temporal)
         return self.last
 
     def update_models(self, result, sel: np.ndarray, gated: np.ndarray) -> None:
         """Record the window's calibration-free spread for its dominant material (>= 2/3 of the
-        used POIs)."""
-        if self.last is None or result.shape_fit is None:
+        used POIs) and each used POI's whitened residuals (its kept pairs) for its material."""
+        if self.last is None:
             return
         used = self.last.used[np.asarray(sel, int)]
+        res = getattr(result, "residuals", None)
+        if res is not None and result.p_m is not None and result.accepted:
+            res = np.asarray(res, float)
+            g = np.asarray(gated, bool)
+            for i, m in enumerate(used.astype(str)):
+                if m != UNKNOWN and i < len(res):
+                    self.models.add_residuals(m, res[i][~g[i]])
+        if result.shape_fit is None:
+            return
         names, counts = np.unique(used.astype(str), return_counts=True)
         j = int(np.argmax(counts))
         if counts[j] >= 2 * len(used) / 3:
@@ -330,30 +414,34 @@ def _inside(room: Room, p_floor: np.ndarray) -> np.ndarray:
     return np.all((xy >= b[0]) & (xy <= b[1]), axis=1)
 
 
-def default_classifier(unknown_mahalanobis: float = 6.0) -> MaterialClassifier:
+def default_classifier(unknown_mahalanobis: float = 8.0) -> MaterialClassifier:
     """The classifier fitted on simulated patches (``DEFAULT_MEANS`` / ``DEFAULT_COVS``)."""
     return MaterialClassifier(tuple(DEFAULT_LABELS), np.array(DEFAULT_MEANS), np.array(DEFAULT_COVS),
                               unknown_mahalanobis)
 
 
-# fitted by tools.experiments.materials_walk.simulated_patches(60, default_rng(11), frames_per_pose=6)
-# and vlp.materials.fit_classifier (materials-walk room, kappa from the white-mat samples)
+# fitted by vlp.materials.fit_classifier on tools.experiments.materials_walk.simulated_patches(60,
+# default_rng(seed), frames_per_pose=6) for seeds 11, 12 and 13 (3383 samples; materials-walk
+# room, kappa from each set's white-mat samples), features of this version (plane removed, 1.25 px
+# Gaussian orientation).  Cross-validated (fit on two sets, score the third): gray mat 0.90-0.96,
+# matte wood 0.73-0.81 (the two overlap in albedo, 0.40 vs 0.35 with +-7 % plank levels, and only
+# the wood grain's orientation separates them), every other material >= 0.94.
 DEFAULT_LABELS = ('white_mat', 'gray_mat', 'black_mat', 'matte_wood', 'glossy_wood', 'marble', 'artificial_grass')
 DEFAULT_MEANS = [
-    [-0.2241, -1.8995, -2.9946, 0.1468, 0.0997],
-    [-0.9588, -1.7428, -2.9188, 0.1651, 0.1],
-    [-2.8498, -0.6621, -2.6784, 0.4664, 0.0976],
-    [-1.027, -1.683, -2.7848, 0.1801, 0.1514],
-    [-1.2744, -1.4387, -2.7932, 0.231, 0.1294],
-    [-0.4468, -1.7339, -2.2612, 0.2118, 0.2446],
-    [-2.5444, -0.3905, -1.4109, 0.8301, 0.0991],
+    [-0.2274, -2.0059, -4.1046, 0.1474, 0.0992],
+    [-0.9631, -1.7974, -3.5691, 0.1655, 0.1055],
+    [-2.8549, -0.6533, -4.0019, 0.4649, 0.1090],
+    [-1.0355, -1.7120, -3.6144, 0.1812, 0.2025],
+    [-1.2782, -1.4753, -3.7222, 0.2437, 0.1430],
+    [-0.4761, -1.7857, -2.3983, 0.2192, 0.2967],
+    [-2.5726, -0.4048, -1.5463, 0.8405, 0.1121],
 ]
 DEFAULT_COVS = [
-    [[0.002458, 0.001755, -0.001004, -8.6e-05, -0.00011], [0.001755, 0.028923, 0.020119, 0.003682, 0.000512], [-0.001004, 0.020119, 0.102157, 0.00805, 0.00206], [-8.6e-05, 0.003682, 0.00805, 0.002204, 0.000121], [-0.00011, 0.000512, 0.00206, 0.000121, 0.002174]],
-    [[0.002204, -0.001465, -0.003693, -0.000539, -0.000108], [-0.001465, 0.022694, 0.024508, 0.003061, 0.002065], [-0.003693, 0.024508, 0.093994, 0.008105, 0.005978], [-0.000539, 0.003061, 0.008105, 0.002311, 0.000274], [-0.000108, 0.002065, 0.005978, 0.000274, 0.003309]],
-    [[0.0032, 0.001632, 0.004101, 0.015334, 0.001399], [0.001632, 0.027744, 0.02012, 0.069644, 0.006462], [0.004101, 0.02012, 0.447921, 0.237213, 0.022896], [0.015334, 0.069644, 0.237213, 0.585408, 0.057027], [0.001399, 0.006462, 0.022896, 0.057027, 0.007525]],
-    [[0.0024, 0.001799, -0.005826, 0.000115, -0.001285], [0.001799, 0.02298, 0.007489, 0.001634, -0.002402], [-0.005826, 0.007489, 0.157442, 0.010378, 0.004994], [0.000115, 0.001634, 0.010378, 0.002707, -0.00047], [-0.001285, -0.002402, 0.004994, -0.00047, 0.004361]],
-    [[0.02505, 0.006829, 0.035147, 0.008992, 0.002171], [0.006829, 0.041253, 0.031209, 0.013648, -0.000232], [0.035147, 0.031209, 0.127713, 0.040857, 0.00811], [0.008992, 0.013648, 0.040857, 0.027534, 0.005796], [0.002171, -0.000232, 0.00811, 0.005796, 0.004811]],
-    [[0.010068, -0.002853, -0.00046, -0.000511, 0.001203], [-0.002853, 0.01055, 0.005831, 0.002214, 0.000503], [-0.00046, 0.005831, 0.017642, 0.003351, -0.001602], [-0.000511, 0.002214, 0.003351, 0.002853, -0.000413], [0.001203, 0.000503, -0.001602, -0.000413, 0.016333]],
-    [[0.017591, -0.004754, 0.002918, 0.000859, 0.000323], [-0.004754, 0.01061, -0.000222, 0.003575, 0.000281], [0.002918, -0.000222, 0.025232, 0.01586, 0.000727], [0.000859, 0.003575, 0.01586, 0.02685, 0.000244], [0.000323, 0.000281, 0.000727, 0.000244, 0.002297]],
+    [[0.00266762, 0.00230303, -0.00293113, 0.000265681, -9.14126e-05], [0.00230303, 0.0339436, -0.0185086, 0.00438774, 0.000586405], [-0.00293113, -0.0185086, 0.568889, -0.000410316, 0.00578939], [0.000265681, 0.00438774, -0.000410316, 0.00258937, 1.23072e-05], [-9.14126e-05, 0.000586405, 0.00578939, 1.23072e-05, 0.00316316]],
+    [[0.00231213, 0.00045066, -0.00102343, -0.000100069, -6.72864e-05], [0.00045066, 0.0180644, 0.00413281, 0.0026404, 0.00183846], [-0.00102343, 0.00413281, 0.0891113, 0.00685205, 0.010517], [-0.000100069, 0.0026404, 0.00685205, 0.00444611, 0.00196883], [-6.72864e-05, 0.00183846, 0.010517, 0.00196883, 0.0054103]],
+    [[0.00378279, 0.00220618, 0.00689848, 0.0196434, 0.00264152], [0.00220618, 0.0284305, -0.0116185, 0.0641122, 0.00724109], [0.00689848, -0.0116185, 4.29511, 0.348571, 0.0530599], [0.0196434, 0.0641122, 0.348571, 0.565451, 0.0695521], [0.00264152, 0.00724109, 0.0530599, 0.0695521, 0.0114847]],
+    [[0.00219156, 0.000501643, -0.00198468, 4.36817e-05, -0.000662231], [0.000501643, 0.0279925, 0.00215585, 0.0070485, -0.00255465], [-0.00198468, 0.00215585, 0.361114, 0.0147257, 0.0213079], [4.36817e-05, 0.0070485, 0.0147257, 0.00993168, 0.00323366], [-0.000662231, -0.00255465, 0.0213079, 0.00323366, 0.0080531]],
+    [[0.0248061, -0.00979428, 0.0227758, 0.0107738, 0.00159115], [-0.00979428, 0.0376923, -0.024145, 0.0049495, -0.00103567], [0.0227758, -0.024145, 1.06171, 0.048608, 0.0219519], [0.0107738, 0.0049495, 0.048608, 0.0272666, 0.00693563], [0.00159115, -0.00103567, 0.0219519, 0.00693563, 0.00691082]],
+    [[0.00713369, -0.0024486, -0.00176141, -0.000737744, 0.000432647], [-0.0024486, 0.0116548, 0.00561937, 0.00279137, -0.000227154], [-0.00176141, 0.00561937, 0.0215346, 0.00315758, 0.00180238], [-0.000737744, 0.00279137, 0.00315758, 0.00359124, -0.000365446], [0.000432647, -0.000227154, 0.00180238, -0.000365446, 0.0209056]],
+    [[0.015189, -0.00467032, 0.00371378, 0.00124282, 0.000148488], [-0.00467032, 0.0098678, 0.000614669, 0.0106068, 0.00130243], [0.00371378, 0.000614669, 0.0316241, 0.0327532, 0.00319032], [0.00124282, 0.0106068, 0.0327532, 0.0993817, 0.0117338], [0.000148488, 0.00130243, 0.00319032, 0.0117338, 0.00450878]],
 ]

@@ -46,20 +46,24 @@ def per_material(rec, err) -> dict[str, float | None]:
 
 
 def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
-        ranging: str = "oracle_fixtures") -> dict[str, Any]:
-    """The experiment as a JSON-able dict.  ``quick``: one seed, the first 20 s."""
+        ranging: str = "oracle_fixtures", room_path: str | Path | None = None,
+        recordings: str | Path | None = None, n_seeds: int = 3, gating=None) -> dict[str, Any]:
+    """The experiment as a JSON-able dict.  ``quick``: one seed, the first 20 s.  ``room_path``
+    / ``recordings``: as ``tools.experiments.shadow_walk.run`` (the materials room has its own
+    fixtures, seed 5252: a room calibrated on paper-calib does not fit it)."""
     from datasets.recording import read_recording
     from tools.evaluation.metrics import estimator_errors, truth_from
 
-    seeds = [seed] if quick else [seed, seed + 1, seed + 2]
+    seeds = [seed] if quick else [seed + i for i in range(n_seeds)]
     duration = 20.0 if quick else None
     out_path = Path(out_dir) if out_dir is not None else None
     per_seed = []
     with tempfile.TemporaryDirectory(prefix="materials_walk_") as tmp:
+        work = Path(recordings) if recordings is not None else Path(tmp)
         for s in seeds:
-            res = run_walk("materials-walk", s, duration, Path(tmp), segment="materials", out_dir=out_path,
-                           keep=True, ranging=ranging)
-            rec = read_recording(Path(tmp) / f"materials-walk_s{s}")
+            res = run_walk("materials-walk", s, duration, work, segment="materials", out_dir=out_path,
+                           keep=True, ranging=ranging, room_path=room_path, gating=gating)
+            rec = read_recording(res["recording"])
             res["per_material_horizontal_p90_m"] = {
                 name: per_material(rec, estimator_errors(truth_from(rec), traj))
                 for name, traj in res.pop("_trajectories").items()}
@@ -70,7 +74,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         vals = [v for s in per_seed for v in s["per_material_horizontal_p90_m"].get(name, {}).values() if v is not None]
         worst[name] = max(vals) if vals else None
     return {"experiment": "materials-walk", "scenario": "materials-walk", "seeds": seeds, "quick": quick,
-            "ranging": ranging,
+            "ranging": per_seed[0]["ranging"], "fused_filter": "pdr_filter",
             "summary_median_over_seeds": summary, "worst_material_p90_m": worst,
             "targets_met": {"fused_gated_no_material_worse_than_0.35_m":
                             None if worst["fused_gated"] is None else bool(worst["fused_gated"] <= 0.35)},

@@ -1,0 +1,83 @@
+"""The walking experiments' glue (tools/experiments/shadow_walk.py, materials_walk.py,
+tools/cmd_experiment_walks.py): ranging choice, recording reuse, JSON and table."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from datasets.errors import ConfigError
+from tools import cmd_experiment_walks
+from tools.experiments import shadow_walk
+
+
+def test_resolve_ranging_room_file_oracle_and_default(tmp_path):
+    from dataclasses import replace
+
+    from datasets.recording import write_room_yaml
+    from datasets.sim import World, load_scenario
+
+    world = World(load_scenario("paper-walk"))
+    room = world.room
+    path = tmp_path / "room.yaml"
+    write_room_yaml(path, replace(room, ceiling_height_m=2.7))
+    r, cfg, label = shadow_walk.resolve_ranging(room, "paper-walk", "oracle_fixtures", path)
+    assert label == "room:room.yaml" and r.ceiling_height_m == 2.7 and cfg.ranging == "auto"
+    assert cfg.hop == shadow_walk.VLP_HOP
+    r, cfg, label = shadow_walk.resolve_ranging(room, "paper-walk", "oracle_fixtures", None)
+    fx = world.fixtures
+    np.testing.assert_allclose([led.power for led in r.leds], fx.power_factor, rtol=0, atol=0)
+    np.testing.assert_allclose([led.lambertian_m for led in r.leds], fx.lambertian_m, rtol=0, atol=0)
+    assert (cfg.ranging, cfg.model, label) == ("nominal", "lambertian", "oracle_fixtures")
+    r, cfg, label = shadow_walk.resolve_ranging(room, "paper-walk", "default", None)
+    assert r is room and label == "default" and cfg.ranging == "auto"
+    with pytest.raises(ConfigError, match="ranging must be"):
+        shadow_walk.resolve_ranging(room, "paper-walk", "sech", None)
+
+
+def test_recordings_are_reused_and_named_by_seed_and_duration(tmp_path):
+    (tmp_path / "paper-walk_s4_d14" / "mav0").mkdir(parents=True)
+    d, t = shadow_walk.simulate_or_reuse("paper-walk", 4, 14.0, tmp_path)
+    assert d == tmp_path / "paper-walk_s4_d14" and t == 0.0
+    (tmp_path / "paper-walk_s4" / "mav0").mkdir(parents=True)
+    assert shadow_walk.simulate_or_reuse("paper-walk", 4, None, tmp_path)[0] == tmp_path / "paper-walk_s4"
+
+
+def test_filter_config_of_the_walks_checks_tilt_and_heading():
+    cfg = shadow_walk.filter_config()
+    assert cfg.max_tilt_error_rad == pytest.approx(math.radians(20.0))
+    assert cfg.fix_heading_sigma_floor_rad == 0.1
+
+
+def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
+    est = {"horizontal_p90_m": 0.5, "yaw_p90_deg": 7.25, "segment_horizontal_p90_m": None, "segment_yaw_p90_deg": 9.0}
+    result = {"summary_median_over_seeds": {"vlp": est, "fused_gated": dict(est, horizontal_p90_m=float("nan"))},
+              "targets_met": {"x": False}, "worst_material_p90_m": {"fused_gated": 0.4}}
+    text = cmd_experiment_walks.table(result)
+    assert "vlp               0.500         7.25              -             9.00" in text
+    assert "worst material p90 [m]: fused_gated=0.400" in text and "targets met: x=False" in text
+    seen = {}
+
+    def fake(name, **kw):
+        seen.update(kw, name=name)
+        return result
+
+    monkeypatch.setattr(cmd_experiment_walks, "run_experiment", fake)
+    parser = argparse.ArgumentParser()
+    cmd_experiment_walks.add_arguments(parser)
+    out = tmp_path / "r.json"
+    args = parser.parse_args(["shadow-walk", "--json", str(out), "--room", "R.yaml", "--seeds", "2"])
+    assert cmd_experiment_walks.run(args) == 0
+    assert seen == {"name": "shadow-walk", "seed": 0, "quick": False, "out_dir": None, "room": "R.yaml",
+                    "ranging": "oracle_fixtures", "seeds": 2, "recordings": None}
+    back = json.loads(out.read_text())
+    assert back["summary_median_over_seeds"]["fused_gated"]["horizontal_p90_m"] is None  # NaN -> null
+    # `refrec experiment`'s own parser lacks the walk-only options: their defaults are used
+    assert cmd_experiment_walks.run(argparse.Namespace(name="materials-walk", json=str(out), seed=1, quick=True,
+                                                       plots=None)) == 0
+    assert seen["room"] is None and seen["seeds"] == 3 and seen["name"] == "materials-walk"
+    assert cmd_experiment_walks.run(parser.parse_args(["shadow-walk", "--json", str(out), "--seeds", "0"])) == 2
+    capsys.readouterr()
