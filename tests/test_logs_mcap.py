@@ -23,6 +23,7 @@ from tools.logs.observer import MultiObserver, to_jsonable
 from tools.logs.schemas import schema
 
 FRAME_EVERY = 4
+RAW_EVERY = 5  # lossless frames decimated (issue 6: "frames (decimated, compressed)")
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,7 @@ def walk8(tmp_path_factory) -> Path:
 def logged(walk8, tmp_path_factory) -> tuple[Path, object]:
     rec = read_walk(walk8)
     path = tmp_path_factory.mktemp("log") / "run.mcap"
-    log_run(McapRunWriter(path, McapWriterConfig(frame_every=FRAME_EVERY)), rec)
+    log_run(McapRunWriter(path, McapWriterConfig(frame_every=FRAME_EVERY, raw_every=RAW_EVERY)), rec)
     return path, rec
 
 
@@ -55,7 +56,7 @@ def test_every_topic_with_counts_and_log_times(logged):
         by_topic.setdefault(m[0], []).append(m)
     n_fused = len(trajectories(rec)["fused"])
     expected = {
-        "/room/scene": 1, "/cam0/calibration": 1, "/imu": N_IMU, "/cam0/raw": N_FRAMES,
+        "/room/scene": 1, "/cam0/calibration": 1, "/imu": N_IMU, "/cam0/raw": math.ceil(N_FRAMES / RAW_EVERY),
         "/cam0/preview": math.ceil(N_FRAMES / FRAME_EVERY), "/truth/state": N_IMU, "/truth/path": 1,
         "/vlp0/fix": len(rec.vlp), "/waypoints": 2, "/vlp/result": 4, "/filter/update": 3, "/pdr/step": 2,
         "/estimate/fused": n_fused, "/estimate/fused/pose": n_fused, "/estimate/fused/path": 1,
@@ -67,7 +68,7 @@ def test_every_topic_with_counts_and_log_times(logged):
     assert counts == expected
     # log time = the sensor time each message describes
     assert [m[4] for m in by_topic["/imu"]] == rec.imu.t_ns.tolist()
-    assert [m[4] for m in by_topic["/cam0/raw"]] == rec.frames.t_ns.tolist()
+    assert [m[4] for m in by_topic["/cam0/raw"]] == rec.frames.t_ns[::RAW_EVERY].tolist()
     assert [m[4] for m in by_topic["/cam0/preview"]] == rec.frames.t_ns[::FRAME_EVERY].tolist()
     assert [m[4] for m in by_topic["/truth/state"]] == rec.groundtruth.t_ns.tolist()
     results = vlp_results(rec)
@@ -126,7 +127,7 @@ def test_foxglove_schema_names_on_the_right_channels(logged):
     _, msgs = _messages(path)
     raw = [json.loads(m[6]) for m in msgs if m[0] == "/cam0/raw"]
     assert {r["format"] for r in raw} == {"png"} and raw[0]["frame_id"] == "camera"
-    assert base64.b64decode(raw[3]["data"]) == (walk_png(rec, 3))
+    assert base64.b64decode(raw[1]["data"]) == (walk_png(rec, RAW_EVERY))
     jpg = [json.loads(m[6]) for m in msgs if m[0] == "/cam0/preview"]
     assert {j["format"] for j in jpg} == {"jpeg"} and base64.b64decode(jpg[0]["data"])[:2] == b"\xff\xd8"
     scene = json.loads(next(m[6] for m in msgs if m[0] == "/room/scene"))
@@ -150,9 +151,9 @@ def test_round_trip_identical_imu_frames_config(tmp_path, depth, walk8):
     root = walk8 if depth == 8 else make_walk(tmp_path / "walk16", depth=16)
     rec = read_walk(root)
     path = tmp_path / "run.mcap"
-    log_run(McapRunWriter(path), rec)
+    log_run(McapRunWriter(path, McapWriterConfig(raw_every=1)), rec)  # every frame, lossless
     run = read_run(path)
-    assert run.warnings == () and not run.truncated
+    assert run.warnings == () and not run.truncated and run.raw_every == 1
     assert run.config == CONFIG
     assert np.array_equal(run.imu.t_ns, rec.imu.t_ns) and run.imu.t_ns.dtype == np.int64
     assert np.array_equal(run.imu.gyro_rad_s, rec.imu.gyro_rad_s)  # bit-exact, not approximately
@@ -185,7 +186,7 @@ def test_round_trip_identical_imu_frames_config(tmp_path, depth, walk8):
     assert [m["fields"]["reason"] for _, m in run.messages["/vlp/result"]][2] == "nis 31.2 > gate 11.3"
     # a log of the log holds the same frames byte for byte (PNG passed through, not re-encoded)
     path2 = tmp_path / "again.mcap"
-    w = McapRunWriter(path2)
+    w = McapRunWriter(path2, McapWriterConfig(raw_every=1))
     w.on_config(run.config)
     w.on_recording(again)
     w.close()
@@ -257,7 +258,8 @@ def test_interrupted_writing_leaves_a_readable_file(tmp_path, walk8):
         warnings.simplefilter("error", LogWarning)  # a complete file: no truncation warning
         run = read_run(mcap_path)
     assert len(run.trajectories["fused"]) == 7 and "vlp" not in run.trajectories
-    assert np.array_equal(run.imu.gyro_rad_s, rec.imu.gyro_rad_s) and len(run.frame_png) == N_FRAMES
+    assert np.array_equal(run.imu.gyro_rad_s, rec.imu.gyro_rad_s)
+    assert len(run.frame_png) == math.ceil(N_FRAMES / McapWriterConfig().raw_every)  # default: frame 0 of 13
     assert run.counts["/estimate/fused/path"] == 1
     from rerun.chunk import RrdReader
 
@@ -279,7 +281,8 @@ def test_to_jsonable_and_config_checks():
                    "d": {"t_ns": 3, "length_m": 0.75, "heading_rad": None},
                    "e": {"real": [1.0], "imag": [2.0]}, "f": False}
     json.dumps(out, allow_nan=False)
-    for bad in ({"frame_every": 0}, {"jpeg_quality": 0}, {"png_compression": 10}, {"chunk_size_bytes": 10}):
+    for bad in ({"frame_every": 0}, {"jpeg_quality": 0}, {"png_compression": 10}, {"chunk_size_bytes": 10},
+                {"raw_every": 0}):
         with pytest.raises(ConfigError):
             McapWriterConfig(**bad)
 
@@ -288,7 +291,7 @@ def test_streamed_frames_give_the_same_previews_without_duplicates(tmp_path, wal
     rec = read_walk(walk8)
     paths = {"fallback": tmp_path / "a.mcap", "streamed": tmp_path / "b.mcap"}
     for how, path in paths.items():
-        w = McapRunWriter(path, McapWriterConfig(frame_every=FRAME_EVERY))
+        w = McapRunWriter(path, McapWriterConfig(frame_every=FRAME_EVERY, raw_every=3))
         try:
             w.on_recording(rec)
             if how == "streamed":  # what the VLP loop does with the frames it decodes anyway
@@ -300,7 +303,7 @@ def test_streamed_frames_give_the_same_previews_without_duplicates(tmp_path, wal
     for how, path in paths.items():
         _, msgs = _messages(path)
         got[how] = {topic: [(m[4], m[6]) for m in msgs if m[0] == topic] for topic in ("/cam0/raw", "/cam0/preview")}
-    assert len(got["streamed"]["/cam0/raw"]) == N_FRAMES  # on_frame of an already logged frame adds nothing
+    assert len(got["streamed"]["/cam0/raw"]) == math.ceil(N_FRAMES / 3)  # logged frames are not logged again
     assert got["streamed"] == got["fallback"]  # same frames previewed, byte-identical JPEGs
     assert [t for t, _ in got["streamed"]["/cam0/preview"]] == rec.frames.t_ns[::FRAME_EVERY].tolist()
 
@@ -517,5 +520,7 @@ def test_bench_logs_reports_sizes_per_minute(tmp_path, walk8):
         assert b.size_bytes == b.path.stat().st_size > 0 and b.duration_s == rec.duration_s
         assert b.mb_per_minute == pytest.approx(b.size_bytes / 1e6 * 60.0 / rec.duration_s, rel=1e-12)
     run = read_run(results["mcap"].path)
-    assert run.counts["/cam0/raw"] == N_FRAMES and run.counts["/estimate/fused"] == N_IMU  # truth as fused
-    assert run.counts["/cam0/preview"] == math.ceil(N_FRAMES / 5)  # default decimation, streamed frames
+    defaults = McapWriterConfig()  # raw every 50th frame, preview every 10th: 1 and 2 of 13 frames
+    assert run.counts["/cam0/raw"] == math.ceil(N_FRAMES / defaults.raw_every) == 1
+    assert run.counts["/estimate/fused"] == N_IMU  # truth as fused
+    assert run.counts["/cam0/preview"] == math.ceil(N_FRAMES / defaults.frame_every) == 2  # streamed frames

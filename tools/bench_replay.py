@@ -1,57 +1,127 @@
 """`refrec bench` part "replay": end-to-end replay speed and log sizes (issue 6).
 
-Simulates 10 s of `paper-walk` (640x360, 50 fps, 200 Hz IMU), then times
-`replay(fused, vlp, pdr)` with the MCAP and RRD writers attached, from reading the folder
-(frames decoded) to closing both logs.  The VLP ranges with fixed per-LED parameters
-(``ranging="nominal"``, the cost of a calibrated room); an uncalibrated room would run the
-calibration-free fit of eq. (8) in every window, which is far slower.  Figures: seconds of walk per wall second (target
->= 10), and each log's size per minute of walk.
+Simulates 10 s of `paper-walk` (640x360, 50 fps, 200 Hz IMU), then times `replay(fused, vlp,
+pdr)` with the MCAP and RRD writers attached, from reading the folder (every frame decoded) to
+closing both logs.  The VLP ranges with fixed per-LED parameters (``ranging="nominal"``, the
+cost of a calibrated room); an uncalibrated room would run the calibration-free fit of eq. (8)
+in every window, which is far slower.  The tracker's VLP configuration is used as it is (its
+solve rate ``hop`` included: ``tools.pipeline.TRACKER_VLP_HOP``).
+
+Figures (``refrec bench`` pins the process to one core first and says whether it could):
+- ``walk_s_per_wall_s``: seconds of walk per wall second, median of ``RUNS`` replays in one
+  process after the imports (target >= 10); ``..._per_cpu_s`` the same over the process CPU
+  time (on a shared machine other processes' time inflates the wall figure, not the CPU one);
+  ``first_run_...`` the first replay of the process; ``imports_s`` the one-off import time a
+  fresh ``refrec replay`` pays before its first frame (not in the figures above).
+- the median run's breakdown in wall seconds: ``read_s`` (CSV and YAML), ``decode_s`` (PNG),
+  ``vlp_s`` (POI means, sliding DFT, solves), ``fused_s``, ``pdr_s``, ``mcap_s`` and ``rrd_s``
+  (time inside each writer, its construction included), ``other_s`` (the rest: driver,
+  trajectories); ``cpu_breakdown_s`` the same parts in CPU seconds;
+- ``png_decoder`` and ``opencv_decode_walk_s_per_wall_s``: the frames decoded by
+  ``cv2.imread`` instead, for comparison with ``decode_s``;
+- ``mcap_mb_per_min``, ``rrd_mb_per_min``: log sizes per minute of walk.
 """
 from __future__ import annotations
 
+import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 WALK_S = 10.0
+RUNS = 3
+
+
+def _imports() -> float:
+    start = time.perf_counter()
+    import mcap.writer  # noqa: F401
+    import pandas  # noqa: F401  (rerun's pyarrow imports it at the first blueprint)
+    import rerun  # noqa: F401
+    import rerun.blueprint  # noqa: F401
+
+    import fusion.pdr_filter  # noqa: F401
+    import pdr.tracker  # noqa: F401
+    import vlp.estimator  # noqa: F401
+    return time.perf_counter() - start
+
+
+def replay_once(root: Path, out_dir: Path) -> dict:
+    """One timed replay of the recording folder ``root`` with both writers: wall and CPU seconds
+    in total and per part (``parts``: wall, ``parts_cpu``: CPU)."""
+    from dataclasses import replace
+
+    from datasets.recording import read_recording
+    from tools.logs.mcap_io import McapRunWriter
+    from tools.logs.observer import MultiObserver, TimedObserver
+    from tools.logs.rerun_io import RerunRunWriter
+    from tools.pipeline import ReplayConfig, replay, tracker_vlp_config
+
+    mcap, rrd = out_dir / "run.mcap", out_dir / "run.rrd"
+    config = ReplayConfig(estimators=("fused", "vlp", "pdr"), vlp=replace(tracker_vlp_config(), ranging="nominal"))
+    start, cpu = time.perf_counter(), time.process_time()
+    rec = read_recording(root)
+    read_s, read_cpu = time.perf_counter() - start, time.process_time() - cpu
+    writers = [TimedObserver.build(McapRunWriter, mcap), TimedObserver.build(RerunRunWriter, rrd)]
+    observer = MultiObserver(writers)
+    try:
+        result = replay(rec, config, observer=observer)
+    finally:
+        observer.close()
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    stages = ("decode", "vlp", "fused", "pdr")
+    parts = {"read_s": read_s, **{f"{k}_s": result.timings_s.get(k, 0.0) for k in stages},
+             "mcap_s": writers[0].seconds, "rrd_s": writers[1].seconds}
+    parts["other_s"] = wall - sum(parts.values())
+    parts_cpu = {"read_s": read_cpu, **{f"{k}_s": result.cpu_s.get(k, 0.0) for k in stages},
+                 "mcap_s": writers[0].cpu_seconds, "rrd_s": writers[1].cpu_seconds}
+    parts_cpu["other_s"] = cpu - sum(parts_cpu.values())
+    return {"wall_s": wall, "cpu_s": cpu, "duration_s": rec.duration_s, "parts": parts, "parts_cpu": parts_cpu,
+            "frames": len(rec.frames), "mcap_bytes": mcap.stat().st_size, "rrd_bytes": rrd.stat().st_size}
 
 
 def bench() -> dict:
-    from datasets.recording import read_recording
+    import cv2
+
+    from datasets.recording import _png_codec, read_recording
     from datasets.sim import simulate
-    from tools.logs.mcap_io import McapRunWriter
-    from tools.logs.observer import MultiObserver
-    from tools.logs.rerun_io import RerunRunWriter
-    from dataclasses import replace
 
-    from tools.pipeline import ReplayConfig, replay, tracker_vlp_config
-
+    pinned = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
     with tempfile.TemporaryDirectory() as tmp:
         root = simulate("paper-walk", Path(tmp) / "walk", seed=0, duration_s=WALK_S)
-        mcap, rrd = Path(tmp) / "run.mcap", Path(tmp) / "run.rrd"
-        start = time.perf_counter()
-        cpu = time.process_time()
+        imports_s = _imports()
+        runs = []
+        for k in range(RUNS + 1):
+            out = Path(tmp) / f"run{k}"
+            out.mkdir()
+            runs.append(replay_once(root, out))
         rec = read_recording(root)
-        observer = MultiObserver([McapRunWriter(mcap), RerunRunWriter(rrd)])
-        try:
-            config = ReplayConfig(estimators=("fused", "vlp", "pdr"), vlp=replace(tracker_vlp_config(), ranging="nominal"))
-            replay(rec, config, observer=observer)
-        finally:
-            observer.close()
-        wall = time.perf_counter() - start
-        cpu = time.process_time() - cpu
         start = time.perf_counter()
-        for i in range(len(rec.frames)):
-            rec.frames.load(i)
-        decode = time.perf_counter() - start
-        minutes = rec.duration_s / 60.0
-        return {
-            "recording": f"paper-walk {WALK_S:g} s, 640x360 50 fps, IMU 200 Hz",
-            "replay_wall_s": wall,
-            "replay_cpu_s": cpu,
-            "walk_s_per_wall_s": rec.duration_s / wall,
-            "png_decode_walk_s_per_wall_s": rec.duration_s / decode,
-            "mcap_mb_per_min": mcap.stat().st_size / 1e6 / minutes,
-            "rrd_mb_per_min": rrd.stat().st_size / 1e6 / minutes,
-            "target_walk_s_per_wall_s": 10.0,
-        }
+        for name in rec.frames.filenames:
+            cv2.imread(str(rec.frames.folder / name), cv2.IMREAD_UNCHANGED)
+        opencv_decode = time.perf_counter() - start
+    first, warm = runs[0], runs[1:]
+    median = sorted(warm, key=lambda r: r["wall_s"])[len(warm) // 2]
+    duration = median["duration_s"]
+    minutes = duration / 60.0
+    out = {
+        "recording": f"paper-walk {WALK_S:g} s, 640x360 50 fps, IMU 200 Hz ({median['frames']} frames)",
+        "pinned_to_one_core": pinned,
+        "walk_s_per_wall_s": duration / median["wall_s"],
+        "walk_s_per_cpu_s": duration / statistics.median(r["cpu_s"] for r in warm),
+        "runs_walk_s_per_wall_s": [round(duration / r["wall_s"], 3) for r in warm],
+        "first_run_walk_s_per_wall_s": duration / first["wall_s"],
+        "imports_s": imports_s,
+        "replay_wall_s": median["wall_s"],
+    }
+    out.update(median["parts"])
+    out["cpu_breakdown_s"] = {k[:-2]: round(v, 3) for k, v in median["parts_cpu"].items()}
+    out.update({
+        "png_decoder": _png_codec()[2],
+        "decode_walk_s_per_wall_s": duration / median["parts"]["decode_s"],
+        "opencv_decode_walk_s_per_wall_s": duration / opencv_decode,
+        "mcap_mb_per_min": median["mcap_bytes"] / 1e6 / minutes,
+        "rrd_mb_per_min": median["rrd_bytes"] / 1e6 / minutes,
+        "target_walk_s_per_wall_s": 10.0,
+    })
+    return out

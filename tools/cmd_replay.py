@@ -1,7 +1,10 @@
 """`refrec replay INPUT [--estimators fused,vlp,pdr] [--out RUN.mcap] [--rrd RUN.rrd] [--tum-dir DIR]`.
 
 INPUT is a recording folder (RECORDING.md) or an MCAP written by refrec: a logged walk
-replays from its own log (raw IMU, lossless frames, models and the resolved configuration).
+replays from its own log (raw IMU, every frame's POI means, models and the resolved
+configuration) with identical estimates.  The MCAP keeps one lossless frame in ``--raw-every``
+(default 50) and JPEG previews; ``--raw-every 1`` keeps every frame, so that the log can be
+replayed with other VLP POI settings too.
 The log writers are observers; a replay stopped with Ctrl-C still closes them, so the MCAP
 and RRD written so far stay readable.
 """
@@ -17,8 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion", default=None, choices=("handheld", "handheld-imu", "cart"),
                         help="what propagates the fused filter: handheld = PDR steps (default), "
                              "handheld-imu = strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart")
+    parser.add_argument("--vlp-hop", type=int, default=None, metavar="N",
+                        help="frames between VLP solves (default 5 = 10 fixes/s at 50 fps; 1 = every frame)")
     parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
     parser.add_argument("--rrd", metavar="RUN.rrd", help="log every stage to this rerun recording")
+    parser.add_argument("--raw-every", type=int, default=None, metavar="N",
+                        help="lossless frames in the MCAP: every N-th (default 50; 1 = every frame)")
     parser.add_argument("--tum-dir", metavar="DIR", help="write DIR/NAME.tum for each estimator")
     parser.add_argument("--room", metavar="ROOM.yaml", help="room file overriding the recording's (e.g. from `refrec calibrate`)")
     parser.add_argument("--no-progress", action="store_true")
@@ -56,15 +63,20 @@ def run(args: argparse.Namespace) -> int:
         print("configuration: the one logged in the MCAP")
     else:
         config = ReplayConfig.preset(args.motion or "handheld", names)
+    if args.vlp_hop is not None:
+        from dataclasses import replace
+
+        config = replace(config, vlp=replace(config.vlp, hop=args.vlp_hop))  # VlpConfig checks hop >= 1
     warnings: list[str] = []
     room = read_room_yaml(args.room, warnings) if args.room else None
     for warning in (*rec.warnings, *warnings):
         print(f"warning: {warning}", file=sys.stderr)
     observers = []
     if args.out:
-        from tools.logs.mcap_io import McapRunWriter
+        from tools.logs.mcap_io import McapRunWriter, McapWriterConfig
 
-        observers.append(McapRunWriter(args.out))
+        writer_config = McapWriterConfig() if args.raw_every is None else McapWriterConfig(raw_every=args.raw_every)
+        observers.append(McapRunWriter(args.out, writer_config))
     if args.rrd:
         from tools.logs.rerun_io import RerunRunWriter
 

@@ -4,8 +4,9 @@ This is the data flow of the README in one function, ``replay``.  It sequences l
 calls only; observers (MCAP, rerun) are told about every stage and never steer it.
 
 Estimators, by name:
-- ``vlp``: VLP-only.  From the RefRec+ camera (``vlp.estimator.run_vlp``) when the recording
-  has cam0, else the recording's own ``vlp0`` fixes (position-only).
+- ``vlp``: VLP-only.  From the RefRec+ camera (``run_camera_vlp``: ``vlp.estimator.run_vlp``
+  with the logs fed; from a log's POI means when it has them) when the recording has cam0,
+  else the recording's own ``vlp0`` fixes (position-only).
 - ``fused``: the error-state Kalman filter over the IMU with the VLP fixes as updates.
 - ``pdr``: PDR-only, started from the first VLP fix (position, and yaw when the fix has
   attitude); without fixes, from the first waypoint or ground-truth sample (said in the log).
@@ -22,6 +23,8 @@ Motion presets (``ReplayConfig.preset``), i.e. what propagates the ``fused`` fil
 """
 from __future__ import annotations
 
+import contextlib
+import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -37,14 +40,23 @@ MOTIONS = ("handheld", "handheld-imu", "cart")
 FUSED_MODELS = ("pdr", "strapdown")
 
 
+TRACKER_VLP_HOP = 5  # frames between VLP solves in the tracker (10 fixes/s at 50 fps)
+
+
 def tracker_vlp_config():
     """The tracker's VLP: beyond the paper's Section 5.3 set-up, POIs spread over the whole
     image (longer PnP baselines) and the generalized Lambertian model, which the calibration
     fit supports better than the sech model on every simulated room (vlp.calibration,
-    ``preferred_model``).  ``VlpConfig()`` itself keeps the paper's defaults."""
+    ``preferred_model``).  ``VlpConfig()`` itself keeps the paper's defaults.
+
+    Solve rate: one pose every ``TRACKER_VLP_HOP`` frames (``VlpConfig.hop``), not every frame.
+    The sliding DFT still takes every frame; consecutive 50-frame windows share 49 frames, so
+    per-frame solves are nearly copies of each other (the filter would count the same evidence
+    many times) and cost most of the replay's time.  README "Speed" gives the accuracy effect
+    on the demo walk; ``replace(tracker_vlp_config(), hop=1)`` restores a fix every frame."""
     from vlp.config import VlpConfig
 
-    return VlpConfig(poi_layout="spread:5x3", model="lambertian")
+    return VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TRACKER_VLP_HOP)
 
 
 def _fusion_config_default():
@@ -183,6 +195,145 @@ class ReplayResult:
     pdr: Any | None
     config: dict[str, Any]
     notes: list[str]
+    timings_s: dict[str, float] = field(default_factory=dict)  # wall seconds per stage (observers excluded)
+    cpu_s: dict[str, float] = field(default_factory=dict)  # process CPU seconds per stage, likewise
+
+
+class Stopwatch:
+    """Wall (``perf_counter``) and process CPU (``process_time``) seconds added up per stage."""
+
+    def __init__(self) -> None:
+        self.wall_s: dict[str, float] = {}
+        self.cpu_s: dict[str, float] = {}
+
+    def add(self, stage: str, wall_s: float, cpu_s: float) -> None:
+        self.wall_s[stage] = self.wall_s.get(stage, 0.0) + wall_s
+        self.cpu_s[stage] = self.cpu_s.get(stage, 0.0) + cpu_s
+
+    @contextlib.contextmanager
+    def time(self, stage: str):
+        """Times the ``with`` block into ``stage``."""
+        start, cpu = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            self.add(stage, time.perf_counter() - start, time.process_time() - cpu)
+
+
+def poi_settings(vlp_config: Any, bits: int) -> dict[str, Any]:
+    """What a frame's POI means depend on besides the frame (``refrec.PoiIntensities``)."""
+    return {"poi_layout": str(vlp_config.poi_layout), "poi_size_px": int(vlp_config.poi_size_px),
+            "linearize": bool(vlp_config.linearize), "bits": int(bits)}
+
+
+def logged_poi_intensities(frames: Any, vlp_config: Any) -> np.ndarray | None:
+    """The (T, P) POI means a log carries for these frames, when they were taken with the POI
+    settings of ``vlp_config`` (then VLP from them is VLP from the frames, bit for bit); None
+    when the frames themselves must be decoded.  A ConfigError when they would be needed but
+    the log does not keep every frame."""
+    means = getattr(frames.loader, "poi_intensities", None)
+    if means is None:
+        return None
+    logged = dict(frames.loader.poi_layout or {})
+    if all(logged.get(k) == v for k, v in poi_settings(vlp_config, logged.get("bits", 0)).items()):
+        return means
+    if all(frames.loader.available(i) for i in range(len(frames))):
+        return None
+    wanted = poi_settings(vlp_config, logged.get("bits", 0))
+    raise ConfigError(f"{frames.loader.source}: the log keeps every frame's POI means for "
+                      f"{_describe_poi(logged)} but not every raw frame, and this replay asks for "
+                      f"{_describe_poi(wanted)}; replay it with the logged VLP POI settings")
+
+
+def _describe_poi(s: dict[str, Any]) -> str:
+    return f"poi_layout={s.get('poi_layout')}, poi_size_px={s.get('poi_size_px')}, linearize={s.get('linearize')}"
+
+
+class _PoiMeans:
+    """A frame already reduced to its POI means (from a log), pushed like a frame."""
+
+    __slots__ = ("values",)
+
+    def __init__(self, values: np.ndarray):
+        self.values = values
+
+
+def _vlp_estimator(room: Room, camera: Any, vlp_config: Any):
+    """A ``vlp.estimator.VlpEstimator`` that also takes ``_PoiMeans`` and keeps the POI means of
+    the last frame pushed (``last_poi_means``) for the log.
+
+    It overrides the estimator's ``_intensities`` (frame -> POI means), its only per-frame input.
+    A public ``VlpEstimator.push_intensities`` would make this subclass unnecessary."""
+    from vlp.estimator import VlpEstimator
+
+    if not callable(getattr(VlpEstimator, "_intensities", None)):
+        raise RefrecError("vlp.estimator.VlpEstimator has no _intensities(frame) any more; "
+                          "tools.pipeline._vlp_estimator needs updating")
+
+    class LoggingVlpEstimator(VlpEstimator):
+        last_poi_means: np.ndarray | None = None
+
+        def _intensities(self, frame: Any) -> np.ndarray:
+            x = frame.values if isinstance(frame, _PoiMeans) else super()._intensities(frame)
+            self.last_poi_means = x
+            return x
+
+    return LoggingVlpEstimator(room, camera, vlp_config)
+
+
+def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any | None = None,
+                   progress: bool = False, stopwatch: Stopwatch | None = None) -> tuple[Trajectory, list[Any]]:
+    """``vlp.estimator.run_vlp`` with the logs fed: every decoded frame goes to
+    ``observer.on_frame`` (the writers' previews and raw copies, so nothing is decoded twice),
+    its POI means to ``observer.on_poi_intensities``, each result to ``on_vlp_result``.
+
+    Frames from a log that keeps POI means (``logged_poi_intensities``) are not decoded: the
+    estimator gets the logged means, the same numbers the frames gave, so the estimates are
+    identical (the writers then make their previews from the log's raw frames at ``close``).
+    ``stopwatch`` gets the ``decode`` and ``vlp`` seconds (observer time excluded).
+    """
+    import time
+
+    from vlp.estimator import trajectory_from_results
+
+    frames = rec.frames
+    est = _vlp_estimator(room, rec.camera, vlp_config)
+    logged = logged_poi_intensities(frames, vlp_config)
+    indices = range(len(frames))
+    if progress:
+        from tqdm import tqdm
+
+        indices = tqdm(indices, desc="vlp", unit="frame")
+    results: list[Any] = []
+    decode_s = vlp_s = decode_cpu = vlp_cpu = 0.0
+    clock, cpu_clock = time.perf_counter, time.process_time
+    layout: dict[str, Any] | None = None
+    if logged is not None:
+        layout = dict(frames.loader.poi_layout)
+    for i in indices:
+        t_ns = int(frames.t_ns[i])
+        start, start_cpu = clock(), cpu_clock()
+        frame = frames.load(i) if logged is None else None  # (a log's previews: the writers' close)
+        decoded, decoded_cpu = clock(), cpu_clock()
+        r = est.push(t_ns, frame if logged is None else _PoiMeans(logged[i]))
+        decode_s += decoded - start
+        decode_cpu += decoded_cpu - start_cpu
+        vlp_s += clock() - decoded
+        vlp_cpu += cpu_clock() - decoded_cpu
+        if observer is not None:
+            if frame is not None:
+                observer.on_frame(t_ns, frame)
+            if layout is None:
+                layout = poi_settings(vlp_config, 8 if frame.dtype == np.uint8 else 16)
+            observer.on_poi_intensities(t_ns, est.last_poi_means, layout)
+        if r is not None:
+            results.append(r)
+            if observer is not None:
+                observer.on_vlp_result(r)
+    if stopwatch is not None:
+        stopwatch.add("decode", decode_s, decode_cpu)
+        stopwatch.add("vlp", vlp_s, vlp_cpu)
+    return trajectory_from_results(results), results
 
 
 def fixes_from_vlp0(rec: Recording, default_sigma_m: float) -> list[PoseMeasurement]:
@@ -231,15 +382,33 @@ def _pdr_start(rec: Recording, fixes: list[PoseMeasurement], notes: list[str]) -
     return np.zeros(3), 0.0
 
 
+def log_pdr_fused(observer: Any, fused: Any) -> None:
+    """The PDR-propagated filter's gating decisions, one ``on_filter`` per fix (NIS, threshold,
+    accepted, reason; the state is the filter's pose at the first sample at or after the fix)."""
+    traj = fused.trajectory
+    if not len(traj):
+        return
+    for log in getattr(fused, "logs", ()):
+        j = int(np.clip(np.searchsorted(traj.t_ns, int(log.t_ns)), 0, len(traj) - 1))
+        state: dict[str, Any] = {"t_ns": int(traj.t_ns[j]), "p_m": traj.p_m[j]}
+        if traj.q_wxyz is not None:
+            state["q_wxyz"] = traj.q_wxyz[j]
+        observer.on_filter(int(log.t_ns), state, None if traj.cov_p is None else traj.cov_p[j], None,
+                           float(log.nis), bool(log.accepted), str(log.reason), threshold=float(log.threshold))
+
+
 def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | None = None,
            observer: Any | None = None, progress: bool = False) -> ReplayResult:
     """Run the configured estimators over one recording.
 
     ``room`` overrides the recording's room.yaml (e.g. a calibrated copy from
-    `refrec calibrate`).  ``observer`` (tools.logs) is told about every stage.
+    `refrec calibrate`).  ``observer`` (tools.logs) is told about every stage.  The result's
+    ``timings_s`` / ``cpu_s`` hold the wall / CPU seconds of each stage (decode, vlp, fused,
+    smoothed, pdr), observer calls excluded.
     """
     config = config or ReplayConfig()
     notes: list[str] = []
+    watch = Stopwatch()
     if room is not None and room is not rec.room:
         from dataclasses import replace
 
@@ -255,9 +424,8 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
     if rec.camera is not None and rec.frames is not None and len(rec.frames):
         if room is None:
             raise RefrecError(f"{rec.path}: a recording with cam0 needs room.yaml")
-        from vlp.estimator import run_vlp
-
-        vlp_traj, vlp_results = run_vlp(rec, room=room, config=config.vlp, progress=progress, observer=observer)
+        vlp_traj, vlp_results = run_camera_vlp(rec, room, config.vlp, observer=observer, progress=progress,
+                                               stopwatch=watch)
         fixes = [r.measurement for r in vlp_results if getattr(r, "measurement", None) is not None]
         source = "cam0"
     elif rec.vlp is not None:
@@ -276,25 +444,31 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
         elif config.fused_model == "pdr":
             from fusion.pdr_filter import run_pdr_fused
 
-            fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter)
+            with watch.time("fused"):
+                fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter)
+            if observer is not None:
+                log_pdr_fused(observer, fused)
             trajectories["fused"] = fused.trajectory
         else:
             from fusion.run import run_fused
 
-            fused = run_fused(rec.imu, rec.imu_model, fixes, config.fusion)
+            with watch.time("fused"):
+                fused = run_fused(rec.imu, rec.imu_model, fixes, config.fusion)
             if observer is not None:
                 observer.on_fused_result(fused)
             trajectories["fused"] = fused.trajectory
     if "smoothed" in config.estimators and fixes:
         from fusion.smoother import run_smoothed
 
-        smoothed, _ = run_smoothed(rec.imu, rec.imu_model, fixes, config.fusion)
+        with watch.time("smoothed"):
+            smoothed, _ = run_smoothed(rec.imu, rec.imu_model, fixes, config.fusion)
         trajectories["smoothed"] = Trajectory("smoothed", smoothed.t_ns, smoothed.p_m, smoothed.q_wxyz, smoothed.cov_p)
     if "pdr" in config.estimators:
         from pdr.tracker import run_pdr
 
-        start_p, start_yaw = _pdr_start(rec, fixes, notes)
-        pdr_result = run_pdr(rec.imu, start_p, start_yaw, config.pdr)
+        with watch.time("pdr"):
+            start_p, start_yaw = _pdr_start(rec, fixes, notes)
+            pdr_result = run_pdr(rec.imu, start_p, start_yaw, config.pdr)
         trajectories["pdr"] = pdr_result.trajectory
         if observer is not None:
             observer.on_pdr_result(pdr_result)
@@ -303,4 +477,5 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             observer.on_trajectory(name, traj)
     if source:
         notes.append(f"VLP fixes from {source}: {len(fixes)}")
-    return ReplayResult(trajectories, fixes, vlp_results, fused, pdr_result, config.to_dict(), notes)
+    return ReplayResult(trajectories, fixes, vlp_results, fused, pdr_result, config.to_dict(), notes,
+                        watch.wall_s, watch.cpu_s)

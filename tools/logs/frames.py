@@ -1,10 +1,10 @@
 """Frame bytes for the logs: lossless PNG pass-through, JPEG previews, and which frames get one.
 
-Decoding a 640x360 PNG costs several milliseconds, so the writers never decode a frame the
-pipeline has decoded already: the replay driver (or the VLP stage) passes each decoded frame to
-``on_frame``, and the writers only JPEG-encode every ``frame_every``-th one.  When no stage
-calls ``on_frame``, the writers decode those frames themselves at ``close`` (slower, same
-result).  The raw PNG channel always gets the frame files' own bytes, not a re-encode.
+Decoding a 640x360 PNG costs a millisecond or more, so the writers never decode a frame the
+pipeline has decoded already: the replay driver passes each decoded frame to ``on_frame``, and
+the writers only JPEG-encode every ``frame_every``-th one.  When no stage calls ``on_frame``,
+the writers decode those frames themselves at ``close`` (slower, same result).  The raw PNG
+channel (every ``raw_every``-th frame) gets the frame files' own bytes, not a re-encode.
 """
 from __future__ import annotations
 
@@ -51,27 +51,54 @@ def preview_jpeg(image: np.ndarray, quality: int) -> bytes:
 
 
 class PngFrameLoader:
-    """``CameraFrames.loader`` over in-memory PNG bytes; ``encoded(i)`` gives the bytes back."""
+    """``CameraFrames.loader`` of a log: decodes the logged PNG bytes (``encoded(i)`` gives them back).
 
-    def __init__(self, pngs: tuple[bytes, ...], camera: CameraModel | None, source: str):
-        self.pngs, self.camera, self.source = pngs, camera, source
+    ``pngs`` holds every frame (a sequence) or only some (a mapping frame index -> bytes, the
+    decimated ``/cam0/raw`` of a log that keeps ``poi_intensities`` instead); ``available(i)``
+    tells which.  ``poi_intensities`` (T, P) are the VLP stage's exact per-frame inputs and
+    ``poi_layout`` what they were taken with (``refrec.PoiIntensities``).
+    """
+
+    def __init__(self, pngs, camera: CameraModel | None, source: str, *, poi_intensities: np.ndarray | None = None,
+                 poi_layout: dict | None = None, raw_every: int | None = None):
+        self.pngs = dict(pngs) if isinstance(pngs, dict) else dict(enumerate(pngs))
+        self.camera, self.source = camera, source
+        self.poi_intensities, self.poi_layout, self.raw_every = poi_intensities, poi_layout, raw_every
+
+    def available(self, i: int) -> bool:
+        return int(i) in self.pngs
+
+    def _missing(self, i: int) -> RecordingError:
+        every = f"every {self.raw_every}-th" if self.raw_every else "only some"
+        return RecordingError(self.source, f"frame {i} is not in the log: it keeps {every} raw frame and every "
+                              "frame's POI intensities; replay it with its logged VLP POI settings "
+                              "(poi_layout, poi_size_px, linearize)")
 
     def encoded(self, i: int) -> bytes:
-        return self.pngs[i]
+        if int(i) not in self.pngs:
+            raise self._missing(i)
+        return self.pngs[int(i)]
 
     def __call__(self, i: int) -> np.ndarray:
-        image = decode_png(self.pngs[i])
+        image = decode_png(self.encoded(i))
         if self.camera is not None and image.shape != (self.camera.height, self.camera.width):
             raise RecordingError(self.source, f"logged frame {i} is {image.shape}, the camera model says "
                                  f"{(self.camera.height, self.camera.width)}")
         return image
 
 
+def frame_available(frames: CameraFrames, i: int) -> bool:
+    """Whether frame ``i`` can be loaded (a log may keep only every k-th raw frame)."""
+    available = getattr(frames.loader, "available", None)
+    return True if available is None else bool(available(i))
+
+
 class PreviewSchedule:
-    """Frame ``i`` of the recording gets a preview iff ``i % frame_every == 0``.
+    """Frame ``i`` of the recording gets a preview (or a raw copy) iff ``i % frame_every == 0``.
 
     Frames not in the recording (a live stream) count in arrival order.  ``owed()`` lists the
-    recording's preview frames nobody streamed, for a writer to decode at ``close``.
+    recording's preview frames nobody streamed (and that can be loaded), for a writer to decode
+    at ``close``.
     """
 
     def __init__(self, frame_every: int):
@@ -103,7 +130,8 @@ class PreviewSchedule:
         """(t_ns, index) of preview frames still missing; none once any frame was streamed."""
         if self.streamed or self.frames is None:
             return []
-        out = [(int(self.frames.t_ns[i]), i) for i in range(0, len(self.frames), self.frame_every)]
+        out = [(int(self.frames.t_ns[i]), i) for i in range(0, len(self.frames), self.frame_every)
+               if frame_available(self.frames, i)]
         return [(t, i) for t, i in out if t not in self.done]
 
     def load(self, i: int) -> np.ndarray:

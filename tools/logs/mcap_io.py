@@ -12,8 +12,9 @@ topic                      schema                      content
 /tf                        foxglove.FrameTransform     room->body (truth, else the ``body_estimator``),
                                                        body->camera (static extrinsic)
 /imu                       refrec.Imu                  every raw IMU sample
-/cam0/raw                  foxglove.CompressedImage    EVERY frame, lossless PNG (replay input)
+/cam0/raw                  foxglove.CompressedImage    every ``raw_every``-th frame, lossless PNG
 /cam0/preview              foxglove.CompressedImage    every ``frame_every``-th frame, JPEG
+/vlp/poi_intensity         refrec.PoiIntensities       EVERY frame's POI means (VLP replay input)
 /truth/state               refrec.GroundTruthState     ground truth (p, q, v, biases)
 /truth/path                foxglove.PosesInFrame       truth path (one message, at the end)
 /vlp0/fix, /waypoints      refrec.VlpFix, .Waypoint    the recording's vlp0 fixes and waypoints
@@ -31,13 +32,18 @@ Metadata records ``refrec.run``, ``refrec.config`` (the resolved configuration) 
 ``refrec.recording`` (room, camera and IMU models, recording warnings) sit outside the chunks,
 at the start of the file.
 
-Frames are stored twice, on purpose: ``/cam0/raw`` holds EVERY frame losslessly (the walk's own
-PNG bytes, passed through without re-encoding; about the size of the walk's ``cam0/data``), and
-``/cam0/preview`` a decimated, lossy JPEG for viewing.  Replay from an MCAP reads only
-``/cam0/raw``, so a logged walk replays from its own log with the same frames, IMU samples and
-configuration as from its folder (``recording_from_run``).  Previews are encoded from the
-frames the pipeline hands to ``on_frame`` (already decoded, so no second decode); when nothing
-calls ``on_frame``, ``close`` decodes the preview frames itself.
+Frames are logged decimated and compressed (issue 6): ``/cam0/raw`` keeps every
+``raw_every``-th frame losslessly (the walk's own PNG bytes, passed through; default one a
+second) and ``/cam0/preview`` every ``frame_every``-th as JPEG for viewing.  What the VLP stage
+takes from EVERY frame, the mean of each POI (``vlp.intensity.poi_means``), goes on
+``/vlp/poi_intensity`` exactly (JSON numbers are Python's round-trip ``repr``): a logged walk
+replays from its own log with the same VLP inputs, IMU samples and configuration as from its
+folder (``recording_from_run``; ``tools.pipeline`` uses the logged means when the VLP
+configuration has the logged POI settings), so its estimates are identical.  With
+``raw_every=1`` the log keeps every frame as before (about the size of ``cam0/data``) and any
+VLP configuration can be replayed from it.  Previews are encoded from the frames the pipeline
+hands to ``on_frame`` (already decoded); when nothing calls ``on_frame``, ``close`` decodes the
+preview frames itself.
 
 A truncated file (a process killed mid-write) is read up to its last whole chunk, with a
 warning; ``McapRunWriter.close`` (called in the driver's ``finally``) writes the summary so an
@@ -70,10 +76,11 @@ from datasets.records import (
     VlpFixes,
     Waypoints,
 )
-from tools.logs import codec
-from tools.logs.frames import PngFrameLoader, PreviewSchedule, decode_png, encoded_png, png_bytes, preview_jpeg
+from tools.logs import codec, rows
+from tools.logs.frames import (PngFrameLoader, PreviewSchedule, decode_png, encoded_png, frame_available, png_bytes,
+                               preview_jpeg)
 from tools.logs.observer import Observer, filter_state_row, time_of, to_jsonable
-from tools.logs.scene import camera_calibration_msg, room_scene_msg, transform_msg, pose_json
+from tools.logs.scene import camera_calibration_msg, room_scene_msg, transform_msg
 from tools.logs.schemas import schema_bytes
 
 FORMAT = "refrec-run/1"
@@ -87,18 +94,21 @@ class LogWarning(UserWarning):
 
 @dataclass(frozen=True)
 class McapWriterConfig:
-    frame_every: int = 5  # preview every n-th frame (the raw PNG channel keeps every frame)
-    jpeg_quality: int = 80  # preview JPEG quality, 1..100
+    frame_every: int = 10  # JPEG preview every n-th frame (5 per second at 50 fps)
+    jpeg_quality: int = 60  # preview JPEG quality, 1..100 (a noisy 640x360 frame: ~40 kB)
     png_compression: int = 1  # 0..9, only when a frame must be re-encoded (no source PNG bytes)
     chunk_size_bytes: int = 1 << 20
     body_estimator: str = "fused"  # drives the room->body transform when the log has no truth
-    raw_frames: bool = True  # every frame, lossless, on /cam0/raw (needed to replay from the MCAP)
+    raw_frames: bool = True  # lossless frames on /cam0/raw at all
+    raw_every: int = 50  # ... every n-th frame (1 = every frame: any VLP configuration replays from the log)
 
     def __post_init__(self) -> None:
         from datasets.errors import ConfigError
 
         if self.frame_every < 1:
             raise ConfigError(f"frame_every must be >= 1, got {self.frame_every}")
+        if self.raw_every < 1:
+            raise ConfigError(f"raw_every must be >= 1, got {self.raw_every}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
         if not 0 <= self.png_compression <= 9:
@@ -118,10 +128,6 @@ def _dumps(payload: Any) -> bytes:
     return _ENCODER.encode(payload).encode("utf-8")
 
 
-def _finite(p: np.ndarray, q: np.ndarray | None) -> bool:
-    return bool(np.all(np.isfinite(p)) and (q is None or np.all(np.isfinite(q))))
-
-
 class McapRunWriter(Observer):
     """Writes one run to ``path`` as it happens (see the module docstring for the topics)."""
 
@@ -132,14 +138,17 @@ class McapRunWriter(Observer):
         self._file: BinaryIO | None = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=self.config.chunk_size_bytes, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
-        self._writer.add_metadata("refrec.run", {"format": FORMAT, "library": LIBRARY})
+        self._writer.add_metadata("refrec.run", {"format": FORMAT, "library": LIBRARY,
+                                                 "raw_every": str(self.config.raw_every if self.config.raw_frames else 0)})
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._raw_frames: set[int] = set()
+        self._raw_schedule = PreviewSchedule(self.config.raw_every)
         self._previews = PreviewSchedule(self.config.frame_every)
+        self._poi_head: tuple[Any, bytes] | None = None
         self._body_source: str | None = None
-        self._paths: dict[str, list[tuple[int, dict]]] = {}
+        self._paths: dict[str, list[tuple[int, bytes]]] = {}
         self._last_t_ns = 0
 
     # -- plumbing ------------------------------------------------------------------------------
@@ -199,8 +208,10 @@ class McapRunWriter(Observer):
         self.on_imu(rec.imu.t_ns, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)
         if frames is not None and len(frames):
             self._previews.set_recording(frames)
-            for i in range(len(frames)) if self.config.raw_frames else ():
-                self._raw(int(frames.t_ns[i]), encoded_png(frames, i, self.config.png_compression))
+            self._raw_schedule.set_recording(frames)
+            for i in range(0, len(frames), self.config.raw_every) if self.config.raw_frames else ():
+                if frame_available(frames, i):
+                    self._raw(int(frames.t_ns[i]), encoded_png(frames, i, self.config.png_compression))
         if rec.groundtruth is not None:
             self._truth(rec.groundtruth)
         if rec.vlp is not None:
@@ -213,31 +224,58 @@ class McapRunWriter(Observer):
     def _truth(self, gt: GroundTruth) -> None:
         self._body_source = "truth"
         poses = []
-        for i in range(len(gt)):
-            t = int(gt.t_ns[i])
-            p, q = gt.p_m[i], gt.q_wxyz[i]
-            self.write("/truth/state", "refrec.GroundTruthState", t, self._stamped(
-                t, p_m=codec.vec_json(p), q_wxyz=codec.vec_json(q), v_m_s=codec.vec_json(gt.v_m_s[i]),
-                bias_gyro_rad_s=codec.vec_json(gt.bias_gyro_rad_s[i]),
-                bias_accel_m_s2=codec.vec_json(gt.bias_accel_m_s2[i])))
-            if _finite(p, q):  # the display topics need numbers
-                self.write("/tf", "foxglove.FrameTransform", t, transform_msg(t, "room", "body", p, None, q))
-                poses.append((t, pose_json(p, q)))
+        columns = (gt.p_m, gt.q_wxyz, gt.v_m_s, gt.bias_gyro_rad_s, gt.bias_accel_m_s2)
+        every = rows.finite_rows(*columns)
+        display = rows.finite_rows(gt.p_m, gt.q_wxyz)  # the display topics need numbers
+        values = np.column_stack(columns).tolist()
+        tf = rows.transform_template("room", "body")
+        for (t, sec, nsec), row, fine, shown in zip(rows.stamps(gt.t_ns), values, every.tolist(), display.tolist()):
+            if fine:
+                self.write_bytes("/truth/state", "refrec.GroundTruthState", t,
+                                 (rows.TRUTH % (t, sec, nsec, *row)).encode("ascii"))
+            else:
+                self.write("/truth/state", "refrec.GroundTruthState", t, self._stamped(
+                    t, p_m=codec.vec_json(row[0:3]), q_wxyz=codec.vec_json(row[3:7]), v_m_s=codec.vec_json(row[7:10]),
+                    bias_gyro_rad_s=codec.vec_json(row[10:13]), bias_accel_m_s2=codec.vec_json(row[13:16])))
+            if shown:
+                xyz_xyzw = (row[0], row[1], row[2], row[4], row[5], row[6], row[3])
+                self.write_bytes("/tf", "foxglove.FrameTransform", t, (tf % (sec, nsec, *xyz_xyzw)).encode("ascii"))
+                poses.append((t, (rows.POSE % xyz_xyzw).encode("ascii")))
         self._paths["/truth/path"] = poses
 
     def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None:
         t = np.atleast_1d(np.asarray(t_ns, dtype=np.int64))
-        g = to_jsonable(np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3))  # NaN -> null
-        a = to_jsonable(np.asarray(accel_m_s2, dtype=float).reshape(-1, 3))
-        for ti, gi, ai in zip(t.tolist(), g, a):
-            self.write("/imu", "refrec.Imu", ti, self._stamped(ti, gyro_rad_s=gi, accel_m_s2=ai))
+        g = np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3)
+        a = np.asarray(accel_m_s2, dtype=float).reshape(-1, 3)
+        values = np.column_stack([g, a]).tolist()
+        for (ti, sec, nsec), row, fine in zip(rows.stamps(t), values, rows.finite_rows(g, a).tolist()):
+            if fine:
+                self.write_bytes("/imu", "refrec.Imu", ti, (rows.IMU % (ti, sec, nsec, *row)).encode("ascii"))
+            else:  # NaN -> null
+                self.write("/imu", "refrec.Imu", ti, self._stamped(
+                    ti, gyro_rad_s=codec.vec_json(row[:3]), accel_m_s2=codec.vec_json(row[3:])))
 
     def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
         t_ns = int(t_ns)
-        if t_ns not in self._raw_frames and self.config.raw_frames:
+        if self.config.raw_frames and t_ns not in self._raw_frames and self._raw_schedule.wants(t_ns):
             self._raw(t_ns, encoded_png if encoded_png is not None else png_bytes(image, self.config.png_compression))
         if self._previews.wants(t_ns):
             self._preview(t_ns, image)
+
+    def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None:
+        # built by hand, one message per frame: the numbers are float repr (what json writes), exact
+        t_ns = int(t_ns)
+        if self._poi_head is None or self._poi_head[0] != layout:
+            self._poi_head = (dict(layout), _dumps(to_jsonable(dict(layout)))[1:-1])
+        values = np.asarray(intensity, dtype=float).ravel()
+        if np.all(np.isfinite(values)):
+            numbers = ",".join(map(repr, values.tolist())).encode("ascii")
+        else:
+            numbers = _dumps(to_jsonable(values))[1:-1]
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        body = (b'{"t_ns":%d,"timestamp":{"sec":%d,"nsec":%d},"intensity":[%s],%s}'
+                % (t_ns, sec, nsec, numbers, self._poi_head[1]))
+        self.write_bytes("/vlp/poi_intensity", "refrec.PoiIntensities", t_ns, body)
 
     def _image(self, topic: str, t_ns: int, data: bytes, fmt: str) -> None:
         # built by hand: json.dumps would scan the long base64 string for escapes (base64 needs none)
@@ -289,22 +327,46 @@ class McapRunWriter(Observer):
             t_ns, type=type(payload).__name__, fields=to_jsonable(payload)))
 
     def on_estimate(self, name: str, t_ns: int, p_m: Any, q_wxyz: Any = None, cov_p: Any = None) -> None:
-        t = int(t_ns)
-        p = np.asarray(p_m, dtype=float)
-        q = None if q_wxyz is None else np.asarray(q_wxyz, dtype=float)
-        cov = None if cov_p is None else codec.vec_json(np.asarray(cov_p, dtype=float).reshape(9))
-        self.write(f"/estimate/{name}", "refrec.Estimate", t, self._stamped(
-            t, name=name, p_m=codec.vec_json(p), q_wxyz=None if q is None else codec.vec_json(q), cov_p=cov))
-        if not _finite(p, q):
-            return  # kept exactly on /estimate/NAME (nulls); the display topics need numbers
-        pose = pose_json(p, q)
-        self.write(f"/estimate/{name}/pose", "foxglove.PoseInFrame", t, {
-            "timestamp": codec.time_json(t), "frame_id": "room", "pose": pose})
-        self._paths.setdefault(f"/estimate/{name}/path", []).append((t, pose))
+        p = np.asarray(p_m, dtype=float).reshape(1, 3)
+        q = None if q_wxyz is None else np.asarray(q_wxyz, dtype=float).reshape(1, 4)
+        cov = None if cov_p is None else np.asarray(cov_p, dtype=float).reshape(1, 3, 3)
+        self.on_trajectory(name, Trajectory(name, np.array([int(t_ns)], dtype=np.int64), p, q, cov))
+
+    def on_trajectory(self, name: str, traj: Trajectory) -> None:
+        """``/estimate/NAME`` (exact), ``/estimate/NAME/pose`` and, for the body estimator,
+        ``/tf`` per row, in that order; rows with non-finite numbers keep nulls on the first
+        and are left out of the display topics."""
+        n = len(traj)
+        if n == 0:
+            return
+        p = np.asarray(traj.p_m, dtype=float).reshape(n, 3)
+        q = None if traj.q_wxyz is None else np.asarray(traj.q_wxyz, dtype=float).reshape(n, 4)
+        cov = None if traj.cov_p is None else np.asarray(traj.cov_p, dtype=float).reshape(n, 9)
+        shown = rows.finite_rows(p, *(() if q is None else (q,)))
+        exact = (shown if cov is None else shown & rows.finite_rows(cov)).tolist()
+        q_xyzw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if q is None else q[:, [1, 2, 3, 0]]
+        values = np.column_stack([p] + ([] if q is None else [q]) + ([] if cov is None else [cov])).tolist()
+        display = np.column_stack([p, q_xyzw]).tolist()
+        template = rows.estimate_template(name, q is not None, cov is not None)
         if self._body_source is None:
             self._body_source = self.config.body_estimator
-        if self._body_source == name:
-            self.write("/tf", "foxglove.FrameTransform", t, transform_msg(t, "room", "body", p, None, q))
+        tf = rows.transform_template("room", "body") if self._body_source == name else None
+        path = self._paths.setdefault(f"/estimate/{name}/path", [])
+        topic, pose_topic = f"/estimate/{name}", f"/estimate/{name}/pose"
+        for i, ((t, sec, nsec), shown_i) in enumerate(zip(rows.stamps(traj.t_ns), shown.tolist())):
+            if exact[i]:
+                self.write_bytes(topic, "refrec.Estimate", t, (template % (t, sec, nsec, *values[i])).encode("ascii"))
+            else:  # NaN -> null
+                self.write(topic, "refrec.Estimate", t, self._stamped(
+                    t, name=name, p_m=codec.vec_json(p[i]), q_wxyz=None if q is None else codec.vec_json(q[i]),
+                    cov_p=None if cov is None else codec.vec_json(cov[i])))
+            if not shown_i:
+                continue  # kept exactly on /estimate/NAME (nulls); the display topics need numbers
+            pose = tuple(display[i])
+            self.write_bytes(pose_topic, "foxglove.PoseInFrame", t, (rows.POSE_IN_FRAME % (sec, nsec, *pose)).encode("ascii"))
+            path.append((t, (rows.POSE % pose).encode("ascii")))
+            if tf is not None:
+                self.write_bytes("/tf", "foxglove.FrameTransform", t, (tf % (sec, nsec, *pose)).encode("ascii"))
 
     def _write_paths(self) -> None:
         for topic, poses in self._paths.items():
@@ -315,8 +377,7 @@ class McapRunWriter(Observer):
             if kept[-1] is not poses[-1]:
                 kept.append(poses[-1])
             t_last = poses[-1][0]
-            self.write(topic, "foxglove.PosesInFrame", t_last, {
-                "timestamp": codec.time_json(t_last), "frame_id": "room", "poses": [p for _, p in kept]})
+            self.write_bytes(topic, "foxglove.PosesInFrame", t_last, rows.poses_in_frame(t_last, [p for _, p in kept]))
         self._paths = {}
 
     def close(self) -> None:
@@ -364,13 +425,18 @@ class RunLog:
     recording_warnings: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()  # problems reading the log (truncation)
     truncated: bool = False
+    raw_every: int = 1  # /cam0/raw keeps every n-th frame (0: none; logs before raw_every: 1)
+    poi_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # /vlp/poi_intensity
+    poi_intensity: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, P), exact
+    poi_layout: dict[str, Any] | None = None  # poi_layout, poi_size_px, linearize, bits of those means
 
     def frame(self, i: int) -> np.ndarray:
         return decode_png(self.frame_png[i])
 
 
 _SKIP_DECODE = ("/cam0/preview", "/tf", "/room/scene", "/cam0/calibration")
-_CORE = ("/imu", "/cam0/raw", "/truth/state", "/vlp0/fix", "/waypoints")
+_CORE = ("/imu", "/cam0/raw", "/truth/state", "/vlp0/fix", "/waypoints", "/vlp/poi_intensity")
+POI_KEYS = ("poi_layout", "poi_size_px", "linearize", "bits")
 
 
 def _image_data(data: bytes) -> bytes:
@@ -460,6 +526,13 @@ def read_run(path: str | Path) -> RunLog:
     if "/vlp0/fix" in by_topic:
         vlp = VlpFixes(tns("/vlp0/fix"), rows("/vlp0/fix", "p_m", 3), rows("/vlp0/fix", "sigma_m", 3))
     wps = Waypoints(tns("/waypoints"), rows("/waypoints", "p_m", 3)) if "/waypoints" in by_topic else None
+    poi_msgs = by_topic.get("/vlp/poi_intensity", [])
+    poi_layout = {k: poi_msgs[0][1].get(k) for k in POI_KEYS} if poi_msgs else None
+    if poi_msgs and any({k: m.get(k) for k in POI_KEYS} != poi_layout for _, m in poi_msgs):
+        raise RecordingError(path, "/vlp/poi_intensity changes its POI settings within the log")
+    poi_intensity = np.array([[np.nan if v is None else v for v in m["intensity"]] for _, m in poi_msgs],
+                             dtype=float).reshape(len(poi_msgs), -1) if poi_msgs else np.zeros((0, 0))
+    run_meta = meta["refrec.run"]
     trajectories = {}
     for topic in by_topic:
         if topic.startswith("/estimate/") and topic.count("/") == 2:
@@ -479,6 +552,8 @@ def read_run(path: str | Path) -> RunLog:
         log_times={k: np.array(v, dtype=np.int64) for k, v in times.items()},
         schemas={topic: name for topic, name in channels.values()},
         recording_warnings=tuple(doc.get("warnings", ())), warnings=tuple(problems), truncated=bool(problems),
+        raw_every=int(run_meta.get("raw_every", 1)), poi_t_ns=tns("/vlp/poi_intensity"), poi_intensity=poi_intensity,
+        poi_layout=poi_layout,
     )
 
 
@@ -488,8 +563,19 @@ def recording_from_run(run: RunLog) -> Recording:
         raise RecordingError(run.path, "the log has no refrec.recording metadata (IMU model); cannot replay it")
     frames = None
     notes: tuple[str, ...] = ()
-    if run.camera is not None and not len(run.frame_t_ns):
+    if run.camera is not None and len(run.poi_t_ns):
+        # every frame's POI means, and the raw frames the log kept (placed by their timestamps)
+        index = {int(t): i for i, t in enumerate(run.poi_t_ns)}
+        pngs = {index[int(t)]: png for t, png in zip(run.frame_t_ns, run.frame_png) if int(t) in index}
+        names = tuple(f"{int(t)}.png" for t in run.poi_t_ns)
+        loader = PngFrameLoader(pngs, run.camera, str(run.path), poi_intensities=run.poi_intensity,
+                                poi_layout=run.poi_layout, raw_every=run.raw_every)
+        frames = CameraFrames(run.poi_t_ns.copy(), names, None, loader, run.frames_bit_depth)
+    elif run.camera is not None and not len(run.frame_t_ns):
         notes = (f"{run.path}: the log has no /cam0/raw frames (written with raw_frames=False); "
+                 "the camera stages cannot be replayed from it",)
+    elif run.camera is not None and run.raw_every > 1:
+        notes = (f"{run.path}: the log keeps only every {run.raw_every}-th raw frame and no POI intensities; "
                  "the camera stages cannot be replayed from it",)
     elif run.camera is not None:
         names = tuple(f"{int(t)}.png" for t in run.frame_t_ns)

@@ -8,7 +8,8 @@ default that ignores the call, so a writer overrides only what it logs.  Order o
 2. ``on_recording(rec)``: the room, LEDs, camera and IMU models, and the recording's raw
    streams (IMU, frames, truth, vlp0, waypoints).  Writers log the raw streams from here, so a
    log always holds everything a replay needs even if no stage calls ``on_imu``/``on_frame``.
-3. During the run, any of ``on_imu``, ``on_frame``, ``on_vlp`` (alias ``on_vlp_result``, the
+3. During the run, any of ``on_imu``, ``on_frame``, ``on_poi_intensities`` (the VLP stage's
+   per-frame input, exact: a log replays from it), ``on_vlp`` (alias ``on_vlp_result``, the
    name ``vlp.estimator.run_vlp`` calls), ``on_filter``, ``on_pdr_step``, ``on_estimate``,
    ``on_message``; or, after a stage, its whole result: ``on_fused_result(FusedResult)`` (one
    ``on_filter`` per fix log, plus the state series) and ``on_pdr_result(PdrResult)`` (one
@@ -25,6 +26,7 @@ import base64
 import dataclasses
 import enum
 import math
+import time
 from pathlib import Path
 from typing import Any, Mapping, Protocol, Sequence
 
@@ -38,6 +40,7 @@ class RunObserver(Protocol):
     def on_recording(self, rec: Recording) -> None: ...
     def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None: ...
     def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None: ...
+    def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None: ...
     def on_vlp(self, result: Any) -> None: ...
     def on_vlp_result(self, result: Any) -> None: ...
     def on_filter(self, t_ns: int, state: Any, cov: Any = None, innovation: Any = None, nis: float | None = None,
@@ -66,6 +69,11 @@ class Observer:
 
     def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
         """A camera frame; ``encoded_png`` (the file's own bytes) saves re-encoding when known."""
+        return None
+
+    def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None:
+        """One frame's (P,) POI means as the VLP stage used them; ``layout``: ``poi_layout``,
+        ``poi_size_px``, ``linearize``, ``bits`` (what the means depend on besides the frame)."""
         return None
 
     def on_vlp(self, result: Any) -> None:
@@ -150,6 +158,10 @@ class MultiObserver(Observer):
         for o in self.observers:
             o.on_frame(t_ns, image, encoded_png)
 
+    def on_poi_intensities(self, t_ns, intensity, layout):
+        for o in self.observers:
+            o.on_poi_intensities(t_ns, intensity, layout)
+
     def on_vlp(self, result):
         for o in self.observers:
             o.on_vlp(result)
@@ -195,6 +207,39 @@ class MultiObserver(Observer):
                 first = first or err
         if first is not None:
             raise first
+
+
+class TimedObserver:
+    """Wraps an observer and adds up the wall and CPU time spent in its hooks (``seconds``,
+    ``cpu_seconds``), e.g. to split a replay's time between the MCAP and RRD writers
+    (``refrec bench``).  ``make`` (a writer class or factory) is timed too when given instead
+    of a built observer: ``TimedObserver.build(McapRunWriter, path)``."""
+
+    def __init__(self, inner: Any, seconds: float = 0.0, cpu_seconds: float = 0.0):
+        self.inner = inner
+        self.seconds = seconds
+        self.cpu_seconds = cpu_seconds
+
+    @classmethod
+    def build(cls, make: Any, *args: Any, **kwargs: Any) -> "TimedObserver":
+        start, cpu = time.perf_counter(), time.process_time()
+        inner = make(*args, **kwargs)
+        return cls(inner, time.perf_counter() - start, time.process_time() - cpu)
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self.inner, name)
+        if not callable(attr) or not (name.startswith("on_") or name == "close"):
+            return attr
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            start, cpu = time.perf_counter(), time.process_time()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - start
+                self.cpu_seconds += time.process_time() - cpu
+
+        return timed
 
 
 # --------------------------------------------------------------------------------------------

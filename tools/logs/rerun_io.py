@@ -17,7 +17,8 @@ Entity tree::
     world/est/NAME/position    Points3D per estimate (NAME = truth, fused, vlp, pdr, ...)
     world/est/NAME/path        (static, at close) LineStrips3D of the whole path
     plots/imu/gyro|accel       Scalars (3 series each)
-    plots/vlp/amplitude        Scalars (one series per POI x LED)
+    plots/vlp/amplitude        Scalars (one series per POI x LED); plots/vlp/range_m likewise
+    plots/vlp/intensity        Scalars: every frame's POI means (one series per POI)
     plots/filter/nis           Scalars; plots/filter/gating TextLog (decisions other than "ok")
     plots/filter/sigma_p_m     Scalars: 1-sigma position bounds (x, y, z) of the ESKF
 
@@ -44,8 +45,8 @@ BATCH = 2000  # rows buffered per entity before a send_columns
 
 @dataclass(frozen=True)
 class RerunWriterConfig:
-    frame_every: int = 5  # preview every n-th frame
-    jpeg_quality: int = 80
+    frame_every: int = 10  # preview every n-th frame (5 per second at 50 fps)
+    jpeg_quality: int = 60  # a noisy 640x360 frame: ~40 kB
     body_estimator: str = "fused"  # drives world/body when there is no truth
     log_imu: bool = True  # raw IMU time series (the MCAP always has them)
     application_id: str = "refrec-fusion"
@@ -106,6 +107,13 @@ def config_poi_boxes(config: Mapping[str, Any], resolution: tuple[int, int]) -> 
 
     layout = layout_from_config(str(vlp_cfg["poi_layout"]), int(vlp_cfg["poi_size_px"]), tuple(resolution))
     return poi_boxes({"layout": layout})
+
+
+def _box_colors(n: int, valid: Any | None) -> np.ndarray:
+    """(n, 3) uint8: green where the POI was used, red where not, grey when unknown."""
+    if valid is None or len(np.ravel(valid)) != n:
+        return np.tile(np.array([200, 200, 200], dtype=np.uint8), (n, 1))
+    return np.where(np.asarray(valid, dtype=bool).ravel()[:, None], [[40, 220, 40]], [[230, 40, 40]]).astype(np.uint8)
 
 
 class _Columns:
@@ -255,33 +263,67 @@ class RerunRunWriter(Observer):
         if self._previews.wants(int(t_ns)):
             self._preview(int(t_ns), image)
 
-    def on_vlp(self, result: Any) -> None:
+    def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None:
         rr = self._rr
+        self._col("plots/vlp/intensity", lambda rows: rr.Scalars.columns(scalars=np.array(rows, dtype=float))).add(
+            int(t_ns), np.array(intensity, dtype=float).ravel())  # a copy: rows are sent later
+        self._last_t_ns = max(self._last_t_ns, int(t_ns))
+
+    def on_vlp(self, result: Any) -> None:
+        """POI boxes (green used, red not), amplitudes, ranges and floor points of one result,
+        buffered as columns (one ``send_columns`` per batch, not four ``log`` calls a result)."""
         t = time_of(result)
         t = self._last_t_ns if t is None else t
-        self._at(t)
+        self._last_t_ns = max(self._last_t_ns, int(t))
         boxes = poi_boxes(result)
         boxes = self._layout_boxes if boxes is None else boxes
         if boxes is not None:
-            self._boxes(boxes, _find(result, ("poi_valid",)))
+            self._col("world/body/camera/pois", self._box_columns).add(t, (boxes, _find(result, ("poi_valid",))))
         amp = _find(result, ("amplitude", "amplitudes", "amplitude_poi_led"))
         if amp is not None:
-            self.rec.log("plots/vlp/amplitude", rr.Scalars(np.asarray(amp, dtype=float).ravel()))
+            self._scalars("plots/vlp/amplitude", t, amp)
         ranges = _find(result, ("range_m", "ranges_m"))
         if ranges is not None:
-            self.rec.log("plots/vlp/range_m", rr.Scalars(np.asarray(ranges, dtype=float).ravel()))
+            self._scalars("plots/vlp/range_m", t, ranges)
         floor = _find(result, ("floor_points_m",))
         if floor is not None:
             fp = np.asarray(floor, dtype=float)
             fp = np.column_stack([fp.reshape(-1, fp.shape[-1])[:, :2], np.zeros(fp.size // fp.shape[-1])])
-            self.rec.log("world/vlp/floor_points", rr.Points3D(fp, radii=0.02, colors=[(60, 120, 255)]))
+            self._col("world/vlp/floor_points", self._floor_columns).add(t, fp)
+
+    def _scalars(self, entity: str, t_ns: int, values: Any) -> None:
+        """One row of scalars; a row of another length than the buffered ones flushes them first."""
+        row = np.array(values, dtype=float).ravel()  # a copy: rows are sent later
+        col = self._col(entity, lambda rows: self._rr.Scalars.columns(scalars=np.array(rows, dtype=float)))
+        if col.rows and len(col.rows[-1]) != len(row):
+            col.flush()
+        col.add(t_ns, row)
+
+    def _box_columns(self, rows: list) -> Any:
+        """Boxes2D rows (boxes (N, 4) [u_min, v_min, w, h], valid (N,) or None) as partitioned columns."""
+        rr = self._rr
+        centers, halves, colors, labels = [], [], [], []
+        for boxes, valid in rows:
+            centers.append(boxes[:, :2] + boxes[:, 2:] / 2.0)
+            halves.append(boxes[:, 2:] / 2.0)
+            colors.append(_box_colors(len(boxes), valid))
+            labels += [f"POI {i}" for i in range(len(boxes))]
+        return rr.Boxes2D.columns(centers=np.concatenate(centers), half_sizes=np.concatenate(halves),
+                                  colors=np.concatenate(colors), labels=labels).partition([len(b) for b, _ in rows])
+
+    def _floor_columns(self, rows: list) -> Any:
+        rr = self._rr
+        n = sum(len(r) for r in rows)
+        return rr.Points3D.columns(positions=np.concatenate(rows), radii=np.full(n, 0.02, dtype=np.float32),
+                                   colors=np.tile((60, 120, 255), (n, 1)).astype(np.uint8)).partition(
+            [len(r) for r in rows])
 
     def _boxes(self, boxes: np.ndarray, valid: Any | None) -> None:
-        """POI boxes on the image; green where the POI was used, red where it was not."""
+        """POI boxes on the image now; green where the POI was used, red where it was not."""
         rr = self._rr
         colors = None
         if valid is not None and len(np.ravel(valid)) == len(boxes):
-            colors = np.where(np.asarray(valid, dtype=bool).ravel()[:, None], [[40, 220, 40]], [[230, 40, 40]])
+            colors = _box_colors(len(boxes), valid)
         self.rec.log("world/body/camera/pois", rr.Boxes2D(mins=boxes[:, :2], sizes=boxes[:, 2:], colors=colors,
                                                           labels=[f"POI {i}" for i in range(len(boxes))]))
 

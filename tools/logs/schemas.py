@@ -357,6 +357,18 @@ def filter_state() -> dict[str, Any]:
     }, open_=True)
 
 
+def poi_intensities() -> dict[str, Any]:
+    return _refrec("refrec.PoiIntensities", "Mean (linearised) intensity of every POI in one frame: the VLP "
+                   "stage's per-frame input, exact, so a walk replays from its log without every raw frame", {
+        "intensity": {"type": "array", "items": {"type": "number"},
+                      "description": "One mean per POI, in the layout's order (vlp.poi), linearised units"},
+        "poi_layout": _str("VlpConfig.poi_layout the means were taken with"),
+        "poi_size_px": {"type": "integer", "description": "Side of each square POI, px"},
+        "linearize": {"type": "boolean", "description": "Whether the tone curve was undone before averaging"},
+        "bits": {"type": "integer", "description": "Bit depth of the frames (8 or 16)"},
+    })
+
+
 def generic(title: str, description: str) -> dict[str, Any]:
     """Open schema for dataclass results serialised field by field (VLP results, PDR steps, ...)."""
     return _refrec(title, description, {
@@ -387,6 +399,7 @@ def builders() -> dict[str, Any]:
         "refrec.Estimate": estimate,
         "refrec.FilterUpdate": filter_update,
         "refrec.FilterState": filter_state,
+        "refrec.PoiIntensities": poi_intensities,
         "refrec.VlpResult": lambda: generic("refrec.VlpResult", "One VLP window result: POI intensities, spectra, "
                                             "ranges, floor points, pose and covariance, residuals, gating, materials"),
         "refrec.PdrStep": lambda: generic("refrec.PdrStep", "One detected step: time, length, heading"),

@@ -1,0 +1,131 @@
+"""The frame loader's own PNG decoder (datasets/png.py ``decode_gray_png``): the pixels of
+``cv2.imdecode(..., IMREAD_UNCHANGED)`` exactly, for every filter and depth it takes on; None
+(OpenCV then decodes) for what it does not; the loader's errors unchanged."""
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from datasets.errors import RecordingError
+from datasets.png import decode_gray_png as _decode_gray_png, png_codec as _png_codec
+from datasets.recording import read_recording
+from test_logs_helpers import make_walk
+
+CODECS = {"zlib": ((lambda d, n: zlib.decompress(d, bufsize=n)), zlib.crc32)}
+try:
+    import deflate
+
+    CODECS["libdeflate"] = (deflate.zlib_decompress, deflate.crc32)
+except ImportError:  # the standard-library path is tested either way
+    deflate = None
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def png(image: np.ndarray, filters: list[int], *, idat_parts: int = 3) -> bytes:
+    """A grayscale PNG written by hand with the given filter type per row (PNG spec 9.2)."""
+    h, w = image.shape
+    bpp = image.dtype.itemsize
+    raw = image.astype(">u2").view(np.uint8).reshape(h, w * 2) if bpp == 2 else image
+    rows, prev = [], np.zeros(w * bpp, dtype=np.int64)
+    for r in range(h):
+        cur = raw[r].astype(np.int64)
+        left = np.concatenate([np.zeros(bpp, np.int64), cur[:-bpp]])
+        upleft = np.concatenate([np.zeros(bpp, np.int64), prev[:-bpp]])
+        f = filters[r]
+        if f == 0:
+            out = cur
+        elif f == 1:
+            out = cur - left
+        elif f == 2:
+            out = cur - prev
+        elif f == 3:
+            out = cur - (left + prev) // 2
+        else:  # Paeth
+            p = left + prev - upleft
+            pa, pb, pc = np.abs(p - left), np.abs(p - prev), np.abs(p - upleft)
+            pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, prev, upleft))
+            out = cur - pred
+        rows.append(bytes([f]) + (out % 256).astype(np.uint8).tobytes())
+        prev = cur
+    stream = zlib.compress(b"".join(rows), 6)
+    cut = np.linspace(0, len(stream), idat_parts + 1).astype(int)
+    ihdr = struct.pack(">IIBBBBB", w, h, 8 * bpp, 0, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr)
+            + b"".join(_chunk(b"IDAT", stream[a:b]) for a, b in zip(cut[:-1], cut[1:])) + _chunk(b"IEND", b""))
+
+
+def _image(rng, dtype, h=23, w=31):
+    top = 255 if dtype == np.uint8 else 65535
+    return rng.integers(0, top + 1, (h, w)).astype(dtype)
+
+
+@pytest.mark.parametrize("codec", sorted(CODECS))
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_none_sub_up_rows_decode_exactly_and_others_go_to_opencv(codec, dtype):
+    rng = np.random.default_rng(5)
+    image = _image(rng, dtype)
+    h = image.shape[0]
+    cases = {"none": [0] * h, "sub": [1] * h, "up": [2] * h, "none+sub": list(rng.integers(0, 2, h)),
+             "avg": [3] * h, "paeth": [4] * h, "sub+up": [1, 2] * (h // 2) + [1]}
+    decoded = {}
+    for name, filters in cases.items():
+        data = png(image, filters)
+        ref = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert ref.dtype == dtype and np.array_equal(ref, image)  # the hand-made PNG is a valid PNG
+        out = _decode_gray_png(data, *CODECS[codec], {})
+        decoded[name] = out is not None
+        if out is not None:
+            assert out.dtype == dtype and out.flags.writeable and np.array_equal(out, image)
+    assert decoded == {"none": True, "sub": True, "up": True, "none+sub": True, "avg": False, "paeth": False,
+                       "sub+up": False}
+
+
+def test_opencv_written_frames_and_the_reused_work_buffer():
+    rng = np.random.default_rng(1)
+    work: dict = {}
+    for shape in ((360, 640), (17, 9), (360, 640)):  # the buffer follows the frame size
+        image = _image(rng, np.uint8, *shape)
+        for level in (0, 1, 9):
+            ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level,
+                                                   cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB])
+            out = _decode_gray_png(buf.tobytes(), *_png_codec()[:2], work)
+            assert out is not None and np.array_equal(out, image)
+    assert work["sum"].shape == (361, 641)
+
+
+def test_damaged_or_foreign_files_are_left_to_opencv():
+    rng = np.random.default_rng(2)
+    data = bytearray(png(_image(rng, np.uint8), [1] * 23))
+    inflate, crc = CODECS["zlib"]
+    bad_crc = bytearray(data)
+    bad_crc[45] ^= 0xFF  # inside the first IDAT's data: its CRC no longer matches
+    assert _decode_gray_png(bytes(bad_crc), inflate, crc) is None
+    assert _decode_gray_png(bytes(data[:-30]), inflate, crc) is None  # truncated
+    assert _decode_gray_png(b"not a png at all", inflate, crc) is None
+    ok, rgb = cv2.imencode(".png", np.zeros((4, 5, 3), np.uint8))
+    assert _decode_gray_png(rgb.tobytes(), inflate, crc) is None  # colour type 2
+
+
+def test_loader_errors_are_unchanged(tmp_path: Path):
+    root = make_walk(tmp_path / "walk")
+    rec = read_recording(root)
+    frame = Path(rec.frames.folder) / rec.frames.filenames[2]
+    frame.write_bytes(frame.read_bytes()[:60])
+    with pytest.raises(RecordingError, match="cannot decode the image"):
+        rec.frames.load(2)
+    cv2.imwrite(str(frame), np.zeros((5, 7), np.uint8))
+    with pytest.raises(RecordingError, match="frame is 7x5 but cam0/sensor.yaml says 48x32"):
+        rec.frames.load(2)
+    cv2.imwrite(str(frame), np.zeros((32, 48, 3), np.uint8))
+    with pytest.raises(RecordingError, match="expected a single-channel frame, got 3 channels"):
+        rec.frames.load(2)
+    assert np.array_equal(rec.frames.load(0), cv2.imread(str(Path(rec.frames.folder) / rec.frames.filenames[0]),
+                                                        cv2.IMREAD_UNCHANGED))
