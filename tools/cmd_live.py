@@ -1,4 +1,9 @@
-"""`refrec live`: the replay pipeline (RefRec+ VLP + ESKF) on live streams.
+"""`refrec live`: the replay pipeline (RefRec+ VLP + the fused filter) on live streams.
+
+``--motion handheld`` (default, like ``refrec replay``) runs the PDR-propagated filter,
+``handheld-imu`` / ``cart`` the strapdown ESKF (``tools.live.session`` docstring).  ``--room``
+gives the lights for live streams and overrides a played recording's room.yaml (pass the
+calibrated room of ``refrec calibrate``: the VLP is the replay's, calibrated ranging then).
 
 Real streams::
 
@@ -13,9 +18,9 @@ MJPEG over HTTP on 127.0.0.1)::
 
 The IMU message is documented in ``tools/live/imu_stream.py``; frame timestamps in
 ``tools/live/camera_stream.py``.  Sockets bind 127.0.0.1 unless ``--listen`` (or the
-``--imu`` URL) says otherwise.  The sim player and the VLP solver run in spawned processes:
-a script calling ``tools.live.session`` must guard its entry point with
-``if __name__ == "__main__":`` (multiprocessing "spawn").
+``--imu`` URL) says otherwise.  The sim player (and the VLP solver with ``--vlp-mode
+process``) run in spawned processes: a script calling ``tools.live.session`` must guard
+its entry point with ``if __name__ == "__main__":`` (multiprocessing "spawn").
 """
 from __future__ import annotations
 
@@ -26,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_argument_group("live streams")
     src.add_argument("--camera", metavar="SRC", help="device index, http(s)/rtsp URL, or a video file (played at its pace)")
     src.add_argument("--imu", metavar="URL", help="udp://HOST:PORT or ws://HOST:PORT to listen on")
-    src.add_argument("--room", metavar="ROOM.yaml", help="the lights (RECORDING.md room.yaml)")
+    src.add_argument("--room", metavar="ROOM.yaml", help="the lights (RECORDING.md room.yaml); with --sim/--recording "
+                     "it overrides the recording's (e.g. the calibrated room of `refrec calibrate`)")
     src.add_argument("--camera-model", metavar="sensor.yaml", help="camera intrinsics/extrinsic (mav0/cam0/sensor.yaml)")
     src.add_argument("--imu-model", metavar="sensor.yaml", help="IMU noise figures (mav0/imu0/sensor.yaml); "
                      "default: the phone-grade figures of RECORDING.md")
@@ -43,10 +49,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run_ = parser.add_argument_group("run")
     run_.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: the whole "
                       "recording for --sim/--recording, 600 s for live streams)")
+    run_.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default="handheld",
+                      help="what propagates the fused filter: handheld = PDR steps (default), handheld-imu = "
+                      "strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart (as `refrec replay --motion`)")
     run_.add_argument("--vlp-hop", type=int, default=5, help="frames between VLP solves (default 5)")
-    run_.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="process",
-                      help="process: solve windows in a worker process, never block (default); thread: on a "
-                      "worker thread; sync: inline, exactly as the offline replay")
+    run_.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="thread",
+                      help="thread: solve the newest window on a worker thread, never block (default); process: "
+                      "in a worker process; sync: inline, exactly as the offline replay")
     run_.add_argument("--out", metavar="live.mcap", help="write the run to this MCAP file")
     run_.add_argument("--rrd", metavar="live.rrd", help="write the rerun stream to this file")
     run_.add_argument("--serve", action="store_true", help="serve a live rerun viewer stream (gRPC) on --listen")
@@ -67,7 +76,7 @@ def _session_config(args):
 
     base = SessionConfig()
     # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
-    return replace(base, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode),
+    return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode),
                    camera=CameraConfig(timestamps=args.timestamps),
                    runner=replace(base.runner, keep_estimates=bool(args.tum)))
 
@@ -93,6 +102,15 @@ def run(args: argparse.Namespace) -> int:
         from tools.live.session import sim_session
         from tools.live.sim_source import PlayerConfig, simulated_recording
 
+        room = None
+        if args.room:
+            from datasets.recording import read_room_yaml
+
+            room_warnings: list[str] = []
+            room = read_room_yaml(args.room, room_warnings)
+            for w in room_warnings:
+                print(f"warning: {w}")
+
         player = PlayerConfig(jpeg_quality=args.jpeg_quality,
                               imu_cut_s=tuple(args.imu_cut) if args.imu_cut else None)
         with tempfile.TemporaryDirectory(prefix="refrec-live-") as tmp:
@@ -100,8 +118,14 @@ def run(args: argparse.Namespace) -> int:
             if args.sim:
                 print(f"simulating {args.sim} ...")
                 folder = simulated_recording(args.sim, Path(tmp) / "walk", seed=args.seed, duration_s=args.duration)
+            if room is None and (Path(folder) / "room.yaml").is_file():
+                from datasets.recording import read_room_yaml
+
+                _warn_uncalibrated(read_room_yaml(Path(folder) / "room.yaml", []))
+            else:
+                _warn_uncalibrated(room)  # a missing folder is sim_session's error to report
             report = sim_session(folder, duration_s=args.duration, imu_scheme=args.imu_transport, config=config,
-                                 player=player, out=out)
+                                 player=player, out=out, room=room)
     else:
         if not (args.camera and args.imu and args.room and args.camera_model):
             raise ConfigError("live streams need --camera, --imu, --room and --camera-model (or use --sim)")
@@ -114,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         imu_model = read_imu_yaml(Path(args.imu_model), warnings) if args.imu_model else DEFAULT_IMU_MODEL
         for w in warnings:
             print(f"warning: {w}")
+        _warn_uncalibrated(room)
         report = live_session(args.camera, args.imu, room, camera, imu_model=imu_model,
                               duration_s=args.duration or 600.0, config=config, out=out)
     print(summary(report))
@@ -128,6 +153,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _warn_uncalibrated(room) -> None:
+    """The live VLP needs a calibrated room to keep up (tools.live.tracker.TrackerConfig)."""
+    from vlp.ranging import models_from_calibration
+
+    if room is not None and models_from_calibration(room) is None:
+        print("warning: the room has no LED calibration: calibration-free ranging (~0.3 s per VLP solve here, "
+              "few fixes); pass --room with the room of `refrec calibrate`")
+
+
 def summary(report) -> str:
     """A few lines for the terminal."""
     lat = report.latency.get("frame_to_fused", {})
@@ -139,7 +173,8 @@ def summary(report) -> str:
         f"(> {report.imu['late_threshold_ms']:g} ms), {report.imu['queue_dropped']} dropped by the queue",
         f"  frames: {report.frames['processed']} processed, {report.frames['queue_dropped']} dropped by the queue, "
         f"{report.frames['missing_upstream']} missing upstream",
-        f"  tracker: {report.tracker.get('fixes', 0)} VLP fixes, {report.tracker.get('filter_inits', 0)} filter "
+        f"  tracker ({report.tracker.get('motion', 'strapdown')}): {report.tracker.get('fixes', 0)} VLP fixes, "
+        f"{report.tracker.get('filter_inits', 0)} filter "
         f"start(s), {report.tracker.get('imu_gaps', 0)} IMU gap(s), {report.tracker.get('frame_gaps', 0)} frame gap(s)",
     ]
     if lat:

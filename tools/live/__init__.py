@@ -1,11 +1,14 @@
-"""`refrec live`: the replay pipeline (RefRec+ VLP + ESKF) on network streams.
+"""`refrec live`: the replay pipeline (RefRec+ VLP + the fused filter) on network streams.
 
 - ``imu_stream``: UDP / WebSocket (RFC 6455, standard library) JSON-lines IMU receivers; the
   message format; rejection of malformed and oversized packets, counted by reason.
 - ``camera_stream``: ``cv2.VideoCapture`` sources (device, MJPEG-over-HTTP / RTSP URL, video
   file at its pace), frame timestamps (in-band strip, source clock, arrival), ``MjpegServer``.
 - ``tracker``: ``LiveTracker`` protocol and ``PipelineTracker`` (VlpEstimator + Eskf, the
-  rules of ``fusion.run.run_fused``; IMU and frame holes).  ``vlp_stage``: where VLP solves run.
+  rules of ``fusion.run.run_fused``; IMU and frame holes; ``--motion handheld-imu|cart``).
+  ``pdr_tracker``: ``PdrLiveTracker``, the PDR-propagated filter of the offline handheld replay
+  on streams (``--motion handheld``, the default; steps from ``pdr.online``).
+  ``vlp_stage``: where VLP solves run.
 - ``runner``: bounded drop-oldest queues, the tracking loop, accounting (drops, late samples,
   per-stage latency), the status line, observers on their own thread.
 - ``outputs``: MCAP (``tools.logs.McapRunWriter``) and the live rerun stream.

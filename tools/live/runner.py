@@ -9,8 +9,10 @@ Threads and queues::
     tracking loop --> output queue (bounded, drop-oldest, counted) --> observer thread
                                                                        (MCAP, rerun)
 
-The tracking loop drains every IMU sample first, then takes the oldest frame, so IMU samples
-are never starved by a slow VLP estimate.  Observers run on their own thread: logging never
+The tracking loop drains every IMU sample first, then takes up to ``frames_per_step`` of the
+oldest frames (one per iteration let frames pile up for half a second when the machine is loaded
+and an iteration takes longer than a frame period), so IMU samples are never starved by a slow
+VLP estimate.  Observers run on their own thread: logging never
 adds latency.  Every loop is bounded by a deadline and stops by itself.
 
 Accounting (``LiveReport``):
@@ -223,13 +225,14 @@ class RunnerConfig:
     imu_queue: int = 4096  # IMU samples waiting (20 s at 200 Hz)
     output_queue: int = 200_000  # observer calls waiting
     late_ms: float = 50.0  # IMU samples later than this beyond the fastest are "late"
+    frames_per_step: int = 4  # frames the tracking loop takes per iteration (after every IMU sample)
     frame_log_every: int = 10  # frames handed to the observers (MCAP PNG, rerun preview): every n-th
     keep_estimates: bool = True  # keep the trajectories in the report (for the soak comparison)
     status_hz: float = 4.0
     idle_exit_s: float | None = None  # stop when no data arrived for this long (None: run to the deadline)
 
     def __post_init__(self) -> None:
-        if min(self.frame_queue, self.imu_queue, self.output_queue) < 1:
+        if min(self.frame_queue, self.imu_queue, self.output_queue, self.frames_per_step) < 1:
             raise ConfigError("RunnerConfig queue lengths must be >= 1")
         if self.frame_log_every < 0 or not self.late_ms > 0 or not self.status_hz > 0:
             raise ConfigError("RunnerConfig needs frame_log_every >= 0, late_ms > 0 and status_hz > 0")
@@ -365,10 +368,10 @@ class LiveRunner:
         samples = self.imu_queue.drain()
         for s in samples:
             self._imu(s)
-        frame = self.frame_queue.get()
-        if frame is not None:
+        frames = self.frame_queue.drain(self.config.frames_per_step)
+        for frame in frames:
             self._frame(frame)
-        return bool(samples) or frame is not None
+        return bool(samples) or bool(frames)
 
     def _imu(self, s: ImuSample) -> None:
         lateness = self.clock.observe(s.t_ns, s.arrival_ns)
@@ -435,7 +438,7 @@ class LiveRunner:
         self.counts["estimates"] += 1
         if latest:
             self._latest = est
-        q = _q_wxyz(est.R_world_from_body)
+        q = est.q_wxyz if est.q_wxyz is not None else _q_wxyz(est.R_world_from_body)  # scipy: ~0.1-0.7 ms
         if self.config.keep_estimates:
             self._traj.setdefault(est.name, _TrajectoryBuffer()).add(est.t_ns, est.p_m, q)
         self.pump.call("on_estimate", est.name, est.t_ns, est.p_m, q, est.cov_p)

@@ -7,6 +7,15 @@
 
 Both return a ``runner.LiveReport``.  The default VLP mode and the sim player use
 multiprocessing "spawn": call them from a guarded entry point (``if __name__ == "__main__":``).
+
+Motion models (``SessionConfig.motion``, ``refrec live --motion``, the presets of
+``tools.pipeline.ReplayConfig``): ``handheld`` (default) is the PDR-propagated filter
+(``tools.live.pdr_tracker.PdrLiveTracker``, the offline handheld default);
+``handheld-imu`` and ``cart`` are the strapdown ESKF (``tools.live.tracker.PipelineTracker``)
+with the preset's fusion configuration minus the zero-velocity / non-holonomic / step-speed
+pseudo-updates, which need whole-array detectors and do not run live.  The VLP configuration is
+the offline replay's (``tools.pipeline.tracker_vlp_config``) unless ``SessionConfig.vlp`` says
+otherwise; pass the calibrated room (``refrec calibrate``) as ``room`` for calibrated ranging.
 """
 from __future__ import annotations
 
@@ -21,7 +30,10 @@ from tools.live.camera_stream import CameraConfig, CameraStream, MjpegServer
 from tools.live.imu_stream import ImuStreamConfig, open_imu_receiver
 from tools.live.runner import LiveReport, LiveRunner, RunnerConfig, StatusLine
 from tools.live.sim_source import PlayerConfig, SimPlayer, SimProcess
+from tools.live.pdr_tracker import PdrLiveConfig, PdrLiveTracker
 from tools.live.tracker import PipelineTracker, TrackerConfig
+
+MOTIONS = ("handheld", "handheld-imu", "cart")
 
 # A phone-grade IMU when no imu0/sensor.yaml is given (densities of RECORDING.md's example).
 DEFAULT_IMU_MODEL = ImuModel(200.0, 1.2e-4, 2.0e-5, 1.6e-3, 3.0e-4)
@@ -43,16 +55,52 @@ class SessionConfig:
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     imu_stream: ImuStreamConfig = field(default_factory=ImuStreamConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
-    vlp: Any = None  # VlpConfig (None: defaults)
-    fusion: Any = None  # FusionConfig (None: defaults)
+    vlp: Any = None  # VlpConfig (None: the offline replay's, tools.pipeline.tracker_vlp_config)
+    fusion: Any = None  # FusionConfig of the strapdown motions (None: the preset's, live-capable)
+    motion: str = "handheld"  # MOTIONS (module docstring)
+    pdr_live: PdrLiveConfig = field(default_factory=PdrLiveConfig)
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ConfigError(f"motion must be one of {', '.join(MOTIONS)}, got {self.motion!r}")
+
+    def resolved(self) -> dict:
+        """The configurations the tracker runs: {"vlp", "fusion" (strapdown) or "pdr" and
+        "pdr_filter" (handheld)} as config objects."""
+        from tools.pipeline import ReplayConfig
+
+        preset = ReplayConfig.preset(self.motion)
+        vlp = self.vlp or preset.vlp
+        if self.motion == "handheld":
+            return {"vlp": vlp, "pdr": preset.pdr, "pdr_filter": preset.pdr_filter}
+        return {"vlp": vlp, "fusion": self.fusion or live_fusion_config(preset.fusion)}
 
     def to_dict(self) -> dict:
-        from fusion.config import FusionConfig
-        from vlp.config import VlpConfig
-
-        return {"tracker": asdict(self.tracker), "runner": asdict(self.runner),
+        parts = {k: (v.to_dict() if hasattr(v, "to_dict") else asdict(v)) for k, v in self.resolved().items()}
+        return {"motion": self.motion, "tracker": asdict(self.tracker), "runner": asdict(self.runner),
                 "imu_stream": asdict(self.imu_stream), "camera": asdict(self.camera),
-                "vlp": asdict(self.vlp or VlpConfig()), "fusion": (self.fusion or FusionConfig()).to_dict()}
+                "pdr_live": asdict(self.pdr_live), **parts}
+
+
+def live_fusion_config(fusion: Any) -> Any:
+    """``fusion`` without the pseudo-updates the live ESKF cannot run (module docstring)."""
+    from dataclasses import replace
+
+    out = replace(fusion, zero_velocity=replace(fusion.zero_velocity, enabled=False),
+                  nonholonomic=replace(fusion.nonholonomic, enabled=False))
+    if getattr(out, "step_speed", None) is not None:
+        out = replace(out, step_speed=replace(out.step_speed, enabled=False))
+    return out
+
+
+def make_tracker(room: Room, camera: CameraModel, imu_model: ImuModel, config: "SessionConfig"):
+    """The live tracker of ``config.motion`` (module docstring)."""
+    parts = config.resolved()
+    if config.motion == "handheld":
+        return PdrLiveTracker(room, camera, imu_model, vlp_config=parts["vlp"], pdr_config=parts["pdr"],
+                              pdr_filter_config=parts["pdr_filter"], config=config.tracker, live=config.pdr_live)
+    return PipelineTracker(room, camera, imu_model, vlp_config=parts["vlp"], fusion_config=parts["fusion"],
+                           config=config.tracker)
 
 
 def _observers(out: OutputOptions, room: Room, camera: CameraModel, imu_model: ImuModel, config: dict):
@@ -85,8 +133,7 @@ def live_session(camera_source: str, imu_url: str, room: Room, camera: CameraMod
     config = config or SessionConfig()
     out = out or OutputOptions()
     _check_listen(out.listen)
-    tracker = PipelineTracker(room, camera, imu_model, vlp_config=config.vlp, fusion_config=config.fusion,
-                              config=config.tracker)
+    tracker = make_tracker(room, camera, imu_model, config)
     observers, url = _observers(out, room, camera, imu_model, config.to_dict())
     if url:
         print(f"rerun viewer: rerun {url}")
@@ -113,8 +160,12 @@ def _camera_stats(cam: CameraStream) -> dict:
 
 def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_scheme: str = "udp",
                 config: SessionConfig | None = None, player: PlayerConfig | None = None,
-                out: OutputOptions | None = None, player_process: bool = True) -> LiveReport:
+                out: OutputOptions | None = None, player_process: bool = True,
+                room: Room | None = None) -> LiveReport:
     """Play ``recording`` in real time through 127.0.0.1 and track it live.
+
+    ``room`` overrides the recording's room.yaml for the tracker (e.g. the calibrated copy of
+    ``refrec calibrate``), as in ``refrec replay --room``.
 
     ``player_process``: run the player and its MJPEG server in a spawned process (default, like
     a phone: it does not compete with the tracker for this process's GIL), else on threads here.
@@ -128,11 +179,11 @@ def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_s
         raise ConfigError(f"imu_scheme must be 'udp' or 'ws', got {imu_scheme!r}")
     _check_listen(out.listen)
     rec = read_recording(recording)
-    if rec.camera is None or rec.frames is None or rec.room is None:
+    room = room if room is not None else rec.room
+    if rec.camera is None or rec.frames is None or room is None:
         raise ConfigError(f"{recording}: live tracking needs a recording with cam0 and room.yaml")
-    tracker = PipelineTracker(rec.room, rec.camera, rec.imu_model, vlp_config=config.vlp,
-                              fusion_config=config.fusion, config=config.tracker)
-    observers, url = _observers(out, rec.room, rec.camera, rec.imu_model, config.to_dict())
+    tracker = make_tracker(room, rec.camera, rec.imu_model, config)
+    observers, url = _observers(out, room, rec.camera, rec.imu_model, config.to_dict())
     if url:
         print(f"rerun viewer: rerun {url}")
     status = StatusLine(rate_hz=config.runner.status_hz, enabled=out.status)

@@ -4,15 +4,30 @@
 1. simulates ``paper-walk`` for ``duration_s`` (``datasets.sim.simulate``, seed 0); the
    scenario's lanes last ~57 s, so for longer soaks the walk goes there and back again
    (``round_trip_scenario``: the waypoints, then the same ones in reverse order, repeated);
-2. plays it in real time through the loopback network path and tracks it live
-   (``tools.live.session.sim_session``, UDP IMU + MJPEG over HTTP), sampling this process's
-   resident memory every second;
-3. replays the same walk offline with the same VLP hop (``vlp.estimator.run_vlp`` +
-   ``fusion.run.run_fused``) and scores both fused trajectories against the ground truth
-   (position error at the fused output instants, room frame, no alignment);
-and prints: latency frame arrival -> fused pose (p50/p95/max), memory (RSS at start/mid/end
-and its slope over the second half), accuracy (RMSE and p90 of the position error, live vs
-offline, and their ratio; the target is ratio <= 1.10), plus drop/late counts.
+2. the room: ``--room FILE`` if given, else (paper rooms) the calibrated copy of the quick
+   static-stop calibration of the paper room (``tools.experiments.calib.calibrate_paper_room``,
+   16 known stops, ~2 s; ``refrec calibrate`` on a paper-calib walk is the full procedure), or
+   the recording's uncalibrated room.yaml with ``--uncalibrated`` (calibration-free ranging: a
+   fit of eq. (8) in every window, 50-400 ms per solve here, see ``tools.live.vlp_stage``);
+3. plays it in real time through the loopback network path and tracks it live
+   (``tools.live.session.sim_session``, UDP IMU + MJPEG over HTTP, ``--motion`` as
+   ``refrec live``), sampling this process's resident memory and the load average every second;
+4. replays the same walk offline with the same room, motion model, VLP configuration and hop
+   (``tools.pipeline.replay``; for the strapdown motions with the live fusion configuration,
+   ``tools.live.session.live_fusion_config``) and scores both fused trajectories against the
+   ground truth (position error at each trajectory's own output instants, room frame, no
+   alignment);
+and prints: latency, memory (RSS at start/mid/end and its slope over the second half), accuracy
+(RMSE and p90 of the position error, live vs offline, and their ratio; the target is ratio <=
+1.10), drop/late counts, and the load average (1 min) at start/mid/end beside them.
+
+Latency (the issue's "frame arrival -> fused pose"), per VLP fix: from the moment the camera
+thread received the frame that closed the fix's DFT window (``Frame.arrival_ns``, local
+monotonic clock, after MJPEG decoding) to the moment the tracking loop handed out the first
+fused pose whose state includes that fix (the ``fix_fused`` event, emitted with that pose;
+``runner.LiveRunner._events``).  It spans the frame queue, the window snapshot, the solve in the
+VLP worker, collecting the result and the filter update.  Fixes the filter gated out count too
+(they were processed); windows the worker skipped while busy have no fix and no latency.
 """
 from __future__ import annotations
 
@@ -42,6 +57,7 @@ class MemorySampler:
     def __init__(self, period_s: float = 1.0, max_samples: int = 100_000):
         self.period_s, self.max_samples = period_s, max_samples
         self.samples: list[tuple[float, float]] = []
+        self.loads: list[float] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -49,6 +65,7 @@ class MemorySampler:
         t0 = time.monotonic()
         while not self._stop.is_set() and len(self.samples) < self.max_samples:
             self.samples.append((time.monotonic() - t0, rss_mb()))
+            self.loads.append(load_average())
             self._stop.wait(self.period_s)
 
     def __enter__(self):
@@ -58,6 +75,12 @@ class MemorySampler:
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join(2.0)
+
+    def load_summary(self) -> dict:
+        if not self.loads:
+            return {}
+        return {"run_mid": self.loads[len(self.loads) // 2], "run_max": max(self.loads),
+                "run_mean": float(np.mean(self.loads))}
 
     def summary(self) -> dict:
         if len(self.samples) < 4:
@@ -103,22 +126,45 @@ def round_trip_scenario(name: str, out_path: Path, repeats: int) -> Path:
     return out_path
 
 
+def load_average() -> float:
+    """The 1-minute load average (0 where unavailable)."""
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return 0.0
+
+
+def soak_room(rec, scenario: str, room: str | Path | None, calibrated: bool, vlp_config, seed: int = 0):
+    """(room, description) for the soak (module docstring, point 2)."""
+    if room is not None:
+        from datasets.recording import read_room_yaml
+
+        return read_room_yaml(room), f"--room {room}"
+    if not calibrated:
+        return rec.room, "recording room.yaml (uncalibrated: calibration-free ranging)"
+    if not scenario.startswith("paper"):
+        return rec.room, f"recording room.yaml (no quick calibration for {scenario}: pass --room)"
+    from tools.experiments.calib import calibrate_paper_room, room_with_calibration
+
+    cal, info = calibrate_paper_room(seed, True, vlp_config)
+    return room_with_calibration(rec.room, cal), f"quick static-stop calibration ({info['seconds']} s)"
+
+
 def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int = 0, vlp_hop: int = 5,
-         vlp_mode: str = "process", recording: str | Path | None = None, out_dir: str | Path | None = None,
-         offline: bool = True, verbose: bool = True) -> dict:
+         vlp_mode: str = "thread", recording: str | Path | None = None, out_dir: str | Path | None = None,
+         offline: bool = True, verbose: bool = True, motion: str = "handheld", room: str | Path | None = None,
+         calibrated: bool = True) -> dict:
     """Run the benchmark (module docstring) and return its figures."""
     from datasets.recording import read_recording
-    from fusion.config import FusionConfig
-    from fusion.run import run_fused
-    from tools.live.session import OutputOptions, SessionConfig, sim_session
+    from tools.live.session import OutputOptions, SessionConfig, live_fusion_config, sim_session
     from tools.live.sim_source import simulated_recording
     from tools.live.tracker import TrackerConfig
-    from vlp.config import VlpConfig
-    from vlp.estimator import run_vlp
+    from tools.pipeline import ReplayConfig, replay
 
     work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="refrec-soak-"))
     work.mkdir(parents=True, exist_ok=True)
-    figures: dict = {"scenario": scenario, "duration_s": duration_s, "vlp_hop": vlp_hop, "vlp_mode": vlp_mode}
+    figures: dict = {"scenario": scenario, "duration_s": duration_s, "vlp_hop": vlp_hop, "vlp_mode": vlp_mode,
+                     "motion": motion, "load_1min": {"start": load_average()}}
     t = time.monotonic()
     if recording is None:
         recording = work / "walk"
@@ -131,12 +177,17 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
     rec = read_recording(recording)
     figures["walk_s"] = rec.duration_s
 
-    config = SessionConfig(tracker=TrackerConfig(vlp_hop=vlp_hop, vlp_mode=vlp_mode))
+    preset = ReplayConfig.preset(motion, ("fused",))
+    vlp_config = replace(preset.vlp, hop=vlp_hop)
+    the_room, figures["room"] = soak_room(rec, scenario, room, calibrated, vlp_config, seed)
+    config = SessionConfig(tracker=TrackerConfig(vlp_hop=vlp_hop, vlp_mode=vlp_mode), motion=motion, vlp=vlp_config)
     out = OutputOptions(mcap=work / "live.mcap", status=False)
     with MemorySampler() as mem:
-        report = sim_session(recording, duration_s=duration_s, config=config, out=out)
+        report = sim_session(recording, duration_s=duration_s, config=config, out=out, room=the_room)
     figures["memory"] = mem.summary()
+    figures["load_1min"].update(mem.load_summary())
     figures["latency"] = report.latency
+    figures["queues"] = {k: v for k, v in report.queues.items() if k != "observer_errors"}
     figures["counts"] = {"imu": report.imu, "frames": report.frames, "tracker": report.tracker,
                          "imu_stream_rejected": report.extra.get("imu_stream", {}).get("rejected_total"),
                          "player": report.extra.get("player")}
@@ -148,15 +199,18 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
 
     if offline:
         t = time.monotonic()
-        _, results = run_vlp(rec, config=replace(VlpConfig(), hop=vlp_hop))
-        fixes = [r.measurement for r in results if r.measurement is not None]
-        off = run_fused(rec.imu, rec.imu_model, fixes, FusionConfig())
-        off_err = position_errors(off.trajectory.t_ns, off.trajectory.p_m, rec.groundtruth)
-        figures["offline"] = {**_scores(off_err), "vlp_solves": len(results), "fixes": len(fixes),
+        cfg = replace(preset, vlp=vlp_config)
+        if motion != "handheld":
+            cfg = replace(cfg, fusion=live_fusion_config(preset.fusion))
+        res = replay(rec, cfg, room=the_room)
+        off = res.trajectories.get("fused")
+        off_err = np.zeros(0) if off is None else position_errors(off.t_ns, off.p_m, rec.groundtruth)
+        figures["offline"] = {**_scores(off_err), "vlp_solves": len(res.vlp_results), "fixes": len(res.measurements),
                               "replay_s": time.monotonic() - t}
         if len(off_err) and len(live_err):
             figures["accuracy_ratio_rmse"] = figures["live"]["rmse_m"] / figures["offline"]["rmse_m"]
             figures["accuracy_ratio_p90"] = figures["live"]["p90_m"] / figures["offline"]["p90_m"]
+    figures["load_1min"]["end"] = load_average()
     if verbose:
         print(format_figures(figures))
     (work / "soak.json").write_text(json.dumps(figures, indent=2, default=str) + "\n", encoding="utf-8")
@@ -166,8 +220,11 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
 def format_figures(f: dict) -> str:
     lat = f.get("latency", {}).get("frame_to_fused", {})
     mem = f.get("memory", {})
-    lines = [f"soak: {f['scenario']} {f['duration_s']:g} s (walk {f.get('walk_s', 0):.1f} s), VLP hop {f['vlp_hop']} "
-             f"({f['vlp_mode']})"]
+    load = f.get("load_1min", {})
+    lines = [f"soak: {f['scenario']} {f['duration_s']:g} s (walk {f.get('walk_s', 0):.1f} s), motion {f['motion']}, "
+             f"VLP hop {f['vlp_hop']} ({f['vlp_mode']}), room: {f.get('room')}",
+             f"  load average (1 min): start {load.get('start', 0):.1f}, mid-run {load.get('run_mid', 0):.1f}, "
+             f"run max {load.get('run_max', 0):.1f}, end {load.get('end', 0):.1f} (2 cores)"]
     if lat:
         lines.append(f"  latency frame arrival -> fused pose: p50 {lat['p50_ms']:.1f} ms, p95 {lat['p95_ms']:.1f} ms, "
                      f"max {lat['max_ms']:.1f} ms over {lat['count']} fixes (target p95 < 100 ms)")
@@ -179,17 +236,32 @@ def format_figures(f: dict) -> str:
     if live.get("n"):
         lines.append(f"  live fused: RMSE {live['rmse_m']:.3f} m, p90 {live['p90_m']:.3f} m ({live['n']} poses)")
     if off.get("n"):
-        lines.append(f"  offline fused (same hop): RMSE {off['rmse_m']:.3f} m, p90 {off['p90_m']:.3f} m "
-                     f"({off['fixes']} fixes of {off['vlp_solves']} solves)")
+        lines.append(f"  offline replay (same room, motion, VLP config, hop): RMSE {off['rmse_m']:.3f} m, "
+                     f"p90 {off['p90_m']:.3f} m ({off['fixes']} fixes of {off['vlp_solves']} solves)")
     if "accuracy_ratio_rmse" in f:
         lines.append(f"  live / offline: RMSE x{f['accuracy_ratio_rmse']:.3f}, p90 x{f['accuracy_ratio_p90']:.3f} "
                      "(target <= 1.10)")
+    q = f.get("queues", {})
+    if q:
+        lines.append("  queue high water: " + ", ".join(f"{k} {v.get('high_water')} (dropped {v.get('dropped')})"
+                                                         for k, v in q.items() if isinstance(v, dict)))
     c = f.get("counts", {})
     if c:
+        tr = c["tracker"]
         lines.append(f"  frames dropped {c['frames']['queue_dropped']}, missing upstream {c['frames']['missing_upstream']}, "
-                     f"imu late {c['imu']['late']}, imu rejected {c['imu_stream_rejected']}, "
-                     f"VLP fixes {c['tracker'].get('fixes')} (busy skips {c['tracker'].get('vlp_skipped_busy')})")
+                     f"imu late {c['imu']['late']} (max {c['imu']['max_lateness_ms']:.0f} ms), imu rejected "
+                     f"{c['imu_stream_rejected']}, VLP solves {tr.get('vlp_solved')} (busy skips "
+                     f"{tr.get('vlp_skipped_busy')}), fixes {tr.get('fixes')} (late {tr.get('fixes_late', 0)}, "
+                     f"dropped {tr.get('fixes_dropped', 0)})")
+        lines.append(f"  stages: VLP submit -> result p50 {_ms(tr.get('vlp_solve_ms_p50'))}, p95 "
+                     f"{_ms(tr.get('vlp_solve_ms_p95'))}; frame queue p95 {_ms(f['latency'].get('queue', {}).get('p95_ms'))}; "
+                     f"PDR update p50 {_ms(tr.get('pdr_update_ms_p50'))}; player: {c['player'].get('late_sends_20ms')} "
+                     f"sends > 20 ms late, frames skipped by the server {c['player'].get('server_skipped')}")
     return "\n".join(lines)
+
+
+def _ms(v) -> str:
+    return "-" if v is None else f"{v:.1f} ms"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,11 +271,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--recording", help="use this recording instead of simulating")
     parser.add_argument("--out-dir", help="keep the walk, live.mcap and soak.json here")
     parser.add_argument("--vlp-hop", type=int, default=5)
-    parser.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="process")
+    parser.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="thread")
     parser.add_argument("--no-offline", action="store_true")
+    parser.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default="handheld")
+    parser.add_argument("--room", help="room.yaml for live and offline (default: quick calibration of the paper room)")
+    parser.add_argument("--uncalibrated", action="store_true", help="use the recording's uncalibrated room.yaml")
     args = parser.parse_args(argv)
     soak(args.duration, scenario=args.scenario, vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
-         recording=args.recording, out_dir=args.out_dir, offline=not args.no_offline)
+         recording=args.recording, out_dir=args.out_dir, offline=not args.no_offline, motion=args.motion,
+         room=args.room, calibrated=not args.uncalibrated)
     return 0
 
 

@@ -48,6 +48,7 @@ class Estimate:
     p_m: np.ndarray  # (3,) body origin in the room frame
     R_world_from_body: np.ndarray | None  # (3, 3)
     cov_p: np.ndarray | None = None  # (3, 3)
+    q_wxyz: np.ndarray | None = None  # the same attitude as a quaternion, when the tracker has it
 
 
 @dataclass(frozen=True)
@@ -75,18 +76,29 @@ class LiveTracker(Protocol):
 class TrackerConfig:
     """Live-only knobs; the VLP and fusion configurations are the offline ones.
 
-    ``vlp_hop``: frames between VLP estimates (``VlpConfig.hop``).  One estimate costs 60-140
-    ms here; at 50 frames/s ``hop=1`` cannot keep up in real time, so the live default is 5
-    (at most 10 fixes/s).  ``vlp_mode``: "sync" reproduces the offline ``run_vlp`` at the same
+    ``vlp_hop``: frames between VLP estimates (``VlpConfig.hop``; the offline replay's is 5 too,
+    ``tools.pipeline.TRACKER_VLP_HOP``).  What one estimate costs depends on the ranging, not on
+    the process hop: with the replay's VLP configuration (15 spread POIs, Lambertian) on a
+    calibrated room 11 ms p50 / 21 ms p95; on an uncalibrated room (calibration-free ranging:
+    the eq. (8) fit with a free spread in every window) 290 ms p50 / 400 ms p95, and 53 / 96 ms
+    with the paper's 9-POI sech configuration (the old live default): ``VlpEstimator.estimate``
+    on 70 windows (hop 5) of a simulated paper-walk, 2026-12-14, load average 2.5-3 on 2 cores.  So the live tracker needs the calibrated room (``--room``) to solve every hop in
+    real time.  ``vlp_mode``: "sync" reproduces the offline ``run_vlp`` at the same
     hop exactly but blocks the tracking loop for each estimate (frames queue up, and drop when
-    the estimate is slower than the hop); "process" (default) and "thread" push every frame
+    the estimate is slower than the hop); "thread" (default) and "process" push every frame
     into the sliding DFT on the tracking loop (well under a ms) and solve the newest window in
-    a worker process / thread whenever it is free and ``vlp_hop`` frames have passed --
-    real-time under load, at the price of a fix rate that depends on the machine.
+    a worker process / thread whenever it is free and ``vlp_hop`` frames have passed (a busy
+    worker skips windows, it never queues them) --
+    real-time under load, at the price of a fix rate that depends on the machine.  Thread is
+    the default since the 2-minute soak (``tools.live.soak``, calibrated room): frame arrival ->
+    fused pose p95 49 ms (thread, load average 6.4-7.8) against 135 ms (process, 5.0-6.1), the
+    worker process's submit -> result p95 107 ms against 44 ms: on a loaded machine a second
+    process waits for the scheduler at every job, and pickling the estimator both ways costs
+    ~10 ms; a solve (5-10 ms) holds the GIL only in part.
     """
 
     vlp_hop: int = 5
-    vlp_mode: str = "process"  # "sync" | "thread" | "process" (tools.live.vlp_stage)
+    vlp_mode: str = "thread"  # "sync" | "thread" | "process" (tools.live.vlp_stage)
     max_imu_gap_s: float = 0.1
     max_frame_gap_periods: float = 2.5
     max_pending_fixes: int = 64  # fixes waiting for the IMU; older ones are dropped (counted)
@@ -100,6 +112,42 @@ class TrackerConfig:
             raise ConfigError("TrackerConfig needs max_imu_gap_s > 0 and max_frame_gap_periods > 1")
         if self.max_pending_fixes < 1:
             raise ConfigError(f"max_pending_fixes must be >= 1, got {self.max_pending_fixes}")
+
+
+class VlpFeed:
+    """Frames -> ``tools.live.vlp_stage.VlpStage`` with the frame-hole rule of the module
+    docstring: ``push`` returns the hole (ns) when it restarted the window, else None;
+    ``take`` -> [(VlpResult, t_ns of the frame that closed its window)]."""
+
+    def __init__(self, stage: Any, camera_rate_hz: float, max_frame_gap_periods: float):
+        self.stage = stage
+        self._max_gap_ns = max_frame_gap_periods * 1e9 / camera_rate_hz
+        self._last_frame_t: int | None = None
+
+    def push(self, t_ns: int, image: np.ndarray) -> int | None:
+        gap = None
+        if self._last_frame_t is not None:
+            d = t_ns - self._last_frame_t
+            if d > self._max_gap_ns or d <= 0:
+                self.stage.restart()
+                gap = d
+        self._last_frame_t = t_ns
+        self.stage.push(t_ns, image)
+        return gap
+
+    def take(self) -> list:
+        return self.stage.take()
+
+    def stats(self) -> dict:
+        ms = np.asarray(self.stage.solve_ms)
+        return {"vlp_skipped_busy": self.stage.counts["skipped_busy"],
+                "vlp_worker_errors": self.stage.counts["worker_errors"],
+                "vlp_solved": self.stage.counts["solved"],
+                "vlp_solve_ms_p50": float(np.percentile(ms, 50)) if len(ms) else None,
+                "vlp_solve_ms_p95": float(np.percentile(ms, 95)) if len(ms) else None}
+
+    def close(self) -> None:
+        self.stage.close()
 
 
 @dataclass(frozen=True)
@@ -132,14 +180,13 @@ class PipelineTracker:
             raise ConfigError("live tracking does not run the zero-velocity / non-holonomic / step-speed "
                               "pseudo-updates (they need whole-array detectors); disable them in the fusion "
                               "configuration")
-        self._vlp = VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode, hop=self.config.vlp_hop)
-        self._frame_period_ns = 1e9 / camera.rate_hz
+        self._feed = VlpFeed(VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode, hop=self.config.vlp_hop),
+                             camera.rate_hz, self.config.max_frame_gap_periods)
         self._gravity_ns = int(self.fusion_config.init.gravity_window_s * 1e9)
         self._init_slack_ns = int(2e9 / imu_model.rate_hz)  # two IMU periods
         self._eskf = None
         self._window: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         self._prev: tuple[int, np.ndarray, np.ndarray] | None = None
-        self._last_frame_t: int | None = None
         self._pending: deque[_Pending] = deque()
         self._last_fix: PoseMeasurement | None = None
         self._events: list[TrackerEvent] = []
@@ -152,17 +199,16 @@ class PipelineTracker:
         return events
 
     def stats(self) -> dict:
-        return {**self.counts, "tracking": self._eskf is not None, "pending_fixes": len(self._pending),
+        return {**self.counts, "motion": "strapdown", "tracking": self._eskf is not None, "pending_fixes": len(self._pending),
                 "vlp_mode": self.config.vlp_mode, "vlp_hop": self.config.vlp_hop,
-                "vlp_skipped_busy": self._vlp.counts["skipped_busy"],
-                "vlp_worker_errors": self._vlp.counts["worker_errors"]}
+                **self._feed.stats()}
 
     def close(self) -> None:
-        self._vlp.close()
+        self._feed.close()
 
     def poll(self) -> None:
         """Collect the VLP results that finished on the worker ("process" and "thread" modes)."""
-        for result, frame_t_ns in self._vlp.take():
+        for result, frame_t_ns in self._feed.take():
             self.counts["vlp_results"] += 1
             self._events.append(TrackerEvent("vlp", int(result.t_ns), result, frame_t_ns))
             fix = result.measurement
@@ -182,16 +228,11 @@ class PipelineTracker:
         return None if self._eskf is None else self._eskf.state
 
     def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
-        t_ns = int(t_ns)
         self.counts["frames"] += 1
-        if self._last_frame_t is not None:
-            gap = t_ns - self._last_frame_t
-            if gap > self.config.max_frame_gap_periods * self._frame_period_ns or gap <= 0:
-                self._vlp.restart()
-                self.counts["frame_gaps"] += 1
-                self._events.append(TrackerEvent("frame_gap", t_ns, gap, t_ns))
-        self._last_frame_t = t_ns
-        self._vlp.push(t_ns, image)
+        gap = self._feed.push(int(t_ns), image)
+        if gap is not None:
+            self.counts["frame_gaps"] += 1
+            self._events.append(TrackerEvent("frame_gap", int(t_ns), gap, int(t_ns)))
         self.poll()
         return self.current()
 

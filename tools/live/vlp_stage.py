@@ -4,7 +4,7 @@ Modes (``TrackerConfig.vlp_mode``):
 
 - ``"sync"``: ``VlpEstimator.push`` with ``hop`` -- exactly the offline ``run_vlp``; each
   solve runs on the caller's thread and blocks it.
-- ``"process"`` (live default) and ``"thread"``: every frame still goes through
+- ``"thread"`` (live default) and ``"process"``: every frame still goes through
   ``VlpEstimator.push`` on the caller's thread (POI means + sliding DFT, well under a ms).  When
   ``hop`` frames have passed since the last solve and the solver is idle, the estimator itself
   is snapshot (pickled: ~100 kB, under a ms) and the copy's ``VlpEstimator.estimate()`` -- the
@@ -50,7 +50,7 @@ def _warm_up() -> bool:
 class VlpStage:
     """``push(t_ns, frame)``; ``take()`` -> [(VlpResult, t_ns of the frame that closed its window)]."""
 
-    def __init__(self, room, camera, vlp_config, *, mode: str = "process", hop: int = 5,
+    def __init__(self, room, camera, vlp_config, *, mode: str = "thread", hop: int = 5,
                  deadline_s: float = 86400.0):
         from vlp.estimator import VlpEstimator
 
@@ -64,6 +64,8 @@ class VlpStage:
         self._results: deque = deque()
         self._deadline = time.monotonic() + deadline_s
         self.counts = {"solved": 0, "skipped_busy": 0, "worker_errors": 0}
+        self.solve_ms: deque[float] = deque(maxlen=5000)  # submit -> result in hand (worker modes)
+        self._submit_t = 0.0
         self.restart()
         # thread mode
         self._job = None
@@ -108,9 +110,11 @@ class VlpStage:
         if self.mode == "process":
             # The pool pickles the estimator at submit: the worker solves this window, and the
             # worker keeps no state between jobs.
+            self._submit_t = time.perf_counter()
             self._future = self._pool.submit(solve_snapshot, self._est)
             self._future_frame_t = int(t_ns)
             return
+        self._submit_t = time.perf_counter()
         snapshot = pickle.loads(pickle.dumps(self._est, protocol=pickle.HIGHEST_PROTOCOL))
         with self._lock:
             self._job = (snapshot, int(t_ns))
@@ -139,6 +143,7 @@ class VlpStage:
             self.counts["worker_errors"] += 1
             return
         self.counts["solved"] += 1
+        self.solve_ms.append((time.perf_counter() - self._submit_t) * 1e3)
         with self._lock:
             self._results.append((r, self._future_frame_t))
 
@@ -178,4 +183,5 @@ class VlpStage:
                     self.counts["worker_errors"] += 1
                 else:
                     self.counts["solved"] += 1
+                    self.solve_ms.append((time.perf_counter() - self._submit_t) * 1e3)
                     self._results.append((r, job[1]))

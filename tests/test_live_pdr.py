@@ -1,0 +1,206 @@
+"""The live PDR tracker (``--motion handheld``) against the offline PDR-propagated filter.
+
+Walks from the project's walker and IMU simulators (``datasets.sim.walker``, ``datasets.sim.imu``:
+no frames), position fixes from the truth with noise and 1.5 m outliers, each handed to the
+live tracker when the IMU clock reaches its ``arrival_t_ns`` (0.6 s after the instant it
+describes, like a VLP window's centre), and to ``fusion.pdr_filter.run_pdr_fused`` all at once.
+
+Exactness: with IMU stamps on an exact 5 ms grid and one walking bout whose first step comes
+before the first fix, the live checkpoint reproduces the offline step states to rounding
+(1e-9).  What breaks exactness otherwise, by construction (pdr/online.py docstring): the
+detector's sample rate is the median interval of the samples it sees (jittered stamps: the
+buffer's median is not the recording's), and the start of a bout's first step is its peak minus
+the median step period, over the buffer instead of the whole walk.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from datasets.errors import ConfigError
+from datasets.records import ImuData, PoseMeasurement
+from datasets.sim.imu import simulate_imu
+from datasets.sim.scenario import load_scenario
+from datasets.sim.walker import WalkConfig, WalkPath
+from fusion.pdr_filter import run_pdr_fused
+from tools.live.pdr_tracker import PdrLiveConfig, PdrLiveTracker
+from tools.live.tracker import TrackerConfig
+
+SQUARE = ((0.5, 0.5), (3.5, 0.5), (3.5, 3.5), (0.5, 3.5))
+LAP_AND_A_HALF = SQUARE + ((0.5, 0.5), (3.5, 0.5), (3.5, 3.5))
+T0 = 1_000_000_000
+
+
+def walk(turns: str, seed: int = 3, regular_stamps: bool = True, first_fix_s: float = 3.5, route=SQUARE):
+    rng = np.random.default_rng(seed)
+    cfg = WalkConfig(waypoints_m=route, turns=turns, speed_m_s=1.0, start_pause_s=2.0, end_pause_s=1.0)
+    path = WalkPath(cfg, rng)
+    kin = path.kinematics(np.arange(0.0, path.duration_s, 0.005))
+    sim = simulate_imu(kin, load_scenario("paper-walk").imu, T0, rng)
+    imu, gt = sim.imu, sim.groundtruth
+    if regular_stamps:
+        imu = ImuData(T0 + 5_000_000 * np.arange(len(imu), dtype=np.int64), imu.gyro_rad_s, imu.accel_m_s2)
+    fixes = []
+    for t in range(T0 + int(first_fix_s * 1e9), int(gt.t_ns[-1]), 100_000_000):
+        i = int(np.searchsorted(gt.t_ns, t))
+        R = Rotation.from_quat(gt.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
+        p = gt.p_m[i] + 0.05 * rng.standard_normal(3)
+        if rng.random() < 0.05:
+            p[:2] += 1.5  # an outlier for the gate
+        fixes.append(PoseMeasurement(int(gt.t_ns[i]), int(gt.t_ns[i]) + 600_000_000, p, R,
+                                     np.diag([0.05**2] * 3 + [0.02**2] * 3)))
+    return imu, gt, fixes
+
+
+def feed(tracker: PdrLiveTracker, imu: ImuData, fixes, skip=None):
+    """Every IMU sample in order, each fix once the IMU clock passed its arrival; ``skip`` (t0, t1)
+    silences the IMU over that span (fixes still come).  Returns the fused outputs (t, p)."""
+    fi, out_t, out_p = 0, [], []
+    for k in range(len(imu)):
+        t = int(imu.t_ns[k])
+        while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
+            tracker.on_fix(fixes[fi])
+            fi += 1
+        if skip is not None and skip[0] <= t < skip[1]:
+            continue
+        est = tracker.on_imu(t, imu.gyro_rad_s[k], imu.accel_m_s2[k])
+        if est is not None:
+            assert est.name == "fused" and est.R_world_from_body is not None
+            if k % 500 == 0:  # the quaternion handed to the runner is the same attitude
+                R_q = Rotation.from_quat(est.q_wxyz[[1, 2, 3, 0]]).as_matrix()
+                np.testing.assert_allclose(R_q, est.R_world_from_body, atol=1e-12)
+            out_t.append(est.t_ns)
+            out_p.append(est.p_m)
+    return np.array(out_t, np.int64), np.array(out_p)
+
+
+def rmse_xy(t, p, gt) -> float:
+    truth = np.column_stack([np.interp(t, gt.t_ns, gt.p_m[:, k]) for k in range(2)])
+    return float(np.sqrt(np.mean(np.sum((p[:, :2] - truth) ** 2, axis=1))))
+
+
+def compare(tracker, off):
+    t_live, x_live = tracker.committed_steps()
+    return t_live, x_live, off.step_t_ns[:len(t_live)], off.step_state[:len(t_live)]
+
+
+def test_live_pdr_reproduces_the_offline_filter():
+    imu, gt, fixes = walk("smooth")
+    off = run_pdr_fused(imu, fixes)
+    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig())
+    t_out, p_out = feed(tracker, imu, fixes)
+    st = tracker.stats()
+    # Every step but those within final_lag_s (1.5 s, plus one 0.1 s detection hop) of the end
+    # was committed, at the same instants, with the same states (position, heading offset,
+    # scale) to rounding.
+    t_live, x_live, t_off, x_off = compare(tracker, off)
+    recent = np.sum(off.step_t_ns > imu.t_ns[-1] - 1.6e9), np.sum(off.step_t_ns > imu.t_ns[-1] - 1.5e9)
+    assert len(off.step_t_ns) == 13 and recent[1] <= len(off.step_t_ns) - len(t_live) <= recent[0]
+    np.testing.assert_array_equal(t_live, t_off)
+    np.testing.assert_allclose(x_live, x_off, rtol=0, atol=1e-9)
+    # The fixes went through the same gate: the outliers were gated out, none was late.
+    assert st["fixes_gated"] >= 3 and st["fixes_late"] == 0 and st["fixes_dropped"] == 0
+    fed = sum(f.arrival_t_ns <= imu.t_ns[-1] for f in fixes)
+    assert st["fixes"] == st["fixes_fused"] == fed and st["filter_inits"] == 1
+    # The output starts at the first fix's arrival, at the IMU rate, and is as accurate as the
+    # offline trajectory (which interpolates between step states, i.e. uses the next step).
+    assert t_out[0] == imu.t_ns[np.searchsorted(imu.t_ns, fixes[0].arrival_t_ns)]
+    assert len(t_out) == np.sum(imu.t_ns >= t_out[0])
+    live, offline = rmse_xy(t_out, p_out, gt), rmse_xy(off.trajectory.t_ns, off.trajectory.p_m, gt)
+    assert live < 1.10 * offline and live < 0.35
+
+
+def test_live_pdr_with_stops_and_jittered_stamps_differs_only_by_rounding_of_the_detector():
+    """Stops make new walking bouts after the first fix, and the simulator's stamps jitter: the
+    same steps, lengths within 0.1 mm (sample-rate median), states within 1 mm."""
+    imu, gt, fixes = walk("stop", regular_stamps=False, first_fix_s=1.0)
+    off = run_pdr_fused(imu, fixes)
+    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig())
+    feed(tracker, imu, fixes)
+    t_live, x_live, t_off, x_off = compare(tracker, off)
+    assert len(t_live) >= 12
+    np.testing.assert_array_equal(t_live, t_off)
+    err = np.abs(x_live - x_off)
+    assert err[:, :2].max() < 1e-3 and err[:, 2].max() < 1e-3
+    assert err[:, :2].max() > 1e-7  # not exact: the two causes of the module docstring
+
+
+def test_live_pdr_survives_a_5_s_imu_cut():
+    """IMU silent for 5 s mid-walk: the filter is dropped, restarts at the newest fix once the AHRS
+    has its tilt again, and from there is the offline filter run on the IMU after the cut."""
+    imu, gt, fixes = walk("smooth", route=LAP_AND_A_HALF)
+    cut = (T0 + 6_000_000_000, T0 + 11_000_000_000)
+    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig())
+    t_out, p_out = feed(tracker, imu, fixes, skip=cut)
+    st = tracker.stats()
+    assert st["imu_gaps"] == 1 and st["filter_inits"] == 2 and st["tracking"]
+    assert not np.any((t_out >= cut[0]) & (t_out < cut[1]))
+    after = t_out >= cut[1]
+    assert np.sum(after) > 1500 and t_out[-1] == imu.t_ns[-1]
+    # The restart: the newest fix with an instant after the cut that had arrived once the AHRS
+    # had 0.5 s of samples again.  The first pose is that fix moved by the steps walked between
+    # its instant and its arrival (0.6 s): within a step of it, at the fix's height exactly.
+    after_cut = [f for f in fixes if f.t_ns >= cut[1]]
+    start_t = max(cut[1] + 500_000_000, after_cut[0].arrival_t_ns)
+    first = [f for f in after_cut if f.arrival_t_ns <= start_t][-1]
+    p_first = p_out[np.argmax(after)]
+    assert np.linalg.norm(p_first[:2] - first.p_m[:2]) < 0.8 and p_first[2] == first.p_m[2]
+    keep = imu.t_ns >= cut[1]
+    off = run_pdr_fused(ImuData(imu.t_ns[keep], imu.gyro_rad_s[keep], imu.accel_m_s2[keep]),
+                        [f for f in fixes if f.t_ns >= first.t_ns])
+    t_live, x_live, t_off, x_off = compare(tracker, off)
+    assert len(t_live) >= 5
+    np.testing.assert_array_equal(t_live, t_off)
+    np.testing.assert_allclose(x_live, x_off, rtol=0, atol=1e-9)
+    assert rmse_xy(t_out[after], p_out[after], gt) < 0.5
+
+
+def test_live_pdr_config_is_validated():
+    from pdr.config import AhrsConfig, PdrConfig
+
+    with pytest.raises(ConfigError, match="gyro_bias_from_standing"):
+        PdrLiveTracker(None, None, vlp=False, pdr_config=PdrConfig(gyro_bias_from_standing=True))
+    with pytest.raises(ConfigError, match="ki_rad_s2"):
+        PdrLiveTracker(None, None, vlp=False, pdr_config=PdrConfig(ahrs=AhrsConfig(ki_rad_s2=0.01)))
+    with pytest.raises(ConfigError, match="extrapolate_max_steps"):
+        PdrLiveConfig(extrapolate_max_steps=1.5)
+    with pytest.raises(ConfigError, match="buffer_s"):
+        PdrLiveTracker(None, None, vlp=False, live=PdrLiveConfig(buffer_s=3.0))  # < lag + 2 s
+    with pytest.raises(ConfigError, match="room and a camera"):
+        PdrLiveTracker(None, None)
+
+
+def test_motion_presets_pick_the_live_tracker(tmp_path):
+    """``--motion`` as ``refrec replay``: handheld = PDR tracker with the replay's VLP, the
+    strapdown motions = ESKF without the pseudo-updates it cannot run live."""
+    import argparse
+
+    from tools import cmd_live
+    from tools.live.session import SessionConfig, make_tracker
+    from tools.live.sim_source import static_streams
+    from tools.live.tracker import PipelineTracker
+    from tools.pipeline import tracker_vlp_config
+
+    st = static_streams(duration_s=0.1)
+    for motion, kind in (("handheld", PdrLiveTracker), ("handheld-imu", PipelineTracker), ("cart", PipelineTracker)):
+        tracker = make_tracker(st.room, st.camera, st.imu_model,
+                               SessionConfig(motion=motion, tracker=TrackerConfig(vlp_mode="sync")))
+        try:
+            assert type(tracker) is kind
+            if kind is PipelineTracker:
+                fc = tracker.fusion_config
+                assert not (fc.zero_velocity.enabled or fc.nonholonomic.enabled or fc.step_speed.enabled)
+            else:
+                assert tracker.vlp_config == replace(tracker_vlp_config(), hop=5)
+        finally:
+            tracker.close()
+    with pytest.raises(ConfigError, match="motion"):
+        SessionConfig(motion="bike")
+    parser = argparse.ArgumentParser()
+    cmd_live.add_arguments(parser)
+    args = parser.parse_args(["--sim", "paper-walk", "--motion", "cart", "--room", str(tmp_path / "r.yaml")])
+    assert cmd_live._session_config(args).motion == "cart" and args.room.endswith("r.yaml")
+    assert cmd_live._session_config(parser.parse_args(["--sim", "x"])).motion == "handheld"

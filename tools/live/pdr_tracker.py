@@ -1,0 +1,613 @@
+"""The live tracker of ``--motion handheld``: the PDR-propagated filter of the offline replay on streams.
+
+Offline, ``fusion.pdr_filter.run_pdr_fused`` walks the steps of ``pdr.tracker.run_pdr`` in time
+order: before each step (instant t_k) it applies the fixes with t_fix <= t_k (gated update,
+re-anchoring after ``max_consecutive_rejections``), then predicts the step.  Live, steps come
+from ``pdr.online.OnlinePdr`` (the same detector on a ring buffer; a step is final
+``final_lag_s`` after its peak) and fixes from the VLP worker (in the order of their t_ns,
+~0.5 s + solve time after the instant they describe).  ``PdrLiveTracker`` keeps
+
+- a CHECKPOINT: the filter state after every event (fix or final step) up to the horizon
+  H = min(step horizon of ``OnlinePdr``, fix horizon) -- the fix horizon is the newest VLP
+  result's instant, or ``max_fix_delay_s`` before the newest frame when results stall (the IMU
+  clock instead of the frames' when the camera is silent) -- no event before H can still
+  come, so the checkpoint is what ``run_pdr_fused`` computes at H, up to rounding;
+- the events after H (received fixes, final steps) and the provisional steps, replayed from the
+  checkpoint in ``run_pdr_fused``'s order whenever one of them changes: the HEAD state.
+  Replaying costs ``predict_step`` / ``update_position`` per event (a few per second of lag).
+
+A fix describing an instant before H (a solve that took longer than ``max_fix_delay_s`` minus
+half a window) is "late": it is applied at H, where offline would have applied it earlier
+(counted).
+
+Output, one ``Estimate`` ("fused") per IMU sample from the first fix on: with the head state
+x = [p_x, p_y, dpsi, k] after its last step (instant t_s, length L, duration T),
+
+    p_xy(t) = p_xy + min(f_max, (t - t_s) / T) k L u(psi(t) + dpsi)    (u of fusion.pdr_filter)
+    z       = median height of the fixes accepted so far
+    R(t)    = Rz(dpsi) Rz(yaw0) R_ahrs(t)
+
+i.e. the latest state plus the fraction of the next step walked since, along the current AHRS
+heading, at most ``extrapolate_max_steps`` (f_max, default 0.5) of a step (offline interpolates
+between step states instead, which needs the next step).  Why half a step: the fixes after the
+last step already pull the head towards later instants (a fix at t_fix > t_s is compared with
+the state after step s), so the head sits partway into the next step; a full step overshoots,
+most at stops.  Measured by emulation (every IMU sample and fix fed in order at its
+arrival instant, same fixes as offline): RMSE live/offline on a synthetic square walk with stops
+x1.49 (f_max 1), x0.85 (0), x0.88 (0.5); smooth turns x1.12, x1.03, x0.83; the 20-s paper-walk
+with VLP fixes x1.085, x1.006, x0.997; the 120-s round trip (132 fixes, f_max 0.5) x0.94, all
+123 committed steps at the offline instants, states within 0.3 mm.
+R_ahrs is the attitude of the newest sample integrated (the AHRS runs in chunks of
+``update_every`` samples).  ``cov_p``: the head's xy covariance, z at the fix floor sigma.
+
+Fixes are applied as ``fusion.pdr_filter.PdrFilter`` applies them (``apply_fix``: its pure
+functions, and its re-anchoring and optional tilt test / heading update bookkeeping, which has no
+pure function there to call).
+
+Start and IMU holes: the filter starts at the newest fix received once the AHRS has its tilt
+(``run_pdr_fused``'s start: x = [fix xy, 0, 1], the fix yaw as the heading at the AHRS's first
+sample, shifted by the heading error at the fix's instant when it exceeds 5 deg as in
+``fusion.pdr_filter.start_pdr``); an IMU hole longer than ``TrackerConfig.max_imu_gap_s`` drops the filter and the IMU
+buffer, and it starts again like that from the next fix after the hole.  Meanwhile the estimates
+are the VLP fixes themselves (runner).  Frame holes restart the VLP window (``VlpFeed``).
+
+``committed_steps()`` returns the checkpointed state after every step: the rows of
+``run_pdr_fused``'s ``step_state`` for the same steps and fixes (tests/test_live_pdr.py).
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from datasets.errors import ConfigError
+from datasets.frames import euler_ypr_from_matrix
+from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
+
+
+@dataclass(frozen=True)
+class PdrLiveConfig:
+    """Knobs of the live PDR front end (``pdr.online.OnlinePdr``) and of the event replay."""
+
+    buffer_s: float = 8.0  # IMU kept for the step detector (5 s changed steps on paper-walk)
+    final_lag_s: float = 1.5  # a step is final this long after its peak
+    update_every: int = 20  # IMU samples between AHRS chunks / step detections (100 ms at 200 Hz)
+    max_fix_delay_s: float = 2.0  # fixes describing instants this long before the newest frame are late
+    max_camera_silence_s: float = 10.0  # then the IMU clock stands in for the frames' (module docstring)
+    max_pending_fixes: int = 256  # received fixes after the checkpoint (older ones are committed)
+    max_committed_steps: int = 100_000  # kept for committed_steps() (bounded memory)
+    max_z_values: int = 1000  # accepted fix heights kept for the median
+    extrapolate_max_steps: float = 0.5  # output: at most this fraction of a step past the head (0: hold)
+
+    def __post_init__(self) -> None:
+        if not (self.buffer_s > 0 and self.final_lag_s > 0 and self.max_fix_delay_s > 0 and self.max_camera_silence_s > 0):
+            raise ConfigError("PdrLiveConfig needs buffer_s, final_lag_s, max_fix_delay_s and max_camera_silence_s > 0")
+        if not 0 <= self.extrapolate_max_steps <= 1:
+            raise ConfigError(f"PdrLiveConfig.extrapolate_max_steps must lie in [0, 1], got {self.extrapolate_max_steps}")
+        if min(self.update_every, self.max_pending_fixes, self.max_committed_steps, self.max_z_values) < 1:
+            raise ConfigError("PdrLiveConfig counts must be >= 1")
+
+
+# ---- the filter as pure functions on a small state (run_pdr_fused's loop, event by event) -----
+
+@dataclass(frozen=True)
+class PdrState:
+    """Filter state after the events up to ``t_ns``; ``t_step_ns`` is the instant ``dt`` of the
+    next step counts from (run_pdr_fused's ``t_prev``: the first fix, then each step)."""
+
+    t_ns: int
+    t_step_ns: int
+    x: np.ndarray  # [p_x, p_y, dpsi, k]
+    P: np.ndarray  # (4, 4)
+    rejections: int = 0
+
+
+@dataclass(frozen=True)
+class FilterSetup:
+    """What stays fixed from the first fix on: gate thresholds, initial heading sigma, start yaw."""
+
+    config: Any  # PdrFilterConfig
+    threshold: float
+    threshold_heading: float
+    sigma_heading_rad: float
+    yaw0_rad: float  # heading of the AHRS frame in the room (the start yaw)
+
+
+def start_state(fix: PoseMeasurement, config: Any, R_ahrs_at_fix: np.ndarray | None = None,
+                right_axis_body=(1.0, 0.0, 0.0)) -> tuple[PdrState, FilterSetup]:
+    """``run_pdr_fused``'s initial state at ``fix`` (``PdrFilter``'s start): x = [fix xy, 0, 1];
+    the start yaw is the fix's yaw, shifted like ``fusion.pdr_filter.start_pdr`` by the heading
+    error at the fix's instant when that exceeds 5 deg (``R_ahrs_at_fix``: the AHRS-frame
+    attitude of the first sample at or after the fix)."""
+    from scipy.stats import chi2
+
+    from datasets.frames import wrap_angle_rad
+    from pdr.heading import heading_from_attitude
+
+    has_attitude = fix.R_world_from_body is not None
+    yaw0 = float(euler_ypr_from_matrix(fix.R_world_from_body)[0]) if has_attitude else 0.0
+    if has_attitude and R_ahrs_at_fix is not None:
+        delta = float(wrap_angle_rad(heading_from_attitude(fix.R_world_from_body, right_axis_body)
+                                     - heading_from_attitude(_rz(yaw0) @ R_ahrs_at_fix, right_axis_body)))
+        if abs(delta) > np.radians(5.0):
+            yaw0 += delta
+    sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
+    x = np.array([fix.p_m[0], fix.p_m[1], 0.0, 1.0])
+    P = np.diag([0.0, 0.0, sig_h**2, config.initial_sigma_scale**2])
+    P[:2, :2] = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+    setup = FilterSetup(config, float(chi2.ppf(config.gate_probability, df=2)),
+                        float(chi2.ppf(config.gate_probability, df=1)), sig_h, yaw0)
+    return PdrState(int(fix.t_ns), int(fix.t_ns), x, P), setup
+
+
+def apply_fix(state: PdrState, fix: PoseMeasurement, setup: FilterSetup,
+              R_ahrs: np.ndarray | None = None) -> tuple[PdrState, str, float]:
+    """One fix as ``fusion.pdr_filter.PdrFilter`` applies it: the optional tilt test against the
+    AHRS (``tilt_error_rad``), the gated position update (``update_position``), the optional
+    heading update (``fix_heading_offset`` / ``update_heading``) and the re-anchoring after
+    ``max_consecutive_rejections``.  ``R_ahrs``: the room-frame AHRS attitude at the fix's instant
+    (needed by the two optional parts).  Returns (state, "accepted" | "gated" | "reanchor" |
+    "tilt", NIS)."""
+    from fusion.pdr_filter import update_position
+
+    c = setup.config
+    t = max(state.t_ns, int(fix.t_ns))
+    has_att = fix.R_world_from_body is not None and R_ahrs is not None
+    if getattr(c, "max_tilt_error_rad", None) is not None and has_att:
+        from fusion.pdr_filter import tilt_error_rad
+
+        if tilt_error_rad(fix.R_world_from_body, R_ahrs) > c.max_tilt_error_rad:  # not a rejection
+            return replace(state, t_ns=t), "tilt", float("nan")
+    R = fix.cov[:2, :2] + np.eye(2) * c.fix_sigma_floor_m**2
+    x, P, nis, ok = update_position(state.x, state.P, fix.p_m[:2], R, setup.threshold)
+    if ok:
+        if getattr(c, "fix_heading_sigma_floor_rad", None) is not None and has_att:
+            from fusion.pdr_filter import fix_heading_offset, update_heading
+
+            z, var = fix_heading_offset(fix, R_ahrs)
+            x, P, _, _ = update_heading(x, P, z, var + c.fix_heading_sigma_floor_rad**2, setup.threshold_heading)
+        return replace(state, t_ns=t, x=x, P=P, rejections=0), "accepted", nis
+    if state.rejections + 1 >= c.max_consecutive_rejections:
+        x = state.x.copy()
+        x[:2] = fix.p_m[:2]
+        P = state.P.copy()
+        P[:2, :] = 0.0
+        P[:, :2] = 0.0
+        P[:2, :2] = R
+        P[2, 2] = max(P[2, 2], setup.sigma_heading_rad**2)
+        return replace(state, t_ns=t, x=x, P=P, rejections=0), "reanchor", nis
+    return replace(state, t_ns=t, rejections=state.rejections + 1), "gated", nis
+
+
+def apply_step(state: PdrState, t_ns: int, length_m: float, heading_rad: float, setup: FilterSetup) -> PdrState:
+    """One step (``fusion.pdr_filter.predict_step``); ``heading_rad`` in the room frame."""
+    from fusion.pdr_filter import predict_step
+
+    x, P = predict_step(state.x, state.P, float(length_m), float(heading_rad), (int(t_ns) - state.t_step_ns) * 1e-9,
+                        setup.config)
+    return replace(state, t_ns=int(t_ns), t_step_ns=int(t_ns), x=x, P=P)
+
+
+# ---- events ------------------------------------------------------------------------------------
+
+FIX, STEP = 0, 1  # at equal instants a fix goes first (run_pdr_fused: fixes with t_fix <= t_step)
+
+
+@dataclass(frozen=True)
+class _Step:
+    t_ns: int
+    start_t_ns: int
+    length_m: float
+    heading_rad: float  # room frame
+    final: bool
+
+
+@dataclass(frozen=True)
+class _Done:
+    """One event replayed after the checkpoint and the filter state after it."""
+
+    kind: int
+    item: Any  # _FixEntry | _Step
+    state: PdrState
+    outcome: str | None  # fixes: "accepted" | "gated" | "reanchor"
+
+
+_OUTCOME_COUNT = {"accepted": "fixes_accepted", "gated": "fixes_gated", "reanchor": "fixes_reanchored",
+                  "tilt": "fixes_tilt_rejected"}
+
+
+@dataclass(frozen=True)
+class _FixEntry:
+    t_ns: int  # where it is applied (its instant, or the checkpoint for a late fix)
+    seq: int
+    fix: PoseMeasurement
+    frame_t_ns: int | None
+    R_ahrs: np.ndarray | None  # room-frame AHRS attitude at the fix's instant
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _qz_times(angle: float, q_wxyz: np.ndarray) -> np.ndarray:
+    """q_z(angle) (x) q: a rotation about world z composed with q (Hamilton product, Sola (2017)
+    eq. 12, with q_z = (cos a/2, 0, 0, sin a/2)): the quaternion of Rz(angle) R(q), without
+    scipy's per-call overhead."""
+    c, s = np.cos(0.5 * angle), np.sin(0.5 * angle)
+    w, x, y, z = q_wxyz
+    return np.array([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w])
+
+
+class PdrLiveTracker:
+    """``LiveTracker`` (tools.live.tracker protocol) on the PDR-propagated filter (module docstring).
+
+    ``vlp=False`` builds it without a VLP stage: fixes then come through ``on_fix`` only (tests,
+    or fixes from another source)."""
+
+    def __init__(self, room: Room | None, camera: CameraModel | None, imu_model: ImuModel | None = None, *,
+                 vlp_config: Any = None, pdr_config: Any = None, pdr_filter_config: Any = None,
+                 config: TrackerConfig | None = None, live: PdrLiveConfig | None = None, vlp: bool = True):
+        from fusion.pdr_filter import PdrFilterConfig
+        from pdr.config import PdrConfig
+        from pdr.online import OnlinePdr
+
+        self.config = config or TrackerConfig()
+        self.live = live or PdrLiveConfig()
+        self.pdr_config = pdr_config or PdrConfig()
+        self.filter_config = pdr_filter_config or PdrFilterConfig()
+        self._OnlinePdr = OnlinePdr
+        self._pdr = self._new_pdr()
+        self._feed = None
+        if vlp:
+            if room is None or camera is None:
+                raise ConfigError("PdrLiveTracker with VLP needs a room and a camera model")
+            from tools.live.vlp_stage import VlpStage
+            from tools.pipeline import tracker_vlp_config
+
+            vcfg = replace(vlp_config or tracker_vlp_config(), hop=self.config.vlp_hop)
+            self.vlp_config = vcfg
+            self._feed = VlpFeed(VlpStage(room, camera, vcfg, mode=self.config.vlp_mode, hop=self.config.vlp_hop),
+                                 camera.rate_hz, self.config.max_frame_gap_periods)
+        self._events: list[TrackerEvent] = []
+        self._prev_t: int | None = None
+        self._restart_t: int | None = None  # first IMU sample after the last hole (None: start-up)
+        self._waiting: deque[tuple[PoseMeasurement, int | None]] = deque()  # fixes before the start
+        self._last_fix: PoseMeasurement | None = None
+        self._last_result_t: int | None = None
+        self._last_frame_t: int | None = None
+        self._late_examples: list[dict] = []
+        self._setup: FilterSetup | None = None
+        self._ck: PdrState | None = None
+        self._fixes: list[_FixEntry] = []  # received after the checkpoint, by (t_ns, seq)
+        self._steps: list[_Step] = []  # final, after the checkpoint
+        self._provisional: list[_Step] = []
+        self._seq = 0
+        self._z_committed: deque[float] = deque(maxlen=self.live.max_z_values)
+        self._committed: deque[tuple[int, np.ndarray]] = deque(maxlen=self.live.max_committed_steps)
+        self._head: PdrState | None = None
+        self._cache: list[_Done] = []
+        self._head_step: _Step | None = None
+        self._last_committed_step: _Step | None = None
+        self._unannounced: list[_FixEntry] = []
+        self._head_z = float("nan")
+        self._dirty = False
+        self._since_update = 0
+        self._R_ahrs: np.ndarray | None = None
+        self._q_ahrs: np.ndarray | None = None
+        self._update_ms: deque[float] = deque(maxlen=2000)
+        self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0, "fixes_dropped": 0,
+                       "fixes_late": 0, "fixes_accepted": 0, "fixes_gated": 0, "fixes_reanchored": 0,
+                       "fixes_tilt_rejected": 0,
+                       "steps_final": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0}
+
+    def _new_pdr(self):
+        return self._OnlinePdr(self.pdr_config, buffer_s=self.live.buffer_s, final_lag_s=self.live.final_lag_s)
+
+    # -- protocol ----------------------------------------------------------------------------
+    def drain_events(self) -> list[TrackerEvent]:
+        events, self._events = self._events, []
+        return events
+
+    def stats(self) -> dict:
+        upd = np.asarray(self._update_ms)
+        out = {**self.counts, "motion": "handheld", "tracking": self._ck is not None,
+               "pending_fixes": len(self._fixes), "pending_steps": len(self._steps),
+               "provisional_steps": len(self._provisional), "vlp_mode": self.config.vlp_mode,
+               "vlp_hop": self.config.vlp_hop,
+               "pdr_update_ms_p50": float(np.median(upd)) if len(upd) else None,
+               "pdr_update_ms_max": float(upd.max()) if len(upd) else None,
+               "late_fix_examples": list(self._late_examples)}
+        if self._feed is not None:
+            out.update(self._feed.stats())
+        return out
+
+    def close(self) -> None:
+        if self._feed is not None:
+            self._feed.close()
+
+    def poll(self) -> None:
+        if self._feed is None:
+            return
+        for result, frame_t_ns in self._feed.take():
+            self.counts["vlp_results"] += 1
+            self._events.append(TrackerEvent("vlp", int(result.t_ns), result, frame_t_ns))
+            self._last_result_t = max(self._last_result_t or int(result.t_ns), int(result.t_ns))
+            if result.measurement is not None:
+                self.on_fix(result.measurement, frame_t_ns)
+
+    def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
+        self.counts["frames"] += 1
+        self._last_frame_t = int(t_ns)
+        if self._feed is not None:
+            gap = self._feed.push(int(t_ns), image)
+            if gap is not None:
+                self.counts["frame_gaps"] += 1
+                self._events.append(TrackerEvent("frame_gap", int(t_ns), gap, int(t_ns)))
+        self.poll()
+        return self.current()
+
+    def on_fix(self, fix: PoseMeasurement, frame_t_ns: int | None = None) -> None:
+        """A fix (in t_ns order, as the VLP worker delivers them) for the filter."""
+        self.counts["fixes"] += 1
+        t = int(fix.t_ns)
+        self._last_result_t = max(self._last_result_t or t, t)
+        if self._last_fix is None or t >= self._last_fix.t_ns:
+            self._last_fix = fix
+        if self._ck is None:
+            self._waiting.append((fix, frame_t_ns))
+            while len(self._waiting) > self.config.max_pending_fixes:
+                self._drop(*self._waiting.popleft())
+            return
+        if t <= self._ck.t_ns:
+            self.counts["fixes_late"] += 1
+            if len(self._late_examples) < 5:  # ms behind the checkpoint / newest IMU / newest frame
+                self._late_examples.append({k: round((v - t) * 1e-6, 1) for k, v in (
+                    ("checkpoint", self._ck.t_ns), ("imu", self._pdr.newest_t_ns or t),
+                    ("frame", self._last_frame_t or t), ("result", self._last_result_t or t))})
+            t = self._ck.t_ns
+        c = self.filter_config
+        needs_ahrs = (getattr(c, "max_tilt_error_rad", None) is not None
+                      or getattr(c, "fix_heading_sigma_floor_rad", None) is not None)
+        entry = _FixEntry(t, self._seq, fix, frame_t_ns, self._ahrs_room_at(int(fix.t_ns)) if needs_ahrs else None)
+        self._seq += 1
+        self._fixes.append(entry)
+        self._unannounced.append(entry)
+        self._fixes.sort(key=lambda e: (e.t_ns, e.seq))
+        self._dirty = True
+        if len(self._fixes) > self.live.max_pending_fixes:  # bounded: commit up to the oldest
+            self._commit(max(self._fixes[0].t_ns, self._ck.t_ns + 1))
+
+    def current(self) -> Estimate | None:
+        if self._ck is not None and self._head is not None and self._prev_t is not None:
+            return self._estimate(self._prev_t)
+        fix = self._last_fix
+        if fix is None:
+            return None
+        return Estimate("vlp", int(fix.t_ns), fix.p_m, fix.R_world_from_body, np.asarray(fix.cov)[:3, :3])
+
+    def on_imu(self, t_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> Estimate | None:
+        t_ns = int(t_ns)
+        self.counts["imu"] += 1
+        self.poll()
+        if self._prev_t is not None and t_ns - self._prev_t > self.config.max_imu_gap_s * 1e9:
+            self.counts["imu_gaps"] += 1
+            self._events.append(TrackerEvent("imu_gap", t_ns, t_ns - self._prev_t))
+            self._reset(t_ns)
+        elif self._prev_t is not None and t_ns <= self._prev_t:
+            return None  # out of order or repeated: the buffer needs increasing time
+        self._prev_t = t_ns
+        self._pdr.push(t_ns, gyro_rad_s, accel_m_s2)
+        self._since_update += 1
+        if self._ck is None:
+            if not self._try_start():
+                return None
+        elif self._since_update >= self.live.update_every:
+            self._update()
+        if self._dirty:
+            self._replay()
+        est = self._estimate(t_ns)
+        for e in self._unannounced:  # the pose just made includes them: latency ends here
+            self.counts["fixes_fused"] += 1
+            self._events.append(TrackerEvent("fix_fused", t_ns, e.fix, e.frame_t_ns))
+        self._unannounced = []
+        return est
+
+    # -- internals ---------------------------------------------------------------------------
+    def _drop(self, fix: PoseMeasurement, frame_t_ns: int | None) -> None:
+        self.counts["fixes_dropped"] += 1
+        self._events.append(TrackerEvent("fix_dropped", int(fix.t_ns), fix, frame_t_ns))
+
+    def _reset(self, t_ns: int) -> None:
+        """Drop the filter and the IMU buffer (an IMU hole): start again from the next fix."""
+        self._pdr = self._new_pdr()
+        for e in self._unannounced:
+            self._drop(e.fix, e.frame_t_ns)
+        self._ck = self._head = self._setup = self._head_step = self._last_committed_step = None
+        self._fixes, self._steps, self._provisional, self._unannounced, self._cache = [], [], [], [], []
+        self._committed.clear()
+        while self._waiting:
+            self._drop(*self._waiting.popleft())
+        self._z_committed.clear()
+        self._restart_t = t_ns
+        self._R_ahrs = self._q_ahrs = None
+        self._dirty = False
+
+    def _ahrs_room_at(self, t_ns: int) -> np.ndarray | None:
+        """Room-frame AHRS attitude at the first sample at or after ``t_ns`` (clamped to the
+        buffer), as ``PdrFilter.ahrs_at``."""
+        R = self._pdr.attitude_at(t_ns)
+        if R is None or self._setup is None:
+            return None
+        return _rz(self._setup.yaw0_rad) @ R
+
+    def _try_start(self) -> bool:
+        """Start at the newest fix received (after the last IMU hole) once the AHRS has its tilt;
+        with ``max_tilt_error_rad``, only at a fix whose tilt agrees with the AHRS
+        (``fusion.pdr_filter.first_consistent_fix``)."""
+        while self._waiting and self._restart_t is not None and self._waiting[0][0].t_ns < self._restart_t:
+            self._drop(*self._waiting.popleft())
+        if not self._waiting or not self._pdr.ready:
+            return False
+        first, frame_t = self._waiting.pop()
+        while self._waiting:
+            self._drop(*self._waiting.popleft())
+        R_fix = self._pdr.attitude_at(int(first.t_ns))  # AHRS frame (yaw of the first sample 0)
+        max_tilt = getattr(self.filter_config, "max_tilt_error_rad", None)
+        if max_tilt is not None and first.R_world_from_body is not None and R_fix is not None:
+            from fusion.pdr_filter import tilt_error_rad
+
+            if tilt_error_rad(first.R_world_from_body, R_fix) > max_tilt:
+                self._drop(first, frame_t)
+                return False
+        self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body)
+        self._z_committed.append(float(first.p_m[2]))
+        self.counts["filter_inits"] += 1
+        self.counts["fixes_fused"] += 1
+        self.counts["fixes_accepted"] += 1
+        self._events.append(TrackerEvent("filter_init", int(self._prev_t), first, frame_t))
+        self._events.append(TrackerEvent("fix_fused", int(self._prev_t), first, frame_t))
+        self._update()
+        self._replay()
+        return True
+
+    def _update(self) -> None:
+        """AHRS chunk + step detection, new final steps into the events, commit, mark the head dirty."""
+        t0 = time.perf_counter()
+        self._since_update = 0
+        steps = self._pdr.update()
+        att = self._pdr.attitude()
+        self._R_ahrs, self._q_ahrs = (None, None) if att is None else (att[1], att[2])
+        yaw0 = self._setup.yaw0_rad
+        rows = [_Step(int(t), int(s), float(L), float(h) + yaw0, bool(f))
+                for t, s, L, h, f in zip(steps.t_ns, steps.start_t_ns, steps.length_m, steps.heading_rad, steps.final)]
+        for row in rows:
+            if row.final and row.t_ns > self._ck.t_step_ns:  # run_pdr_fused: steps after the first fix
+                self._steps.append(row)
+                self.counts["steps_final"] += 1
+        self._provisional = [r for r in rows if not r.final and r.t_ns > self._ck.t_step_ns]
+        self._dirty = True
+        horizon = self._pdr.final_horizon_t_ns()
+        if horizon is not None:
+            self._commit(min(horizon, self._fix_horizon()))
+        self._update_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _fix_horizon(self) -> int:
+        """No fix still to come describes an instant before this: the newest VLP result (they come
+        in time order), or, when results stall, ``max_fix_delay_s`` before the newest frame (a
+        window ending at a newer frame is centred later) -- before the newest IMU sample when
+        there is no camera or it has been silent for ``max_camera_silence_s`` (IMU clock)."""
+        newest = self._pdr.newest_t_ns
+        delay = int(self.live.max_fix_delay_s * 1e9)
+        ref = newest
+        if self._last_frame_t is not None and newest - self._last_frame_t < self.live.max_camera_silence_s * 1e9:
+            ref = min(newest, self._last_frame_t)
+        return max(self._last_result_t if self._last_result_t is not None else -(2**62), ref - delay)
+
+    def _events_after_checkpoint(self) -> list[tuple[int, int, Any]]:
+        """(t_ns, kind, item) of the pending fixes and final and provisional steps, in the order
+        ``run_pdr_fused`` applies them (a fix at or before a step's instant goes first)."""
+        events = [(e.t_ns, FIX, e) for e in self._fixes]
+        events += [(st.t_ns, STEP, st) for st in self._steps + self._provisional]
+        events.sort(key=lambda ev: (ev[0], ev[1], ev[2].seq if ev[1] == FIX else 0))
+        return events
+
+    @staticmethod
+    def _same(done: _Done, kind: int, item: Any) -> bool:
+        """Can the cached state after ``done`` stand for ``item``?  Fixes and final steps: only
+        the very same event; provisional steps: the same peak, length and heading within 0.1 mm /
+        0.1 mrad (they move a little as samples come in; the head is an output, not the record)."""
+        if done.kind != kind:
+            return False
+        if kind == FIX or done.item is item:
+            return done.item is item
+        a, b = done.item, item
+        return (not a.final and not b.final and a.t_ns == b.t_ns and a.start_t_ns == b.start_t_ns
+                and abs(a.length_m - b.length_m) <= 1e-4 and abs(a.heading_rad - b.heading_rad) <= 1e-4)
+
+    def _replay(self) -> None:
+        """The head: the checkpoint + the events after it, re-applied from the first one that
+        changed since the last replay (the states after the others are cached)."""
+        events = self._events_after_checkpoint()
+        i, cache = 0, self._cache
+        while i < len(events) and i < len(cache) and self._same(cache[i], events[i][1], events[i][2]):
+            i += 1
+        del cache[i:]
+        state = cache[-1].state if cache else self._ck
+        for _, kind, item in events[i:]:
+            if kind == FIX:
+                state, outcome, _ = apply_fix(state, item.fix, self._setup, item.R_ahrs)
+            else:
+                state, outcome = apply_step(state, item.t_ns, item.length_m, item.heading_rad, self._setup), None
+            cache.append(_Done(kind, item, state, outcome))
+        last_step = self._last_committed_step
+        z = list(self._z_committed)
+        for done in cache:
+            if done.kind == STEP:
+                last_step = done.item
+            elif done.outcome == "accepted":
+                z.append(float(done.item.fix.p_m[2]))
+        self._head, self._head_step = state, last_step
+        self._head_z, self._dirty = float(np.median(z)), False
+
+    def _commit(self, horizon_ns: int) -> None:
+        """Make every event up to ``horizon_ns`` part of the checkpoint, for good (its states are
+        the head's cached ones: the same functions on the same events in the same order)."""
+        if self._ck is None or horizon_ns <= self._ck.t_ns:
+            return
+        if self._dirty:
+            self._replay()
+        n = 0
+        for done in self._cache:
+            if done.item.t_ns > horizon_ns or (done.kind == STEP and not done.item.final):
+                break
+            n += 1
+        for done in self._cache[:n]:
+            if done.kind == FIX:
+                self.counts[_OUTCOME_COUNT[done.outcome]] += 1
+                if done.outcome == "accepted":
+                    self._z_committed.append(float(done.item.fix.p_m[2]))
+            else:
+                self._committed.append((done.item.t_ns, done.state.x.copy()))
+                self._last_committed_step = done.item
+        state = self._cache[n - 1].state if n else self._ck
+        self._ck = replace(state, t_ns=max(state.t_ns, int(horizon_ns)))
+        done_fixes = {id(d.item) for d in self._cache[:n] if d.kind == FIX}
+        done_steps = {id(d.item) for d in self._cache[:n] if d.kind == STEP}
+        del self._cache[:n]
+        self._fixes = [e for e in self._fixes if id(e) not in done_fixes]
+        self._steps = [st for st in self._steps if id(st) not in done_steps]
+
+    def _estimate(self, t_ns: int) -> Estimate:
+        h = self._head
+        x = h.x
+        p = np.array([x[0], x[1], self._head_z])
+        R = q = None
+        if self._R_ahrs is not None:
+            yaw = x[2] + self._setup.yaw0_rad
+            R = _rz(yaw) @ self._R_ahrs
+            q = _qz_times(yaw, self._q_ahrs)
+        s = self._head_step
+        if s is not None and R is not None and self.live.extrapolate_max_steps > 0:
+            from pdr.heading import heading_from_attitude
+
+            period = max(s.t_ns - s.start_t_ns, 1)
+            frac = min(self.live.extrapolate_max_steps, max(0.0, (t_ns - s.t_ns) / period))
+            psi = float(heading_from_attitude(R, self.pdr_config.right_axis_body)) + self.pdr_config.heading_offset_rad
+            step = frac * x[3] * s.length_m
+            p[:2] += step * np.array([-np.sin(psi), np.cos(psi)])
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = h.P[:2, :2]
+        cov[2, 2] = self.filter_config.fix_sigma_floor_m**2
+        return Estimate("fused", int(t_ns), p, R, cov, q)
+
+    def committed_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_ns (K,), state after each committed step (K, 4)) since the last (re)start."""
+        if not self._committed:
+            return np.zeros(0, np.int64), np.zeros((0, 4))
+        t, x = zip(*self._committed)
+        return np.array(t, np.int64), np.array(x)
