@@ -83,7 +83,8 @@ def replay_once(root: Path, out_dir: Path) -> dict:
 def bench() -> dict:
     import cv2
 
-    from datasets.recording import _png_codec, read_recording
+    from datasets.png import png_codec
+    from datasets.recording import read_recording
     from datasets.sim import simulate
 
     pinned = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
@@ -117,7 +118,7 @@ def bench() -> dict:
     out.update(median["parts"])
     out["cpu_breakdown_s"] = {k[:-2]: round(v, 3) for k, v in median["parts_cpu"].items()}
     out.update({
-        "png_decoder": _png_codec()[2],
+        "png_decoder": png_codec()[2],
         "decode_walk_s_per_wall_s": duration / median["parts"]["decode_s"],
         "opencv_decode_walk_s_per_wall_s": duration / opencv_decode,
         "mcap_mb_per_min": median["mcap_bytes"] / 1e6 / minutes,

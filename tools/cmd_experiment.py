@@ -17,14 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     parser.add_argument("--quick", action="store_true", help="few estimates and settings (seconds, for tests)")
     parser.add_argument("--plots", default=None, metavar="DIR", help="walk experiments: write error heat maps (PNG) here")
-    parser.add_argument("--room", default=None, metavar="ROOM.yaml",
-                        help="walk experiments: a room calibrated by `refrec calibrate` for the VLP ranging "
-                             "(default: the simulator's fixture parameters, oracle)")
-    parser.add_argument("--ranging", default="oracle_fixtures", choices=("oracle_fixtures", "default"),
-                        help="walk experiments without --room: oracle fixtures or calibration-free sech")
-    parser.add_argument("--seeds", type=int, default=3, help="walk experiments: number of seeds from --seed")
-    parser.add_argument("--recordings", default=None, metavar="DIR",
-                        help="walk experiments: keep the simulated recordings here and reuse them")
+    from tools.cmd_experiment_walks import add_walk_options
+
+    add_walk_options(parser)
 
 
 def _f(v, nd=3) -> str:

@@ -16,6 +16,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first seed (three seeds unless --quick)")
     parser.add_argument("--quick", action="store_true", help="one seed and a short walk")
     parser.add_argument("--plots", default=None, metavar="DIR", help="write error heat maps (PNG) here")
+    add_walk_options(parser)
+
+
+def add_walk_options(parser: argparse.ArgumentParser) -> None:
+    """The walk-only options (also on ``refrec experiment``)."""
     parser.add_argument("--room", default=None, metavar="ROOM.yaml",
                         help="a room calibrated by `refrec calibrate` (e.g. on paper-calib) for the VLP ranging; "
                              "default: the simulator's fixture parameters (oracle)")

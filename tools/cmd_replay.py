@@ -22,6 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "handheld-imu = strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart")
     parser.add_argument("--vlp-hop", type=int, default=None, metavar="N",
                         help="frames between VLP solves (default 5 = 10 fixes/s at 50 fps; 1 = every frame)")
+    parser.add_argument("--config", metavar="FILE.json",
+                        help="override parts of the configuration: a JSON object in the shape of the logged "
+                             "configuration (ReplayConfig.to_dict), e.g. "
+                             "'{\"pdr_filter\": {\"max_tilt_error_rad\": null}}'; keys it names replace the "
+                             "preset's, the rest stay")
     parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
     parser.add_argument("--rrd", metavar="RUN.rrd", help="log every stage to this rerun recording")
     parser.add_argument("--raw-every", type=int, default=None, metavar="N",
@@ -45,6 +50,36 @@ def load_input(path: str):
     return read_recording(path), None
 
 
+def read_config_override(path: str) -> dict:
+    """The JSON object of ``--config``; a file that is not one is a ConfigError naming the
+    file and line."""
+    import json
+    from pathlib import Path
+
+    from datasets.errors import ConfigError
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the configuration ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}:{exc.lineno}: not JSON ({exc.msg})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}:1: expected a JSON object of configuration parts")
+    return data
+
+
+def merge_config(base: dict, override: dict) -> dict:
+    """``base`` with ``override``'s keys replacing its own, recursively into nested objects."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_config(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
@@ -63,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         print("configuration: the one logged in the MCAP")
     else:
         config = ReplayConfig.preset(args.motion or "handheld", names)
+    if getattr(args, "config", None):
+        config = ReplayConfig.from_dict(merge_config(config.to_dict(), read_config_override(args.config)))
     if args.vlp_hop is not None:
         from dataclasses import replace
 

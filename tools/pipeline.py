@@ -65,10 +65,21 @@ def _fusion_config_default():
     return FusionConfig()
 
 
+HANDHELD_MAX_TILT_ERROR_DEG = 20.0
+
+
 def _pdr_filter_default():
+    """The handheld `fused` filter: ``PdrFilterConfig`` plus the tilt check (a VLP fix whose
+    pitch / roll disagree with the AHRS's gravity tilt by more than 20 deg is dropped: a wrong
+    tilt comes with a wrong position).  Measured with ``/tmp``-free commands in README "Simulated
+    walk" on paper-walk seeds 1, 2, 3 (calibrated paper room): fused horizontal p90 0.93 / 0.73 /
+    0.64 m without the check, 0.60 / 0.65 / 0.62 m with it (20 deg came from the gating work on
+    seeds 0-2; seed 3 was not used to choose it)."""
+    import math
+
     from fusion.pdr_filter import PdrFilterConfig
 
-    return PdrFilterConfig()
+    return PdrFilterConfig(max_tilt_error_rad=math.radians(HANDHELD_MAX_TILT_ERROR_DEG))
 
 
 def _pdr_config_default():
@@ -249,36 +260,10 @@ def _describe_poi(s: dict[str, Any]) -> str:
     return f"poi_layout={s.get('poi_layout')}, poi_size_px={s.get('poi_size_px')}, linearize={s.get('linearize')}"
 
 
-class _PoiMeans:
-    """A frame already reduced to its POI means (from a log), pushed like a frame."""
-
-    __slots__ = ("values",)
-
-    def __init__(self, values: np.ndarray):
-        self.values = values
-
-
 def _vlp_estimator(room: Room, camera: Any, vlp_config: Any):
-    """A ``vlp.estimator.VlpEstimator`` that also takes ``_PoiMeans`` and keeps the POI means of
-    the last frame pushed (``last_poi_means``) for the log.
-
-    It overrides the estimator's ``_intensities`` (frame -> POI means), its only per-frame input.
-    A public ``VlpEstimator.push_intensities`` would make this subclass unnecessary."""
     from vlp.estimator import VlpEstimator
 
-    if not callable(getattr(VlpEstimator, "_intensities", None)):
-        raise RefrecError("vlp.estimator.VlpEstimator has no _intensities(frame) any more; "
-                          "tools.pipeline._vlp_estimator needs updating")
-
-    class LoggingVlpEstimator(VlpEstimator):
-        last_poi_means: np.ndarray | None = None
-
-        def _intensities(self, frame: Any) -> np.ndarray:
-            x = frame.values if isinstance(frame, _PoiMeans) else super()._intensities(frame)
-            self.last_poi_means = x
-            return x
-
-    return LoggingVlpEstimator(room, camera, vlp_config)
+    return VlpEstimator(room, camera, vlp_config)
 
 
 def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any | None = None,
@@ -315,7 +300,7 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
         start, start_cpu = clock(), cpu_clock()
         frame = frames.load(i) if logged is None else None  # (a log's previews: the writers' close)
         decoded, decoded_cpu = clock(), cpu_clock()
-        r = est.push(t_ns, frame if logged is None else _PoiMeans(logged[i]))
+        r = est.push(t_ns, frame) if logged is None else est.push_intensities(t_ns, logged[i])
         decode_s += decoded - start
         decode_cpu += decoded_cpu - start_cpu
         vlp_s += clock() - decoded

@@ -46,7 +46,7 @@ Tune/test split: traces sorted by floor/name, even positions tune, odd positions
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

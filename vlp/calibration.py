@@ -69,9 +69,8 @@ from datasets.records import CameraModel, Recording, Room
 
 from .config import VlpConfig
 from .multipath import FloorCorrection, MultipathFitConfig, empty_correction, fit_floor_correction
-from .estimator import batch_amplitudes, window_times_ns
-from .spectrum import (AmplitudeCorrection, amplitude_noise, amplitudes, corrected_window_spectrum,
-                       led_bins_checked, noise_bins_for, window_end_indices)
+from .estimator import batch_amplitudes, window_setup
+from .spectrum import amplitude_noise, amplitudes, corrected_window_spectrum
 from .floorpoint import amplitude_weights
 from .intensity import linearisation_lut, poi_means
 from .joint import floor_points_from_pose
@@ -364,13 +363,7 @@ def detrended_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: Ca
     sinusoid coefficients give the amplitudes exactly as ``vlp.spectrum.amplitudes`` (eq. 4, 6
     corrections included).  Same returns as ``batch_amplitudes``.
     """
-    N = config.window_frames
-    f = room.led_frequencies_hz
-    q = led_bins_checked(f, camera.rate_hz, N)
-    qn = noise_bins_for(q, N, config.noise_bins)
-    corr = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s, config.poi_size_px,
-                                          config.exposure_correction)
-    ends = window_end_indices(len(x), N, hop)
+    N, f, q, qn, corr, ends = window_setup(room, camera, config, len(x), hop)
     t_s = (np.asarray(t_ns, np.int64) - int(t_ns[0])) * 1e-9
     fn = qn * camera.rate_hz / N
     w = 2.0 * np.pi * np.concatenate([f, fn])

@@ -193,6 +193,18 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
                      **common)
 
 
+def window_setup(room: Room, camera: CameraModel, config: VlpConfig, n_frames: int, hop: int):
+    """What every batch window fit shares: (N, LED frequencies, their aliased bins (eq. 3), the
+    noise bins, the eq. (4, 6) amplitude correction, the last frame index of each window)."""
+    N = config.window_frames
+    f = room.led_frequencies_hz
+    q = led_bins_checked(f, camera.rate_hz, N)
+    qn = noise_bins_for(q, N, config.noise_bins)
+    corr = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s, config.poi_size_px,
+                                          config.exposure_correction)
+    return N, f, q, qn, corr, window_end_indices(n_frames, N, hop)
+
+
 def batch_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: CameraModel,
                      config: VlpConfig = VlpConfig(), hop: int | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -203,14 +215,8 @@ def batch_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: Camera
     frames (default ``config.hop``).  With ``config.timing_correction`` each window is fitted on
     its own corrected instants (``vlp.spectrum.corrected_window_spectrum``), else eq. (3).
     """
-    N = config.window_frames
     hop = hop or config.hop
-    f = room.led_frequencies_hz
-    q = led_bins_checked(f, camera.rate_hz, N)
-    qn = noise_bins_for(q, N, config.noise_bins)
-    corr = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s, config.poi_size_px,
-                                          config.exposure_correction)
-    ends = window_end_indices(len(x), N, hop)
+    N, f, q, qn, corr, ends = window_setup(room, camera, config, len(x), hop)
     k = len(q)
     if config.timing_correction:
         t_s = (np.asarray(t_ns, np.int64) - int(t_ns[0])) * 1e-9
@@ -267,6 +273,7 @@ class VlpEstimator:
         self._prev_xy: np.ndarray | None = None
         self._index = patch_index(self.layout, camera.width)
         self._up_in_body: np.ndarray | None = None
+        self.last_poi_means: np.ndarray | None = None  # (P,) of the last frame pushed
         self._up_sigma_rad = 0.02
 
     def set_gravity(self, up_in_body: np.ndarray | None, sigma_rad: float = 0.02) -> None:
@@ -284,10 +291,16 @@ class VlpEstimator:
         return poi_means(frame, self.layout, index=self._index)
 
     def push(self, t_ns: int, frame: np.ndarray) -> VlpResult | None:
+        """One camera frame: its POI means (``_intensities``), then ``push_intensities``."""
+        return self.push_intensities(t_ns, self._intensities(frame))
+
+    def push_intensities(self, t_ns: int, poi_means: np.ndarray) -> VlpResult | None:
+        """One frame already reduced to its (P,) POI means (e.g. logged by a replay), the
+        estimator's only per-frame input; kept as ``last_poi_means``."""
         n = self._sdft.count
         N = self.config.window_frames
         self._t[n % N] = t_ns
-        x = self._intensities(frame)
+        x = self.last_poi_means = np.asarray(poi_means, dtype=float)
         if self.config.timing_correction:
             if self._t0_ns is None:
                 self._t0_ns = int(t_ns)

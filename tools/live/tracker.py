@@ -25,7 +25,6 @@ Stream holes (CONVENTIONS/RECORDING: gaps are data):
 """
 from __future__ import annotations
 
-import threading
 from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
