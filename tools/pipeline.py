@@ -71,8 +71,8 @@ HANDHELD_MAX_TILT_ERROR_DEG = 20.0
 def _pdr_filter_default():
     """The handheld `fused` filter: ``PdrFilterConfig`` plus the tilt check (a VLP fix whose
     pitch / roll disagree with the AHRS's gravity tilt by more than 20 deg is dropped: a wrong
-    tilt comes with a wrong position).  Measured with ``/tmp``-free commands in README "Simulated
-    walk" on paper-walk seeds 1, 2, 3 (calibrated paper room): fused horizontal p90 0.93 / 0.73 /
+    tilt comes with a wrong position).  Measured with the commands of README "The same on other
+    walks" on paper-walk seeds 1, 2, 3 (calibrated paper room): fused horizontal p90 0.93 / 0.73 /
     0.64 m without the check, 0.60 / 0.65 / 0.62 m with it (20 deg came from the gating work on
     seeds 0-2; seed 3 was not used to choose it)."""
     import math
