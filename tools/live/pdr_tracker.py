@@ -388,7 +388,7 @@ class PdrLiveTracker:
         fix = self._last_fix
         if fix is None:
             return None
-        return Estimate("vlp", int(fix.t_ns), fix.p_m, fix.R_world_from_body, np.asarray(fix.cov)[:3, :3])
+        return Estimate.from_fix(fix)
 
     def on_imu(self, t_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> Estimate | None:
         t_ns = int(t_ns)

@@ -424,8 +424,7 @@ class LiveRunner:
                 self.pump.call("on_vlp", ev.payload)
                 fix = ev.payload.measurement
                 if fix is not None:
-                    self._output(Estimate("vlp", int(fix.t_ns), fix.p_m, fix.R_world_from_body,
-                                          np.asarray(fix.cov)[:3, :3]), latest=False)
+                    self._output(Estimate.from_fix(fix), latest=False)
             elif ev.kind == "fix_fused" and ev.frame_t_ns is not None:
                 arrival = self._frame_arrivals.get(ev.frame_t_ns)
                 if arrival is not None:

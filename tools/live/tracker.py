@@ -49,6 +49,11 @@ class Estimate:
     cov_p: np.ndarray | None = None  # (3, 3)
     q_wxyz: np.ndarray | None = None  # the same attitude as a quaternion, when the tracker has it
 
+    @classmethod
+    def from_fix(cls, fix) -> "Estimate":
+        """A VLP fix (``PoseMeasurement``) as an output, while no filter runs."""
+        return cls("vlp", int(fix.t_ns), fix.p_m, fix.R_world_from_body, np.asarray(fix.cov)[:3, :3])
+
 
 @dataclass(frozen=True)
 class TrackerEvent:
@@ -241,7 +246,7 @@ class PipelineTracker:
         fix = self._last_fix
         if fix is None:
             return None
-        return Estimate("vlp", int(fix.t_ns), fix.p_m, fix.R_world_from_body, np.asarray(fix.cov)[:3, :3])
+        return Estimate.from_fix(fix)
 
     def on_imu(self, t_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> Estimate | None:
         t_ns = int(t_ns)
