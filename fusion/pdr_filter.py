@@ -217,28 +217,13 @@ class PdrFilter:
                                 (int(t_ns) - t_prev_step) * 1e-9, cfg)
             return x, P, rej, None
         f = item
-        if cfg.max_tilt_error_rad is not None and f.R_world_from_body is not None:
-            tilt = tilt_error_rad(f.R_world_from_body, self.ahrs_at(int(f.t_ns)))
-            if tilt > cfg.max_tilt_error_rad:  # not counted toward re-anchoring
-                return x, P, rej, PdrFixLog(int(f.t_ns), np.nan, self.threshold, False, "tilt")
-        R = f.cov[:2, :2] + np.eye(2) * cfg.fix_sigma_floor_m**2
-        x_new, P_new, nis, ok = update_position(x, P, f.p_m[:2], R, self.threshold)
-        if ok:
-            if cfg.fix_heading_sigma_floor_rad is not None and f.R_world_from_body is not None:
-                z, var = fix_heading_offset(f, self.ahrs_at(int(f.t_ns)))
-                x_new, P_new, _, _ = update_heading(x_new, P_new, z, var + cfg.fix_heading_sigma_floor_rad**2,
-                                                    self.threshold_heading)
-            return x_new, P_new, 0, PdrFixLog(int(f.t_ns), nis, self.threshold, True, "accepted")
-        if rej + 1 >= cfg.max_consecutive_rejections:
-            x = x.copy()
-            x[:2] = f.p_m[:2]
-            P = P.copy()
-            P[:2, :] = 0.0
-            P[:, :2] = 0.0
-            P[:2, :2] = R
-            P[2, 2] = max(P[2, 2], self._sig_h**2)
-            return x, P, 0, PdrFixLog(int(f.t_ns), nis, self.threshold, True, "reanchor")
-        return x, P, rej + 1, PdrFixLog(int(f.t_ns), nis, self.threshold, False, "gated")
+        R_ahrs = None
+        if f.R_world_from_body is not None and (cfg.max_tilt_error_rad is not None
+                                                or cfg.fix_heading_sigma_floor_rad is not None):
+            R_ahrs = self.ahrs_at(int(f.t_ns))
+        x, P, rej, decision, nis = apply_fix(x, P, rej, f, R_ahrs, cfg, self.threshold, self.threshold_heading,
+                                             self._sig_h)
+        return x, P, rej, PdrFixLog(int(f.t_ns), nis, self.threshold, decision in ("accepted", "reanchor"), decision)
 
     def _replay_from(self, i: int) -> None:
         """Recompute the states of events i, i+1, ... from the state before event i."""
@@ -475,3 +460,38 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
         filt.update(fixes[fi])
         fi += 1
     return filt.result(imu.t_ns)
+
+
+def apply_fix(x: np.ndarray, P: np.ndarray, rejections: int, fix: PoseMeasurement, R_ahrs: np.ndarray | None,
+              config: PdrFilterConfig, threshold: float, threshold_heading: float,
+              sigma_heading_rad: float) -> tuple[np.ndarray, np.ndarray, int, str, float]:
+    """One fix on the state (x, P) after ``rejections`` consecutive gated fixes: the optional tilt
+    test against the AHRS attitude ``R_ahrs`` (``tilt_error_rad``; a dropped fix is not a
+    rejection), the gated position update (``update_position``, the fix's covariance plus
+    ``fix_sigma_floor_m``), the optional heading update (``fix_heading_offset`` /
+    ``update_heading``) and, after ``max_consecutive_rejections``, re-anchoring at the fix with
+    the heading variance raised to ``sigma_heading_rad``.  ``R_ahrs`` None (or a position-only
+    fix) skips both optional parts.  Returns (x, P, rejections, decision, NIS) with decision
+    "accepted" | "gated" | "reanchor" | "tilt"."""
+    has_att = fix.R_world_from_body is not None and R_ahrs is not None
+    if (config.max_tilt_error_rad is not None and has_att
+            and tilt_error_rad(fix.R_world_from_body, R_ahrs) > config.max_tilt_error_rad):
+        return x, P, rejections, "tilt", float("nan")
+    R = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+    x_new, P_new, nis, ok = update_position(x, P, fix.p_m[:2], R, threshold)
+    if ok:
+        if config.fix_heading_sigma_floor_rad is not None and has_att:
+            z, var = fix_heading_offset(fix, R_ahrs)
+            x_new, P_new, _, _ = update_heading(x_new, P_new, z, var + config.fix_heading_sigma_floor_rad**2,
+                                                threshold_heading)
+        return x_new, P_new, 0, "accepted", nis
+    if rejections + 1 >= config.max_consecutive_rejections:
+        x = x.copy()
+        x[:2] = fix.p_m[:2]
+        P = P.copy()
+        P[:2, :] = 0.0
+        P[:, :2] = 0.0
+        P[:2, :2] = R
+        P[2, 2] = max(P[2, 2], sigma_heading_rad**2)
+        return x, P, 0, "reanchor", nis
+    return x, P, rejections + 1, "gated", nis

@@ -61,6 +61,17 @@ def lambertian_irradiance(room: Room, floor_xy: np.ndarray) -> np.ndarray:
     return power * (m + 1.0) / (2.0 * np.pi) * cos**m * cos / D2
 
 
+def _modulation(room: Room, camera: CameraModel, pix: np.ndarray, n_frames: int, t0_ns: int):
+    """What both renderers share: LED frequencies and phases, the exposure time and its sinc
+    (eq. 4), each pixel's rolling-shutter row delay, and the frame stamps."""
+    f = room.led_frequencies_hz
+    ph = np.array([0.0 if l.phase_rad is None else l.phase_rad for l in room.leds])
+    tau = camera.exposure_s or 0.0
+    row_delay = pix[:, 1] * camera.line_time_s
+    t_ns = t0_ns + np.round(np.arange(n_frames) * 1e9 / camera.rate_hz).astype(np.int64)
+    return f, ph, tau, np.sinc(f * tau), row_delay, t_ns
+
+
 def render_frames(room: Room, camera: CameraModel, p_m, R_world_from_body, n_frames: int,
                   rng: np.random.Generator, *, t0_ns: int = 1_000_000_000, depth: float = 0.5,
                   full_scale: float = 1.2, noise_std: float = 0.0, albedo_texture: float = 0.0,
@@ -81,12 +92,7 @@ def render_frames(room: Room, camera: CameraModel, p_m, R_world_from_body, n_fra
     r2 = ((pix[:, 0] - cx) / fx) ** 2 + ((pix[:, 1] - cy) / fy) ** 2
     vign = 1.0 - shading * (1.0 - 1.0 / (1.0 + r2) ** 2)
     gain = albedo * vign
-    f = room.led_frequencies_hz
-    ph = np.array([0.0 if l.phase_rad is None else l.phase_rad for l in room.leds])
-    tau = camera.exposure_s or 0.0
-    sinc = np.sinc(f * tau)
-    row_delay = pix[:, 1] * camera.line_time_s
-    t_ns = t0_ns + np.round(np.arange(n_frames) * 1e9 / camera.rate_hz).astype(np.int64)
+    f, ph, tau, sinc, row_delay, t_ns = _modulation(room, camera, pix, n_frames, t0_ns)
     top = float(2**bit_depth - 1)
     frames = np.empty((n_frames, h, w), dtype=np.uint8 if bit_depth == 8 else np.uint16)
     for n in range(n_frames):
@@ -113,12 +119,7 @@ def render_poi_series(room: Room, camera: CameraModel, p_m, R_world_from_body, l
     E = lambertian_irradiance(room, pts[:, :2])
     E[~hits] = 0.0
     gain = 0.8 * (1.0 + albedo_texture * rng.standard_normal(len(pix)))
-    f = room.led_frequencies_hz
-    ph = np.array([0.0 if l.phase_rad is None else l.phase_rad for l in room.leds])
-    tau = camera.exposure_s or 0.0
-    sinc = np.sinc(f * tau)
-    row_delay = pix[:, 1] * camera.line_time_s
-    t_ns = t0_ns + np.round(np.arange(n_frames) * 1e9 / camera.rate_hz).astype(np.int64)
+    f, ph, tau, sinc, row_delay, t_ns = _modulation(room, camera, pix, n_frames, t0_ns)
     out = np.empty((n_frames, idx.shape[0]))
     for n in range(n_frames):
         t_mid = t_ns[n] * 1e-9 + row_delay[:, None] + tau / 2.0

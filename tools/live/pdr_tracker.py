@@ -152,35 +152,12 @@ def apply_fix(state: PdrState, fix: PoseMeasurement, setup: FilterSetup,
     ``max_consecutive_rejections``.  ``R_ahrs``: the room-frame AHRS attitude at the fix's instant
     (needed by the two optional parts).  Returns (state, "accepted" | "gated" | "reanchor" |
     "tilt", NIS)."""
-    from fusion.pdr_filter import update_position
+    from fusion.pdr_filter import apply_fix as filter_apply_fix
 
-    c = setup.config
-    t = max(state.t_ns, int(fix.t_ns))
-    has_att = fix.R_world_from_body is not None and R_ahrs is not None
-    if getattr(c, "max_tilt_error_rad", None) is not None and has_att:
-        from fusion.pdr_filter import tilt_error_rad
-
-        if tilt_error_rad(fix.R_world_from_body, R_ahrs) > c.max_tilt_error_rad:  # not a rejection
-            return replace(state, t_ns=t), "tilt", float("nan")
-    R = fix.cov[:2, :2] + np.eye(2) * c.fix_sigma_floor_m**2
-    x, P, nis, ok = update_position(state.x, state.P, fix.p_m[:2], R, setup.threshold)
-    if ok:
-        if getattr(c, "fix_heading_sigma_floor_rad", None) is not None and has_att:
-            from fusion.pdr_filter import fix_heading_offset, update_heading
-
-            z, var = fix_heading_offset(fix, R_ahrs)
-            x, P, _, _ = update_heading(x, P, z, var + c.fix_heading_sigma_floor_rad**2, setup.threshold_heading)
-        return replace(state, t_ns=t, x=x, P=P, rejections=0), "accepted", nis
-    if state.rejections + 1 >= c.max_consecutive_rejections:
-        x = state.x.copy()
-        x[:2] = fix.p_m[:2]
-        P = state.P.copy()
-        P[:2, :] = 0.0
-        P[:, :2] = 0.0
-        P[:2, :2] = R
-        P[2, 2] = max(P[2, 2], setup.sigma_heading_rad**2)
-        return replace(state, t_ns=t, x=x, P=P, rejections=0), "reanchor", nis
-    return replace(state, t_ns=t, rejections=state.rejections + 1), "gated", nis
+    x, P, rejections, decision, nis = filter_apply_fix(state.x, state.P, state.rejections, fix, R_ahrs, setup.config,
+                                                       setup.threshold, setup.threshold_heading,
+                                                       setup.sigma_heading_rad)
+    return replace(state, t_ns=max(state.t_ns, int(fix.t_ns)), x=x, P=P, rejections=rejections), decision, nis
 
 
 def apply_step(state: PdrState, t_ns: int, length_m: float, heading_rad: float, setup: FilterSetup) -> PdrState:
