@@ -4,10 +4,11 @@ Public API (all pure functions on frozen dataclasses, plus two small stateful sh
 
 - ``pdr.config``: ``PdrConfig``, ``StepDetectorConfig``, ``StepLengthConfig``, ``AhrsConfig``,
   ``ZeroVelocityConfig``.
-- ``pdr.steps``: ``detect_steps(t_ns, accel_m_s2, config) -> StepEvents``.
+- ``pdr.steps``: ``detect_steps(t_ns, accel_m_s2, config, *, rate_hz=None) -> StepEvents``.
 - ``pdr.length``: ``weinberg_length``, ``inverted_pendulum_chord``, ``vertical_position_m``,
-  ``vertical_bounce_m``, ``step_length_feature``, ``StepLengthModel`` (``lengths``, ``update``),
-  ``update_k``; ``StepLengthConfig.model`` picks Weinberg (default) or the inverted pendulum.
+  ``vertical_bounce_m``, ``step_rotation_rate``, ``rotation_factor``, ``step_length_feature``,
+  ``StepLengthModel`` (``lengths``, ``update``), ``update_k``; ``StepLengthConfig.model`` picks Weinberg
+  (default) or the inverted pendulum, ``StepLengthConfig.rotation_coef_s_per_rad`` a turn term (off by default).
 - ``pdr.heading``: ``run_ahrs(...) -> Attitude``, ``heading_from_attitude``, ``tilt_from_accel``.
 - ``pdr.tracker``: ``run_pdr(imu, start_p_m, start_yaw_rad, config, *, length_model, attitude) -> PdrResult``,
   ``zero_velocity(imu, config)``, ``standing_intervals``, ``gyro_bias_from_standing``,

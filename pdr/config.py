@@ -74,6 +74,9 @@ class StepLengthConfig:
     standard deviation of K, ``reference_sigma_m`` the noise of one reference distance and
     ``reference_sigma_fraction`` a further noise proportional to the distance (a chord between
     two fixes is shorter than a curved path).  ``gate_chi2`` rejects implausible references.
+    ``rotation_coef_s_per_rad`` (c, s/rad) shortens steps taken while the phone rotates: x is
+    multiplied by max(0, 1 - c |w|) with |w| the mean gyro norm over the step (walkers slow
+    down and shorten their steps in turns; 0 switches the term off).
     """
 
     weinberg_k: float = 0.37
@@ -88,6 +91,7 @@ class StepLengthConfig:
     reference_sigma_fraction: float = 0.05
     k_process_sigma_per_step: float = 0.0  # random walk of K per step (0: K is a constant)
     gate_chi2: float = 9.0  # reject a reference whose normalised innovation squared is larger
+    rotation_coef_s_per_rad: float = 0.0  # x *= max(0, 1 - c |w|), |w| the step's mean gyro norm
 
     def __post_init__(self) -> None:
         _positive("length.weinberg_k", self.weinberg_k)
@@ -105,6 +109,7 @@ class StepLengthConfig:
         _nonneg("length.reference_sigma_fraction", self.reference_sigma_fraction)
         _nonneg("length.k_process_sigma_per_step", self.k_process_sigma_per_step)
         _positive("length.gate_chi2", self.gate_chi2)
+        _nonneg("length.rotation_coef_s_per_rad", self.rotation_coef_s_per_rad)
 
 
 @dataclass(frozen=True)

@@ -102,13 +102,40 @@ def vertical_bounce_m(t_ns: np.ndarray, accel_m_s2: np.ndarray, R_world_from_bod
     return out
 
 
+def step_rotation_rate(t_ns: np.ndarray, gyro_rad_s: np.ndarray, steps: StepEvents) -> np.ndarray:
+    """(K,) mean gyro norm |w| (rad/s) over each step [start_t_ns, t_ns] (samples inside; the nearest one if none)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    w = np.linalg.norm(np.asarray(gyro_rad_s, dtype=float), axis=1)
+    if len(steps) == 0 or len(w) == 0:
+        return np.zeros(len(steps))
+    c = np.concatenate([[0.0], np.cumsum(w)])
+    lo = np.minimum(np.searchsorted(t_ns, steps.start_t_ns, side="left"), len(w) - 1)
+    hi = np.minimum(np.maximum(np.searchsorted(t_ns, steps.t_ns, side="right"), lo + 1), len(w))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def rotation_factor(rotation_rate_rad_s: np.ndarray, coef_s_per_rad: float) -> np.ndarray:
+    """max(0, 1 - c |w|): the turn term of the step length (``StepLengthConfig.rotation_coef_s_per_rad``)."""
+    return np.maximum(1.0 - float(coef_s_per_rad) * np.asarray(rotation_rate_rad_s, dtype=float), 0.0)
+
+
 def step_length_feature(steps: StepEvents, config: StepLengthConfig) -> np.ndarray:
-    """x per step with L = K x: Weinberg's root, or the pendulum chord (needs ``steps.vertical_bounce_m``)."""
+    """x per step with L = K x: Weinberg's root, or the pendulum chord (needs ``steps.vertical_bounce_m``).
+
+    With ``config.rotation_coef_s_per_rad`` = c > 0, x is multiplied by max(0, 1 - c |w|)
+    (needs ``steps.rotation_rate_rad_s``, which ``pdr.tracker.run_pdr`` adds).
+    """
     if config.model == "weinberg":
-        return weinberg_root(steps.accel_peak_to_peak)
-    if steps.vertical_bounce_m is None:
+        x = weinberg_root(steps.accel_peak_to_peak)
+    elif steps.vertical_bounce_m is None:
         raise ValueError("the inverted-pendulum step length needs steps with vertical_bounce_m (pdr.tracker.run_pdr adds it)")
-    return inverted_pendulum_chord(steps.vertical_bounce_m, config.leg_length_m)
+    else:
+        x = inverted_pendulum_chord(steps.vertical_bounce_m, config.leg_length_m)
+    if config.rotation_coef_s_per_rad > 0.0:
+        if steps.rotation_rate_rad_s is None:
+            raise ValueError("length.rotation_coef_s_per_rad > 0 needs steps with rotation_rate_rad_s (pdr.tracker.run_pdr adds it)")
+        x = x * rotation_factor(steps.rotation_rate_rad_s, config.rotation_coef_s_per_rad)
+    return x
 
 
 def initial_k(config: StepLengthConfig) -> float:

@@ -34,7 +34,9 @@ class StepEvents:
     at the lowest point of the step; ``accel_peak_to_peak`` their difference (m/s^2).
     ``vertical_bounce_m`` is the phone's vertical displacement range over the step (m) when the
     attitude was known (``pdr.length.vertical_bounce_m``, the inverted-pendulum model's input),
-    else None.
+    else None.  ``rotation_rate_rad_s`` is the mean gyro norm |w| over the step (rad/s,
+    ``pdr.length.step_rotation_rate``) when the gyro was known (the step-length model's turn
+    term), else None.
     """
 
     t_ns: np.ndarray  # (K,) int64
@@ -43,6 +45,7 @@ class StepEvents:
     accel_max_m_s2: np.ndarray  # (K,)
     accel_min_m_s2: np.ndarray  # (K,)
     vertical_bounce_m: np.ndarray | None = None  # (K,) or None
+    rotation_rate_rad_s: np.ndarray | None = None  # (K,) or None
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -60,6 +63,7 @@ class StepEvents:
             accel_max_m_s2=self.accel_max_m_s2[keep],
             accel_min_m_s2=self.accel_min_m_s2[keep],
             vertical_bounce_m=None if self.vertical_bounce_m is None else self.vertical_bounce_m[keep],
+            rotation_rate_rad_s=None if self.rotation_rate_rad_s is None else self.rotation_rate_rad_s[keep],
         )
 
     def with_bounce(self, vertical_bounce_m: np.ndarray) -> "StepEvents":
@@ -68,6 +72,13 @@ class StepEvents:
         if h.shape != self.t_ns.shape:
             raise ValueError(f"need one bounce per step: {h.shape} vs {self.t_ns.shape}")
         return replace(self, vertical_bounce_m=h)
+
+    def with_rotation_rate(self, rotation_rate_rad_s: np.ndarray) -> "StepEvents":
+        """The same steps carrying one mean rotation rate |w| (rad/s) each."""
+        w = np.asarray(rotation_rate_rad_s, dtype=float)
+        if w.shape != self.t_ns.shape:
+            raise ValueError(f"need one rotation rate per step: {w.shape} vs {self.t_ns.shape}")
+        return replace(self, rotation_rate_rad_s=w)
 
     @property
     def duration_s(self) -> np.ndarray:
@@ -112,13 +123,24 @@ def filtered_magnitude(accel_m_s2: np.ndarray, rate_hz: float, config: StepDetec
     return lowpass(magnitude, rate_hz, config.lowpass_hz, config.lowpass_order, config.causal)
 
 
-def detect_steps(t_ns: np.ndarray, accel_m_s2: np.ndarray, config: StepDetectorConfig | None = None) -> StepEvents:
-    """Steps in an accelerometer stream (body-frame specific force, any phone orientation)."""
+def detect_steps(t_ns: np.ndarray, accel_m_s2: np.ndarray, config: StepDetectorConfig | None = None, *,
+                 rate_hz: float | None = None) -> StepEvents:
+    """Steps in an accelerometer stream (body-frame specific force, any phone orientation).
+
+    ``rate_hz``: the nominal sample rate (Hz) that sets the filter and window lengths; None
+    (default) estimates it from the median timestamp interval (``sample_rate_hz``).  A live
+    caller that knows the sensor's rate passes it, so a short buffer with jittery timestamps
+    gets the same filters as the whole recording.
+    """
     config = config or StepDetectorConfig()
     t_ns = np.asarray(t_ns, dtype=np.int64)
     if len(t_ns) < 3:
         return empty_steps()
-    rate_hz = sample_rate_hz(t_ns)
+    if rate_hz is None:
+        rate_hz = sample_rate_hz(t_ns)
+    elif not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be a positive number of Hz, got {rate_hz!r}")
+    rate_hz = float(rate_hz)
     smooth = filtered_magnitude(accel_m_s2, rate_hz, config)
     window = max(3, int(round(config.window_s * rate_hz)))
     mean = uniform_filter1d(smooth, window, mode="nearest")

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from datasets.records import ImuData, Trajectory
 from pdr.config import PdrConfig, ZeroVelocityConfig
 from pdr.heading import Attitude, heading_from_attitude, heading_to_direction, run_ahrs, tilt_from_accel
-from pdr.length import StepLengthModel, vertical_bounce_m
+from pdr.length import StepLengthModel, step_rotation_rate, vertical_bounce_m
 from pdr.steps import StepEvents, detect_steps, sample_rate_hz
 
 @dataclass(frozen=True)
@@ -182,7 +182,8 @@ def run_pdr(
     rotation vector) used instead of the AHRS, turned about the vertical so that its heading
     at the first IMU sample is ``start_yaw_rad``.  With ``config.length.model ==
     "inverted-pendulum"`` every step carries its vertical bounce (``pdr.length.vertical_bounce_m``
-    on the attitude used).
+    on the attitude used).  Every step carries its mean gyro norm (``pdr.length.step_rotation_rate``,
+    on the bias-corrected gyro), the input of the step length's turn term.
     """
     config = config or PdrConfig()
     start = np.zeros(3)
@@ -210,6 +211,7 @@ def run_pdr(
     if config.length.model == "inverted-pendulum":
         steps = steps.with_bounce(vertical_bounce_m(imu.t_ns, imu.accel_m_s2, attitude.R_world_from_body, steps,
                                                     config.length.bounce_band_hz))
+    steps = steps.with_rotation_rate(step_rotation_rate(imu.t_ns, gyro, steps))
     model = length_model or StepLengthModel(config.length)
     lengths = model.lengths(steps)
     headings = step_headings(attitude, steps, config)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.real_pdr_eval import evaluate_indoor_competition, rigid_align_2d, score_trace
+from tools.real_pdr_eval import HEADLINE_METHOD, evaluate_indoor_competition, rigid_align_2d, score_trace
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 COMPETITION = DATA / "indoor-location-competition-20"
@@ -58,19 +58,25 @@ def test_score_trace_closed_form():
 
 @pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
 def test_real_smartphone_walks_pdr_figure():
-    result = evaluate_indoor_competition(DATA)  # method "pendulum": K fitted on the tune half only
-    assert result["method"] == "pendulum" and len(result["traces"]) == 15
+    result = evaluate_indoor_competition(DATA)  # the headline: pendulum + turn term, rotation-vector heading
+    assert result["method"] == HEADLINE_METHOD == "pendulum-turn-rv" and len(result["traces"]) == 15
     pct = np.array([f["error_pct"] for f in result["traces"].values()])
     split = np.array([f["split"] for f in result["traces"].values()])
     assert (split == "tune").sum() == 8 and (split[::2] == "tune").all()
     assert np.median(pct) == pytest.approx(result["median_error_pct"])
     assert np.median(pct[split == "test"]) == pytest.approx(result["test_median_error_pct"])
-    # One K for every trace, the physical pendulum's within 10 %.
+    # One K and one turn coefficient for every trace, from the tune half (c > 0: the term is used).
     ks = np.array(list(result["k_per_trace"].values()))
-    assert np.ptp(ks) == 0.0 and 0.9 < ks[0] < 1.1
+    assert np.ptp(ks) == 0.0 and 1.0 < ks[0] < 1.4
+    assert 0.2 < result["rotation_coef_s_per_rad"] < 0.4
+    assert all(f["rotation_coef_s_per_rad"] == result["rotation_coef_s_per_rad"] for f in result["traces"].values())
     # Measured figures (see the report): the issue's target is <= 3 %, not met.
     assert result["median_error_pct"] <= MEASURED_MEDIAN_PCT + 0.05
     assert result["test_median_error_pct"] <= MEASURED_TEST_MEDIAN_PCT + 0.05
+    assert result["tune_median_error_pct"] <= MEASURED_TUNE_MEDIAN_PCT + 0.05
+    # Better than session 2's pendulum on the held-out half, walk by walk on average too.
+    assert result["test_median_error_pct"] < SESSION2_TEST_MEDIAN_PCT - 1.0
+    assert result["mean_error_pct"] < SESSION2_MEAN_PCT - 1.5
 
 
 @pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
@@ -80,11 +86,14 @@ def test_real_walks_previous_weinberg_figure_is_reproduced():
     ks = np.array(list(result["k_per_trace"].values()))
     assert np.ptp(ks) < 0.05  # leave-one-out K stays close to one value for this one phone
     assert result["median_error_pct"] == pytest.approx(PREVIOUS_MEDIAN_PCT, abs=0.01)
-    assert result["test_median_error_pct"] > MEASURED_TEST_MEDIAN_PCT + 0.5  # the pendulum is better on the test half
+    assert result["test_median_error_pct"] > MEASURED_TEST_MEDIAN_PCT + 0.5  # the headline is better on the test half
 
 
-MEASURED_MEDIAN_PCT = 4.36  # method "pendulum", all 15 walks
-MEASURED_TEST_MEDIAN_PCT = 5.37  # ... the 7 walks of the test half
+MEASURED_MEDIAN_PCT = 4.06  # method "pendulum-turn-rv" (session 3), all 15 walks
+MEASURED_TUNE_MEDIAN_PCT = 3.25  # ... the 8 walks of the tune half
+MEASURED_TEST_MEDIAN_PCT = 4.24  # ... the 7 walks of the test half
+SESSION2_TEST_MEDIAN_PCT = 5.37  # method "pendulum" (session 2), test half
+SESSION2_MEAN_PCT = 5.48  # ... mean over the 15 walks
 PREVIOUS_MEDIAN_PCT = 5.52  # Weinberg, leave-one-out K (session 1)
 
 

@@ -30,6 +30,25 @@ Methods (``METHODS``), each a fixed configuration for this phone:
   too, but not the test half).
 - ``pendulum-rv``: the same with the heading (and vertical) of the phone's own magnetometer-aided
   TYPE_ROTATION_VECTOR instead of our gyro AHRS.
+- ``pendulum-turn`` and ``pendulum-turn-rv`` (session 3): the pendulum length with a turn term,
+  L = K x max(0, 1 - c |w|), |w| the mean gyro norm over the step (``StepLengthConfig.
+  rotation_coef_s_per_rad``; walkers shorten their steps while turning, and a phone that
+  rotates a lot walks a path that bends between the waypoints).  K and c minimise the MEAN
+  error_pct over the TUNE half (Nelder-Mead from K = 1, c = 0.3 s/rad; ``fit_turn_model``),
+  nothing from the test half.  Headings: the gyro AHRS (``pendulum-turn``) or the phone's
+  magnetometer-aided rotation vector (``pendulum-turn-rv``), both with the 0.4 s delay.  The
+  tune half prefers the rotation vector (tune mean 3.28 vs 3.39 %, tune median 3.25 vs 3.52 %),
+  so ``HEADLINE_METHOD`` is ``pendulum-turn-rv``.  Tried on the tune half and not kept
+  (session 3, out/pdr/): snapping straight stretches to the walk's own dominant directions
+  (90 or 45 deg grids, 10-25 deg capture: tune median 4.3-4.9 % vs 4.16 %), a gyro bias from
+  standing (no usable standing stretch: unchanged), AHRS gains 0.02-1 rad/s and heading delays
+  0-0.6 s (within 0.1 %), step lengths linear in step frequency and a constant fitted to the
+  segment chords (worse on the test half), blends of the gyro and rotation-vector headings
+  (between the two), PCA of the horizontal acceleration as the walking direction (worse), a
+  shorter first 1-8 steps (tune better, test worse).  A third factor (x_median_so_far)^p (causal)
+  reaches a tune mean of 3.05 % and an all-15 median of 2.89 %, but its held-out mean rises to
+  4.83 % and fitted on the test half it gives p = 0.05: an overfit, not kept.  ``main`` prints the
+  cross-check: the turn model fitted on the test half and scored on the tune half.
 - ``weinberg-online``: CAUSAL calibration from the waypoints (reported separately, it uses the
   ground truth): the steps between waypoints j and j+1 get the K that the scalar Kalman filter of
   ``pdr.length.StepLengthModel`` had after absorbing segments 0..j-1 (surveyed chord against the
@@ -52,7 +71,11 @@ from pathlib import Path
 import numpy as np
 
 TRACE_GLOB = "site1/*/path_data_files/*.txt"
-METHODS = ("weinberg-loo", "pendulum-d0", "pendulum", "pendulum-rv", "weinberg-online", "oracle-segments", "oracle-scale")
+METHODS = ("weinberg-loo", "pendulum-d0", "pendulum", "pendulum-rv", "pendulum-turn", "pendulum-turn-rv", "weinberg-online",
+           "oracle-segments", "oracle-scale")
+TURN_METHODS = ("pendulum-turn", "pendulum-turn-rv")
+HEADLINE_METHOD = "pendulum-turn-rv"  # the tune half's choice (module docstring)
+TURN_START = (1.0, 0.3)  # Nelder-Mead start (K, c in s/rad) of fit_turn_model
 DIAGNOSTICS = ("weinberg-online", "oracle-segments", "oracle-scale")
 CALIBRATIONS = ("leave-one-out", "default", "oracle-segments")  # the previous API's names (``calibration=``)
 PENDULUM_LEG_LENGTH_M = 0.9
@@ -185,6 +208,30 @@ def method_config(method: str):
     return PdrConfig()
 
 
+def turn_lengths(walk: _Walk, k: float, coef_s_per_rad: float, config) -> np.ndarray:
+    """L = clip(K x max(0, 1 - c |w|)) per step of a walk run with the pendulum model."""
+    from pdr.length import inverted_pendulum_chord, rotation_factor
+
+    steps = walk.run.steps
+    x = inverted_pendulum_chord(steps.vertical_bounce_m, config.length.leg_length_m)
+    return np.clip(k * x * rotation_factor(steps.rotation_rate_rad_s, coef_s_per_rad),
+                   config.length.min_length_m, config.length.max_length_m)
+
+
+def fit_turn_model(walks: list[_Walk], config, start: tuple[float, float] = TURN_START) -> tuple[float, float]:
+    """(K, c) of ``turn_lengths`` minimising the mean error_pct over ``walks`` (pass the tune half only).
+
+    Nelder-Mead (scipy) from ``start``; c is kept >= 0 by optimising over |c|.
+    """
+    from scipy.optimize import minimize
+
+    def cost(theta: np.ndarray) -> float:
+        return float(np.mean([w.score(turn_lengths(w, theta[0], abs(theta[1]), config))["error_pct"] for w in walks]))
+
+    res = minimize(cost, np.asarray(start, dtype=float), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-4})
+    return float(res.x[0]), float(abs(res.x[1]))
+
+
 def _walks(traces, names, config, heading: str) -> list[_Walk]:
     from pdr.length import step_length_feature
     from pdr.tracker import run_pdr
@@ -230,8 +277,8 @@ def _oracle_scale(walk: _Walk, lengths: np.ndarray) -> tuple[dict, float]:
     return walk.score(res.x * lengths), float(res.x)
 
 
-def evaluate_indoor_competition(data_dir: str | Path, *, method: str = "pendulum", calibration: str | None = None,
-                                config=None) -> dict:
+def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_METHOD, calibration: str | None = None,
+                                config=None, fit_half: str = "tune") -> dict:
     """PDR-only waypoint error (% of distance walked) per trace and the medians over traces.
 
     ``data_dir``: ../shared/data or ../shared/data/indoor-location-competition-20.  ``method``:
@@ -240,6 +287,8 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = "pendulum
     Returns ``{"traces": {name: figures}, "median_error_pct", "tune_median_error_pct",
     "test_median_error_pct", "k_per_trace", "method", "calibration", ...}``; every trace's figures
     carry ``split`` ("tune" or "test") and ``weinberg_k`` (the K used, whatever the model).
+    ``fit_half="test"`` fits the turn methods' (K, c) on the TEST half instead (a cross-check of
+    the model's form in the other direction, printed by ``main``; the headline is ``"tune"``).
     """
     from datasets.importers.indoor_competition import read_indoor_competition
     from pdr.length import fit_k
@@ -256,7 +305,7 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = "pendulum
         raise FileNotFoundError(f"no traces matching {TRACE_GLOB} under {data_dir}")
     traces = [read_indoor_competition(f) for f in files]
     names = [f"{f.parts[-3]}/{f.stem}" for f in files]
-    walks = _walks(traces, names, config, "rotation-vector" if method == "pendulum-rv" else "gyro")
+    walks = _walks(traces, names, config, "rotation-vector" if method in ("pendulum-rv", "pendulum-turn-rv") else "gyro")
     n = len(walks)
     tune = np.zeros(n, dtype=bool)
     tune[tune_indices(n)] = True
@@ -265,6 +314,13 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = "pendulum
     c = config.length
 
     out: dict = {"traces": {}, "k_per_trace": {}, "method": method, "calibration": calibration or method}
+    if method in TURN_METHODS:
+        if fit_half not in ("tune", "test"):
+            raise ValueError(f"fit_half must be 'tune' or 'test', got {fit_half!r}")
+        fit_on = tune if fit_half == "tune" else ~tune
+        k_turn, c_turn = fit_turn_model([w for w, t in zip(walks, fit_on) if t], config)
+        out["fit_half"] = fit_half
+        out["rotation_coef_s_per_rad"] = c_turn
     for i, walk in enumerate(walks):
         if method in ("weinberg-loo", "oracle-segments"):
             k = fit_k(dists[np.arange(n) != i], sums[np.arange(n) != i])
@@ -274,6 +330,10 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = "pendulum
             k = fit_k(dists[tune], sums[tune])
         lengths = np.clip(k * walk.feature, c.min_length_m, c.max_length_m)
         extra = {}
+        if method in TURN_METHODS:
+            k = k_turn
+            lengths = turn_lengths(walk, k_turn, c_turn, config)
+            extra["rotation_coef_s_per_rad"] = c_turn
         if method == "weinberg-online":
             lengths, k_final = _online_lengths(walk, config)
             extra["final_k"] = k_final
@@ -306,6 +366,8 @@ def format_report(result: dict) -> str:
     title = f"PDR-only, mean waypoint error after 2-D rigid alignment, % of surveyed distance (method: {method})"
     if method in DIAGNOSTICS:
         title += "  [uses the waypoints: not a PDR-only result]"
+    if method in TURN_METHODS:
+        title += f"  [K {result['traces'][next(iter(result['traces']))]['weinberg_k']:.3f}, turn term c {result['rotation_coef_s_per_rad']:.3f} s/rad, both from the {result['fit_half']} half]"
     lines = [title,
              f"{'trace':34s} {'split':5s} {'dist_m':>7s} {'pdr_m':>6s} {'wp':>3s} {'steps':>5s} {'K':>6s} {'mean_m':>7s} {'max_m':>7s} {'err_%':>6s} {'%pdr':>6s}"]
     for name, f in result["traces"].items():
@@ -323,7 +385,7 @@ def format_comparison(results: dict[str, dict]) -> str:
     methods = list(results)
     first = results[methods[0]]
     head = f"{'trace':34s} {'split':5s} " + " ".join(f"{m:>16s}" for m in methods)
-    lines = ["Per-walk error_pct by method (before = weinberg-loo, after = pendulum)", head]
+    lines = [f"Per-walk error_pct by method (session 1 = weinberg-loo, session 2 = pendulum, session 3 = {HEADLINE_METHOD})", head]
     for name in first["traces"]:
         lines.append(f"{name:34s} {first['traces'][name]['split']:5s} " + " ".join(f"{results[m]['traces'][name]['error_pct']:16.2f}" for m in methods))
     for key, label in (("median_error_pct", "median (all 15)"), ("tune_median_error_pct", "median (tune 8)"),
@@ -332,15 +394,35 @@ def format_comparison(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def format_cross_check(fit_tune: dict, fit_test: dict, baseline: dict) -> str:
+    """The headline's turn model fitted on either half, each scored on the other (means and medians of error_pct)."""
+    def halves(result: dict) -> tuple[np.ndarray, np.ndarray]:
+        pct = np.array([f["error_pct"] for f in result["traces"].values()])
+        split = np.array([f["split"] for f in result["traces"].values()])
+        return pct[split == "tune"], pct[split == "test"]
+
+    lines = [f"Cross-check of {fit_tune['method']}: (K, c) fitted on one half, scored on the other (mean / median error_pct)"]
+    for label, result, held in (("fitted on tune", fit_tune, 1), ("fitted on test", fit_test, 0)):
+        pct = halves(result)
+        base = halves(baseline)[held]
+        lines.append(f"  {label}: K {result['traces'][next(iter(result['traces']))]['weinberg_k']:.3f}, c {result['rotation_coef_s_per_rad']:.3f} s/rad; "
+                     f"held-out {'test' if held else 'tune'} half {pct[held].mean():.2f} / {np.median(pct[held]):.2f} % "
+                     f"(pendulum, K from the tune half: {base.mean():.2f} / {np.median(base):.2f} %); all 15: median {np.median(np.concatenate(pct)):.2f} %")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     default = Path(__file__).resolve().parents[1].parent / "shared" / "data"
     data_dir = Path(argv[0]) if argv else default
     results = {m: evaluate_indoor_competition(data_dir, method=m) for m in METHODS}
-    for m in ("weinberg-loo", "pendulum"):
+    for m in ("weinberg-loo", "pendulum", HEADLINE_METHOD):
         print(format_report(results[m]))
         print()
     print(format_comparison(results))
+    print()
+    print(format_cross_check(results[HEADLINE_METHOD], evaluate_indoor_competition(data_dir, method=HEADLINE_METHOD, fit_half="test"),
+                             results["pendulum"]))
     return 0
 
 
