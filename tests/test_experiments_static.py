@@ -20,9 +20,18 @@ def static_quick():
 def test_static6dof_json_shape(static_quick):
     r = static_quick
     json.dumps(r, allow_nan=False)
-    assert set(r["methods"]) == {"paper", "joint", "paper_calibrated", "joint_calibrated", "joint_calibrated_gravity"}
+    assert set(r["methods"]) == {"paper", "joint", "paper_calibrated", "joint_calibrated", "joint_calibrated_gravity",
+                                 *static6dof.BEYOND}
     for m in r["methods"].values():
         assert set(m["p90"]) == set(AXES)
+        assert {"method", "ranging", "model", "poi_layout", "poi_size_px", "window_frames", "gravity_prior_rad"} <= set(m["uses"])
+    # the paper's rows keep the paper's receiver; the extra rows say what they change
+    for name in ("paper", "joint", "paper_calibrated", "joint_calibrated", "joint_calibrated_gravity"):
+        u = r["methods"][name]["uses"]
+        assert (u["poi_layout"], u["poi_size_px"], u["window_frames"]) == ("paper3x3", 32, 50)
+    u = r["methods"]["joint_calibrated_gravity_spread5x3_n200"]["uses"]
+    assert (u["poi_layout"], u["window_frames"], u["gravity_prior_rad"]) == ("spread:5x3", 200, 0.01)
+    assert r["methods"]["joint_calibrated_spread5x3"]["uses"]["gravity_prior_rad"] is None
     assert set(r["paper"]["p90"]) == set(AXES)
     assert r["pose_grid"]["poses"] and "joint_calibrated" in r["pose_grid"]["poses"][0]
 
@@ -73,3 +82,33 @@ def test_combinations_counts_and_trend():
     # more POIs: less spread between subsets (paper Fig. 16)
     assert s2["max_p90_deg"] - s2["min_p90_deg"] > s8["max_p90_deg"] - s8["min_p90_deg"]
     assert r["sizes"]["9"]["min_p90_deg"] < 90.0
+
+
+def test_static6dof_spread_layout_and_long_window_lower_the_bound_and_the_error(static_quick):
+    """Beyond the paper's receiver at the paper pose (quick: 4 windows per method, seed 0)."""
+    crb = static_quick["crb"]
+    b50, b200 = crb["beyond"]["spread:5x3_n50"], crb["beyond"]["spread:5x3_n200"]
+    # the 5 x 3 grid over the whole image: the bound drops >= 4x against the paper's 3 x 3 grid
+    # (measured 0.88 -> 0.14 m, 44 -> 6.7 deg); four times the window: ~2x more (0.14 -> 0.065 m)
+    for k in ("x_m", "y_m", "dtheta_x_deg", "dtheta_y_deg"):
+        assert b50["std"][k] < crb["std"][k] / 4.0
+        assert b200["std"][k] < b50["std"][k] / 1.5
+    # the gravity prior (0.01 rad) bounds the tilt at its own std whatever the layout
+    for c in (crb["std_with_gravity_prior"], b50["std_with_gravity_prior"], b200["std_with_gravity_prior"]):
+        assert c["dtheta_x_deg"] <= 0.5730 and c["dtheta_y_deg"] <= 0.5730
+    g = static_quick["methods"]["joint_calibrated_gravity_spread5x3_n200"]
+    assert g["accepted"] == 1.0
+    p = g["p90"]  # measured 0.098 / 0.149 / 0.227 m, 1.06 / 0.71 / 4.43 deg
+    assert p["x_m"] < 0.12 and p["y_m"] < 0.17 and p["z_m"] < 0.26
+    assert p["pitch_deg"] < 1.3 and p["roll_deg"] < 0.9 and p["yaw_deg"] < 5.0
+    # and the paper-layout rows on the same seed are far worse without the prior
+    assert static_quick["methods"]["joint_calibrated"]["p90"]["x_m"] > 2 * p["x_m"]
+    # the same windows weighted by the measured amplitude noise alone (model_error=False):
+    # measured 0.066 / 0.066 / 0.098 m, 0.79 / 0.38 / 2.89 deg -- within the issue's target here
+    nw = static_quick["methods"]["joint_calibrated_gravity_spread5x3_n200_noise_weights"]
+    assert nw["uses"]["model_error_in_weights"] is False and nw["accepted"] == 1.0
+    q = nw["p90"]
+    assert q["x_m"] < 0.08 and q["y_m"] < 0.08 and q["z_m"] < 0.12
+    assert q["pitch_deg"] < 1.0 and q["roll_deg"] < 0.5 and q["yaw_deg"] < 3.2
+    met = static_quick["target_joint_calibrated"]["met_by_method"]
+    assert all(met["joint_calibrated_gravity_spread5x3_n200_noise_weights"].values())

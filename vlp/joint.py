@@ -189,10 +189,15 @@ def _covariance(fun, x_star: np.ndarray, n_res: int) -> np.ndarray:
 
 def pose_crb(model: LedModel, amplitude_true: np.ndarray, amplitude_sigma: np.ndarray,
              camera: CameraModel, pixels_undist_px: np.ndarray, p_m: np.ndarray,
-             R_world_from_body: np.ndarray) -> np.ndarray:
+             R_world_from_body: np.ndarray, *, up_sigma_rad: float | None = None) -> np.ndarray:
     """Cramer-Rao bound (6 x 6 over [dp_world, dtheta_body]) of the pose from (P, K) amplitudes
     with independent Gaussian noise ``amplitude_sigma``, every POI gain a free nuisance parameter
-    (first order in log A: Fisher information J^T J of the whitened, gain-projected residuals)."""
+    (first order in log A: Fisher information J^T J of the whitened, gain-projected residuals).
+
+    ``up_sigma_rad``: add the information of ``fit_joint``'s gravity prior with that std: its
+    residual (R Exp(dtheta))^T e_z - up = Exp(-dtheta) g - up ~ g + [g]_x dtheta - up with
+    g = R^T e_z (Sola 2017 eq. 77, first order), i.e. [g]_x^T [g]_x / sigma^2 on the attitude
+    block (rank two: pitch and roll, nothing about yaw)."""
     a = np.asarray(amplitude_true, float)
     w = a / np.asarray(amplitude_sigma, float)
     y = np.log(a)
@@ -203,4 +208,12 @@ def pose_crb(model: LedModel, amplitude_true: np.ndarray, amplitude_sigma: np.nd
     def fun(x):
         return _projected_residuals(model, y, w, camera, p0 + x[:3], R0 @ so3_exp(x[3:6]), uv)[0].ravel()
 
-    return _covariance(fun, np.zeros(6), a.size)
+    if up_sigma_rad is None:
+        return _covariance(fun, np.zeros(6), a.size)
+    g = R0[2]
+    G = np.array([[0.0, -g[2], g[1]], [g[2], 0.0, -g[0]], [-g[1], g[0], 0.0]]) / float(up_sigma_rad)
+
+    def fun_up(x):
+        return np.concatenate([fun(x), G @ x[3:6]])
+
+    return _covariance(fun_up, np.zeros(6), a.size + 3)

@@ -18,6 +18,21 @@ amplitudes (``vlp.estimator.estimate_from_amplitudes``):
   rest gives it, simulated as the true one tilted by ``GRAVITY_NOISE_RAD`` rms per axis (seeded),
   prior std the same.
 
+Beyond the paper's receiver (issue 3 allows a larger POI layout and longer windows for the
+joint estimator if reported per method; the rows above keep the paper's nine 32 x 32 POIs and
+N = 50): ``joint_calibrated[_gravity]_spread5x3`` use a 5 x 3 grid of 32 x 32 POIs over the
+whole image (``VlpConfig.poi_layout = "spread:5x3"``), and the ``_n200`` rows in addition
+200-frame windows (4 s of a static phone); each on its own ``n_estimates`` disjoint windows of
+the same pose and room (the simulator renders only the POI windows, so another layout is
+another rendering: LED phases and noise are drawn anew); ``..._n200_noise_weights`` is the
+last one with ``VlpConfig.model_error=False`` (amplitudes weighted by their measured noise
+alone, not inflated by the calibration's 7 % model-error std).  Every method's ``uses`` says its
+layout, POI size, window length, ranging, model and whether the gravity prior is on.  Why:
+the CRB of the paper layout at this pose is metres / tens of degrees (the nine floor points
+span ~0.6 m right below LED 0, see docs/experiments.md); spreading the POIs over the image
+lowers it ~9x, the gravity prior removes the tilt-shift ambiguity, and N = 200 halves the
+amplitude noise, which is dominated by the per-frame LED intensity fluctuation.
+
 Covariance check per method (``consistency``): the median claimed std sqrt(diag cov) per axis
 (x, y, z, local dtheta), the RMS actual error, their ratio, and the mean NEES e^T cov^-1 e
 (6 for a consistent 6-DoF estimate).
@@ -51,6 +66,12 @@ PAPER_FIG18_MEAN_P90 = {"pitch_deg": 5.78, "roll_deg": 5.69, "yaw_deg": 3.96}
 TARGET_JOINT_CALIBRATED = {"x_m": 0.10, "y_m": 0.10, "pitch_deg": 3.0, "roll_deg": 3.0, "yaw_deg": 3.0}
 GRID_CENTRE_M = (2.1, 1.75, 1.15)  # centre of the LED square: every tilted view stays on the floor
 GRAVITY_NOISE_RAD = 0.01  # ~0.6 deg: a phone accelerometer averaged over a 1 s window at rest
+# beyond the paper's receiver: (poi_layout, window_frames, gravity prior, model-error weights)
+BEYOND = {"joint_calibrated_spread5x3": ("spread:5x3", 50, False, True),
+          "joint_calibrated_gravity_spread5x3": ("spread:5x3", 50, True, True),
+          "joint_calibrated_spread5x3_n200": ("spread:5x3", 200, False, True),
+          "joint_calibrated_gravity_spread5x3_n200": ("spread:5x3", 200, True, True),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights": ("spread:5x3", 200, True, False)}
 
 
 def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
@@ -61,6 +82,37 @@ def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
         "joint_calibrated": VlpConfig(method="joint", ranging="calibrated", model=preferred_model),
         "joint_calibrated_gravity": VlpConfig(method="joint", ranging="calibrated", model=preferred_model),
     }
+
+
+def method_uses(name: str, cfg: VlpConfig) -> dict:
+    """What a method uses (JSON ``uses``): receiver layout, window and estimator settings."""
+    return {"method": cfg.method, "ranging": cfg.ranging, "model": cfg.model if cfg.ranging != "calibration_free"
+            else f"{cfg.model} (one fitted spread, eq. 8)", "poi_layout": cfg.poi_layout,
+            "poi_size_px": cfg.poi_size_px, "window_frames": cfg.window_frames,
+            "gravity_prior_rad": GRAVITY_NOISE_RAD if "_gravity" in name else None,
+            "model_error_in_weights": bool(cfg.model_error) if cfg.ranging == "calibrated" else None,
+            "room": "calibrated (paper-calib walk)" if "_calibrated" in name else "room.yaml (no calibration)"}
+
+
+def beyond_configs(preferred_model: str) -> dict[str, VlpConfig]:
+    return {name: VlpConfig(method="joint", ranging="calibrated", model=preferred_model, poi_layout=lay,
+                            window_frames=n, model_error=me) for name, (lay, n, _, me) in BEYOND.items()}
+
+
+def spread_world(sc, layout, rng: np.random.Generator) -> tuple[World, object]:
+    """The paper-static world rendering the windows of ``layout`` (64 x 64 around each POI)."""
+    from .common import with_camera
+
+    wins = tuple((int(round(u)), int(round(v))) for u, v in layout.patch_centers_px)
+    sc2 = with_camera(sc, windows_px=wins, window_half_px=32)
+    return World(sc2, rng=rng), camera_model(sc2)
+
+
+def crb_std(model, amps: np.ndarray, cam, uv, p_true, R_true, up_sigma_rad: float | None = None) -> np.ndarray:
+    """(6,) sqrt(diag CRB) [x, y, z m, dtheta rad] of the windows' measurements (module docstring)."""
+    crb = pose_crb(model, amps.mean(axis=0), amps.std(axis=0, ddof=1), cam, uv, p_true, R_true,
+                   up_sigma_rad=up_sigma_rad)
+    return np.sqrt(np.clip(np.diag(crb), 0.0, None))
 
 
 class _Runner:
@@ -76,7 +128,7 @@ class _Runner:
 
     def estimate(self, name, a, s, up_in_body=None):
         cfg, room, model, cf, grid = self.cases[name]
-        up = up_in_body if name.endswith("_gravity") else None
+        up = up_in_body if "_gravity" in name else None
         return estimate_from_amplitudes(a, s, self.uv, room, self.cam, cfg, model=model, calibration_free=cf,
                                         undistorted=True, grid=grid, up_in_body=up, up_sigma_rad=GRAVITY_NOISE_RAD)
 
@@ -167,20 +219,25 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
         t0 = time.perf_counter()
         errs, covs = _run_method(runner, name, amps, sigs, p_true, R_true, ups)
         methods[name] = _method_figures(errs, n_est, time.perf_counter() - t0, covs)
+        methods[name]["uses"] = method_uses(name, cases[name][0])
         e = np.array(errs).reshape(-1, 9)
         std_local[name] = np.concatenate([np.std(e[:, :3], axis=0), np.std(e[:, 6:], axis=0)]) if len(e) > 1 else None
+    beyond, crb_beyond = run_beyond(sc, cal_room, cal.preferred_model, p_true, R_true, n_est, ss)
+    methods.update(beyond)
 
     # Cramer-Rao bound of the same measurements (calibrated model, measured amplitude spread)
     model_cal = runner.cases["joint_calibrated"][2]
     a_mean, a_std = amps.mean(axis=0), amps.std(axis=0, ddof=1)
     crb = pose_crb(model_cal, a_mean, a_std, cam, uv, p_true, R_true)
     crb_sd = np.sqrt(np.clip(np.diag(crb), 0.0, None))
-    keys = ("x_m", "y_m", "z_m", "dtheta_x_deg", "dtheta_y_deg", "dtheta_z_deg")
-    crb_out = dict(zip(keys, [*crb_sd[:3], *np.degrees(crb_sd[3:])]))
+    crb_sd_up = crb_std(model_cal, amps, cam, uv, p_true, R_true, GRAVITY_NOISE_RAD)
+    crb_out = _crb_dict(crb_sd)
     ratio = {}
     for name, sd in std_local.items():
-        ratio[name] = None if sd is None else dict(zip(("x", "y", "z", "dtheta_x", "dtheta_y", "dtheta_z"),
-                                                       (sd / np.where(crb_sd > 0, crb_sd, np.nan)).tolist()))
+        ref = crb_sd_up if "_gravity" in name else crb_sd
+        ratio[name] = None if sd is None else _ratio_dict(sd, ref)
+    for name, m in beyond.items():
+        ratio[name] = m.pop("_ratio_std_over_sqrt_crb", None)
 
     # the same methods, flat at yaw 45 deg, at the centre of the LED square (full runs only):
     # how much of the result is the paper pose's geometry (right below LED 0)
@@ -196,7 +253,7 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
             centre["methods"][name] = _method_figures(errs, n_est, time.perf_counter() - t0, covs)
         crb_c = pose_crb(model_cal, a_c.mean(axis=0), a_c.std(axis=0, ddof=1), cam, uv, p_c, R_c)
         sd_c = np.sqrt(np.clip(np.diag(crb_c), 0.0, None))
-        centre["crb_std"] = dict(zip(keys, [*sd_c[:3], *np.degrees(sd_c[3:])]))
+        centre["crb_std"] = _crb_dict(sd_c)
 
     grid_mode = grid or ("quick" if quick else "coarse")
     grid_out = pose_grid(world, cam, layout, uv, cal_room, cal.preferred_model, grid_mode,
@@ -207,10 +264,17 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
     out = {
         "methods": methods,
         "paper": {"p90": PAPER_P90, "note": "the paper's method is calibration-free (its Table 1)"},
-        "target_joint_calibrated": {"p90_max": TARGET_JOINT_CALIBRATED, "met": target_met},
-        "crb": {"std": crb_out, "ratio_std_over_sqrt_crb": ratio,
+        "target_joint_calibrated": {"p90_max": TARGET_JOINT_CALIBRATED, "met": target_met,
+                                    "met_by_method": {name: {k: (m["p90"][k] is not None and m["p90"][k] <= v)
+                                                             for k, v in TARGET_JOINT_CALIBRATED.items()}
+                                                      for name, m in methods.items()
+                                                      if name.startswith("joint_calibrated")}},
+        "crb": {"std": crb_out, "std_with_gravity_prior": _crb_dict(crb_sd_up), "beyond": crb_beyond,
+                "ratio_std_over_sqrt_crb": ratio,
                 "note": "pose_crb with the calibrated preferred model at the true pose; amplitude noise = "
-                        "std over the windows per POI and LED; mean amplitudes as the noise-free values"},
+                        "std over the windows per POI and LED; mean amplitudes as the noise-free values; "
+                        "_gravity methods against the bound with the gravity prior (std_with_gravity_prior); "
+                        "beyond: the same per layout / window length of the extra methods"},
         "calibration": cal_info,
         "attenuation_model": cal.preferred_model,
         "pose_grid": grid_out,
@@ -269,3 +333,53 @@ def pose_grid(world, cam, layout, uv, cal_room, model: str, mode: str, *, n_est:
                                    "yaw 0/45/90" if mode == "coarse" else "one pose only (quick)"),
             "position_m": list(GRID_CENTRE_M), "n_estimates_per_pose": n_est,
             "mean_p90": means, "paper_mean_p90": PAPER_FIG18_MEAN_P90, "poses": rows}
+
+
+_CRB_KEYS = ("x_m", "y_m", "z_m", "dtheta_x_deg", "dtheta_y_deg", "dtheta_z_deg")
+
+
+def _crb_dict(sd: np.ndarray) -> dict:
+    return dict(zip(_CRB_KEYS, [*sd[:3], *np.degrees(sd[3:])]))
+
+
+def _ratio_dict(sd: np.ndarray, ref: np.ndarray) -> dict:
+    return dict(zip(("x", "y", "z", "dtheta_x", "dtheta_y", "dtheta_z"),
+                    (sd / np.where(ref > 0, ref, np.nan)).tolist()))
+
+
+def run_beyond(sc, cal_room, model_name: str, p_true, R_true, n_est: int, ss: np.random.SeedSequence
+               ) -> tuple[dict, dict]:
+    """The ``BEYOND`` methods (module docstring): per (layout, N) one rendering of ``n_est``
+    disjoint windows at the paper pose, both gravity variants on the same windows.  Returns
+    (method figures with ``uses`` and a private ratio entry, CRB per window set)."""
+    cfgs = beyond_configs(model_name)
+    sets: dict[tuple[str, int], list[str]] = {}
+    for name, (lay, n, _, _) in BEYOND.items():
+        sets.setdefault((lay, n), []).append(name)
+    methods, crbs = {}, {}
+    for (lay, n), names in sets.items():
+        rng_world, rng_noise, rng_up = (np.random.default_rng(s) for s in ss.spawn(3))
+        cfg0 = cfgs[names[0]]
+        layout = layout_from_config(lay, cfg0.poi_size_px, sc.camera.resolution)
+        world, cam = spread_world(sc, layout, rng_world)
+        uv = undistort_pixels(cam, layout.patch_centers_px)
+        amps, sigs = window_amplitudes(StaticScene(world, R_true, p_true, layout), world.room, cam, cfg0, n_est, rng_noise)
+        runner = _Runner({name: (cfgs[name], cal_room) for name in names}, cam, uv)
+        ups = noisy_up(R_true, n_est, rng_up)
+        model_cal = runner.cases[names[0]][2]  # the CRB's noise is the measured spread: model_error plays no part
+        ref = {False: crb_std(model_cal, amps, cam, uv, p_true, R_true),
+               True: crb_std(model_cal, amps, cam, uv, p_true, R_true, GRAVITY_NOISE_RAD)}
+        crbs[f"{lay}_n{n}"] = {"std": _crb_dict(ref[False]), "std_with_gravity_prior": _crb_dict(ref[True]),
+                               "amplitude_rel_spread_median_per_led":
+                                   np.median(amps.std(axis=0, ddof=1) / amps.mean(axis=0), axis=0).tolist()}
+        for name in names:
+            t0 = time.perf_counter()
+            errs, covs = _run_method(runner, name, amps, sigs, p_true, R_true, ups)
+            fig = _method_figures(errs, n_est, time.perf_counter() - t0, covs)
+            fig["uses"] = method_uses(name, cfgs[name])
+            e = np.array(errs).reshape(-1, 9)
+            if len(e) > 1:
+                sd = np.concatenate([np.std(e[:, :3], axis=0), np.std(e[:, 6:], axis=0)])
+                fig["_ratio_std_over_sqrt_crb"] = _ratio_dict(sd, ref[BEYOND[name][2]])
+            methods[name] = fig
+    return methods, crbs
