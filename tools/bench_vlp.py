@@ -19,7 +19,8 @@ process may use), median and p95 over the frames once the window is full:
 - ``stage_<name>_median_ms``: our pipeline's per-frame CPU time in each stage (a separate pass
   with a clock around each stage function; ``stage_other`` is the rest of ``push``: the
   estimator's own bookkeeping, result records).  ``pnp_refine`` is the part of ``pnp`` spent in
-  the weighted Gauss-Newton refinement and covariance, the rest being SQPNP and the start check.
+  the weighted Gauss-Newton refinement and covariance, ``pnp_init`` the part spent in
+  ``cv2.solvePnPGeneric`` (SQPNP), the rest of ``pnp`` being the start check.
 - ``spectrum_*``: the spectrum stage alone on random POI means, sliding DFT vs per-frame FFT
   and their ratio; ``spectrum_timed_sliding_*``: the timing-corrected sliding fit (push +
   solve), ``spectrum_timed_with_offset_*`` that plus the per-frame timing offset, i.e. the whole
@@ -75,12 +76,15 @@ def _stage_clock(targets):
             setattr(owner, attr, fn)
 
 
-# top-level stages of VlpEstimator.push (sum + "other" = push); "pnp_refine" is inside "pnp"
+# top-level stages of VlpEstimator.push (sum + "other" = push); "pnp_refine", "pnp_init" are inside "pnp"
 _TOP_STAGES = ("poi_means", "timing_offset", "sliding_update", "spectrum_solve", "amplitudes",
                "floor_points", "pnp")
+_SUB_STAGES = ("pnp_refine", "pnp_init")
 
 
 def _stage_targets():
+    import cv2
+
     import vlp.estimator as E
     import vlp.pose as P
     from vlp.spectrum import SlidingTimedDft
@@ -90,7 +94,7 @@ def _stage_targets():
             (SlidingTimedDft, "spectrum", "spectrum_solve"),
             (E, "amplitudes", "amplitudes"), (E, "amplitude_noise", "amplitudes"),
             (E, "solve_floor_points", "floor_points"), (E, "fit_calibration_free", "floor_points"),
-            (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine")]
+            (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine"), (cv2, "solvePnPGeneric", "pnp_init")]
 
 
 def bench(n_frames: int = 400, seed: int = 0) -> dict:
@@ -190,7 +194,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
 
     # per-stage CPU time of our pipeline (separate pass: the clocks cost a little)
     est_staged = VlpEstimator(room, camera, config)
-    per_stage: dict[str, list[float]] = {s: [] for s in _TOP_STAGES + ("pnp_refine", "other")}
+    per_stage: dict[str, list[float]] = {s: [] for s in _TOP_STAGES + _SUB_STAGES + ("other",)}
     with _stage_clock(_stage_targets()) as acc:
         for i in range(n_frames):
             acc.clear()
@@ -198,7 +202,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
             res_staged = est_staged.push(stamp(i), frames[i % len(frames)])
             total = time.thread_time() - t0
             if i >= N:
-                for s in _TOP_STAGES + ("pnp_refine",):
+                for s in _TOP_STAGES + _SUB_STAGES:
                     per_stage[s].append(acc.get(s, 0.0))
                 per_stage["other"].append(total - sum(acc.get(s, 0.0) for s in _TOP_STAGES))
     staged_identical = bool(res_staged is not None and res is not None and res.p_m is not None
@@ -251,7 +255,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         "naive_timed_latency_p95_ms": _p95_ms(naive_timed),
         "latency_ratio_ours_over_naive_timed": _median_ms(lat) / _median_ms(naive_timed),
     }
-    for s in _TOP_STAGES + ("pnp_refine", "other"):
+    for s in _TOP_STAGES + _SUB_STAGES + ("other",):
         out[f"stage_{s}_median_ms"] = _median_ms(per_stage[s])
     out.update({
         "stages_pass_identical_estimate": staged_identical,

@@ -13,6 +13,11 @@ longer dominate.  ``ranges_m`` reports eq. (7) at the fitted gain, as the paper'
 All POIs are solved at once: a coarse grid over the floor gives the start (the gain is linear in
 log A, so its optimum is closed form at each grid point), then batched Levenberg-Marquardt with
 an analytic Jacobian.  Covariance of (x, y): the (x, y) block of (J^T J)^-1 (residuals whitened).
+Speed (issue 3): at 9 POIs x 4 LEDs numpy's per-call overhead is the cost, so each LM iteration
+evaluates the stacked [J | r] once and takes J^T J, J^T r and the cost from one batched product
+(``_lm``), the Lambertian law is written out without square roots (``_stacked``), and the final
+J^T J is reused for the covariance; tests/test_vlp_floorpoint_fast.py compares this to a plain
+per-POI LM to 1e-9.
 
 ``fit_calibration_free`` is eq. (8): equal C' for all LEDs, one spread (sigma, or the Lambertian
 order m) shared by every LED and POI of the window, fitted together with every POI's floor point
@@ -26,7 +31,8 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import least_squares
 
-from .ranging import LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy, range_from_amplitude
+from .ranging import (LOG_2PI, LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy,
+                      range_from_amplitude)
 
 _TINY = 1e-300
 
@@ -76,15 +82,47 @@ def _geometry(model: LedModel, xy: np.ndarray):
 
 
 def _residuals_jac(model: LedModel, y: np.ndarray, w: np.ndarray, theta: np.ndarray):
+    """Whitened residuals r (P, K) and d r / d(x, y, log g) (P, K, 3) (views of ``_stacked``)."""
+    M = _stacked(model, y, w, theta)
+    return M[..., 3], M[..., :3]
+
+
+def _lambertian_terms(model: LedModel) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(c, (m + 3) / 2, h^2) per LED of a Lambertian model without multipath term, else None:
+    log A = c - (m + 3)/2 log(d^2 + h^2), c = log P + log(m + 1) - log 2 pi + (m + 1) log h."""
+    if model.kind != "lambertian" or model.correction is not None:
+        return None
+    m, h = model.shape, model.height_m
+    return np.log(model.scale) + np.log(m + 1.0) - LOG_2PI + (m + 1.0) * np.log(h), 0.5 * (m + 3.0), h * h
+
+
+def _stacked(model: LedModel, y: np.ndarray, w: np.ndarray, theta: np.ndarray, lam_terms=None) -> np.ndarray:
+    """M = [J | r] (P, K, 4): J = d r / d(x, y, log g), r = w (y - log g - f(x, y)).
+
+    One array so that one batched product M^T M gives J^T J, J^T r and r^T r (``_lm``).  The
+    Lambertian law without a multipath term (the bench's and the default nominal model) is
+    written out: with q = |xy - xy_led|^2 + h^2, f = c - (m + 3)/2 log q and
+    d f / d xy = -(m + 3) (xy - xy_led) / q, the formulas of ``vlp.ranging.log_model`` and
+    ``dlog_dd_over_d`` without the square root (same values to rounding); ``lam_terms`` is
+    ``_lambertian_terms(model)`` (computed here when None).
+    """
     xy = theta[:, :2]
-    diff, d = _geometry(model, xy)
-    f = log_model_xy(model, xy, d)
-    r = w * (y - theta[:, 2:3] - f)
-    g = dlog_dxy(model, diff, d, xy)  # d f / d xy, (P, K, 2), with the multipath term
-    J = np.empty(r.shape + (3,))
-    J[..., :2] = -w[..., None] * g
-    J[..., 2] = -w
-    return r, J
+    M = np.empty(w.shape + (4,))
+    np.negative(w, out=M[..., 2])
+    lt = lam_terms if lam_terms is not None else _lambertian_terms(model)
+    if lt is not None:
+        c, half_m3, h2 = lt
+        diff = xy[:, None, :] - model.led_xy_m
+        q = np.square(diff).sum(axis=-1)
+        q += h2
+        f = c - half_m3 * np.log(q)
+        np.multiply((w * (2.0 * half_m3) / q)[..., None], diff, out=M[..., :2])  # -w d f / d xy
+    else:
+        diff, d = _geometry(model, xy)
+        f = log_model_xy(model, xy, d)
+        np.multiply(-w[..., None], dlog_dxy(model, diff, d, xy), out=M[..., :2])
+    np.multiply(w, (y - theta[:, 2:3]) - f, out=M[..., 3])
+    return M
 
 
 @dataclass(frozen=True)
@@ -144,12 +182,17 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     if xy_init is not None:
         # the previous solution is kept when it already fits to within ~3 sigma per amplitude
         xy0 = np.asarray(xy_init, float).reshape(-1, 2)
-        lg0, c0 = _best_gain_cost(log_model_xy(model, xy0, _geometry(model, xy0)[1])[:, None, :], y, w)
+        lt = _lambertian_terms(model)
+        if lt is not None:  # the written-out law of ``_stacked``
+            f0 = lt[0] - lt[1] * np.log(np.square(xy0[:, None, :] - model.led_xy_m).sum(axis=-1) + lt[2])
+        else:
+            f0 = log_model_xy(model, xy0, _geometry(model, xy0)[1])
+        lg0, c0 = _best_gain_cost(f0[:, None, :], y, w)
         lg0, c0 = lg0[:, 0], c0[:, 0]
         warm_ok = bool(np.all(c0 <= 9.0 * np.maximum(np.sum(w > 0, axis=1), 1)))
     if warm_ok:
-        theta, r, J, cost = _lm(model, y, w, np.column_stack([xy0, lg0]), iterations)
-        return _finish(model, a, w, theta, r, J, cost)
+        theta, r, J, cost, JtJ = _lm(model, y, w, np.column_stack([xy0, lg0]), iterations)
+        return _finish(model, a, w, theta, r, J, cost, JtJ=JtJ)
     # The grid's best points can sit in the wrong basin (steep falloff near an LED, coarse grid):
     # refine the best few (and the warm start) together and keep the lowest cost per POI.
     P = len(a)
@@ -158,45 +201,52 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     if xy_init is not None:
         starts.append(np.column_stack([xy0, lg0]))
     S = len(starts)
-    theta, r, J, cost = _lm(model, np.tile(y, (S, 1)), np.tile(w, (S, 1)), np.concatenate(starts), iterations)
+    theta, r, J, cost, JtJ = _lm(model, np.tile(y, (S, 1)), np.tile(w, (S, 1)), np.concatenate(starts), iterations)
     pick = np.argmin(cost.reshape(S, P), axis=0) * P + np.arange(P)
-    return _finish(model, a, w, theta[pick], r[pick], J[pick], cost[pick])
+    return _finish(model, a, w, theta[pick], r[pick], J[pick], cost[pick], JtJ=JtJ[pick])
 
 
 def _lm(model: LedModel, y, w, theta, iterations):
-    r, J = _residuals_jac(model, y, w, theta)
-    cost = np.sum(r * r, axis=1)
+    """Batched Levenberg-Marquardt over all POIs (rows of ``theta`` (P, 3) = x, y, log g).
+
+    Per row: A = J^T J + (lam diag(J^T J) + 1e-12 (max diag + 1)) I, step = -A^-1 J^T r, kept
+    when the cost does not rise (lam / 5) else lam x 10; a row stops once a trial changes its
+    cost by <= 1e-3 + 1e-9 cost (chi-square units: far below the noise).  J^T J, J^T r and the
+    cost come from one product N = M^T M of the stacked M = [J | r] (``_stacked``), kept for
+    the accepted point.  Returns (theta, r, J, cost, J^T J).
+    """
+    lt = _lambertian_terms(model)
+    M = _stacked(model, y, w, theta, lt)
+    N = np.matmul(M.transpose(0, 2, 1), M)  # (P, 4, 4) [[J^T J, J^T r], [r^T J, r^T r]]
+    cost = N[:, 3, 3]  # a view: N is replaced, never written, below
     lam = np.full(len(theta), 1e-3)
     done = np.zeros(len(theta), dtype=bool)
     eye = np.eye(3)
     for _ in range(iterations):
-        Jt = np.transpose(J, (0, 2, 1))
-        JtJ = Jt @ J
-        grad = (Jt @ r[:, :, None])[:, :, 0]
-        diag = np.diagonal(JtJ, axis1=1, axis2=2)
-        A = JtJ + (lam[:, None] * diag + 1e-12 * (diag.max(axis=1, keepdims=True) + 1.0))[..., None] * eye
-        step = -np.linalg.solve(A, grad[..., None])[..., 0]
-        trial = theta + step
-        r2, J2 = _residuals_jac(model, y, w, trial)
-        cost2 = np.sum(r2 * r2, axis=1)
+        diag = np.diagonal(N, axis1=1, axis2=2)[:, :3]
+        A = N[:, :3, :3] + (lam[:, None] * diag + 1e-12 * (diag.max(axis=1, keepdims=True) + 1.0))[..., None] * eye
+        trial = theta - np.linalg.solve(A, N[:, :3, 3:])[..., 0]
+        M2 = _stacked(model, y, w, trial, lt)
+        N2 = np.matmul(M2.transpose(0, 2, 1), M2)
+        cost2 = N2[:, 3, 3]
         better = (cost2 <= cost) & ~done
-        # chi-square units: a change below 1e-3 per POI, either way, is far below the noise
         done |= np.abs(cost - cost2) <= 1e-3 + 1e-9 * cost
         theta = np.where(better[:, None], trial, theta)
-        r = np.where(better[:, None], r2, r)
-        J = np.where(better[:, None, None], J2, J)
-        cost = np.where(better, cost2, cost)
+        M = np.where(better[:, None, None], M2, M)
+        N = np.where(better[:, None, None], N2, N)
+        cost = N[:, 3, 3]
         lam = np.where(better, lam * 0.2, lam * 10.0)
-        if np.all(done):
+        if done.all():
             break
-    return theta, r, J, cost
+    return theta, M[..., 3], M[..., :3], cost, N[:, :3, :3]
 
 
-def _finish(model, a, w, theta, r, J, cost, shape_fit=None, shape_sigma=None, cov_xy=None):
+def _finish(model, a, w, theta, r, J, cost, shape_fit=None, shape_sigma=None, cov_xy=None, JtJ=None):
     n_used = np.sum(w > 0, axis=1)
     valid = n_used >= 3
     if cov_xy is None:
-        JtJ = np.matmul(np.transpose(J, (0, 2, 1)), J)
+        if JtJ is None:
+            JtJ = np.matmul(np.transpose(J, (0, 2, 1)), J)
         try:
             cov_xy = np.linalg.inv(JtJ)[:, :2, :2]
         except np.linalg.LinAlgError:  # some POI singular: one by one
