@@ -19,6 +19,15 @@ unchanged, on the samples it holds:
   whole-recording ``detect_steps`` finds.  Younger steps are PROVISIONAL (they may move, vanish
   or appear as samples come in) and are returned separately on every update.
 
+Sample rate: ``rate_hz`` (Hz) is handed to ``detect_steps`` (its filter and window lengths);
+None uses the median interval of the buffer, which with jittered stamps is not the whole
+recording's median that ``run_pdr`` uses (committed filter states then differ by ~2e-5 m on the
+tests' walk).  Given the rate the offline run uses (``pdr.steps.sample_rate_hz`` of all its
+samples), final steps are exact with jittered stamps too (tests/test_live_pdr.py).
+
+The step lengths' turn term (``length.rotation_coef_s_per_rad`` > 0) gets each step's mean gyro
+norm over the buffer (``pdr.length.step_rotation_rate``, as ``run_pdr``).
+
 Differences from the offline ``run_pdr`` (by construction, not tuning):
 - the start time of the FIRST step of a walking bout is its peak minus the median step period;
   offline that median is over the whole recording, here over the steps in the buffer (a causal
@@ -38,7 +47,7 @@ from datasets.errors import ConfigError
 from datasets.records import ImuData
 from pdr.config import PdrConfig
 from pdr.heading import Attitude, heading_from_attitude, run_ahrs, tilt_from_accel
-from pdr.length import StepLengthModel
+from pdr.length import StepLengthModel, step_rotation_rate
 from pdr.steps import detect_steps
 from pdr.tracker import step_headings, zero_velocity
 
@@ -77,8 +86,15 @@ class OnlinePdr:
     returned once) and the current provisional ones.
     """
 
-    def __init__(self, config: PdrConfig | None = None, *, buffer_s: float = 6.0, final_lag_s: float = 1.5):
+    def __init__(self, config: PdrConfig | None = None, *, buffer_s: float = 6.0, final_lag_s: float = 1.5,
+                 rate_hz: float | None = None):
         self.config = config or PdrConfig()
+        if rate_hz is not None and not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ConfigError(f"online PDR: rate_hz must be a positive number of Hz or None, got {rate_hz!r}")
+        if self.config.length.model == "inverted-pendulum":
+            raise ConfigError("online PDR: length.model 'inverted-pendulum' needs the vertical bounce, which is not "
+                              "computed online; use 'weinberg'")
+        self.rate_hz = None if rate_hz is None else float(rate_hz)
         if self.config.gyro_bias_from_standing:
             raise ConfigError("online PDR: gyro_bias_from_standing needs the whole recording; disable it")
         if self.config.ahrs.ki_rad_s2 > 0:
@@ -193,7 +209,7 @@ class OnlinePdr:
             return _empty_steps()
         self._horizon = int(imu.t_ns[-1]) - int(self.final_lag_s * 1e9)
         c = self.config
-        steps = detect_steps(imu.t_ns, imu.accel_m_s2, c.steps)
+        steps = detect_steps(imu.t_ns, imu.accel_m_s2, c.steps, rate_hz=self.rate_hz)
         if len(steps):
             standing = zero_velocity(imu, c.zupt)
             idx = np.clip(np.searchsorted(imu.t_ns, steps.t_ns), 0, len(imu) - 1)
@@ -205,6 +221,7 @@ class OnlinePdr:
             if not len(steps):
                 return _empty_steps()
         final = steps.t_ns <= self._horizon
+        steps = steps.with_rotation_rate(step_rotation_rate(imu.t_ns, imu.gyro_rad_s, steps))
         # Headings need the attitude over the steps' spans only (step_headings' cumulative sums
         # then start there: the same means up to rounding).
         lo = max(0, int(np.searchsorted(att.t_ns, int(steps.start_t_ns.min()), side="left")) - 1)

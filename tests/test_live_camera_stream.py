@@ -55,28 +55,30 @@ def test_to_uint8_keeps_top_bits():
     assert np.array_equal(to_uint8(np.array([[0, 255, 256, 65535]], np.uint16)), [[0, 0, 1, 255]])
 
 
-def test_mjpeg_loopback_frames_exact_stamps_and_reconnect():
+def test_mjpeg_loopback_frames_exact_stamps_and_reconnect(tmp_path):
     rng = np.random.default_rng(5)
     base = rng.integers(40, 200, (180, 320)).astype(np.uint8)
     base = cv2.GaussianBlur(base, (0, 0), 3)  # smooth, like a floor image
+    shifts = rng.integers(-20, 20, 40)  # a different image per frame
     got = []
     server = MjpegServer(port=0, deadline_s=30.0).start()
     host, port = server.address
     assert host == "127.0.0.1"
     cam = CameraStream(server.url, got.append, config=CameraConfig(timestamps="auto", read_timeout_s=0.5,
                                                                     reconnect_s=0.2), deadline_s=30.0).start()
-    time.sleep(0.3)
+    _wait(lambda: server.clients >= 1)  # connected (a loaded machine takes longer than 0.3 s)
     stamps = [1_000_000_000 + k * 20_000_000 + int(rng.integers(0, 200_000)) for k in range(40)]
-    for t in stamps[:20]:
-        server.publish(encode_jpeg(base, 95, t))
+    jpegs = [encode_jpeg(np.clip(base.astype(int) + d, 0, 255).astype(np.uint8), 95, t) for d, t in zip(shifts, stamps)]
+    for j in jpegs[:20]:
+        server.publish(j)
         time.sleep(0.02)
     _wait(lambda: len(got) >= 20)
     server.stop()  # the camera drops ...
     server2 = MjpegServer(port=port, deadline_s=30.0).start()  # ... and comes back on the same port
     _wait(lambda: cam.reconnects >= 1)
     time.sleep(0.5)
-    for t in stamps[20:]:
-        server2.publish(encode_jpeg(base, 95, t))
+    for j in jpegs[20:]:
+        server2.publish(j)
         time.sleep(0.02)
     _wait(lambda: len(got) >= 40)
     cam.stop()
@@ -85,8 +87,20 @@ def test_mjpeg_loopback_frames_exact_stamps_and_reconnect():
     assert [f.t_ns for f in got] == stamps  # every frame, exact recording-clock stamps, in order
     assert [f.seq for f in got] == list(range(40))
     assert all(f.image.shape == (180, 320) and f.image.dtype == np.uint8 for f in got)
-    err = np.abs(got[0].image.astype(float) - base)
+    err = np.abs(got[0].image.astype(float) - np.clip(base.astype(int) + shifts[0], 0, 255))
     assert err.mean() < 1.0 and err.max() <= 8  # q95 on a smooth image
+    # The live frames are the same JPEGs decoded from a file by the same backend, bit for bit:
+    # an offline replay of exactly the live frames is possible (out/live/diag_jpeg_replay.py).
+    (tmp_path / "live.mjpeg").write_bytes(b"".join(jpegs))
+    cap = cv2.VideoCapture(str(tmp_path / "live.mjpeg"), cv2.CAP_FFMPEG)
+    from_file = []
+    while True:
+        ok, image = cap.read()
+        if not ok:
+            break
+        from_file.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)[strip_rows(320):] if image.ndim == 3 else image)
+    cap.release()
+    assert len(from_file) == 40 and all(np.array_equal(f.image, g) for f, g in zip(got, from_file))
 
 
 def test_mjpeg_server_is_localhost_only_and_404s_other_paths():

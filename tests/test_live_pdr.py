@@ -7,10 +7,11 @@ describes, like a VLP window's centre), and to ``fusion.pdr_filter.run_pdr_fused
 
 Exactness: with IMU stamps on an exact 5 ms grid and one walking bout whose first step comes
 before the first fix, the live checkpoint reproduces the offline step states to rounding
-(1e-9).  What breaks exactness otherwise, by construction (pdr/online.py docstring): the
-detector's sample rate is the median interval of the samples it sees (jittered stamps: the
-buffer's median is not the recording's), and the start of a bout's first step is its peak minus
-the median step period, over the buffer instead of the whole walk.
+(1e-9); with jittered stamps too once the detector is given the recording's sample rate
+(``PdrLiveConfig.detector_rate_hz``; by default it takes the median interval of the buffer,
+which is not the recording's).  What breaks exactness otherwise, by construction (pdr/online.py
+docstring): the start of a bout's first step is its peak minus the median step period, over
+the buffer instead of the whole walk.
 """
 from __future__ import annotations
 
@@ -113,9 +114,37 @@ def test_live_pdr_reproduces_the_offline_filter():
     assert live < 1.10 * offline and live < 0.35
 
 
+def test_live_pdr_with_jittered_stamps_is_exact_given_the_detector_rate():
+    """The simulator's jittered stamps (one bout): with the recording's rate handed to the step
+    detector the committed states are the offline ones to rounding; with the buffer's own median
+    interval they are off by ~1e-5 (filter coefficients from a slightly different rate).  The
+    step lengths' turn term (shorter steps while rotating) is on: its per-step gyro norm comes
+    from the buffer, exactly as offline."""
+    from pdr.config import PdrConfig, StepLengthConfig
+    from pdr.steps import sample_rate_hz
+
+    imu, gt, fixes = walk("smooth", regular_stamps=False)
+    assert np.ptp(np.diff(imu.t_ns)) > 0  # jittered
+    cfg = PdrConfig(length=StepLengthConfig(rotation_coef_s_per_rad=0.3))
+    off = run_pdr_fused(imu, fixes, pdr_config=cfg)
+    err = {}
+    for rate in (None, sample_rate_hz(imu.t_ns)):
+        tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), pdr_config=cfg,
+                                 live=PdrLiveConfig(detector_rate_hz=rate))
+        feed(tracker, imu, fixes)
+        t_live, x_live, t_off, x_off = compare(tracker, off)
+        assert len(t_live) >= 11
+        np.testing.assert_array_equal(t_live, t_off)
+        err[rate is None] = np.abs(x_live - x_off).max()
+    assert err[False] < 1e-9 and 1e-7 < err[True] < 1e-3
+    no_turn_term = run_pdr_fused(imu, fixes).step_state[:len(x_live)]
+    assert np.abs(x_live[:, :2] - no_turn_term[:, :2]).max() > 0.05  # the term matters here
+
+
 def test_live_pdr_with_stops_and_jittered_stamps_differs_only_by_rounding_of_the_detector():
     """Stops make new walking bouts after the first fix, and the simulator's stamps jitter: the
-    same steps, lengths within 0.1 mm (sample-rate median), states within 1 mm."""
+    same steps, states within 1 mm (the bouts' first steps start at the buffer's median step
+    period; the detector rate given or not: 5.6e-5 m either way)."""
     imu, gt, fixes = walk("stop", regular_stamps=False, first_fix_s=1.0)
     off = run_pdr_fused(imu, fixes)
     tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig())
@@ -159,7 +188,7 @@ def test_live_pdr_survives_a_5_s_imu_cut():
 
 
 def test_live_pdr_config_is_validated():
-    from pdr.config import AhrsConfig, PdrConfig
+    from pdr.config import AhrsConfig, PdrConfig, StepLengthConfig
 
     with pytest.raises(ConfigError, match="gyro_bias_from_standing"):
         PdrLiveTracker(None, None, vlp=False, pdr_config=PdrConfig(gyro_bias_from_standing=True))
@@ -171,6 +200,10 @@ def test_live_pdr_config_is_validated():
         PdrLiveTracker(None, None, vlp=False, live=PdrLiveConfig(buffer_s=3.0))  # < lag + 2 s
     with pytest.raises(ConfigError, match="room and a camera"):
         PdrLiveTracker(None, None)
+    with pytest.raises(ConfigError, match="rate_hz"):
+        PdrLiveTracker(None, None, vlp=False, live=PdrLiveConfig(detector_rate_hz=-200.0))
+    with pytest.raises(ConfigError, match="inverted-pendulum"):
+        PdrLiveTracker(None, None, vlp=False, pdr_config=PdrConfig(length=StepLengthConfig(model="inverted-pendulum")))
 
 
 def test_motion_presets_pick_the_live_tracker(tmp_path):

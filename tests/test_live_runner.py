@@ -198,37 +198,115 @@ def test_tracker_sync_reproduces_offline_replay_exactly():
     assert np.max(np.abs(np.abs(np.sum(q * offline.q_wxyz, axis=1)) - 1.0)) < 1e-12
 
 
-@pytest.mark.parametrize("mode", ["thread", "process"])
-def test_vlp_stage_offloaded_solves_equal_sync_when_never_busy(mode):
-    """Off the tracking thread, the solves are the offline estimator's on the same windows."""
+def _stage_results(stage, st, ref=None):
+    """Every frame of ``st`` through ``stage`` (and ``ref``), never letting a window be skipped."""
     import time
 
-    from tools.live.sim_source import static_streams
-    from tools.live.vlp_stage import VlpStage
-    from vlp.config import VlpConfig
-
-    st = static_streams(duration_s=2.0, seed=2)
-    ref, off = (VlpStage(st.room, st.camera, VlpConfig(), mode=m, hop=10) for m in ("sync", mode))
-    got_ref, got_off = [], []
+    got, got_ref = [], []
     try:
         for t, f in zip(st.frame_t_ns, st.frames):
-            ref.push(int(t), f)
-            off.push(int(t), f)
+            stage.push(int(t), f)
+            if ref is not None:
+                ref.push(int(t), f)
+                got_ref += ref.take()
             deadline = time.monotonic() + 30.0
-            while off.busy and time.monotonic() < deadline:  # never let a window be skipped
+            while stage.busy and time.monotonic() < deadline:
                 time.sleep(0.002)
-            got_ref += ref.take()
-            got_off += off.take()
+            got += stage.take()
     finally:
-        off.close()
-    assert off.counts["skipped_busy"] == 0 and off.counts["worker_errors"] == 0
+        stage.close()
+    assert stage.counts["skipped_busy"] == 0 and stage.counts["worker_errors"] == 0
+    return got, got_ref
+
+
+@pytest.mark.parametrize("mode, ranging", [("thread", "nominal"), ("process", "nominal")])
+def test_vlp_stage_offloaded_solves_equal_sync_when_never_busy(mode, ranging, monkeypatch):
+    """Off the tracking thread, the solves are the offline estimator's on the same windows, bit
+    for bit -- also with a floor model (nominal ranging), whose fit starts from the previous
+    window's floor points: the worker's warm start is carried back (``carry_warm_start``).
+    Without it the solves differ (the soak walk then accepted 61 fixes where offline took 33)."""
+    from dataclasses import replace
+
+    import tools.live.vlp_stage as vlp_stage
+    from tools.live.sim_source import static_streams
+    from vlp.config import VlpConfig
+
+    cfg = replace(VlpConfig(), ranging=ranging, model="lambertian")  # a floor model: the warm start is used
+    st = static_streams(duration_s=2.0, seed=2)
+    ref = vlp_stage.VlpStage(st.room, st.camera, cfg, mode="sync", hop=10)
+    got_off, got_ref = _stage_results(vlp_stage.VlpStage(st.room, st.camera, cfg, mode=mode, hop=10), st, ref)
     assert len(got_off) == len(got_ref) == 6  # windows ending at frames 50, 60, ..., 100
+    # Bit for bit on a thread; in another process to 1e-12 (its numerics may round differently in
+    # the last digit: seen once in the full suite).  Without the warm start: 4e-9 (below).
+    tol = 0.0 if mode == "thread" else 1e-12
     for (a, ta), (b, tb) in zip(got_ref, got_off):
         assert ta == tb and a.t_ns == b.t_ns and a.arrival_t_ns == b.arrival_t_ns
-        assert np.array_equal(a.amplitudes, b.amplitudes)
-        assert (a.p_m is None) == (b.p_m is None)
+        np.testing.assert_allclose(b.amplitudes, a.amplitudes, rtol=tol, atol=0)
+        assert a.accepted == b.accepted and (a.p_m is None) == (b.p_m is None)
         if a.p_m is not None:
-            assert np.allclose(a.p_m, b.p_m, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b.p_m, a.p_m, rtol=0, atol=tol)
+            np.testing.assert_allclose(b.cov, a.cov, rtol=0.0 if mode == "thread" else 1e-9, atol=0)
+    if mode == "thread":
+        assert all(a.p_m is not None for a, _ in got_ref)
+        monkeypatch.setattr(vlp_stage, "carry_warm_start", lambda estimator, warm: None)
+        cold, _ = _stage_results(vlp_stage.VlpStage(st.room, st.camera, cfg, mode=mode, hop=10), st)
+        dp = [np.abs(a.p_m - b.p_m).max() for (a, _), (b, _) in zip(got_ref[1:], cold[1:])]
+        assert np.array_equal(got_ref[0][0].p_m, cold[0][0].p_m)  # the first window: no warm start either way
+        assert max(dp) > 0.0  # the later ones start elsewhere and stop elsewhere (within the tolerance)
+
+
+def test_vlp_stage_keeps_the_offline_hop_phase_across_busy_skips_and_holes(monkeypatch):
+    """A worker held busy over two windows, then a 3-frame hole: the windows solved are still
+    offline windows (ending at frames 49 + 10 k), with the offline results."""
+    import threading
+    import time
+
+    import tools.live.vlp_stage as vlp_stage
+    from tools.live.sim_source import static_streams
+    from tools.live.tracker import VlpFeed
+    from vlp.config import VlpConfig
+
+    st = static_streams(duration_s=2.8, seed=5)  # 140 frames
+    release = threading.Event()
+    real_solve = vlp_stage.solve_snapshot
+
+    def held_solve(estimator):
+        release.wait(30.0)
+        return real_solve(estimator)
+
+    monkeypatch.setattr(vlp_stage, "solve_snapshot", held_solve)
+    ref = vlp_stage.VlpStage(st.room, st.camera, VlpConfig(), mode="sync", hop=10)
+    stage = vlp_stage.VlpStage(st.room, st.camera, VlpConfig(), mode="thread", hop=10)
+    feed = VlpFeed(stage, st.camera.rate_hz, 2.5)
+    got_ref, got = [], []
+    try:
+        for i, (t, f) in enumerate(zip(st.frame_t_ns, st.frames)):
+            ref.push(int(t), f)
+            got_ref += ref.take()
+            if 73 <= i < 76:
+                continue  # lost frames: the window restarts at frame 80 (frames 76-79 wait)
+            feed.push(int(t), f)
+            if i == 70:
+                release.set()  # the solve of window 59 has held the worker through window 69
+            deadline = time.monotonic() + 30.0
+            while i > 70 and stage.busy and time.monotonic() < deadline:
+                time.sleep(0.002)
+            got += stage.take()
+    finally:
+        release.set()
+        stage.close()
+    closing = lambda res: [int(np.searchsorted(st.frame_t_ns, ft)) for _, ft in res]
+    assert closing(got_ref) == list(range(49, 140, 10))
+    assert closing(got) == [49, 59, 129, 139]  # 69 skipped busy; 79-119 span the hole
+    assert stage.counts["skipped_busy"] == 1 and stage.counts["phase_wait"] == 4 and stage.counts["unaligned"] == 0
+    ref_at = {ft: r for r, ft in got_ref}
+    for k, (r, ft) in enumerate(got):
+        a = ref_at[ft]
+        assert r.t_ns == a.t_ns and (r.p_m is None) == (a.p_m is None)
+        if k < 2:  # before the hole: the offline solves, bit for bit
+            assert np.array_equal(r.amplitudes, a.amplitudes) and np.array_equal(r.p_m, a.p_m)
+        else:  # a restarted window re-estimates its frame timing (timing_correction): 0.2 % here
+            np.testing.assert_allclose(r.amplitudes, a.amplitudes, rtol=0.01, atol=0)
 
 
 def test_frame_hole_restarts_the_vlp_window():

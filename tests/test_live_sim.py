@@ -21,7 +21,9 @@ def _run(argv: list[str]) -> int:
 
 def test_sim_paper_walk_loopback_is_lossless_and_logged(tmp_path, capsys):
     mcap, report_path = tmp_path / "live.mcap", tmp_path / "report.json"
-    assert _run(["--sim", "paper-walk", "--duration", "2.0", "--out", str(mcap), "--report", str(report_path)]) == 0
+    tum = tmp_path / "fused.tum"
+    assert _run(["--sim", "paper-walk", "--duration", "2.0", "--out", str(mcap), "--report", str(report_path),
+                 "--tum", str(tum)]) == 0
     rep = json.loads(report_path.read_text())
     player, stream = rep["extra"]["player"], rep["extra"]["imu_stream"]
     assert player["frames_sent"] == 100 and player["imu_sent"] == 400  # 2 s at 50 Hz / 200 Hz
@@ -35,40 +37,61 @@ def test_sim_paper_walk_loopback_is_lossless_and_logged(tmp_path, capsys):
     assert run.counts["/imu"] == 400 and run.room is not None and run.camera is not None
     assert run.imu.t_ns[0] > 0 and np.all(np.diff(run.imu.t_ns) > 0)
     assert run.counts.get("/vlp/result", 0) == rep["tracker"]["vlp_results"]
+    from datasets.recording import read_tum
+
+    fused = run.trajectories.get("fused")  # none when no fix came in the 2 s (calibration-free ranging)
+    assert tum.exists() == (fused is not None)
+    if fused is not None:
+        assert np.array_equal(read_tum(tum).t_ns, fused.t_ns)
     out = capsys.readouterr().out
     assert "live run:" in out and "frames: " in out
 
 
-def test_recording_over_websocket_survives_imu_cut(tmp_path):
-    from tools.live.sim_source import static_recording
+def test_recording_over_websocket_survives_5_s_imu_and_camera_cuts(tmp_path):
+    """Both streams silent for 5 s (recording clock), played at twice real time: the filter
+    restarts after the IMU hole, the camera's HTTP read times out and re-connects, the VLP
+    window restarts after the frame hole, and not one frame outside the cut is lost."""
+    from dataclasses import replace
 
-    rec = static_recording(tmp_path / "still", duration_s=5.0, seed=4)  # t = 1.0 .. 6.0 s
-    mcap, report_path, tum = tmp_path / "live.mcap", tmp_path / "r.json", tmp_path / "fused.tum"
-    rrd = tmp_path / "live.rrd"
-    assert _run(["--recording", str(rec), "--imu-transport", "ws", "--imu-cut", "1.8", "1.5", "--vlp-mode", "thread",
-                 "--out", str(mcap), "--report", str(report_path), "--tum", str(tum), "--rrd", str(rrd)]) == 0
-    rep = json.loads(report_path.read_text())
-    # IMU silent over [2.8, 4.3) s of the recording clock: 300 of 1000 samples never sent.
+    from tools.live.session import OutputOptions, SessionConfig, sim_session
+    from tools.live.sim_source import PlayerConfig, static_recording
+    from tools.live.tracker import TrackerConfig
+    from vlp.config import VlpConfig
+
+    rec = static_recording(tmp_path / "still", duration_s=8.5, seed=4)  # t = 1.0 .. 9.5 s
+    mcap, rrd = tmp_path / "live.mcap", tmp_path / "live.rrd"
+    # Nominal Lambertian ranging: a few ms per solve (calibration-free takes ~0.3 s).
+    config = SessionConfig(tracker=TrackerConfig(vlp_mode="thread"),
+                           vlp=replace(VlpConfig(), ranging="nominal", model="lambertian"))
+    player = PlayerConfig(speed=2.0, imu_cut_s=(1.5, 5.0), camera_cut_s=(1.5, 5.0))
+    rep = sim_session(rec, imu_scheme="ws", config=config, player=player,
+                      out=OutputOptions(mcap=mcap, rrd=rrd, status=False)).to_dict()
+    # Both silent over [2.5, 7.5) s: 1000 of 1700 IMU samples and 250 of 425 frames never sent.
     assert rep["extra"]["player"]["imu_sent"] == 700 and rep["imu"]["processed"] == 700
+    assert rep["extra"]["player"]["frames_sent"] == 175 and rep["frames"]["processed"] == 175
+    assert rep["frames"]["holes"] == rep["frames"]["missing_upstream"] == 250  # exactly the cut
+    assert rep["extra"]["camera"]["reconnects"] >= 1 and rep["extra"]["camera"]["strip_failures"] == 0
     assert rep["extra"]["imu_stream"]["rejected_total"] == 0
-    assert rep["tracker"]["imu_gaps"] == 1 and rep["tracker"]["filter_inits"] == 2
-    assert rep["tracker"]["tracking"] and rep["tracker"]["fixes"] >= 2
+    tr = rep["tracker"]
+    assert tr["imu_gaps"] == 1 and tr["filter_inits"] == 2 and tr["frame_gaps"] == 1
+    assert tr["tracking"] and tr["fixes"] >= 6
     run = read_run(mcap)
-    fused = run.trajectories["fused"]
+    fused, vlp = run.trajectories["fused"], run.trajectories["vlp"]
     t = fused.t_ns
-    assert not np.any((t > 2_800_000_000) & (t < 4_300_000_000))  # nothing across the hole
-    after = t[t >= 4_300_000_000]
-    assert len(after) >= 100 and after[-1] >= 5_900_000_000  # kept tracking to the end
+    assert not np.any((t > 2_500_000_000) & (t < 7_500_000_000))  # nothing across the IMU hole
+    # No fix describes an instant inside the camera hole (a window never spans it).
+    assert not np.any((vlp.t_ns > 2_500_000_000) & (vlp.t_ns < 7_500_000_000))
+    after = t[t >= 7_500_000_000]
+    assert len(after) >= 100 and after[-1] >= 9_400_000_000  # kept tracking to the end
     assert np.all(np.isfinite(fused.p_m))
-    # The restart after the hole starts at a VLP fix position, exactly.
-    vlp = run.trajectories["vlp"]
-    first_after = fused.p_m[np.argmax(t >= 4_300_000_000)]
+    # The restart after the hole starts at a VLP fix position, exactly, and the first fix after
+    # the camera hole comes from the first window of frames after it (7.50 .. 8.48 s, centre
+    # 7.99 s plus half the exposure).
+    first_after = fused.p_m[np.argmax(t >= 7_500_000_000)]
     assert np.min(np.max(np.abs(vlp.p_m - first_after), axis=1)) == 0.0
+    assert 7_990_000_000 <= vlp.t_ns[vlp.t_ns >= 7_500_000_000].min() < 8_000_000_000
     assert run.counts["/imu"] == 700
     assert run.counts["/estimate/fused"] == len(fused)
-    from datasets.recording import read_tum
-
-    assert len(read_tum(tum)) == len(fused)
     assert rrd.read_bytes()[:4] == b"RRF2" and rrd.stat().st_size > 10_000  # the rerun stream's file sink
     assert rep["queues"]["observer_errors"] == []
 
@@ -82,3 +105,7 @@ def test_cli_rejects_conflicting_sources():
         _run(["--camera", "0"])
     with pytest.raises(ConfigError, match="IP address"):
         _run(["--recording", "x", "--listen", "localhost.example"])
+    with pytest.raises(ConfigError, match="camera_cut_s"):
+        _run(["--recording", "x", "--camera-cut", "1.0", "-5.0"])
+    with pytest.raises(ConfigError, match="speed > 0"):
+        _run(["--recording", "x", "--speed", "0"])

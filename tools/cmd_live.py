@@ -15,6 +15,7 @@ MJPEG over HTTP on 127.0.0.1)::
 
     refrec live --sim paper-walk --duration 20 --out live.mcap [--rrd live.rrd] [--serve]
     refrec live --recording WALK_DIR --duration 20 --out live.mcap
+    refrec live --recording WALK_DIR --imu-cut 10 5 --camera-cut 10 5   # both streams drop for 5 s
 
 The IMU message is documented in ``tools/live/imu_stream.py``; frame timestamps in
 ``tools/live/camera_stream.py``.  Sockets bind 127.0.0.1 unless ``--listen`` (or the
@@ -46,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sim.add_argument("--jpeg-quality", type=int, default=100, help="MJPEG quality of the sim camera (1..100, default 100)")
     sim.add_argument("--imu-cut", nargs=2, type=float, metavar=("START_S", "LENGTH_S"),
                      help="silence the sim IMU for LENGTH_S seconds from START_S (stream-drop drill)")
+    sim.add_argument("--camera-cut", nargs=2, type=float, metavar=("START_S", "LENGTH_S"),
+                     help="send no sim frames for LENGTH_S seconds from START_S (stream-drop drill)")
+    sim.add_argument("--speed", type=float, default=1.0, help="play the recording this many times real time "
+                     "(default 1)")
     run_ = parser.add_argument_group("run")
     run_.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: the whole "
                       "recording for --sim/--recording, 600 s for live streams)")
@@ -111,8 +116,9 @@ def run(args: argparse.Namespace) -> int:
             for w in room_warnings:
                 print(f"warning: {w}")
 
-        player = PlayerConfig(jpeg_quality=args.jpeg_quality,
-                              imu_cut_s=tuple(args.imu_cut) if args.imu_cut else None)
+        player = PlayerConfig(jpeg_quality=args.jpeg_quality, speed=args.speed,
+                              imu_cut_s=tuple(args.imu_cut) if args.imu_cut else None,
+                              camera_cut_s=tuple(args.camera_cut) if args.camera_cut else None)
         with tempfile.TemporaryDirectory(prefix="refrec-live-") as tmp:
             folder = args.recording
             if args.sim:

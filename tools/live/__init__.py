@@ -8,11 +8,12 @@
   rules of ``fusion.run.run_fused``; IMU and frame holes; ``--motion handheld-imu|cart``).
   ``pdr_tracker``: ``PdrLiveTracker``, the PDR-propagated filter of the offline handheld replay
   on streams (``--motion handheld``, the default; steps from ``pdr.online``).
-  ``vlp_stage``: where VLP solves run.
+  ``vlp_stage``: where VLP solves run (the offline windows, hop phase and warm start kept).
 - ``runner``: bounded drop-oldest queues, the tracking loop, accounting (drops, late samples,
   per-stage latency), the status line, observers on their own thread.
 - ``outputs``: MCAP (``tools.logs.McapRunWriter``) and the live rerun stream.
-- ``sim_source``: ``--sim`` / ``--recording`` played in real time through 127.0.0.1.
+- ``sim_source``: ``--sim`` / ``--recording`` played in real time (or ``--speed`` times it)
+  through 127.0.0.1, with IMU / camera stream-cut drills (``--imu-cut``, ``--camera-cut``).
 - ``session``: the library entry points; ``soak``: the two-minute benchmark of the issue.
 
 Nothing is imported at package import (``refrec --help`` stays instant).

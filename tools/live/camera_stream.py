@@ -217,7 +217,7 @@ class MjpegServer:
 @dataclass(frozen=True)
 class CameraConfig:
     timestamps: str = "auto"  # TIMESTAMP_MODES
-    reconnect_s: float = 0.5  # wait between re-open attempts of a dropped live source
+    reconnect_s: float = 0.5  # least time between the starts of two open attempts of a dropped live source
     read_timeout_s: float = 1.0  # FFMPEG open/read timeout for network sources (also bounds stop())
 
     def __post_init__(self) -> None:
@@ -261,7 +261,7 @@ def _open(source: str, config: CameraConfig) -> cv2.VideoCapture:
 class CameraStream:
     """Reads a source in a thread and hands ``Frame``s to ``sink`` (the runner's queue).
 
-    A live source that stops delivering is re-opened every ``reconnect_s`` until the
+    A live source that stops delivering is re-opened (attempts at least ``reconnect_s`` apart) until the
     deadline; a file ends the stream at its end (``finished`` is set).
     """
 
@@ -296,6 +296,7 @@ class CameraStream:
     def _run(self) -> None:
         try:
             while self._alive():
+                attempt = time.monotonic()
                 cap = _open(self.source, self.config)
                 if cap.isOpened():
                     self._read_all(cap)
@@ -304,7 +305,12 @@ class CameraStream:
                     return
                 if self._alive():
                     self.reconnects += 1
-                    self._stop.wait(self.config.reconnect_s)
+                    # Re-open at once after a session or an open that waited out its timeout (a
+                    # silent source: the next attempt then listens while the stream may resume);
+                    # an attempt refused at once waits the rest of ``reconnect_s``.  Frames sent
+                    # between two attempts are lost (a 2.5 s silence lost 0.4 s of frames with
+                    # a fixed 0.5 s wait, none like this: out/live/diag_reconnect.py).
+                    self._stop.wait(max(0.0, self.config.reconnect_s - (time.monotonic() - attempt)))
         finally:
             self.finished.set()
 

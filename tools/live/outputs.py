@@ -112,14 +112,18 @@ def _free_port(host: str) -> int:
 
 
 def mcap_writer(path: str | Path, *, room: Room | None, camera: CameraModel | None, imu_model: ImuModel,
-                config: dict, max_path_poses: int = 10_000):
+                config: dict, max_path_poses: int = 2_000):
     """A ``McapRunWriter`` for a live run, primed with the configuration and models.
 
     ``McapRunWriter`` keeps every estimate for the ``/estimate/NAME/path`` messages written at
-    close (~1 kB each: 20 MB per 2 min of 200 Hz poses, without bound).  A live run may last
+    close (~300 B each: 3.6 MB per minute of 200 Hz poses, without bound).  A live run may last
     hours, so this writer thins each kept path by 2 whenever it passes ``max_path_poses`` (the
-    path message is decimated to ``MAX_PATH_POSES`` at close anyway); every estimate is still
-    written to ``/estimate/NAME`` as it comes.
+    path message is decimated to ``MAX_PATH_POSES`` at close anyway; older parts of the path
+    end up sparser); every estimate is still written to ``/estimate/NAME`` as it comes.  With
+    2000 the kept path stays under ~0.6 MB per estimator.  (90-s sessions of the soak walk,
+    out/live/diag_memory.py: RSS over the second half +0.03 MB/min without MCAP and kept poses,
+    +4.0 / +3.0 MB/min with them at 10 000 / 2000; the kept poses are 0.8 MB/min, the rest of
+    the growth is in the MCAP writer and not located yet.)
     """
     from tools.logs.mcap_io import McapRunWriter
 

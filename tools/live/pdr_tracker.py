@@ -28,15 +28,20 @@ x = [p_x, p_y, dpsi, k] after its last step (instant t_s, length L, duration T),
     R(t)    = Rz(dpsi) Rz(yaw0) R_ahrs(t)
 
 i.e. the latest state plus the fraction of the next step walked since, along the current AHRS
-heading, at most ``extrapolate_max_steps`` (f_max, default 0.5) of a step (offline interpolates
-between step states instead, which needs the next step).  Why half a step: the fixes after the
+heading, at most ``extrapolate_max_steps`` (f_max, default 0.25) of a step (offline interpolates
+between step states instead, which needs the next step).  Why a fraction: the fixes after the
 last step already pull the head towards later instants (a fix at t_fix > t_s is compared with
 the state after step s), so the head sits partway into the next step; a full step overshoots,
 most at stops.  Measured by emulation (every IMU sample and fix fed in order at its
 arrival instant, same fixes as offline): RMSE live/offline on a synthetic square walk with stops
 x1.49 (f_max 1), x0.85 (0), x0.88 (0.5); smooth turns x1.12, x1.03, x0.83; the 20-s paper-walk
 with VLP fixes x1.085, x1.006, x0.997; the 120-s round trip (132 fixes, f_max 0.5) x0.94, all
-123 committed steps at the offline instants, states within 0.3 mm.
+123 committed steps at the offline instants, states within 0.3 mm.  Session 3, against the
+handheld preset's offline output through the fix states (``fix_knots``) and with the fix
+heading update (out/live/sweep_extrapolate.py, RMSE / p90 ratios): the 120-s soak walk (seed
+0, 98 fixes) f_max 0 x1.064 / x1.055, 0.25 x1.014 / x0.990, 0.5 x1.085 / x1.039, 0.75 x1.229 /
+x1.195; a 50-s paper-walk of seed 1: 0 x1.186 / x1.180, 0.25 x1.124 / x1.089, 0.5 x1.191 /
+x1.212, 1 x1.532 / x1.698 -- hence 0.25 (chosen on these two walks; no held-out walk).
 R_ahrs is the attitude of the newest sample integrated (the AHRS runs in chunks of
 ``update_every`` samples).  ``cov_p``: the head's xy covariance, z at the fix floor sigma.
 
@@ -81,7 +86,8 @@ class PdrLiveConfig:
     max_pending_fixes: int = 256  # received fixes after the checkpoint (older ones are committed)
     max_committed_steps: int = 100_000  # kept for committed_steps() (bounded memory)
     max_z_values: int = 1000  # accepted fix heights kept for the median
-    extrapolate_max_steps: float = 0.5  # output: at most this fraction of a step past the head (0: hold)
+    extrapolate_max_steps: float = 0.25  # output: at most this fraction of a step past the head (0: hold)
+    detector_rate_hz: float | None = None  # step detector's sample rate (None: the buffer's median interval)
 
     def __post_init__(self) -> None:
         if not (self.buffer_s > 0 and self.final_lag_s > 0 and self.max_fix_delay_s > 0 and self.max_camera_silence_s > 0):
@@ -283,7 +289,8 @@ class PdrLiveTracker:
                        "steps_final": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0}
 
     def _new_pdr(self):
-        return self._OnlinePdr(self.pdr_config, buffer_s=self.live.buffer_s, final_lag_s=self.live.final_lag_s)
+        return self._OnlinePdr(self.pdr_config, buffer_s=self.live.buffer_s, final_lag_s=self.live.final_lag_s,
+                               rate_hz=self.live.detector_rate_hz)
 
     # -- protocol ----------------------------------------------------------------------------
     def drain_events(self) -> list[TrackerEvent]:

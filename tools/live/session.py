@@ -201,7 +201,7 @@ def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_s
                          deadline_s=margin + 120.0)
         stream_url = sim.start()
     else:
-        server = MjpegServer(out.listen, 0, deadline_s=margin).start()
+        server = MjpegServer(out.listen, 0, deadline_s=margin, client_queue=player.server_queue_frames).start()
         sim = SimPlayer(rec, imu_url, server, config=player, duration_s=duration_s)
         stream_url = server.url
     try:

@@ -14,7 +14,9 @@
   (``camera_stream`` docstring), so live frames describe the offline instants.  A frame is
   published when its exposure has ended (t + exposure).
 
-``imu_cut`` silences the IMU for a window of the recording clock (the stream-drop test).
+``imu_cut_s`` / ``camera_cut_s`` silence the IMU / the camera for a window of the recording
+clock (the stream-drop drills: the camera's HTTP read times out and ``CameraStream`` reconnects,
+the frame hole restarts the VLP window; an IMU hole restarts the filter).
 JPEG is lossy: ``jpeg_amplitude_error`` measures what it does to the VLP amplitudes.
 """
 from __future__ import annotations
@@ -43,15 +45,27 @@ class PlayerConfig:
     jpeg_quality: int = 100  # amplitude error < the noise at 100 (tests/test_live_camera_stream.py)
     speed: float = 1.0  # 1 = real time
     imu_cut_s: tuple[float, float] | None = None  # (start, length) after the recording start, IMU silent
+    camera_cut_s: tuple[float, float] | None = None  # (start, length) after the recording start, no frames
     lead_s: float = 0.3  # wall time between start() and the recording's first instant
+    # Frames the MJPEG server holds for a client that falls behind (then drops the oldest,
+    # counted): 128 = 2.6 s at 50 Hz.  32 lost 14 frames (two VLP window restarts) in a 2-min
+    # soak with the load average at 7 on 2 cores; a phone's camera app buffers too.
+    server_queue_frames: int = 128
 
     def __post_init__(self) -> None:
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
-        if not self.speed > 0 or self.lead_s < 0:
-            raise ConfigError("PlayerConfig needs speed > 0 and lead_s >= 0")
-        if self.imu_cut_s is not None and not (self.imu_cut_s[0] >= 0 and self.imu_cut_s[1] > 0):
-            raise ConfigError(f"imu_cut_s must be (start >= 0, length > 0), got {self.imu_cut_s}")
+        if not self.speed > 0 or self.lead_s < 0 or self.server_queue_frames < 1:
+            raise ConfigError("PlayerConfig needs speed > 0, lead_s >= 0 and server_queue_frames >= 1")
+        for name in ("imu_cut_s", "camera_cut_s"):
+            cut = getattr(self, name)
+            if cut is not None and not (len(cut) == 2 and cut[0] >= 0 and cut[1] > 0):
+                raise ConfigError(f"{name} must be (start >= 0, length > 0), got {cut}")
+
+    def cut_ns(self, name: str, t0_ns: int) -> tuple[int, int] | None:
+        """[start, end) on the recording clock of the cut ``name`` ("imu" or "camera")."""
+        cut = getattr(self, f"{name}_cut_s")
+        return None if cut is None else (t0_ns + int(cut[0] * 1e9), t0_ns + int((cut[0] + cut[1]) * 1e9))
 
 
 class SimPlayer:
@@ -112,8 +126,7 @@ class SimPlayer:
 
     def _play_imu(self) -> None:
         imu = self.rec.imu
-        cut = self.config.imu_cut_s
-        cut_ns = None if cut is None else (self.t0_ns + int(cut[0] * 1e9), self.t0_ns + int((cut[0] + cut[1]) * 1e9))
+        cut_ns = self.config.cut_ns("imu", self.t0_ns)
         ws = self.imu_url.startswith("ws://")
         sender = WebSocketClient(self.imu_url) if ws else UdpSender(self.imu_url)
         try:
@@ -137,6 +150,7 @@ class SimPlayer:
         """Publish each frame when due; a prefetch thread decodes the PNGs and encodes the JPEGs
         up to ``PREFETCH`` frames ahead, so encoding bursts do not delay the publishing."""
         frames, cam = self.rec.frames, self.rec.camera
+        cut_ns = self.config.cut_ns("camera", self.t0_ns)
         exposure_ns = int(round((cam.exposure_s or 0.0) * 1e9)) if cam is not None else 0
         ready: deque = deque()
         room = threading.Semaphore(PREFETCH)
@@ -146,6 +160,8 @@ class SimPlayer:
             for i, t in enumerate(frames.t_ns.tolist()):
                 if t > self.t_end_ns or self._stop.is_set():
                     break
+                if cut_ns is not None and cut_ns[0] <= t < cut_ns[1]:
+                    continue
                 while not room.acquire(timeout=0.1):
                     if self._stop.is_set():
                         return
@@ -312,7 +328,7 @@ def _sim_main(conn, recording: str, imu_url: str, host: str, config: PlayerConfi
     from datasets.recording import read_recording
 
     rec = read_recording(recording)
-    server = MjpegServer(host, 0, deadline_s=deadline_s).start()
+    server = MjpegServer(host, 0, deadline_s=deadline_s, client_queue=config.server_queue_frames).start()
     player = None
     try:
         conn.send(("url", server.url))

@@ -107,6 +107,18 @@ def _scores(err: np.ndarray) -> dict:
             "p90_m": float(np.percentile(err, 90))}
 
 
+def compare_fixes(live: tuple[np.ndarray, np.ndarray], offline) -> dict:
+    """Live fixes (t_ns, p_m) against the offline replay's (``PoseMeasurement``s): how many
+    describe the same instants, and how far apart those are (the JPEG frames' effect)."""
+    t_live, p_live = np.asarray(live[0], np.int64), np.asarray(live[1], float)
+    off = {int(m.t_ns): np.asarray(m.p_m, float) for m in offline}
+    both = [i for i, t in enumerate(t_live.tolist()) if t in off]
+    d = np.array([np.abs(p_live[i] - off[int(t_live[i])]).max() for i in both])
+    return {"live": int(len(t_live)), "offline": len(off), "same_instants": len(both),
+            "max_abs_dp_m": float(d.max()) if len(d) else None,
+            "median_abs_dp_m": float(np.median(d)) if len(d) else None}
+
+
 def round_trip_scenario(name: str, out_path: Path, repeats: int) -> Path:
     """A copy of a walk scenario whose waypoints go there and back ``repeats`` times."""
     import yaml
@@ -185,6 +197,10 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
     with MemorySampler() as mem:
         report = sim_session(recording, duration_s=duration_s, config=config, out=out, room=the_room)
     figures["memory"] = mem.summary()
+    # The soak keeps every pose for scoring (64 B each, ~0.8 MB/min at 200 Hz); `refrec live`
+    # keeps them only with --tum (RunnerConfig.keep_estimates).
+    figures["memory"]["kept_trajectories_mb"] = sum(a.nbytes for tr in report.trajectories.values()
+                                                    for a in tr if a is not None) / 1e6
     figures["load_1min"].update(mem.load_summary())
     figures["latency"] = report.latency
     figures["queues"] = {k: v for k, v in report.queues.items() if k != "observer_errors"}
@@ -207,6 +223,8 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
         off_err = np.zeros(0) if off is None else position_errors(off.t_ns, off.p_m, rec.groundtruth)
         figures["offline"] = {**_scores(off_err), "vlp_solves": len(res.vlp_results), "fixes": len(res.measurements),
                               "replay_s": time.monotonic() - t}
+        if "vlp" in report.trajectories:
+            figures["fixes_live_vs_offline"] = compare_fixes(report.trajectories["vlp"][:2], res.measurements)
         if len(off_err) and len(live_err):
             figures["accuracy_ratio_rmse"] = figures["live"]["rmse_m"] / figures["offline"]["rmse_m"]
             figures["accuracy_ratio_p90"] = figures["live"]["p90_m"] / figures["offline"]["p90_m"]
@@ -231,7 +249,8 @@ def format_figures(f: dict) -> str:
     if "rss_start_mb" in mem:
         lines.append(f"  memory RSS: start {mem['rss_start_mb']:.0f} MB, mid {mem['rss_mid_mb']:.0f} MB, "
                      f"end {mem['rss_end_mb']:.0f} MB, slope over the 2nd half "
-                     f"{mem['slope_second_half_mb_per_min']:+.1f} MB/min")
+                     f"{mem['slope_second_half_mb_per_min']:+.1f} MB/min (of which the poses kept for scoring: "
+                     f"{mem.get('kept_trajectories_mb', 0):.1f} MB over the run)")
     live, off = f.get("live", {}), f.get("offline", {})
     if live.get("n"):
         lines.append(f"  live fused: RMSE {live['rmse_m']:.3f} m, p90 {live['p90_m']:.3f} m ({live['n']} poses)")
@@ -241,6 +260,12 @@ def format_figures(f: dict) -> str:
     if "accuracy_ratio_rmse" in f:
         lines.append(f"  live / offline: RMSE x{f['accuracy_ratio_rmse']:.3f}, p90 x{f['accuracy_ratio_p90']:.3f} "
                      "(target <= 1.10)")
+    fx = f.get("fixes_live_vs_offline")
+    if fx:
+        gaps = f.get("counts", {}).get("tracker", {}).get("frame_gaps", 0)
+        lines.append(f"  fixes live {fx['live']}, offline {fx['offline']}, at the same instants {fx['same_instants']} "
+                     f"(apart by median {_mm(fx['median_abs_dp_m'])}, max {_mm(fx['max_abs_dp_m'])}: JPEG frames"
+                     + (f"; {gaps} frame hole(s) restarted the VLP window)" if gaps else ")"))
     q = f.get("queues", {})
     if q:
         lines.append("  queue high water: " + ", ".join(f"{k} {v.get('high_water')} (dropped {v.get('dropped')})"
@@ -258,6 +283,10 @@ def format_figures(f: dict) -> str:
                      f"PDR update p50 {_ms(tr.get('pdr_update_ms_p50'))}; player: {c['player'].get('late_sends_20ms')} "
                      f"sends > 20 ms late, frames skipped by the server {c['player'].get('server_skipped')}")
     return "\n".join(lines)
+
+
+def _mm(v) -> str:
+    return "-" if v is None else f"{v * 1e3:.2f} mm"
 
 
 def _ms(v) -> str:

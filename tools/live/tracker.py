@@ -145,6 +145,8 @@ class VlpFeed:
     def stats(self) -> dict:
         ms = np.asarray(self.stage.solve_ms)
         return {"vlp_skipped_busy": self.stage.counts["skipped_busy"],
+                "vlp_phase_wait": self.stage.counts.get("phase_wait", 0),
+                "vlp_unaligned": self.stage.counts.get("unaligned", 0),
                 "vlp_worker_errors": self.stage.counts["worker_errors"],
                 "vlp_solved": self.stage.counts["solved"],
                 "vlp_solve_ms_p50": float(np.percentile(ms, 50)) if len(ms) else None,

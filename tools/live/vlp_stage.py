@@ -2,20 +2,30 @@
 
 Modes (``TrackerConfig.vlp_mode``):
 
-- ``"sync"``: ``VlpEstimator.push`` with ``hop`` -- exactly the offline ``run_vlp``; each
-  solve runs on the caller's thread and blocks it.
+- ``"sync"``: ``VlpEstimator.push`` and ``estimate`` on the caller's thread -- exactly the
+  offline ``run_vlp`` on the same frames; each solve blocks the caller.
 - ``"thread"`` (live default) and ``"process"``: every frame still goes through
   ``VlpEstimator.push`` on the caller's thread (POI means + sliding DFT, well under a ms).  When
-  ``hop`` frames have passed since the last solve and the solver is idle, the estimator itself
-  is snapshot (pickled: ~100 kB, under a ms) and the copy's ``VlpEstimator.estimate()`` -- the
-  very code of the offline replay -- runs elsewhere on that window.  A busy solver skips
-  windows (counted).  (The copy's warm start of the next floor fit is not carried back: it
-  only speeds up calibrated models.)
+  a window to solve closes and the solver is idle, the estimator itself is snapshot (pickled:
+  ~100 kB, under a ms) and the copy's ``VlpEstimator.estimate()`` -- the very code of the
+  offline replay -- runs elsewhere on that window.  A busy solver skips windows (counted).
   ``"process"`` solves in one worker process (spawned at start, so the solve never holds this
   process's GIL: the receivers and the tracking loop keep their pace); ``"thread"`` on a
-  worker thread (no process, but the solve competes for the GIL).  The estimator's hop is set
-  out of reach, so ``push`` solves inline only the first full window after a (re)start (while
-  the worker process warms up).
+  worker thread (no process, but the solve competes for the GIL).  The first full window after
+  a (re)start is solved inline (while the worker process warms up).
+
+Parity with the offline replay (``VlpStage.push``): the windows solved are the offline ones --
+those ending at frame index ``window_frames - 1 + k hop``, the index counted on the camera
+period from the first frame -- in every mode, across busy skips and frame holes (a new window
+starts at an index that is a multiple of ``hop``).  The copy's warm start of the next floor fit
+(the floor points of its solve, ``VlpEstimator``'s ``_prev_xy``) is carried back into the live
+estimator before the next snapshot (``carry_warm_start``), as the offline replay's one
+estimator carries it from window to window: with a calibrated room the floor fit starts there.
+Without these two, live fixes were not the offline ones (no warm start: 61 accepted against 33
+in the first 30 s of the soak walk, with PNG or JPEG frames alike, out/live/diag_vlp.py; a
+busy skip or a hole shifted every later window off the offline instants).  Given the same
+frames and no busy skip, the results are the offline ones bit for bit
+(tests/test_live_runner.py).
 """
 from __future__ import annotations
 
@@ -35,9 +45,21 @@ MODES = ("sync", "thread", "process")
 
 # ---- the solve, importable by a spawned worker process ----------------------------------------
 
+WARM_START_ATTR = "_prev_xy"  # VlpEstimator's floor-fit warm start (set by estimate())
+
+
 def solve_snapshot(estimator):
-    """``VlpEstimator.estimate()`` of a snapshot of the estimator (its current window)."""
-    return estimator.estimate()
+    """(``VlpEstimator.estimate()`` of a snapshot of the estimator (its current window), the
+    snapshot's warm start for the next window afterwards)."""
+    result = estimator.estimate()
+    return result, getattr(estimator, WARM_START_ATTR, None)
+
+
+def carry_warm_start(estimator, warm) -> None:
+    """Give ``estimator`` the warm start a solve of its snapshot left (the offline estimator's
+    state after the same solve); a no-op for estimators without one."""
+    if hasattr(estimator, WARM_START_ATTR):
+        setattr(estimator, WARM_START_ATTR, None if warm is None else np.array(warm, dtype=float))
 
 
 def _warm_up() -> bool:
@@ -58,12 +80,16 @@ class VlpStage:
             raise ConfigError(f"VLP mode must be one of {MODES}, got {mode!r}")
         self._VlpEstimator = VlpEstimator
         self.room, self.camera, self.mode, self.hop = room, camera, mode, int(hop)
-        self.config = replace(vlp_config, hop=self.hop if mode == "sync" else NEVER)
+        if self.hop < 1:
+            raise ConfigError(f"VLP hop must be >= 1, got {hop}")
+        self.config = replace(vlp_config, hop=NEVER)  # this stage decides when to solve (hop phase)
         self.n_window = self.config.window_frames
+        self._period_ns = 1e9 / camera.rate_hz
+        self._t_first: int | None = None  # the first frame ever pushed: frame index 0
         self._lock = threading.Lock()
         self._results: deque = deque()
         self._deadline = time.monotonic() + deadline_s
-        self.counts = {"solved": 0, "skipped_busy": 0, "worker_errors": 0}
+        self.counts = {"solved": 0, "skipped_busy": 0, "worker_errors": 0, "phase_wait": 0, "unaligned": 0}
         self.solve_ms: deque[float] = deque(maxlen=5000)  # submit -> result in hand (worker modes)
         self._submit_t = 0.0
         self.restart()
@@ -77,6 +103,7 @@ class VlpStage:
         self._pool = None
         self._future = None
         self._future_frame_t = 0
+        self._future_generation = 0
         if mode == "process":
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -87,42 +114,76 @@ class VlpStage:
             self._pool.submit(_warm_up).result(timeout=180.0)
 
     def restart(self) -> None:
-        """A new window (after a frame hole); results in flight are still delivered."""
+        """A new window (after a frame hole); results in flight are still delivered (their warm
+        start is not carried into the new window)."""
         self._est = self._VlpEstimator(self.room, self.camera, self.config)
         self._n = 0
-        self._last_solve = 0
+        self._last_solve = -1  # frame index of the last window solved
+        self._generation = getattr(self, "_generation", -1) + 1
+        self._warm: tuple[int, Any] | None = None  # (generation, warm start) of the newest solve
+
+    def frame_index(self, t_ns: int) -> int:
+        """The frame's index counted from the first frame pushed, on the camera's period."""
+        if self._t_first is None:
+            self._t_first = int(t_ns)
+        return int(round((int(t_ns) - self._t_first) / self._period_ns))
 
     def push(self, t_ns: int, frame: np.ndarray) -> None:
-        r = self._est.push(int(t_ns), frame)
-        self._n += 1
-        if r is not None:  # sync mode, or the first window after a (re)start
-            self.counts["solved"] += 1
-            self._last_solve = self._n
-            with self._lock:
-                self._results.append((r, int(t_ns)))
+        """Solve the windows the offline replay solves: those ending at frame index
+        ``window_frames - 1 + k hop`` (``run_vlp``: every ``hop`` frames once the first window is
+        full).  A new window (start, restart after a hole) starts at an index that is a multiple
+        of ``hop`` (the frames before wait, counted in ``phase_wait``), so the phase survives
+        holes; a window the busy worker cannot take is skipped, and the next solve is the next
+        window of that phase (``skipped_busy``), not the next frame."""
+        idx = self.frame_index(t_ns)
+        if self._n == 0 and idx % self.hop:
+            self.counts["phase_wait"] += 1
             return
-        if self.mode == "sync" or self._n <= self.n_window or self._n - self._last_solve < self.hop:
+        r = self._est.push(int(t_ns), frame)  # a result only when its first window fills (hop NEVER)
+        self._n += 1
+        if self._n < self.n_window:
+            return
+        aligned = (idx - (self.n_window - 1)) % self.hop == 0 and idx != self._last_solve
+        if r is not None or not aligned:
+            if r is not None and aligned:  # the first full window, solved inline (all modes)
+                self._deliver_inline(r, idx, t_ns)
+            elif r is not None:
+                self.counts["unaligned"] += 1  # a frame missing inside the first window: not offline's
+            return
+        if self.mode == "sync":
+            self._deliver_inline(self._est.estimate(), idx, t_ns)
             return
         if self.busy:
             self.counts["skipped_busy"] += 1
             return
-        self._last_solve = self._n
+        self._last_solve = idx
+        with self._lock:
+            warm, self._warm = self._warm, None
+        if warm is not None and warm[0] == self._generation:
+            carry_warm_start(self._est, warm[1])
         if self.mode == "process":
             # The pool pickles the estimator at submit: the worker solves this window, and the
             # worker keeps no state between jobs.
             self._submit_t = time.perf_counter()
             self._future = self._pool.submit(solve_snapshot, self._est)
             self._future_frame_t = int(t_ns)
+            self._future_generation = self._generation
             return
         self._submit_t = time.perf_counter()
         snapshot = pickle.loads(pickle.dumps(self._est, protocol=pickle.HIGHEST_PROTOCOL))
         with self._lock:
-            self._job = (snapshot, int(t_ns))
+            self._job = (snapshot, int(t_ns), self._generation)
             self._busy = True
             self._job_ready.notify()
         if self._thread is None:
             self._thread = threading.Thread(target=self._work, name="VlpWorker", daemon=True)
             self._thread.start()
+
+    def _deliver_inline(self, r, idx: int, t_ns: int) -> None:
+        self.counts["solved"] += 1
+        self._last_solve = idx
+        with self._lock:
+            self._results.append((r, int(t_ns)))
 
     @property
     def busy(self) -> bool:
@@ -138,7 +199,7 @@ class VlpStage:
             return
         self._future = None
         try:
-            r = fut.result()
+            r, warm = fut.result()
         except Exception:  # noqa: BLE001 -- a failed solve is a missing fix, not a dead tracker
             self.counts["worker_errors"] += 1
             return
@@ -146,6 +207,7 @@ class VlpStage:
         self.solve_ms.append((time.perf_counter() - self._submit_t) * 1e3)
         with self._lock:
             self._results.append((r, self._future_frame_t))
+            self._warm = (self._future_generation, warm)
 
     def take(self) -> list[tuple[Any, int]]:
         if self.mode == "process":
@@ -174,9 +236,9 @@ class VlpStage:
                     return
                 job, self._job = self._job, None
             try:
-                r = solve_snapshot(job[0])
+                r, warm = solve_snapshot(job[0])
             except Exception:  # noqa: BLE001 -- a failed solve is a missing fix, not a dead tracker
-                r = None
+                r = warm = None
             with self._lock:
                 self._busy = False
                 if r is None:
@@ -185,3 +247,4 @@ class VlpStage:
                     self.counts["solved"] += 1
                     self.solve_ms.append((time.perf_counter() - self._submit_t) * 1e3)
                     self._results.append((r, job[1]))
+                    self._warm = (job[2], warm)
