@@ -50,10 +50,15 @@ class PdrFilterConfig:
     # fixes with an attitude also update dpsi through their heading, z = psi_fix - psi_AHRS(t)
     # (``update_heading``), with this sigma floor added in quadrature; None = off (the default)
     fix_heading_sigma_floor_rad: float | None = None
+    # the output trajectory also passes through the state after each accepted fix (a knot at
+    # the fix's instant), not only through the step states; False = steps only (the default)
+    fix_knots: bool = False
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
             if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad") and value is None:
+                continue
+            if name == "fix_knots":
                 continue
             if name == "max_consecutive_rejections":
                 if value < 1:
@@ -296,14 +301,21 @@ class PdrFilter:
         """The pose at ``t_ns`` (class doc); None before the first fix or beyond the
         extrapolation limit.  The state after the last event (fixes included) is the last
         knot."""
-        t_ns = int(t_ns)
-        if t_ns < self.t0_ns:
-            return None
+        return self.poses_at([t_ns])[0]
+
+    def poses_at(self, t_ns) -> list[PdrPose | None]:
+        """``pose_at`` at several instants (the knots are gathered once)."""
         kt, kx, covs = self._knots()
         if self._events and self._events[-1][0] == "fix":  # fixes after the last step move it
             kx = kx.copy()
             kx[-1] = self._after[-1][0]
             covs[-1] = self._after[-1][1]
+        z = self._z()
+        return [self._pose_from_knots(int(t), kt, kx, covs, z) for t in t_ns]
+
+    def _pose_from_knots(self, t_ns: int, kt, kx, covs, z: float) -> PdrPose | None:
+        if t_ns < self.t0_ns:
+            return None
         if t_ns <= kt[-1]:
             j = int(np.searchsorted(kt, t_ns, side="left"))
             if kt[j] == t_ns or j == 0:
@@ -323,7 +335,7 @@ class PdrFilter:
                 xy = xy + v * dt
         R_ahrs = Rotation.from_matrix(self.ahrs_at(t_ns))
         R = (Rotation.from_euler("z", float(dpsi)) * R_ahrs).as_matrix()
-        return PdrPose(np.array([xy[0], xy[1], self._z()]), R, np.asarray(cov)[:2, :2].copy())
+        return PdrPose(np.array([xy[0], xy[1], z]), R, np.asarray(cov)[:2, :2].copy())
 
     def result(self, imu_t_ns: np.ndarray) -> PdrFusedResult:
         """The trajectory at the IMU instants from the first fix on (positions linear between the
@@ -332,9 +344,15 @@ class PdrFilter:
         step_t, states = self.step_states()
         t_imu = np.asarray(imu_t_ns, dtype=np.int64)
         t_imu = t_imu[t_imu >= self.t0_ns]
-        if len(states):
-            knots_t = np.concatenate([[self.t0_ns], step_t]).astype(np.int64)
-            knots = np.vstack([[self.first_p_m[0], self.first_p_m[1], 0.0, 1.0], states])
+        knot_t, knot_x = step_t, states
+        if self.config.fix_knots:
+            idx = [i for i, (kind, _, _) in enumerate(self._events)
+                   if kind == "step" or (self._after[i][3] is not None and self._after[i][3].accepted)]
+            knot_t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
+            knot_x = np.array([self._after[i][0] for i in idx]).reshape(len(idx), 4)
+        if len(knot_x):
+            knots_t = np.concatenate([[self.t0_ns], knot_t]).astype(np.int64)
+            knots = np.vstack([[self.first_p_m[0], self.first_p_m[1], 0.0, 1.0], knot_x])
         else:
             knots_t = np.array([self.t0_ns], dtype=np.int64)
             knots = self.x[None]

@@ -256,3 +256,50 @@ def test_start_pdr_sets_the_heading_at_the_first_fix_not_at_the_start() -> None:
     old = run_pdr(imu, first.p_m, 0.4)  # the fix's yaw set at the first IMU sample
     R_old = Rotation.from_quat(old.attitude.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
     assert abs(euler_ypr_from_matrix(R_old)[0] - 0.4) > np.radians(30.0)
+
+
+def test_fix_knots_output_passes_through_each_accepted_fix_state(monkeypatch) -> None:
+    """``PdrFilterConfig.fix_knots``: the output trajectory also has a knot at every accepted
+    fix (the state after it), linear in between; the filter's states are the same as without
+    it; ``poses_at`` equals ``pose_at`` instant by instant."""
+    from dataclasses import replace
+
+    from fusion import pdr_filter
+
+    fake, truth, fixes, imu = _fake_walk()
+    monkeypatch.setattr("pdr.tracker.run_pdr", lambda *a, **k: fake)
+    base = pdr_filter.run_pdr_fused(imu, fixes)
+    cfg = replace(PdrFilterConfig(), fix_knots=True)
+    knots = pdr_filter.run_pdr_fused(imu, fixes, None, cfg)
+    np.testing.assert_array_equal(knots.step_state, base.step_state)
+    assert knots.logs == base.logs
+    # rebuild the accepted fixes' states: run the filter by hand and read the state after each
+    pdr = pdr_filter.start_pdr(imu, fixes[0])
+    filt = pdr_filter.PdrFilter(fixes[0], pdr.attitude, cfg)
+    steps = pdr_filter.pdr_steps_after(pdr.log, fixes[0].t_ns)
+    after_fix = []
+    fi = 1
+    for s in steps:
+        while fi < len(fixes) and fixes[fi].t_ns <= s.t_ns:
+            log = filt.update(fixes[fi])
+            if log.accepted:
+                after_fix.append((fixes[fi].t_ns, filt.x[:2].copy()))
+            fi += 1
+        filt.predict(s)
+    assert len(after_fix) >= 20
+    # expected output: linear through the start, every step state and every accepted fix state
+    kt = np.array([fixes[0].t_ns] + [t for t, _ in after_fix] + list(base.step_t_ns), dtype=np.int64)
+    kx = np.vstack([fixes[0].p_m[:2]] + [xy for _, xy in after_fix] + list(base.step_state[:, :2]))
+    order = np.argsort(kt, kind="stable")
+    kt, kx = kt[order], kx[order]
+    tr = knots.trajectory
+    tt = (tr.t_ns - kt[0]).astype(float)
+    expected = np.column_stack([np.interp(tt, (kt - kt[0]).astype(float), kx[:, c]) for c in range(2)])
+    np.testing.assert_allclose(tr.p_m[:, :2], expected, atol=1e-9)
+    assert np.max(np.linalg.norm(tr.p_m[:, :2] - base.trajectory.p_m[:, :2], axis=1)) > 0.01
+    ts = [int(s.t_ns) for s in steps[:40]] + [int(steps[-1].t_ns) + 400_000_000]
+    many = filt.poses_at(ts)
+    for t, q in zip(ts, many):
+        one = filt.pose_at(t)
+        np.testing.assert_array_equal(one.p_m, q.p_m)
+        np.testing.assert_array_equal(one.R_world_from_body, q.R_world_from_body)

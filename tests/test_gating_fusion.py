@@ -2,6 +2,8 @@
 feeding the gate."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -83,3 +85,77 @@ def test_ungated_loop_is_run_pdr_fused_on_the_same_fixes(short_walk):
     np.testing.assert_array_equal(run.fused.p_m, offline.trajectory.p_m)
     np.testing.assert_array_equal(run.filter_result.step_state, offline.step_state)
     assert run.filter_result.logs == offline.logs
+
+
+def test_aided_loop_falls_back_exactly_and_feeds_aided_fixes(short_walk):
+    """``run_gated_fusion(aided=...)``: (1) with every aided fit refused (``max_sigma_m`` below
+    any fit's std) and the unaided fallback, the loop is bit for bit the unaided loop on the same
+    spectrum (detrended as the aided one); (2) with the aided solve on, the windows after the
+    filter starts are solved by it, given to the filter at their window centres, and their
+    fixes are the aided results; (3) the POI-means input gives the same run as the frames."""
+    from vlp.aided import AidedConfig
+
+    from tools.experiments.shadow_walk import room_with_fixtures
+
+    rec = short_walk
+    room = room_with_fixtures(rec.room, "paper-walk")  # a calibrated model (the aided solve needs one)
+    off = GatingConfig(predict=False, ratio=False, drop=False, residual=False, materials=False, detrend_order=2)
+    cfg = VlpConfig(hop=10, ranging="nominal", model="lambertian")
+    plain = run_gated_fusion(rec, room, cfg, None, off)
+    refused = run_gated_fusion(rec, room, cfg, None, off, aided=AidedConfig(max_sigma_m=1e-9, fallback_unaided=True))
+    np.testing.assert_array_equal(refused.fused.p_m, plain.fused.p_m)
+    assert [r.method for r in refused.results] == [r.method for r in plain.results]
+    aided = run_gated_fusion(rec, room, cfg, None, off, aided=AidedConfig(),
+                             name="fused")
+    methods = [r.method for r in aided.results]
+    assert methods[0] == "paper"  # before the first fix: no prior, the unaided solve
+    assert methods.count("aided") >= 3
+    assert aided.fused.name == "fused"
+    aided_fixes = [r.measurement for r in aided.results if r.method == "aided" and r.accepted]
+    assert {f.t_ns for f in aided_fixes} <= {f.t_ns for f in aided.fixes}
+    for r in aided.results:
+        if r.method == "aided" and r.accepted:
+            assert np.all(np.isfinite(r.cov)) and np.all(np.linalg.eigvalsh(r.cov) > 0)
+            assert r.p_m[2] > 0.0
+    # the same run from the frames' POI means (no decoding)
+    from vlp.estimator import VlpEstimator
+
+    est = VlpEstimator(room, rec.camera, cfg)
+    means = np.array([est._intensities(rec.frames.load(i)) for i in range(len(rec.frames))])
+    again = run_gated_fusion(rec, room, cfg, None, off, aided=AidedConfig(),
+                             poi_means=means, name="fused")
+    np.testing.assert_array_equal(again.fused.p_m, aided.fused.p_m)
+    with pytest.raises(ConfigError):
+        run_gated_fusion(rec, room, cfg, None, GatingConfig(), poi_means=means)
+
+
+def test_replay_fused_vlp_aided_is_the_aided_loop(short_walk):
+    """``ReplayConfig(fused_vlp="aided")``: the replay's `fused` track is ``run_gated_fusion``
+    with the aided solve on the POI means its `vlp` pass tapped (bit for bit the run from the
+    frames), the `vlp` estimator stays unaided; "loop" is the loop with the unaided solve; the
+    configuration round-trips its new keys."""
+    from tools.experiments.shadow_walk import room_with_fixtures
+    from tools.pipeline import ReplayConfig, replay
+    from vlp.aided import AidedConfig
+
+    rec = short_walk
+    room = room_with_fixtures(rec.room, "paper-walk")
+    cfg = VlpConfig(hop=10, ranging="nominal", model="lambertian", poi_layout="spread:5x3")
+    rc = ReplayConfig(estimators=("fused", "vlp"), vlp=cfg, fused_vlp="aided")
+    out = replay(rec, rc, room=room)
+    gating = GatingConfig(candidate_layout="spread:5x3", n_select=15, predict=False, materials=False)
+    run = run_gated_fusion(replace(rec, room=room), room, cfg, rc.pdr_filter, gating, pdr_config=rc.pdr,
+                           aided=AidedConfig(), name="fused")
+    np.testing.assert_array_equal(out.trajectories["fused"].p_m, run.fused.p_m)
+    unaided = replay(rec, replace(rc, fused_vlp="unaided"), room=room)
+    np.testing.assert_array_equal(out.trajectories["vlp"].p_m, unaided.trajectories["vlp"].p_m)
+    assert not np.array_equal(out.trajectories["fused"].p_m, unaided.trajectories["fused"].p_m)
+    # "loop": the same loop with the unaided solve
+    loop = replay(rec, replace(rc, fused_vlp="loop", estimators=("fused",)), room=room)
+    plain = run_gated_fusion(replace(rec, room=room), room, cfg, rc.pdr_filter, gating, pdr_config=rc.pdr,
+                             name="fused")
+    np.testing.assert_array_equal(loop.trajectories["fused"].p_m, plain.fused.p_m)
+    again = ReplayConfig.from_dict(rc.to_dict())
+    assert again.fused_vlp == "aided" and again.aided == rc.aided
+    with pytest.raises(ConfigError):
+        ReplayConfig(fused_vlp="oracle")

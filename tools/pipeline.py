@@ -38,6 +38,7 @@ ESTIMATORS = ("fused", "vlp", "pdr", "smoothed")
 DEFAULT_ESTIMATORS = ("fused", "vlp", "pdr")
 MOTIONS = ("handheld", "handheld-imu", "cart")
 FUSED_MODELS = ("pdr", "strapdown")
+FUSED_VLP = ("unaided", "aided", "loop")  # what solves the `fused` filter's VLP windows (ReplayConfig.fused_vlp)
 
 
 TRACKER_VLP_HOP = 5  # frames between VLP solves in the tracker (10 fixes/s at 50 fps)
@@ -53,10 +54,15 @@ def tracker_vlp_config():
     The sliding DFT still takes every frame; consecutive 50-frame windows share 49 frames, so
     per-frame solves are nearly copies of each other (the filter would count the same evidence
     many times) and cost most of the replay's time.  README "Speed" gives the accuracy effect
-    on the demo walk; ``replace(tracker_vlp_config(), hop=1)`` restores a fix every frame."""
+    on the demo walk; ``replace(tracker_vlp_config(), hop=1)`` restores a fix every frame.
+
+    No floor-point warm start between windows (``VlpConfig.floor_warm_start``): on a walk the
+    previous window's floor points pull the fit into that window's minimum.  Found by the
+    session-3 loop work (``fused_vlp="loop"``, whose only effective difference was the missing
+    warm start); README "The same on other walks" has the figures."""
     from vlp.config import VlpConfig
 
-    return VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TRACKER_VLP_HOP)
+    return VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TRACKER_VLP_HOP, floor_warm_start=False)
 
 
 def _fusion_config_default():
@@ -66,6 +72,7 @@ def _fusion_config_default():
 
 
 HANDHELD_MAX_TILT_ERROR_DEG = 20.0
+HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD = 0.1
 
 
 def _pdr_filter_default():
@@ -74,12 +81,28 @@ def _pdr_filter_default():
     tilt comes with a wrong position).  Measured with the commands of README "The same on other
     walks" on paper-walk seeds 1, 2, 3 (calibrated paper room): fused horizontal p90 0.93 / 0.73 /
     0.64 m without the check, 0.60 / 0.65 / 0.62 m with it (20 deg came from the gating work on
-    seeds 0-2; seed 3 was not used to choose it)."""
+    seeds 0-2; seed 3 was not used to choose it).
+
+    Since session 3 also: the output passes through the state after each accepted fix
+    (``fix_knots``, not only through the step states) and a fix's heading updates the heading
+    offset (``fix_heading_sigma_floor_rad`` 0.1 rad).  Same commands, horizontal p90 m / yaw p90
+    deg on seeds 1, 2 (chosen on these), 3 (held out): tilt check alone 0.597 / 5.13, 0.647 /
+    5.04, 0.619 / 8.61; + fix_knots 0.476 / 5.11, 0.611 / 5.13, 0.572 / 8.61; + the heading
+    update 0.477 / 4.28, 0.607 / 2.50, 0.599 / 10.21 (held-out seed 3: the heading update
+    costs 1.6 deg of yaw p90 there).  These are with the VLP's floor warm start; without it
+    (the tracker's default since) README "The same on other walks" has the figures."""
     import math
 
     from fusion.pdr_filter import PdrFilterConfig
 
-    return PdrFilterConfig(max_tilt_error_rad=math.radians(HANDHELD_MAX_TILT_ERROR_DEG))
+    return PdrFilterConfig(max_tilt_error_rad=math.radians(HANDHELD_MAX_TILT_ERROR_DEG), fix_knots=True,
+                           fix_heading_sigma_floor_rad=HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD)
+
+
+def _aided_default():
+    from vlp.aided import AidedConfig
+
+    return AidedConfig()
 
 
 def _pdr_config_default():
@@ -96,10 +119,18 @@ class ReplayConfig:
     pdr: Any = field(default_factory=_pdr_config_default)
     fused_model: str = "pdr"  # what propagates `fused`: "pdr" steps or "strapdown" IMU (ESKF)
     pdr_filter: Any = field(default_factory=_pdr_filter_default)
+    # "unaided" (default): the `vlp` estimator's fixes; "aided": the `fused` (PDR-propagated)
+    # filter gets its VLP from ``vlp.aided`` in one loop (``run_aided_fused``; the `vlp`
+    # estimator stays unaided); "loop": the same loop with the unaided solve (a second VLP
+    # pass; equal to "unaided" since the tracker's VLP has no floor warm start)
+    fused_vlp: str = "unaided"
+    aided: Any = field(default_factory=_aided_default)
 
     def __post_init__(self) -> None:
         if self.fused_model not in FUSED_MODELS:
             raise ConfigError(f"fused_model must be one of {', '.join(FUSED_MODELS)}, got {self.fused_model!r}")
+        if self.fused_vlp not in FUSED_VLP:
+            raise ConfigError(f"fused_vlp must be one of {', '.join(FUSED_VLP)}, got {self.fused_vlp!r}")
         unknown = [name for name in self.estimators if name not in ESTIMATORS]
         if unknown or not self.estimators:
             raise ConfigError(f"unknown estimator(s) {', '.join(unknown) or '(none given)'}; "
@@ -128,10 +159,12 @@ class ReplayConfig:
         from fusion.config import FusionConfig
         from fusion.pdr_filter import PdrFilterConfig
         from pdr.config import PdrConfig
+        from vlp.aided import AidedConfig
         from vlp.config import VlpConfig
 
-        parts = {"vlp": VlpConfig, "fusion": FusionConfig, "pdr": PdrConfig, "pdr_filter": PdrFilterConfig}
-        unknown = sorted(set(data) - set(parts) - {"estimators", "fused_model"})
+        parts = {"vlp": VlpConfig, "fusion": FusionConfig, "pdr": PdrConfig, "pdr_filter": PdrFilterConfig,
+                 "aided": AidedConfig}
+        unknown = sorted(set(data) - set(parts) - {"estimators", "fused_model", "fused_vlp"})
         if unknown:
             raise ConfigError(f"replay configuration: unknown key(s) {', '.join(unknown)}")
         kwargs: dict[str, Any] = {k: dataclass_from_dict(c, data[k]) for k, c in parts.items() if k in data}
@@ -139,6 +172,8 @@ class ReplayConfig:
             kwargs["estimators"] = tuple(data["estimators"])
         if "fused_model" in data:
             kwargs["fused_model"] = data["fused_model"]
+        if "fused_vlp" in data:
+            kwargs["fused_vlp"] = data["fused_vlp"]
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
@@ -149,6 +184,8 @@ class ReplayConfig:
             "pdr": _as_dict(self.pdr),
             "fused_model": self.fused_model,
             "pdr_filter": _as_dict(self.pdr_filter),
+            "fused_vlp": self.fused_vlp,
+            "aided": _as_dict(self.aided),
         }
 
 
@@ -275,6 +312,10 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
     Frames from a log that keeps POI means (``logged_poi_intensities``) are not decoded: the
     estimator gets the logged means, the same numbers the frames gave, so the estimates are
     identical (the writers then make their previews from the log's raw frames at ``close``).
+    A frame no observer wants whole (``observer.wants_frame``: the writers take one in 10 for
+    previews) is decoded only on the rows of the estimator's POIs when the loader can
+    (``accepts_rows``, a recording folder's PNGs): the POI means are the same numbers, bit for
+    bit (``datasets.png``; a test compares the estimates), and ``on_frame`` is not called.
     ``stopwatch`` gets the ``decode`` and ``vlp`` seconds (observer time excluded).
     """
     import time
@@ -295,10 +336,16 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
     layout: dict[str, Any] | None = None
     if logged is not None:
         layout = dict(frames.loader.poi_layout)
+    poi_rows = _poi_rows(est) if logged is None and getattr(frames.loader, "accepts_rows", False) else None
+    wants = None if observer is None else getattr(observer, "wants_frame", lambda t: True)
     for i in indices:
         t_ns = int(frames.t_ns[i])
+        whole = poi_rows is None or (wants is not None and wants(t_ns))
         start, start_cpu = clock(), cpu_clock()
-        frame = frames.load(i) if logged is None else None  # (a log's previews: the writers' close)
+        if logged is not None:
+            frame = None  # (a log's previews: the writers' close)
+        else:
+            frame = frames.load(i) if whole else frames.loader(i, rows=poi_rows)
         decoded, decoded_cpu = clock(), cpu_clock()
         r = est.push(t_ns, frame) if logged is None else est.push_intensities(t_ns, logged[i])
         decode_s += decoded - start
@@ -306,7 +353,7 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
         vlp_s += clock() - decoded
         vlp_cpu += cpu_clock() - decoded_cpu
         if observer is not None:
-            if frame is not None:
+            if frame is not None and whole:
                 observer.on_frame(t_ns, frame)
             if layout is None:
                 layout = poi_settings(vlp_config, 8 if frame.dtype == np.uint8 else 16)
@@ -319,6 +366,22 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
         stopwatch.add("decode", decode_s, decode_cpu)
         stopwatch.add("vlp", vlp_s, vlp_cpu)
     return trajectory_from_results(results), results
+
+
+def _poi_rows(est: Any) -> np.ndarray | None:
+    """The frame rows the estimator's POI means read (``vlp.intensity.poi_means``: the
+    layout's patches ``rows`` x ``cols``); None (decode whole frames) unless the estimator
+    takes a frame exactly as ``vlp.estimator.VlpEstimator`` does (a subclass that looks at
+    more of the frame, e.g. ``vlp.gated``'s floor materials, gets whole frames)."""
+    from vlp.estimator import VlpEstimator
+
+    kind = type(est)
+    if kind.push is not VlpEstimator.push or getattr(kind, "_intensities", None) is not VlpEstimator._intensities:
+        return None
+    layout = getattr(est, "layout", None)
+    if layout is None or not hasattr(layout, "rows"):
+        return None
+    return np.unique(np.concatenate([np.arange(int(v0), int(v1)) for v0, v1 in layout.rows]))
 
 
 def fixes_from_vlp0(rec: Recording, default_sigma_m: float) -> list[PoseMeasurement]:
@@ -367,6 +430,62 @@ def _pdr_start(rec: Recording, fixes: list[PoseMeasurement], notes: list[str]) -
     return np.zeros(3), 0.0
 
 
+class _MeansTap:
+    """Observer shim for ``run_camera_vlp``: keeps every frame's POI means (for the aided loop's
+    second VLP pass over the same frames, without decoding them again) and forwards every call
+    to ``inner`` (none when ``inner`` is None)."""
+
+    def __init__(self, inner: Any | None) -> None:
+        self.inner = inner
+        self.means: list[np.ndarray] = []
+
+    def on_poi_intensities(self, t_ns: int, means: np.ndarray, layout: dict) -> None:
+        self.means.append(np.array(means, float))
+        if self.inner is not None:
+            self.inner.on_poi_intensities(t_ns, means, layout)
+
+    def wants_frame(self, t_ns: int) -> bool:
+        """Whole frames only for ``inner`` (the means need the POI rows alone)."""
+        if self.inner is None:
+            return False
+        return bool(getattr(self.inner, "wants_frame", lambda t: True)(t_ns))
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_") or self.inner is None:
+            if name.startswith("_"):
+                raise AttributeError(name)
+            return lambda *args, **kwargs: None
+        return getattr(self.inner, name)
+
+
+def run_aided_fused(rec: Recording, config: ReplayConfig, poi_means: np.ndarray) -> Any:
+    """The `fused` estimator with its VLP in the filter's loop (``ReplayConfig.fused_vlp``
+    "aided" or "loop"): ``vlp.gated.run_gated_fusion`` over the frames' POI means (the
+    tracker's layout, no pair gating) with ``aided=config.aided`` ("aided") or the unaided solve
+    ("loop"), the same PDR-propagated filter ``config.pdr_filter``.  Returns the filter's
+    ``PdrFusedResult`` (trajectory "fused", fix logs).
+
+    "loop" differs from "unaided" only in dropping fixes outside the room
+    (``vlp.gated.plausible_fix``; no effect on the walks below) and in costing a second VLP pass.
+    Measured before the tracker's VLP dropped its warm start (README commands with ``--config``
+    ``{"fused_vlp": "loop"}``, horizontal p90 m / yaw p90 deg, paper-walk seeds 1, 2, 3): 0.476 /
+    4.59, 0.422 / 2.37, 0.484 / 5.92 against "unaided" 0.477 / 4.28, 0.607 / 2.50, 0.599 / 10.21;
+    the warm start alone explained it, hence ``tracker_vlp_config``'s ``floor_warm_start=False``.
+    "aided": 0.505 / 4.79, 0.623 / 3.46, 0.651 / 4.85 (its fixes' errors persist for seconds and
+    follow the filter's own prediction)."""
+    from fusion.pdr_filter import PdrFusedResult
+    from vlp.gated import GatingConfig, run_gated_fusion
+
+    gating = GatingConfig(candidate_layout=str(config.vlp.poi_layout), n_select=max(4, poi_means.shape[1]),
+                          predict=False, materials=False)
+    run = run_gated_fusion(rec, rec.room, config.vlp, config.pdr_filter, gating, pdr_config=config.pdr,
+                           aided=config.aided if config.fused_vlp == "aided" else None, poi_means=poi_means,
+                           name="fused")
+    if run.filter_result is None:
+        return PdrFusedResult(run.fused, np.zeros(0, np.int64), np.zeros((0, 4)), ())
+    return run.filter_result
+
+
 def log_pdr_fused(observer: Any, fused: Any) -> None:
     """The PDR-propagated filter's gating decisions, one ``on_filter`` per fix (NIS, threshold,
     accepted, reason; the state is the filter's pose at the first sample at or after the fix)."""
@@ -409,7 +528,8 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
     if rec.camera is not None and rec.frames is not None and len(rec.frames):
         if room is None:
             raise RefrecError(f"{rec.path}: a recording with cam0 needs room.yaml")
-        vlp_traj, vlp_results = run_camera_vlp(rec, room, config.vlp, observer=observer, progress=progress,
+        tap = _MeansTap(observer) if (config.fused_vlp != "unaided" and "fused" in config.estimators) else None
+        vlp_traj, vlp_results = run_camera_vlp(rec, room, config.vlp, observer=tap or observer, progress=progress,
                                                stopwatch=watch)
         fixes = [r.measurement for r in vlp_results if getattr(r, "measurement", None) is not None]
         source = "cam0"
@@ -430,7 +550,12 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             from fusion.pdr_filter import run_pdr_fused
 
             with watch.time("fused"):
-                fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter)
+                if source == "cam0" and config.fused_vlp != "unaided":
+                    fused = run_aided_fused(rec, config, np.asarray(tap.means, float))
+                    notes.append(f"fused: VLP in the filter's loop ({config.fused_vlp}), "
+                                 f"{len(fused.logs) - 1} fixes to the filter")
+                else:
+                    fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter)
             if observer is not None:
                 log_pdr_fused(observer, fused)
             trajectories["fused"] = fused.trajectory

@@ -62,6 +62,11 @@ class VlpConfig:
       calibration still fits it, as a nuisance term that de-biases the law's parameters.
     - ``model_error``: add the calibration's model-error std (``log_sigma_model``) to the
       amplitude noise in the fits, so that covariances include the model error.
+    - ``floor_warm_start``: start each window's floor-point fit (eq. 9) where the previous
+      accepted window's floor points ended, besides the grid starts.  Good for a static phone;
+      on a walk the previous window's points are ~0.2 s and 0.25 m old and pull the fit into
+      the previous window's minimum, so the tracker switches it off
+      (``tools.pipeline.tracker_vlp_config``).
     """
 
     window_frames: int = 50
@@ -89,6 +94,7 @@ class VlpConfig:
     max_timing_offset_s: float = 0.002
     multipath_correction: bool = False
     model_error: bool = True
+    floor_warm_start: bool = True
 
     def __post_init__(self) -> None:
         if self.window_frames < 4:

@@ -340,7 +340,8 @@ class VlpEstimator:
                                        self.config, model=self.model,
                                        calibration_free=self.calibration_free, t_ns=centre,
                                        arrival_t_ns=arrival, phases_rad=ph, undistorted=True,
-                                       grid=self._grid, xy_init=self._prev_xy,
+                                       grid=self._grid,
+                                       xy_init=self._prev_xy if self.config.floor_warm_start else None,
                                        up_in_body=self._up_in_body, up_sigma_rad=self._up_sigma_rad)
         self._prev_xy = res.floor.xy_m if res.floor is not None and np.all(res.floor.valid) else None
         return res

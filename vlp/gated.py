@@ -16,8 +16,9 @@ default, a denser ``"grid:5"`` for placement), and ``estimate`` (called by the b
    whitened residuals against the amplitudes predicted from the pose; material gating
    (``vlp.materials``);
 4. removes every gated pair (amplitude set to 0, which ``vlp.floorpoint.amplitude_weights``
-   weights 0) and inflates the amplitude std of down-weighted floors, then calls the pure
-   ``vlp.estimator.estimate_from_amplitudes`` on the selected POIs.
+   weights 0) and inflates the amplitude std of down-weighted floors, then calls ``_solve``
+   on the selected POIs: the pure ``vlp.estimator.estimate_from_amplitudes``, or, in
+   ``vlp.aided.AidedVlpEstimator``, the tracker-aided motion-aware fit.
 
 The gate's decisions are kept per window in ``GateLog`` (``last_log`` / ``logs``).
 
@@ -222,9 +223,7 @@ class GatedVlpEstimator(VlpEstimator):
             sel = np.arange(min(g.n_select, C))
         a = np.where(gated, 0.0, amp)[sel]
         s = sig[sel] * (1.0 if mat_inflate is None else np.asarray(mat_inflate, float)[sel, None])
-        res = estimate_from_amplitudes(a, s, self.pixels_undist_px[sel], self.room, self.camera, self.config,
-                                       model=self.model, calibration_free=self.calibration_free, t_ns=centre,
-                                       arrival_t_ns=arrival, phases_rad=ph[sel], undistorted=True, grid=self._grid)
+        res = self._solve(a, s, sel, ph[sel], centre, arrival, (t_first, t_last))
         if res.shape_fit is not None and np.isfinite(res.shape_fit):
             self._shape = float(res.shape_fit)
         log = GateLog(int(centre), gated[sel], reason[sel], sel, None if frac is None else frac[sel])
@@ -233,6 +232,17 @@ class GatedVlpEstimator(VlpEstimator):
         self.last_log = log
         self.logs.append(log)
         return res
+
+
+    def _solve(self, amp: np.ndarray, amp_sigma: np.ndarray, sel: np.ndarray, phases_rad: np.ndarray,
+               centre: int, arrival: int, frames_ns: tuple[int, int]) -> VlpResult:
+        """The pose of the selected POIs' gated amplitudes (the unaided ``estimate_from_amplitudes``;
+        ``vlp.aided.AidedVlpEstimator`` overrides it).  ``frames_ns``: the window's first and
+        last frame stamps."""
+        return estimate_from_amplitudes(amp, amp_sigma, self.pixels_undist_px[sel], self.room, self.camera,
+                                        self.config, model=self.model, calibration_free=self.calibration_free,
+                                        t_ns=centre, arrival_t_ns=arrival, phases_rad=phases_rad, undistorted=True,
+                                        grid=self._grid)
 
 
 def fit_shape_at_points(model, amp: np.ndarray, amp_sigma: np.ndarray, p_floor_m: np.ndarray,
@@ -314,7 +324,8 @@ def plausible_fix(fix, room: Room, margin_m: float) -> bool:
 
 def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config: VlpConfig = VlpConfig(),
                      filter_config=None, gating_config: GatingConfig = GatingConfig(), *,
-                     pdr_config=None, progress: bool = False) -> GatedRun:
+                     pdr_config=None, progress: bool = False, aided=None,
+                     poi_means: np.ndarray | None = None, name: str = "fused_gated") -> GatedRun:
     """VLP with gating and the PDR-propagated filter (``fusion.pdr_filter.PdrFilter``) in one
     loop (module docstring); returns a ``GatedRun`` (fused Trajectory at the IMU rate from the
     first fix, VLP Trajectory, gate logs, results).
@@ -325,7 +336,13 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
     ``pdr.tracker.run_pdr`` is started at that fix (``fusion.pdr_filter.start_pdr``), as
     ``fusion.pdr_filter.run_pdr_fused`` does, so with every gate off the loop's fused track is
     ``run_pdr_fused`` on the same fixes.  Without any fix the filter can start from, the fused
-    trajectory is empty (``n_fixes`` 0, ``filter_result`` None)."""
+    trajectory is empty (``n_fixes`` 0, ``filter_result`` None).
+
+    ``aided`` (a ``vlp.aided.AidedConfig``): the windows are solved by the tracker-aided,
+    motion-aware fit once the filter runs (``vlp.aided.AidedVlpEstimator``; the gate's switches
+    still apply).  ``poi_means`` (T, P): the frames' POI means for ``gating_config``'s
+    candidate layout (e.g. logged), pushed instead of decoding the frames (no material
+    awareness then).  ``name``: the fused trajectory's name."""
     from fusion.pdr_filter import PdrFilter, PdrFilterConfig, first_consistent_fix, pdr_steps_after, start_pdr
 
     filter_config = filter_config or PdrFilterConfig()
@@ -340,8 +357,16 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         from pdr.tracker import run_pdr
 
         ahrs = run_pdr(imu, np.zeros(3), 0.0, pdr_config).attitude
-    predictor = FilterPredictor(gating_config.max_prediction_sigma_m, room.floor_bounds_m)
-    est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=predictor)
+    if poi_means is not None and gating_config.materials:
+        raise ConfigError("run_gated_fusion: material awareness needs the frames, not poi_means")
+    if aided is not None:
+        from .aided import AidedVlpEstimator, FilterAid
+
+        predictor = FilterAid(aided.max_prediction_sigma_m, room.floor_bounds_m, aided.z_sigma_m)
+        est = AidedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor, aided)
+    else:
+        predictor = FilterPredictor(gating_config.max_prediction_sigma_m, room.floor_bounds_m)
+        est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=predictor)
     cam = recording.camera
     exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
     read_ns = int(round(cam.height * cam.line_time_s * 1e9))
@@ -362,7 +387,8 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         while filt is not None and si < len(steps) and steps[si].t_ns <= arrival:
             filt.predict(steps[si])
             si += 1
-        r = est.push(t_frame, recording.frames.load(i))
+        r = (est.push(t_frame, recording.frames.load(i)) if poi_means is None
+             else est.push_intensities(t_frame, poi_means[i]))
         if r is None:
             continue
         results.append(r)
@@ -385,13 +411,13 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         else:
             filt.update(m)
     if filt is None:  # no fix the filter could start from: an empty fused trajectory
-        fused = Trajectory("fused_gated", np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4)))
+        fused = Trajectory(name, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4)))
         return GatedRun(fused, trajectory_from_results(results, "vlp_gated"), est.logs, results, 0,
                         gating_config.candidate_layout, fixes, None)
     for step in steps[si:]:
         filt.predict(step)
     res = filt.result(imu.t_ns)
     tr = res.trajectory
-    fused = Trajectory("fused_gated", tr.t_ns, tr.p_m, tr.q_wxyz, tr.cov_p)
+    fused = Trajectory(name, tr.t_ns, tr.p_m, tr.q_wxyz, tr.cov_p)
     return GatedRun(fused, trajectory_from_results(results, "vlp_gated"), est.logs, results, len(fixes),
                     gating_config.candidate_layout, fixes, res)

@@ -35,12 +35,17 @@ def filter_config():
     hand-held walk allows, a fix's tilt against the AHRS (within 20 deg) and its heading as a
     measurement of the heading offset (sigma floor 0.1 rad).  On the first 14 s of paper-walk
     seed 0 (oracle fixtures) the default filter gave horizontal / yaw p90 1.62 m / 40.3 deg,
-    tilt check alone 0.47 m / 10.8 deg, both 0.49 m / 5.1 deg."""
+    tilt check alone 0.47 m / 10.8 deg, both 0.49 m / 5.1 deg.  Since session 3 also
+    ``fix_knots`` (the output passes through each accepted fix's state): `refrec experiment
+    shadow-walk --room out/demo/paper-room.yaml`, median over seeds 0-2, fused / fused_gated
+    horizontal p90 0.830 / 0.810 m without it, 0.798 / 0.776 m with it (shadowed segments
+    0.765 / 0.752 -> 0.721 / 0.699 m; yaw unchanged)."""
     import numpy as np
 
     from fusion.pdr_filter import PdrFilterConfig
 
-    return PdrFilterConfig(max_tilt_error_rad=float(np.radians(20.0)), fix_heading_sigma_floor_rad=0.1)
+    return PdrFilterConfig(max_tilt_error_rad=float(np.radians(20.0)), fix_heading_sigma_floor_rad=0.1,
+                           fix_knots=True)
 
 
 def room_with_fixtures(room, scenario: str):
