@@ -355,16 +355,18 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
     """``load(i)`` of the frames: plain grayscale PNGs through ``datasets.png.decode_gray_png`` (identical
     pixels; on the simulator's 640x360 frames about 3x faster than OpenCV's decoder with
     libdeflate, 1.4x with zlib), anything else through ``cv2.imread``; every check and message
-    is the same either way."""
+    is the same either way.  ``load(i, rows=R)`` may undo the PNG filters on rows ``R`` only
+    (``decode_gray_png``'s partial decode: those rows exact, the others 0) for a reader of
+    those rows alone (``load.accepts_rows`` says the loader takes ``rows``)."""
     expected = {"depth": None}
     inflate, crc32, _ = png_codec()
     work: dict = {}
 
-    def load(i: int) -> np.ndarray:
+    def load(i: int, rows: np.ndarray | None = None) -> np.ndarray:
         path = folder / names[i]
         if not path.is_file():
             raise RecordingError(csv_path, f"frame file cam0/data/{names[i]} is missing", int(lines[i]))
-        image = decode_gray_png(path.read_bytes(), inflate, crc32, work)
+        image = decode_gray_png(path.read_bytes(), inflate, crc32, work, rows)
         if image is None:
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is None:
@@ -384,6 +386,7 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
             raise RecordingError(path, f"{depth}-bit frame among {expected['depth']}-bit frames")
         return image
 
+    load.accepts_rows = True
     return load
 
 

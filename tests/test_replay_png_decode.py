@@ -129,3 +129,74 @@ def test_loader_errors_are_unchanged(tmp_path: Path):
         rec.frames.load(2)
     assert np.array_equal(rec.frames.load(0), cv2.imread(str(Path(rec.frames.folder) / rec.frames.filenames[0]),
                                                         cv2.IMREAD_UNCHANGED))
+
+
+def _chain_has_avg_or_paeth(filters: list[int], wanted: np.ndarray) -> bool:
+    """Independently of the decoder: does some wanted row depend (through Up rows) on an
+    Average / Paeth row, or is one itself?"""
+    for r in wanted.tolist():
+        while True:
+            if filters[r] in (3, 4):
+                return True
+            if filters[r] != 2 or r == 0:
+                break
+            r -= 1
+    return False
+
+
+@pytest.mark.parametrize("codec", sorted(CODECS))
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_partial_decode_equals_opencv_on_the_asked_rows_for_every_filter_mix(codec, dtype):
+    """rows=...: the asked rows bit for bit as cv2.imdecode, every other row 0 unless a chain of
+    Up rows passed it (then its true value); None exactly when an Average/Paeth row is on a
+    needed chain (OpenCV then decodes)."""
+    rng = np.random.default_rng(21)
+    h = 29
+    image = _image(rng, dtype, h=h, w=19)
+    mixes = [[0] * h, [1] * h, [2] * h, [3] * h, [4] * h, [1, 2] * 14 + [1], [2] * 10 + [1] * 19]
+    mixes += [rng.integers(0, 3, h).tolist() for _ in range(4)] + [rng.integers(0, 5, h).tolist() for _ in range(8)]
+    subsets = [np.array([0]), np.array([h - 1]), np.arange(h), np.array([3, 4, 5, 17, 18]),
+               np.unique(rng.integers(0, h, 6)), np.array([], dtype=int)]
+    seen = {"exact": 0, "opencv": 0}
+    for filters in mixes:
+        data = png(image, filters)
+        ref = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(ref, image)
+        for wanted in subsets:
+            out = _decode_gray_png(data, *CODECS[codec], {}, rows=wanted)
+            if _chain_has_avg_or_paeth(filters, wanted):
+                assert out is None
+                seen["opencv"] += 1
+                continue
+            assert out is not None and out.dtype == dtype and out.shape == image.shape
+            assert np.array_equal(out[wanted], ref[wanted])
+            others = np.setdiff1d(np.arange(h), wanted)
+            assert np.all((out[others] == 0) | (out[others] == ref[others]))  # 0, or a chain's true row
+            seen["exact"] += 1
+    assert seen["exact"] > 60 and seen["opencv"] > 10  # both outcomes really exercised
+
+
+def test_partial_decode_of_opencv_written_frames_and_the_loader(tmp_path: Path):
+    """OpenCV's own encoder with each filter flag; and the folder loader's ``rows=`` (what
+    the replay uses), which falls back to a whole cv2 decode where the partial one refuses."""
+    rng = np.random.default_rng(4)
+    image = _image(rng, np.uint8, 360, 640)
+    wanted = np.r_[24:56, 164:196, 304:336]
+    inflate, crc = _png_codec()[:2]
+    for flag in ("NONE", "SUB", "UP", "AVG", "PAETH"):
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_FILTER, getattr(cv2, f"IMWRITE_PNG_FILTER_{flag}")])
+        out = _decode_gray_png(buf.tobytes(), inflate, crc, {}, rows=wanted)
+        assert out is None or np.array_equal(out[wanted], image[wanted]), flag
+    root = make_walk(tmp_path / "walk", depth=16)
+    rec = read_recording(root)
+    load = rec.frames.loader
+    assert getattr(load, "accepts_rows", False)
+    rows = np.array([0, 5, 6, 31])
+    for i in range(3):
+        whole = rec.frames.load(i)
+        part = load(i, rows=rows)
+        assert part.dtype == np.uint16 and np.array_equal(part[rows], whole[rows]) and not part[1:5].any()
+    paeth = Path(rec.frames.folder) / rec.frames.filenames[1]
+    ok, buf = cv2.imencode(".png", rec.frames.load(1), [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH])
+    paeth.write_bytes(buf.tobytes())
+    assert np.array_equal(load(1, rows=rows)[rows], rec.frames.load(1)[rows])  # partial or OpenCV's whole frame

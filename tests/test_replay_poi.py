@@ -125,3 +125,84 @@ def test_bench_replay_once_splits_the_time(walk, tmp_path):
     assert sum(r["parts_cpu"].values()) == pytest.approx(r["cpu_s"], rel=1e-9)
     assert r["frames"] == 100 and r["duration_s"] == pytest.approx(2.0, abs=0.03)
     assert r["mcap_bytes"] == (tmp_path / "run.mcap").stat().st_size
+
+
+class _SpyLoader:
+    """The folder loader, counting whole and partial (``rows=``) decodes."""
+
+    accepts_rows = True
+
+    def __init__(self, inner):
+        self.inner, self.whole, self.partial = inner, [], []
+
+    def __call__(self, i, rows=None):
+        (self.whole if rows is None else self.partial).append(int(i))
+        return self.inner(i) if rows is None else self.inner(i, rows=rows)
+
+
+def test_frames_no_writer_wants_whole_are_decoded_on_the_poi_rows_only_with_identical_estimates(walk, logged):
+    """The writers want one frame in 10 (previews); the others are decoded on the POI rows only
+    (``datasets.png`` partial decode) and not passed to ``on_frame``.  The estimates equal those
+    of a replay that decodes every frame whole, bit for bit."""
+    from tools.logs.observer import MultiObserver, Observer
+    from tools.logs.rerun_io import RerunRunWriter
+
+    rec0, first, _ = logged
+    n = len(rec0.frames)
+
+    class Frames(Observer):
+        def __init__(self, want: bool):
+            self.want, self.seen = want, []
+
+        def wants_frame(self, t_ns):
+            return self.want
+
+        def on_frame(self, t_ns, image, encoded_png=None):
+            self.seen.append(int(t_ns))
+
+    def run(observer):
+        rec = read_recording(walk)
+        spy = _SpyLoader(rec.frames.loader)
+        rec = replace(rec, frames=replace(rec.frames, loader=spy))
+        try:
+            return replay(rec, CONFIG, observer=observer), spy
+        finally:
+            if observer is not None:
+                observer.close()
+
+    every, spy_every = run(Frames(True))
+    assert len(spy_every.whole) == n and spy_every.partial == []
+    alone, spy_alone = run(None)
+    assert spy_alone.whole == [] and len(spy_alone.partial) == n
+    tmp = Path(walk).parent / "partial-logs"
+    tmp.mkdir(exist_ok=True)
+    seen = Frames(False)
+    writers = MultiObserver([McapRunWriter(tmp / "run.mcap"), RerunRunWriter(tmp / "run.rrd"), seen])
+    logged_again, spy_logs = run(writers)
+    assert spy_logs.whole == list(range(0, n, 10)) and len(spy_logs.partial) == n - len(spy_logs.whole)
+    assert seen.seen == [int(rec0.frames.t_ns[i]) for i in range(0, n, 10)]  # only frames someone wanted
+    for other in (every, alone, logged_again):
+        _same(first, other)
+        assert [r.t_ns for r in other.vlp_results] == [r.t_ns for r in first.vlp_results]
+        for r, s in zip(other.vlp_results, first.vlp_results):
+            np.testing.assert_array_equal(r.amplitudes, s.amplitudes)
+    run_log = read_run(tmp / "run.mcap")
+    assert run_log.counts["/cam0/preview"] == math.ceil(n / 10) and run_log.counts["/vlp/poi_intensity"] == n
+    np.testing.assert_array_equal(run_log.poi_intensity, read_run(logged[2]).poi_intensity)
+
+
+def test_partial_decode_only_for_estimators_that_read_the_poi_rows_alone(walk):
+    """``tools.pipeline._poi_rows``: the 3 bands of 32 rows of spread:5x3 for the plain
+    estimator; None (whole frames) for one that takes more from a frame (vlp.gated's materials)."""
+    from tools.pipeline import _poi_rows, _vlp_estimator
+    from vlp.estimator import VlpEstimator
+
+    rec = read_recording(walk)
+    est = _vlp_estimator(rec.room, rec.camera, CONFIG.vlp)
+    assert np.array_equal(_poi_rows(est), np.r_[24:56, 164:196, 304:336])
+
+    class LooksAtFloor(VlpEstimator):
+        def _intensities(self, frame):
+            return super()._intensities(frame) + 0.0 * frame.mean()
+
+    assert _poi_rows(LooksAtFloor(rec.room, rec.camera, CONFIG.vlp)) is None

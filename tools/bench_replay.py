@@ -19,7 +19,9 @@ Figures (``refrec bench`` pins the process to one core first and says whether it
   trajectories); ``cpu_breakdown_s`` the same parts in CPU seconds;
 - ``png_decoder`` and ``opencv_decode_walk_s_per_wall_s``: the frames decoded by
   ``cv2.imread`` instead, for comparison with ``decode_s``;
-- ``mcap_mb_per_min``, ``rrd_mb_per_min``: log sizes per minute of walk.
+- ``mcap_mb_per_min``, ``rrd_mb_per_min``: log sizes per minute of walk;
+- ``load_avg_1min``: the machine's 1-minute load average before and after (other processes on
+  the same core lower the wall figures; compare runs at similar load).
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ RUNS = 3
 
 def _imports() -> float:
     start = time.perf_counter()
-    import mcap.writer  # noqa: F401
+    import tools.logs.mcap_io  # noqa: F401  (mcap, zstandard, orjson)
     import pandas  # noqa: F401  (rerun's pyarrow imports it at the first blueprint)
     import rerun  # noqa: F401
     import rerun.blueprint  # noqa: F401
@@ -52,6 +54,7 @@ def replay_once(root: Path, out_dir: Path) -> dict:
     from dataclasses import replace
 
     from datasets.recording import read_recording
+    from tools.logs.frames import JpegPreviews
     from tools.logs.mcap_io import McapRunWriter
     from tools.logs.observer import MultiObserver, TimedObserver
     from tools.logs.rerun_io import RerunRunWriter
@@ -62,7 +65,9 @@ def replay_once(root: Path, out_dir: Path) -> dict:
     start, cpu = time.perf_counter(), time.process_time()
     rec = read_recording(root)
     read_s, read_cpu = time.perf_counter() - start, time.process_time() - cpu
-    writers = [TimedObserver.build(McapRunWriter, mcap), TimedObserver.build(RerunRunWriter, rrd)]
+    previews = JpegPreviews()  # as `refrec replay`: the two logs share the preview JPEGs
+    writers = [TimedObserver.build(McapRunWriter, mcap, previews=previews),
+               TimedObserver.build(RerunRunWriter, rrd, previews=previews)]
     observer = MultiObserver(writers)
     try:
         result = replay(rec, config, observer=observer)
@@ -88,6 +93,7 @@ def bench() -> dict:
     from datasets.sim import simulate
 
     pinned = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     with tempfile.TemporaryDirectory() as tmp:
         root = simulate("paper-walk", Path(tmp) / "walk", seed=0, duration_s=WALK_S)
         imports_s = _imports()
@@ -108,6 +114,7 @@ def bench() -> dict:
     out = {
         "recording": f"paper-walk {WALK_S:g} s, 640x360 50 fps, IMU 200 Hz ({median['frames']} frames)",
         "pinned_to_one_core": pinned,
+        "load_avg_1min": None if load_before is None else [round(load_before, 2), round(os.getloadavg()[0], 2)],
         "walk_s_per_wall_s": duration / median["wall_s"],
         "walk_s_per_cpu_s": duration / statistics.median(r["cpu_s"] for r in warm),
         "runs_walk_s_per_wall_s": [round(duration / r["wall_s"], 3) for r in warm],

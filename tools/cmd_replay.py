@@ -109,15 +109,18 @@ def run(args: argparse.Namespace) -> int:
     for warning in (*rec.warnings, *warnings):
         print(f"warning: {warning}", file=sys.stderr)
     observers = []
+    from tools.logs.frames import JpegPreviews
+
+    previews = JpegPreviews()  # both logs' previews encoded once
     if args.out:
         from tools.logs.mcap_io import McapRunWriter, McapWriterConfig
 
         writer_config = McapWriterConfig() if args.raw_every is None else McapWriterConfig(raw_every=args.raw_every)
-        observers.append(McapRunWriter(args.out, writer_config))
+        observers.append(McapRunWriter(args.out, writer_config, previews=previews))
     if args.rrd:
         from tools.logs.rerun_io import RerunRunWriter
 
-        observers.append(RerunRunWriter(args.rrd))
+        observers.append(RerunRunWriter(args.rrd, previews=previews))
     observer = None
     if observers:
         from tools.logs.observer import MultiObserver

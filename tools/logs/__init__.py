@@ -4,6 +4,7 @@
 - ``tools.logs.mcap_io``: ``McapRunWriter``, ``read_run`` -> ``RunLog``, ``recording_from_run``.
 - ``tools.logs.rerun_io``: ``RerunRunWriter`` (explicit ``rr.RecordingStream`` and blueprint).
 - ``tools.logs.schemas``: the JSON schemas of the MCAP channels.
+- ``tools.logs.mcap_write``: ``ChunkedMcapWriter``, the MCAP file writer with a bulk message path.
 
 Imports are lazy: ``import tools.logs`` loads neither mcap nor rerun.
 """

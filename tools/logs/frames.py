@@ -50,6 +50,24 @@ def preview_jpeg(image: np.ndarray, quality: int) -> bytes:
     return buf.tobytes()
 
 
+class JpegPreviews:
+    """Preview JPEGs shared by the writers of one run: both logs take the same frames' previews
+    at the same quality, so the second asks for the bytes the first encoded (0.7 ms a frame
+    here).  Keeps only the last frame's encoding (and that frame, so it is not another array
+    at the same address).  Give one instance to each writer (``previews=``)."""
+
+    def __init__(self) -> None:
+        self._key: tuple[int, int] | None = None
+        self._image: np.ndarray | None = None
+        self._jpeg = b""
+
+    def jpeg(self, t_ns: int, image: np.ndarray, quality: int) -> bytes:
+        key = (int(t_ns), int(quality))
+        if key != self._key or image is not self._image:
+            self._jpeg, self._key, self._image = preview_jpeg(image, quality), key, image
+        return self._jpeg
+
+
 class PngFrameLoader:
     """``CameraFrames.loader`` of a log: decodes the logged PNG bytes (``encoded(i)`` gives them back).
 
@@ -125,6 +143,14 @@ class PreviewSchedule:
             return False
         self.done.add(t_ns)
         return True
+
+    def would_want(self, t_ns: int) -> bool:
+        """What ``wants`` would answer for this frame, without counting it as passed (a frame
+        not in the recording: yes, its place in the arrival order is not known yet)."""
+        i = self._index.get(int(t_ns))
+        if i is None:
+            return True
+        return i % self.frame_every == 0 and int(t_ns) not in self.done
 
     def owed(self) -> list[tuple[int, int]]:
         """(t_ns, index) of preview frames still missing; none once any frame was streamed."""

@@ -45,7 +45,10 @@ VLP configuration can be replayed from it.  Previews are encoded from the frames
 hands to ``on_frame`` (already decoded); when nothing calls ``on_frame``, ``close`` decodes the
 preview frames itself.
 
-A truncated file (a process killed mid-write) is read up to its last whole chunk, with a
+Writing: ``tools.logs.mcap_write.ChunkedMcapWriter`` (the bytes of ``mcap.writer.Writer``, with
+a bulk ``add_messages`` for the high-rate series), numbers spelled by ``rows.json_numbers`` /
+``observer.to_json_bytes`` (orjson when installed: the same doubles, e.g. ``1e-05`` spelled
+``0.00001``).  A truncated file (a process killed mid-write) is read up to its last whole chunk, with a
 warning; ``McapRunWriter.close`` (called in the driver's ``finally``) writes the summary so an
 interrupted replay (Ctrl-C) leaves a complete file.
 """
@@ -61,7 +64,6 @@ from typing import Any, BinaryIO, Mapping
 import numpy as np
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from datasets.errors import RecordingError, RefrecError
 from datasets.records import (
@@ -77,9 +79,10 @@ from datasets.records import (
     Waypoints,
 )
 from tools.logs import codec, rows
-from tools.logs.frames import (PngFrameLoader, PreviewSchedule, decode_png, encoded_png, frame_available, png_bytes,
-                               preview_jpeg)
-from tools.logs.observer import Observer, filter_state_row, time_of, to_jsonable
+from tools.logs.mcap_write import ChunkedMcapWriter
+from tools.logs.frames import (JpegPreviews, PngFrameLoader, PreviewSchedule, decode_png, encoded_png, frame_available,
+                               png_bytes)
+from tools.logs.observer import Observer, filter_state_row, time_of, to_json_bytes, to_jsonable
 from tools.logs.scene import camera_calibration_msg, room_scene_msg, transform_msg
 from tools.logs.schemas import schema_bytes
 
@@ -98,6 +101,7 @@ class McapWriterConfig:
     jpeg_quality: int = 60  # preview JPEG quality, 1..100 (a noisy 640x360 frame: ~40 kB)
     png_compression: int = 1  # 0..9, only when a frame must be re-encoded (no source PNG bytes)
     chunk_size_bytes: int = 1 << 20
+    zstd_level: int = 1  # chunk compression; 3 (zstd's default) took 0.062 s vs 0.037 s on 10 s of walk for 0.7 % less
     body_estimator: str = "fused"  # drives the room->body transform when the log has no truth
     raw_frames: bool = True  # lossless frames on /cam0/raw at all
     raw_every: int = 50  # ... every n-th frame (1 = every frame: any VLP configuration replays from the log)
@@ -113,6 +117,8 @@ class McapWriterConfig:
             raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
         if not 0 <= self.png_compression <= 9:
             raise ConfigError(f"png_compression must be in 0..9, got {self.png_compression}")
+        if not -7 <= self.zstd_level <= 22:
+            raise ConfigError(f"zstd_level must be in -7..22, got {self.zstd_level}")
         if self.chunk_size_bytes < 1024:
             raise ConfigError(f"chunk_size_bytes must be >= 1024, got {self.chunk_size_bytes}")
 
@@ -121,22 +127,22 @@ class McapWriterConfig:
 # writer
 
 
-_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)  # stateless; built once (json.dumps builds one per call)
-
-
 def _dumps(payload: Any) -> bytes:
-    return _ENCODER.encode(payload).encode("utf-8")
+    return to_json_bytes(payload)  # = json of to_jsonable(payload), without the copy
 
 
 class McapRunWriter(Observer):
     """Writes one run to ``path`` as it happens (see the module docstring for the topics)."""
 
-    def __init__(self, path: str | Path, config: McapWriterConfig | None = None):
+    def __init__(self, path: str | Path, config: McapWriterConfig | None = None, *,
+                 previews: JpegPreviews | None = None):
         self.path = Path(path)
+        self._jpeg = previews or JpegPreviews()  # shared with the other writer of the run, if given
         self.config = config or McapWriterConfig()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: BinaryIO | None = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=self.config.chunk_size_bytes, compression=CompressionType.ZSTD)
+        self._writer = ChunkedMcapWriter(self._file, chunk_size=self.config.chunk_size_bytes, compression="zstd",
+                                         zstd_level=self.config.zstd_level)
         self._writer.start(profile="", library=LIBRARY)
         self._writer.add_metadata("refrec.run", {"format": FORMAT, "library": LIBRARY,
                                                  "raw_every": str(self.config.raw_every if self.config.raw_frames else 0)})
@@ -178,6 +184,18 @@ class McapRunWriter(Observer):
         self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=publish)
         self.counts[topic] = self.counts.get(topic, 0) + 1
         self._last_t_ns = max(self._last_t_ns, t_ns)
+
+    def write_many(self, topic: str, schema_name: str, t_ns: list[int], datas: list[bytes]) -> None:
+        """Messages of one topic at once (``t_ns``: Python ints, the log and publish times)."""
+        if self._file is None:
+            raise RefrecError(f"{self.path}: MCAP writer already closed")
+        if not t_ns:
+            return
+        if min(t_ns) < 0:
+            raise RefrecError(f"{self.path}: MCAP log times must be >= 0 ns, got {min(t_ns)} on {topic}")
+        self._writer.add_messages(self._channel(topic, schema_name), t_ns, datas)
+        self.counts[topic] = self.counts.get(topic, 0) + len(t_ns)
+        self._last_t_ns = max(self._last_t_ns, max(t_ns))
 
     def _stamped(self, t_ns: int, **fields: Any) -> dict[str, Any]:
         return {"t_ns": int(t_ns), "timestamp": codec.time_json(t_ns), **fields}
@@ -223,37 +241,32 @@ class McapRunWriter(Observer):
 
     def _truth(self, gt: GroundTruth) -> None:
         self._body_source = "truth"
-        poses = []
-        columns = (gt.p_m, gt.q_wxyz, gt.v_m_s, gt.bias_gyro_rad_s, gt.bias_accel_m_s2)
-        every = rows.finite_rows(*columns)
-        display = rows.finite_rows(gt.p_m, gt.q_wxyz)  # the display topics need numbers
-        values = np.column_stack(columns).tolist()
-        tf = rows.transform_template("room", "body")
-        for (t, sec, nsec), row, fine, shown in zip(rows.stamps(gt.t_ns), values, every.tolist(), display.tolist()):
-            if fine:
-                self.write_bytes("/truth/state", "refrec.GroundTruthState", t,
-                                 (rows.TRUTH % (t, sec, nsec, *row)).encode("ascii"))
-            else:
-                self.write("/truth/state", "refrec.GroundTruthState", t, self._stamped(
-                    t, p_m=codec.vec_json(row[0:3]), q_wxyz=codec.vec_json(row[3:7]), v_m_s=codec.vec_json(row[7:10]),
-                    bias_gyro_rad_s=codec.vec_json(row[10:13]), bias_accel_m_s2=codec.vec_json(row[13:16])))
-            if shown:
-                xyz_xyzw = (row[0], row[1], row[2], row[4], row[5], row[6], row[3])
-                self.write_bytes("/tf", "foxglove.FrameTransform", t, (tf % (sec, nsec, *xyz_xyzw)).encode("ascii"))
-                poses.append((t, (rows.POSE % xyz_xyzw).encode("ascii")))
+        columns = np.column_stack((gt.p_m, gt.q_wxyz, gt.v_m_s, gt.bias_gyro_rad_s, gt.bias_accel_m_s2))
+        nums = rows.json_numbers(columns)
+        stamps = list(rows.stamps(gt.t_ns))
+        t_list = [t for t, _, _ in stamps]
+        self.write_many("/truth/state", "refrec.GroundTruthState", t_list,
+                        [rows.TRUTH % (t, sec, nsec, *nums[16 * i:16 * i + 16]) for i, (t, sec, nsec) in enumerate(stamps)])
+        shown = rows.finite_rows(gt.p_m, gt.q_wxyz).tolist()  # the display topics need numbers
+        tf, tfs, poses, t_shown = rows.transform_template("room", "body"), [], [], []
+        for i, (t, sec, nsec) in enumerate(stamps):
+            if shown[i]:
+                k = 16 * i
+                xyz_xyzw = (nums[k], nums[k + 1], nums[k + 2], nums[k + 4], nums[k + 5], nums[k + 6], nums[k + 3])
+                tfs.append(tf % (sec, nsec, *xyz_xyzw))
+                poses.append((t, rows.POSE % xyz_xyzw))
+                t_shown.append(t)
+        self.write_many("/tf", "foxglove.FrameTransform", t_shown, tfs)
         self._paths["/truth/path"] = poses
 
     def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None:
         t = np.atleast_1d(np.asarray(t_ns, dtype=np.int64))
-        g = np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3)
-        a = np.asarray(accel_m_s2, dtype=float).reshape(-1, 3)
-        values = np.column_stack([g, a]).tolist()
-        for (ti, sec, nsec), row, fine in zip(rows.stamps(t), values, rows.finite_rows(g, a).tolist()):
-            if fine:
-                self.write_bytes("/imu", "refrec.Imu", ti, (rows.IMU % (ti, sec, nsec, *row)).encode("ascii"))
-            else:  # NaN -> null
-                self.write("/imu", "refrec.Imu", ti, self._stamped(
-                    ti, gyro_rad_s=codec.vec_json(row[:3]), accel_m_s2=codec.vec_json(row[3:])))
+        values = np.column_stack([np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3),
+                                  np.asarray(accel_m_s2, dtype=float).reshape(-1, 3)])
+        nums = rows.json_numbers(values)  # NaN -> null
+        stamps = list(rows.stamps(t))
+        self.write_many("/imu", "refrec.Imu", [ti for ti, _, _ in stamps],
+                        [rows.IMU % (ti, sec, nsec, *nums[6 * i:6 * i + 6]) for i, (ti, sec, nsec) in enumerate(stamps)])
 
     def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
         t_ns = int(t_ns)
@@ -262,16 +275,17 @@ class McapRunWriter(Observer):
         if self._previews.wants(t_ns):
             self._preview(t_ns, image)
 
+    def wants_frame(self, t_ns: int) -> bool:
+        t_ns = int(t_ns)
+        raw = self.config.raw_frames and t_ns not in self._raw_frames and self._raw_schedule.would_want(t_ns)
+        return bool(raw or self._previews.would_want(t_ns))
+
     def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None:
-        # built by hand, one message per frame: the numbers are float repr (what json writes), exact
+        # built by hand, one message per frame: the numbers read back exactly (rows.json_numbers)
         t_ns = int(t_ns)
         if self._poi_head is None or self._poi_head[0] != layout:
             self._poi_head = (dict(layout), _dumps(to_jsonable(dict(layout)))[1:-1])
-        values = np.asarray(intensity, dtype=float).ravel()
-        if np.all(np.isfinite(values)):
-            numbers = ",".join(map(repr, values.tolist())).encode("ascii")
-        else:
-            numbers = _dumps(to_jsonable(values))[1:-1]
+        numbers = b",".join(rows.json_numbers(intensity))  # exact; NaN -> null
         sec, nsec = divmod(t_ns, 1_000_000_000)
         body = (b'{"t_ns":%d,"timestamp":{"sec":%d,"nsec":%d},"intensity":[%s],%s}'
                 % (t_ns, sec, nsec, numbers, self._poi_head[1]))
@@ -290,13 +304,13 @@ class McapRunWriter(Observer):
             self._image("/cam0/raw", t_ns, png, "png")
 
     def _preview(self, t_ns: int, image: np.ndarray) -> None:
-        self._image("/cam0/preview", t_ns, preview_jpeg(image, self.config.jpeg_quality), "jpeg")
+        self._image("/cam0/preview", t_ns, self._jpeg.jpeg(t_ns, image, self.config.jpeg_quality), "jpeg")
 
     def on_vlp(self, result: Any) -> None:
         t = time_of(result)
         t = self._last_t_ns if t is None else t
         self.write("/vlp/result", "refrec.VlpResult", t, self._stamped(
-            t, type=type(result).__name__, fields=to_jsonable(result)), time_of(result, "arrival_t_ns"))
+            t, type=type(result).__name__, fields=result), time_of(result, "arrival_t_ns"))
 
     def on_filter(self, t_ns: int, state: Any, cov: Any = None, innovation: Any = None, nis: float | None = None,
                   accepted: bool | None = None, reason: str | None = None, **extra: Any) -> None:
@@ -320,7 +334,7 @@ class McapRunWriter(Observer):
     def on_pdr_step(self, step: Any) -> None:
         t = time_of(step)
         t = self._last_t_ns if t is None else t
-        self.write("/pdr/step", "refrec.PdrStep", t, self._stamped(t, type=type(step).__name__, fields=to_jsonable(step)))
+        self.write("/pdr/step", "refrec.PdrStep", t, self._stamped(t, type=type(step).__name__, fields=step))
 
     def on_message(self, topic: str, t_ns: int, payload: Any) -> None:
         self.write(topic, "refrec.Event", int(t_ns), self._stamped(
@@ -342,31 +356,33 @@ class McapRunWriter(Observer):
         p = np.asarray(traj.p_m, dtype=float).reshape(n, 3)
         q = None if traj.q_wxyz is None else np.asarray(traj.q_wxyz, dtype=float).reshape(n, 4)
         cov = None if traj.cov_p is None else np.asarray(traj.cov_p, dtype=float).reshape(n, 9)
-        shown = rows.finite_rows(p, *(() if q is None else (q,)))
-        exact = (shown if cov is None else shown & rows.finite_rows(cov)).tolist()
-        q_xyzw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if q is None else q[:, [1, 2, 3, 0]]
-        values = np.column_stack([p] + ([] if q is None else [q]) + ([] if cov is None else [cov])).tolist()
-        display = np.column_stack([p, q_xyzw]).tolist()
+        shown = rows.finite_rows(p, *(() if q is None else (q,))).tolist()
+        k = 3 + (0 if q is None else 4) + (0 if cov is None else 9)
+        nums = rows.json_numbers(np.column_stack([p] + ([] if q is None else [q]) + ([] if cov is None else [cov])))
         template = rows.estimate_template(name, q is not None, cov is not None)
         if self._body_source is None:
             self._body_source = self.config.body_estimator
         tf = rows.transform_template("room", "body") if self._body_source == name else None
         path = self._paths.setdefault(f"/estimate/{name}/path", [])
-        topic, pose_topic = f"/estimate/{name}", f"/estimate/{name}/pose"
-        for i, ((t, sec, nsec), shown_i) in enumerate(zip(rows.stamps(traj.t_ns), shown.tolist())):
-            if exact[i]:
-                self.write_bytes(topic, "refrec.Estimate", t, (template % (t, sec, nsec, *values[i])).encode("ascii"))
-            else:  # NaN -> null
-                self.write(topic, "refrec.Estimate", t, self._stamped(
-                    t, name=name, p_m=codec.vec_json(p[i]), q_wxyz=None if q is None else codec.vec_json(q[i]),
-                    cov_p=None if cov is None else codec.vec_json(cov[i])))
-            if not shown_i:
+        stamps = list(rows.stamps(traj.t_ns))
+        self.write_many(f"/estimate/{name}", "refrec.Estimate", [t for t, _, _ in stamps],  # exact, NaN -> null
+                        [template % (t, sec, nsec, *nums[k * i:k * i + k]) for i, (t, sec, nsec) in enumerate(stamps)])
+        t_shown, pose_msgs, tfs = [], [], []
+        one = (b"0.0", b"0.0", b"0.0", b"1.0")  # identity attitude (x, y, z, w)
+        for i, (t, sec, nsec) in enumerate(stamps):
+            if not shown[i]:
                 continue  # kept exactly on /estimate/NAME (nulls); the display topics need numbers
-            pose = tuple(display[i])
-            self.write_bytes(pose_topic, "foxglove.PoseInFrame", t, (rows.POSE_IN_FRAME % (sec, nsec, *pose)).encode("ascii"))
-            path.append((t, (rows.POSE % pose).encode("ascii")))
+            j = k * i
+            pose = (nums[j], nums[j + 1], nums[j + 2]) + (one if q is None else
+                                                           (nums[j + 4], nums[j + 5], nums[j + 6], nums[j + 3]))
+            t_shown.append(t)
+            pose_msgs.append(rows.POSE_IN_FRAME % (sec, nsec, *pose))
+            path.append((t, rows.POSE % pose))
             if tf is not None:
-                self.write_bytes("/tf", "foxglove.FrameTransform", t, (tf % (sec, nsec, *pose)).encode("ascii"))
+                tfs.append(tf % (sec, nsec, *pose))
+        self.write_many(f"/estimate/{name}/pose", "foxglove.PoseInFrame", t_shown, pose_msgs)
+        if tf is not None:
+            self.write_many("/tf", "foxglove.FrameTransform", t_shown, tfs)
 
     def _write_paths(self) -> None:
         for topic, poses in self._paths.items():

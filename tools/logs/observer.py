@@ -8,7 +8,7 @@ default that ignores the call, so a writer overrides only what it logs.  Order o
 2. ``on_recording(rec)``: the room, LEDs, camera and IMU models, and the recording's raw
    streams (IMU, frames, truth, vlp0, waypoints).  Writers log the raw streams from here, so a
    log always holds everything a replay needs even if no stage calls ``on_imu``/``on_frame``.
-3. During the run, any of ``on_imu``, ``on_frame``, ``on_poi_intensities`` (the VLP stage's
+3. During the run, any of ``on_imu``, ``on_frame`` (for the frames ``wants_frame`` asks for), ``on_poi_intensities`` (the VLP stage's
    per-frame input, exact: a log replays from it), ``on_vlp`` (alias ``on_vlp_result``, the
    name ``vlp.estimator.run_vlp`` calls), ``on_filter``, ``on_pdr_step``, ``on_estimate``,
    ``on_message``; or, after a stage, its whole result: ``on_fused_result(FusedResult)`` (one
@@ -70,6 +70,13 @@ class Observer:
     def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
         """A camera frame; ``encoded_png`` (the file's own bytes) saves re-encoding when known."""
         return None
+
+    def wants_frame(self, t_ns: int) -> bool:
+        """Whether ``on_frame`` needs the frame of ``t_ns`` (whole), asked before it is decoded.
+        Default yes.  A writer that keeps only some frames (previews) says which: the driver
+        then decodes the others only as far as the VLP stage reads them (its POI rows) and
+        does not pass them to ``on_frame`` (``tools.pipeline.run_camera_vlp``)."""
+        return True
 
     def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None:
         """One frame's (P,) POI means as the VLP stage used them; ``layout``: ``poi_layout``,
@@ -136,6 +143,10 @@ class Observer:
         self.close()
 
 
+def _always(t_ns: int) -> bool:
+    return True
+
+
 class MultiObserver(Observer):
     """Fans every call out to several observers; ``close`` closes all even if one fails."""
 
@@ -157,6 +168,9 @@ class MultiObserver(Observer):
     def on_frame(self, t_ns, image, encoded_png=None):
         for o in self.observers:
             o.on_frame(t_ns, image, encoded_png)
+
+    def wants_frame(self, t_ns):
+        return any(getattr(o, "wants_frame", _always)(t_ns) for o in self.observers)
 
     def on_poi_intensities(self, t_ns, intensity, layout):
         for o in self.observers:
@@ -292,6 +306,44 @@ def to_jsonable(value: Any) -> Any:
     if callable(value):
         return None
     return repr(value)
+
+
+def _orjson_default(value: Any) -> Any:
+    """``to_json_bytes``'s hook for what orjson does not write itself, one level at a time (the
+    containers it returns are written by orjson, calling this again for what they hold)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind in "fbiu":
+            return value.tolist()  # Python numbers: float32 values as their exact doubles; NaN -> null
+        if value.dtype.kind == "c":
+            return {"real": value.real, "imag": value.imag}
+        return to_jsonable(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)  # orjson writes a non-finite float as null, as to_jsonable
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if not callable(getattr(value, f.name))}
+    return to_jsonable(value)
+
+
+def to_json_bytes(value: Any) -> bytes:
+    """Compact JSON of ``to_jsonable(value)``, i.e. the same values after parsing (floats are
+    spelled by orjson where it is installed: shortest round trip, e.g. ``1e-05`` as
+    ``0.00001``), without building the intermediate lists: about 10x faster on a VLP result."""
+    try:
+        import orjson
+    except ImportError:
+        orjson = None
+    if orjson is not None:
+        try:
+            return orjson.dumps(value, default=_orjson_default, option=orjson.OPT_PASSTHROUGH_DATACLASS)
+        except TypeError:  # orjson.JSONEncodeError: e.g. non-str dict keys, ints beyond 64 bits
+            pass
+    import json
+
+    return json.dumps(to_jsonable(value), separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
 def time_of(obj: Any, name: str = "t_ns") -> int | None:

@@ -34,8 +34,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from datasets.errors import ConfigError
-from datasets.records import Recording, Room
-from tools.logs.frames import PreviewSchedule, preview_jpeg
+from datasets.records import Recording, Room, Trajectory
+from tools.logs.frames import JpegPreviews, PreviewSchedule
 from tools.logs.observer import Observer, time_of, to_jsonable
 
 TIMELINE = "sensor_time"
@@ -130,6 +130,17 @@ class _Columns:
         if len(self.t) >= BATCH:
             self.flush()
 
+    def extend(self, t_ns: list[int], rows: list[Any]) -> None:
+        """``add`` of each (t, row) in turn, with the same batches."""
+        start = 0
+        while start < len(t_ns):
+            take = BATCH - len(self.t)
+            self.t.extend(t_ns[start:start + take])
+            self.rows.extend(rows[start:start + take])
+            start += take
+            if len(self.t) >= BATCH:
+                self.flush()
+
     def flush(self) -> None:
         import rerun as rr
 
@@ -143,9 +154,11 @@ class _Columns:
 class RerunRunWriter(Observer):
     """Writes one run to ``path`` (.rrd) through its own ``rr.RecordingStream`` (see the module docstring)."""
 
-    def __init__(self, path: str | Path, config: RerunWriterConfig | None = None, *, recording_id: str | None = None):
+    def __init__(self, path: str | Path, config: RerunWriterConfig | None = None, *, recording_id: str | None = None,
+                 previews: JpegPreviews | None = None):
         import rerun as rr
 
+        self._jpeg = previews or JpegPreviews()  # shared with the other writer of the run, if given
         self._rr = rr
         self.path = Path(path)
         self.config = config or RerunWriterConfig()
@@ -238,12 +251,11 @@ class RerunRunWriter(Observer):
         gt = rec.groundtruth
         if gt is not None and len(gt):
             self._body_source = "truth"
-            for i in range(len(gt)):
-                self.on_estimate("truth", int(gt.t_ns[i]), gt.p_m[i], gt.q_wxyz[i])
+            self._estimates("truth", gt.t_ns, gt.p_m, gt.q_wxyz)
 
     def _preview(self, t_ns: int, image: np.ndarray) -> None:
         rr = self._rr
-        jpg = preview_jpeg(image, self.config.jpeg_quality)
+        jpg = self._jpeg.jpeg(t_ns, image, self.config.jpeg_quality)
         self._col("world/body/camera/image", lambda rows: rr.EncodedImage.columns(
             blob=rows, media_type=["image/jpeg"] * len(rows))).add(t_ns, jpg)
 
@@ -262,6 +274,9 @@ class RerunRunWriter(Observer):
     def on_frame(self, t_ns: int, image: np.ndarray, encoded_png: bytes | None = None) -> None:
         if self._previews.wants(int(t_ns)):
             self._preview(int(t_ns), image)
+
+    def wants_frame(self, t_ns: int) -> bool:
+        return self._previews.would_want(int(t_ns))
 
     def on_poi_intensities(self, t_ns: int, intensity: np.ndarray, layout: Mapping[str, Any]) -> None:
         rr = self._rr
@@ -363,6 +378,28 @@ class RerunRunWriter(Observer):
         self._paths.setdefault(name, []).append(p)
         self._body(name, int(t_ns), p, None if q_wxyz is None else np.asarray(q_wxyz, dtype=float))
         self._last_t_ns = max(self._last_t_ns, int(t_ns))
+
+    def on_trajectory(self, name: str, traj: Trajectory) -> None:
+        """Every row as ``on_estimate`` logs it, in bulk."""
+        if len(traj):
+            self._estimates(name, traj.t_ns, traj.p_m, traj.q_wxyz)
+
+    def _estimates(self, name: str, t_ns: Any, p_m: Any, q_wxyz: Any | None) -> None:
+        t = np.asarray(t_ns, dtype=np.int64).tolist()
+        p = np.asarray(p_m, dtype=float).reshape(len(t), 3)
+        rows = list(p)
+        self._col(f"world/est/{name}/position", self._points(name)).extend(t, rows)
+        self._paths.setdefault(name, []).extend(rows)
+        if self._body_source is None:
+            self._body_source = self.config.body_estimator
+        if self._body_source == name:
+            rr = self._rr
+            q_xyzw = (np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1)) if q_wxyz is None
+                      else np.asarray(q_wxyz, dtype=float).reshape(len(t), 4)[:, [1, 2, 3, 0]])
+            self._col("world/body", lambda rows: rr.Transform3D.columns(
+                translation=np.array([r[0] for r in rows]), quaternion=np.array([r[1] for r in rows]))).extend(
+                t, list(zip(rows, list(q_xyzw))))
+        self._last_t_ns = max(self._last_t_ns, max(t))
 
     def close(self) -> None:
         """Send what is buffered, write the whole paths, disconnect (writes the footer).  Idempotent."""
