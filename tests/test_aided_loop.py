@@ -10,15 +10,12 @@ and the true pose to the body-shadow gate.
 """
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
+from walkworld import seeded_walk_world
 
 from datasets.frames import matrix_from_euler_ypr
-from datasets.sim import World, load_scenario
-from datasets.sim.engine import camera_model
-from datasets.sim.walker import WalkPath
 from vlp.aided import AidedConfig, AidedVlpEstimator, PosePrior, WindowMotion
 from vlp.config import VlpConfig
 from vlp.gated import GatingConfig
@@ -52,15 +49,8 @@ class _TruthAid:
 
 @pytest.fixture(scope="module")
 def rendered():
-    sc = load_scenario("paper-walk")
-    ss = np.random.SeedSequence(3)
-    rng_walk, rng_phase, rng_cam = (np.random.default_rng(s) for s in ss.spawn(3))
-    path = WalkPath(sc.trajectory, rng_walk)
-    world = World(sc, rng=rng_phase)
-    cam = camera_model(sc)
-    fx = world.fixtures
-    room = replace(world.room, leds=tuple(replace(led, power=float(fx.power_factor[i]), lambertian_m=float(fx.lambertian_m[i]))
-                                          for i, led in enumerate(world.room.leds)))
+    ww = seeded_walk_world(3)
+    path, world, cam, room, rng_cam = ww.path, ww.world, ww.cam, ww.room, ww.rng_cam
     t = 2.0 + np.arange(100) / cam.rate_hz
     p_all, R_all = path.pose(t)
     head = path.heading(t)

@@ -9,16 +9,13 @@ one gets the true pose 5 cm and 2 deg off as its "filter prediction".  The simul
 """
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
+from walkworld import seeded_walk_world
 
 from datasets.frames import matrix_from_euler_ypr
-from datasets.sim import World, load_scenario
-from datasets.sim.engine import camera_model
 from datasets.sim.occlusion import body_cylinder, visibility
-from datasets.sim.walker import WalkPath
 from vlp.config import VlpConfig
 from vlp.estimator import VlpEstimator
 from vlp.gated import GatedVlpEstimator, GatingConfig
@@ -27,15 +24,8 @@ from vlp.joint import floor_points_from_pose
 
 @pytest.fixture(scope="module")
 def walk_run():
-    sc = load_scenario("paper-walk")
-    ss = np.random.SeedSequence(3)
-    rng_walk, rng_phase, rng_cam = (np.random.default_rng(s) for s in ss.spawn(3))
-    path = WalkPath(sc.trajectory, rng_walk)
-    world = World(sc, rng=rng_phase)
-    cam = camera_model(sc)
-    fx = world.fixtures
-    room = replace(world.room, leds=tuple(replace(led, power=float(fx.power_factor[i]), lambertian_m=float(fx.lambertian_m[i]))
-                                          for i, led in enumerate(world.room.leds)))
+    ww = seeded_walk_world(3)
+    path, world, cam, room, rng_cam = ww.path, ww.world, ww.cam, ww.room, ww.rng_cam
     cfg = VlpConfig(hop=10, ranging="nominal", model="lambertian")
     t = 2.0 + np.arange(100) / cam.rate_hz
     mid = cam.exposure_s / 2 + cam.line_time_s * cam.resolution[1] / 2
