@@ -23,6 +23,7 @@ PDR result is logged without code here.
 from __future__ import annotations
 
 import base64
+import contextlib
 import dataclasses
 import enum
 import math
@@ -337,10 +338,10 @@ def to_json_bytes(value: Any) -> bytes:
     except ImportError:
         orjson = None
     if orjson is not None:
-        try:
+        # orjson.JSONEncodeError (a TypeError: e.g. non-str dict keys, ints beyond 64 bits)
+        # falls through to the standard encoder below
+        with contextlib.suppress(TypeError):
             return orjson.dumps(value, default=_orjson_default, option=orjson.OPT_PASSTHROUGH_DATACLASS)
-        except TypeError:  # orjson.JSONEncodeError: e.g. non-str dict keys, ints beyond 64 bits
-            pass
     import json
 
     return json.dumps(to_jsonable(value), separators=(",", ":"), allow_nan=False).encode("utf-8")
