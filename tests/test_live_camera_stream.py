@@ -155,3 +155,33 @@ def test_video_file_plays_at_its_pace_with_source_stamps(tmp_path):
     assert np.all(np.diff([f.t_ns for f in got]) == 40_000_000)  # CAP_PROP_POS_MSEC, 25 frames/s
     assert 14 * 0.040 - 0.01 <= elapsed < 14 * 0.040 + 1.0  # released at its real pace, not at once
     assert [int(round(f.image.mean() / 10)) for f in got] == list(range(15))
+
+
+def test_rtsp_source_frames_and_exact_stamps():
+    """``refrec live --camera rtsp://...``: the camera stream reads an RTSP server (here a
+    loopback RTP/JPEG one, tests/rtsp_server.py; FFmpeg first asks for UDP, is refused with 461
+    and falls back to TCP interleaving) with every frame, in order, its strip timestamps exact
+    and the picture within JPEG error of the source."""
+    from rtsp_server import RtspJpegServer, colour_jpeg
+
+    rng = np.random.default_rng(11)
+    base = cv2.GaussianBlur(rng.integers(40, 200, (176, 320)).astype(np.uint8), (0, 0), 3)
+    stamps = [2_000_000_000 + k * 20_000_000 + int(rng.integers(0, 200_000)) for k in range(25)]
+    images = [np.vstack([encode_strip(t, 320), np.clip(base.astype(int) + k, 0, 255).astype(np.uint8)])
+              for k, t in enumerate(stamps)]
+    server = RtspJpegServer().start()
+    got = []
+    cam = CameraStream(server.url, got.append, config=CameraConfig(timestamps="auto", read_timeout_s=2.0),
+                       deadline_s=30.0).start()
+    assert server.playing.wait(10.0)
+    for image in images:
+        server.publish(colour_jpeg(image, 95))
+        time.sleep(0.02)
+    _wait(lambda: len(got) >= len(stamps))
+    cam.stop()
+    server.stop()
+    assert cam.mode == "strip" and cam.strip_failures == 0
+    assert [f.t_ns for f in got] == stamps
+    rows = strip_rows(320)
+    err = [np.abs(f.image.astype(float) - im[rows:]).mean() for f, im in zip(got, images)]
+    assert max(err) < 0.5  # q95 colour JPEG of a smooth grey picture: measured 0.190-0.191 grey levels
