@@ -147,6 +147,15 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     bins = np.concatenate([est.led_bins, est.noise_bins]).astype(int)
     naive, lat_fft = [], []
     prev_xy = None
+
+    def naive_solve(B, xy_init):
+        """The estimation stages after the spectrum, as ours (amplitudes, floor points started
+        at the last window's, PnP); returns the next window's floor-point start."""
+        amp, sig = amplitudes(B[:, :k], est.correction), amplitude_noise(B[:, k:], est.correction)
+        r = estimate_from_amplitudes(amp, sig, est.pixels_undist_px, room, camera, config, model=est.model,
+                                     calibration_free=False, undistorted=True, grid=est._grid,
+                                     xy_init=xy_init if config.floor_warm_start else None)
+        return r.floor.xy_m if np.all(r.floor.valid) else None
     for i in range(n_frames):
         fr = frames[i % len(frames)]
         t0 = time.thread_time()
@@ -156,11 +165,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
             ts = time.thread_time()
             B = np.fft.rfft(ring, axis=0).T[:, bins] / N
             lat_fft.append(time.thread_time() - ts)
-            amp, sig = amplitudes(B[:, :k], est.correction), amplitude_noise(B[:, k:], est.correction)
-            r = estimate_from_amplitudes(amp, sig, est.pixels_undist_px, room, camera, config, model=est.model,
-                                         calibration_free=False, undistorted=True, grid=est._grid,
-                                         xy_init=prev_xy)
-            prev_xy = r.floor.xy_m if np.all(r.floor.valid) else None
+            prev_xy = naive_solve(B, prev_xy)
             naive.append(time.thread_time() - t0)
 
     # naive with our timing correction: each frame's offset against the previous window's fit
@@ -185,11 +190,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         if i >= N - 1:
             B = timed_dft(ring, tau_ring, f_all)
         if i >= N:
-            amp, sig = amplitudes(B[:, :k], est.correction), amplitude_noise(B[:, k:], est.correction)
-            r = estimate_from_amplitudes(amp, sig, est.pixels_undist_px, room, camera, config, model=est.model,
-                                         calibration_free=False, undistorted=True, grid=est._grid,
-                                         xy_init=prev_xy)
-            prev_xy = r.floor.xy_m if np.all(r.floor.valid) else None
+            prev_xy = naive_solve(B, prev_xy)
             naive_timed.append(time.thread_time() - t0)
 
     # per-stage CPU time of our pipeline (separate pass: the clocks cost a little)

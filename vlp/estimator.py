@@ -276,6 +276,16 @@ class VlpEstimator:
         self.last_poi_means: np.ndarray | None = None  # (P,) of the last frame pushed
         self._up_sigma_rad = 0.02
 
+    @property
+    def floor_warm_start_xy(self) -> np.ndarray | None:
+        """(P, 2) floor points of the last accepted window, where the next floor fit starts when
+        ``VlpConfig.floor_warm_start`` is on; None before one (or after a failed fit)."""
+        return self._prev_xy
+
+    @floor_warm_start_xy.setter
+    def floor_warm_start_xy(self, xy_m: np.ndarray | None) -> None:
+        self._prev_xy = None if xy_m is None else np.array(xy_m, dtype=float)
+
     def set_gravity(self, up_in_body: np.ndarray | None, sigma_rad: float = 0.02) -> None:
         """Gravity prior for the next joint estimates (``vlp.joint.fit_joint``): the world's up
         direction in the body frame (e.g. the low-passed accelerometer), or None to drop it."""

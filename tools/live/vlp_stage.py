@@ -18,7 +18,7 @@ Parity with the offline replay (``VlpStage.push``): the windows solved are the o
 those ending at frame index ``window_frames - 1 + k hop``, the index counted on the camera
 period from the first frame -- in every mode, across busy skips and frame holes (a new window
 starts at an index that is a multiple of ``hop``).  The copy's warm start of the next floor fit
-(the floor points of its solve, ``VlpEstimator``'s ``_prev_xy``) is carried back into the live
+(the floor points of its solve, ``VlpEstimator.floor_warm_start_xy``) is carried back into the live
 estimator before the next snapshot (``carry_warm_start``), as the offline replay's one
 estimator carries it from window to window: with a calibrated room the floor fit starts there.
 Without these two, live fixes were not the offline ones (no warm start: 61 accepted against 33
@@ -45,7 +45,7 @@ MODES = ("sync", "thread", "process")
 
 # ---- the solve, importable by a spawned worker process ----------------------------------------
 
-WARM_START_ATTR = "_prev_xy"  # VlpEstimator's floor-fit warm start (set by estimate())
+WARM_START_ATTR = "floor_warm_start_xy"  # VlpEstimator's floor-fit warm start (set by estimate())
 
 
 def solve_snapshot(estimator):
@@ -59,7 +59,7 @@ def carry_warm_start(estimator, warm) -> None:
     """Give ``estimator`` the warm start a solve of its snapshot left (the offline estimator's
     state after the same solve); a no-op for estimators without one."""
     if hasattr(estimator, WARM_START_ATTR):
-        setattr(estimator, WARM_START_ATTR, None if warm is None else np.array(warm, dtype=float))
+        setattr(estimator, WARM_START_ATTR, warm)
 
 
 def _warm_up() -> bool:
