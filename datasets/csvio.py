@@ -41,8 +41,22 @@ def read_table(
     ``columns`` names the required columns (timestamp first) for messages; the header line
     (starting with '#') must name at least that many.  Cells whose index is in
     ``optional_empty`` may be empty (read as NaN).  Timestamps must increase strictly.
+
+    A plain file (``_plain_table``: header on line 1, then rows of one width, every cell a
+    finite number, no blank or comment lines) is read in bulk, about 10x faster; anything else
+    goes through the line-by-line reader below, which gives the same table for a plain file and
+    names the line of the first problem otherwise.
     """
     raw_lines = read_text(path).splitlines()
+    table = _plain_table(path, raw_lines, len(columns), len(columns) + len(extra_columns))
+    if table is not None:
+        return table
+    return _table_by_lines(path, raw_lines, columns, optional_empty, extra_columns)
+
+
+def _table_by_lines(path: Path, raw_lines: list[str], columns: tuple[str, ...], optional_empty: tuple[int, ...],
+                    extra_columns: tuple[str, ...]) -> Table:
+    """``read_table`` line by line: every rule checked in file order, the first broken one raised."""
     n_required = len(columns)
     n_allowed = n_required + len(extra_columns)
     header_seen = False
@@ -102,6 +116,46 @@ def read_table(
         raise RecordingError(path, "missing '#' header line", 1)
     values = np.array(rows, dtype=float).reshape(len(rows), n_allowed - 1)
     return Table(path, np.array(t_list, dtype=np.int64), values, np.array(line_numbers, dtype=np.int64))
+
+
+def _plain_table(path: Path, raw_lines: list[str], n_required: int, n_allowed: int) -> Table | None:
+    """``read_table`` of a plain file at once, or None (then the line-by-line reader decides).
+
+    Plain: line 1 is the '#' header naming at least ``n_required`` columns, every later line
+    holds the same number k (``n_required`` <= k <= ``n_allowed``, k >= 2) of cells, no '#'
+    follows the header, every cell reads as a number (Python's ``int`` / ``float``, the
+    reader's own conversions, which ignore the whitespace the reader strips), every number is
+    finite and the timestamps increase strictly.  Those rules are exactly the line-by-line
+    reader's for such a file (a blank line has one cell, an empty cell fails ``float``), so
+    its result is the same table, bit for bit (a test compares both readers)."""
+    if len(raw_lines) < 2:
+        return None
+    header = raw_lines[0].strip()
+    if not header.startswith("#") or len(header.lstrip("#").split(",")) < n_required:
+        return None
+    body = raw_lines[1:]
+    n = len(body)
+    k = body[0].count(",") + 1
+    if not (max(n_required, 2) <= k <= n_allowed):
+        return None
+    joined = ",".join(body)
+    if "#" in joined:
+        return None
+    cells = joined.split(",")
+    if len(cells) != n * k or any(line.count(",") != k - 1 for line in body):
+        return None
+    try:
+        t = np.array(list(map(int, cells[0::k])), dtype=np.int64)
+        numbers = np.array(list(map(float, cells)), dtype=float).reshape(n, k)
+    except (ValueError, OverflowError):
+        return None
+    if n > 1 and not bool(np.all(t[1:] > t[:-1])):
+        return None
+    values = np.full((n, n_allowed - 1), np.nan)
+    values[:, :k - 1] = numbers[:, 1:]
+    if not bool(np.isfinite(values[:, :k - 1]).all()):
+        return None
+    return Table(path, t, values, np.arange(2, n + 2, dtype=np.int64))
 
 
 def format_float(value: float) -> str:

@@ -5,15 +5,27 @@ with libdeflate and a vectorised filter undo is about 2x faster than OpenCV's, l
 (pyspng) or imagecodecs' decoders on 640x360 frames (1.1 vs 2.4-2.5 ms per frame measured
 on the demo's paper-walk frames), and replay is bound by frame decoding.  Anything this does
 not handle returns None and the caller asks OpenCV, so no image is ever decoded differently.
+
+Replay reads most frames only on the VLP stage's POI rows (``rows=``).  Inflating the whole
+stream stays the floor (the POIs reach row 335 of 360, and libdeflate's one-shot inflate is
+faster than stopping a streaming one early: 0.94 ms against 1.54 ms with zlib-ng and 1.13 ms
+with ISA-L on these frames, measured session 4); what is around it is kept small: the file
+read into a reused buffer (``read_frame_file``), one ``struct`` call per chunk, and for the
+common case of Sub-filtered POI rows one gather and one integral image (``_sub_rows``), about
+0.25 ms a frame besides the inflate (0.31 ms before).
 """
 from __future__ import annotations
 
+import errno
+import os
+import stat
 import struct
 
 import cv2
 import numpy as np
 
 _U32 = struct.Struct(">I")
+_CHUNK_HEAD = struct.Struct(">I4s")  # length, type
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_SAFE_CHUNKS = frozenset((b"IHDR", b"IDAT", b"IEND", b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"))
 
@@ -29,6 +41,45 @@ def png_codec():
         import zlib
 
         return (lambda data, size: zlib.decompress(data, bufsize=size)), zlib.crc32, "zlib"
+
+
+_NOT_A_FILE = frozenset((errno.ENOENT, errno.ENOTDIR, errno.EBADF, errno.ELOOP))  # pathlib's is_file() False
+
+
+def read_frame_file(path: str | os.PathLike, work: dict) -> memoryview | None:
+    """The bytes of ``path`` in a buffer kept in ``work`` between calls (no fresh 200 kB
+    object per frame), valid until the next call; None where ``Path(path).is_file()`` is False
+    (missing, not a regular file, a broken link).  Other errors raise as ``read_bytes`` would.
+    Where the OS has no ``readv`` (Windows), ``is_file`` and ``read_bytes`` themselves."""
+    if not hasattr(os, "readv"):
+        from pathlib import Path
+
+        return memoryview(Path(path).read_bytes()) if Path(path).is_file() else None
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # (a FIFO does not block the open)
+    except OSError as err:
+        if err.errno in _NOT_A_FILE:
+            return None
+        raise
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            return None
+        buf = work.get("file")
+        if buf is None or len(buf) <= info.st_size:
+            buf = work["file"] = bytearray(info.st_size + 65536)
+        size = 0
+        while True:  # to the end of the file, as read_bytes (it may have grown since fstat)
+            with memoryview(buf) as view:
+                got = os.readv(fd, [view[size:]])
+            if got == 0:
+                break
+            size += got
+            if size == len(buf):
+                buf = work["file"] = buf + bytearray(len(buf))
+    finally:
+        os.close(fd)
+    return memoryview(buf)[:size]
 
 
 def decode_gray_png(data: bytes, inflate, crc32, work: dict | None = None,
@@ -47,22 +98,22 @@ def decode_gray_png(data: bytes, inflate, crc32, work: dict | None = None,
     Average / Paeth rows in that chain send the frame to the caller (None).  The result has
     the frame's shape and dtype; the asked rows equal a full decode bit for bit, every other
     row is 0 (or, where a chain passed it, its true value)."""
-    if data[:8] != _PNG_SIGNATURE:
+    view = memoryview(data).cast("B")  # (slices of a view copy nothing; any bytes-like ``data``)
+    if view[:8] != _PNG_SIGNATURE:
         return None
     pos, idat, ihdr = 8, [], None
-    view, size, unpack = memoryview(data), len(data), _U32.unpack_from  # (slices of a view copy nothing)
+    size, head, unpack = len(view), _CHUNK_HEAD.unpack_from, _U32.unpack_from
     while pos + 12 <= size:
-        n, = unpack(data, pos)
-        kind = data[pos + 4:pos + 8]
+        n, kind = head(view, pos)
         end = pos + 12 + n
         if kind not in _PNG_SAFE_CHUNKS or end > size:
             return None
-        if crc32(view[pos + 4:end - 4]) != unpack(data, end - 4)[0]:
+        if crc32(view[pos + 4:end - 4]) != unpack(view, end - 4)[0]:
             return None
         if kind == b"IDAT":
             idat.append(view[pos + 8:end - 4])
         elif kind == b"IHDR":
-            ihdr = data[pos + 8:end - 4]
+            ihdr = bytes(view[pos + 8:end - 4])
         elif kind == b"IEND":
             break
         pos = end
@@ -80,7 +131,18 @@ def decode_gray_png(data: bytes, inflate, crc32, work: dict | None = None,
         return None
     filtered = np.frombuffer(raw, np.uint8).reshape(height, stride + 1)
     if rows is not None:
-        return _unfilter_rows(filtered, np.asarray(rows, dtype=np.intp), width, bpp)
+        wanted = np.asarray(rows, dtype=np.intp)
+        if work is not None:  # the same rows frame after frame: checked once, one plan
+            key = (height, wanted.tobytes())
+            plan = work.get("rows")
+            if plan is None or plan[0] != key:
+                _check_rows(wanted, height)
+                ordered = len(wanted) < 2 or bool(np.all(wanted[1:] > wanted[:-1]))  # (sorted, no repeats)
+                plan = work["rows"] = (key, b"\x01" * len(wanted), _runs(wanted) if ordered else None)
+            out = None if plan[2] is None else _sub_rows(filtered, wanted, plan[1], plan[2], width, bpp)
+            if out is not None:
+                return out
+        return _unfilter_rows(filtered, wanted, width, bpp)
     kinds, body = filtered[:, 0], filtered[:, 1:]
     if np.all(kinds == 0):
         out = body.copy()
@@ -106,12 +168,54 @@ def decode_gray_png(data: bytes, inflate, crc32, work: dict | None = None,
     return out.view(">u2").astype(np.uint16)
 
 
+def _check_rows(wanted: np.ndarray, height: int) -> None:
+    if len(wanted) and (wanted.min() < 0 or wanted.max() >= height):
+        raise ValueError(f"rows must lie in 0..{height - 1}")
+
+
+def _as_frame(out: np.ndarray, rows: np.ndarray, bpp: int) -> np.ndarray:
+    """(H, W * bpp) bytes of the decoded rows ``rows`` as the frame's dtype (others 0)."""
+    if bpp == 1:
+        return out
+    result = np.zeros((out.shape[0], out.shape[1] // 2), dtype=np.uint16)
+    result[rows] = out[rows].view(">u2")
+    return result
+
+
+def _runs(wanted: np.ndarray) -> tuple[tuple[int, int, int], ...]:
+    """(first row, end row, index in ``wanted``) of each run of consecutive rows in ``wanted``."""
+    if not len(wanted):
+        return ()
+    breaks = np.flatnonzero(np.diff(wanted) != 1) + 1
+    starts = np.concatenate([[0], breaks]).tolist()
+    ends = np.concatenate([breaks, [len(wanted)]]).tolist()
+    return tuple((int(wanted[a]), int(wanted[b - 1]) + 1, a) for a, b in zip(starts, ends))
+
+
+def _sub_rows(filtered: np.ndarray, wanted: np.ndarray, every_sub: bytes, runs: tuple, width: int,
+              bpp: int) -> np.ndarray | None:
+    """``_unfilter_rows`` when every wanted row is Sub-filtered (the simulator's and OpenCV's
+    frames): no row depends on another, one gather and one integral image; else None.
+    ``every_sub``: ``b"\x01" * len(wanted)``, the filter bytes of that case; ``runs``:
+    ``_runs(wanted)`` (each run's rows are written at once; ``wanted`` sorted, no repeats)."""
+    picked = filtered[wanted]  # (n, 1 + W * bpp), a copy
+    if not len(wanted) or picked[:, 0].tobytes() != every_sub:
+        return None
+    planes = picked[:, 1:]
+    if bpp > 1:
+        planes = planes.reshape(len(wanted), width, bpp)
+    s = cv2.integral(planes, sdepth=cv2.CV_32S).astype(np.uint8).reshape(len(wanted) + 1, (width + 1) * bpp)
+    out = np.zeros((filtered.shape[0], width * bpp), dtype=np.uint8)
+    for r0, r1, k in runs:  # row prefix sums mod 256: differences of the integral image's rows
+        np.subtract(s[k + 1:k + 1 + r1 - r0, bpp:], s[k:k + r1 - r0, bpp:], out=out[r0:r1])
+    return _as_frame(out, wanted, bpp)
+
+
 def _unfilter_rows(filtered: np.ndarray, wanted: np.ndarray, width: int, bpp: int) -> np.ndarray | None:
     """Rows ``wanted`` of the frame from its filtered rows ((H, 1 + W * bpp) uint8), others 0;
     None when an Average/Paeth row (or an unknown filter type) is on a needed chain."""
     height = filtered.shape[0]
-    if len(wanted) and (wanted.min() < 0 or wanted.max() >= height):
-        raise ValueError(f"rows must lie in 0..{height - 1}")
+    _check_rows(wanted, height)
     kinds = filtered[:, 0]
     chain, k = wanted, kinds[wanted]
     if k.max(initial=0) > 1:  # a chain of Up rows reaches back to the nearest None/Sub row (or row 0)
@@ -137,8 +241,4 @@ def _unfilter_rows(filtered: np.ndarray, wanted: np.ndarray, width: int, bpp: in
         out[plain] = filtered[plain, 1:]
         for r in chain[k == 2].tolist():  # in increasing order: the row above is done
             out[r] = filtered[r, 1:] if r == 0 else out[r - 1] + filtered[r, 1:]
-    if bpp == 1:
-        return out
-    result = np.zeros((height, width), dtype=np.uint16)
-    result[chain] = out[chain].view(">u2")
-    return result
+    return _as_frame(out, chain, bpp)

@@ -16,7 +16,7 @@ import numpy as np
 
 from datasets.csvio import read_table, write_table
 from datasets import tonecurve
-from datasets.png import decode_gray_png, png_codec
+from datasets.png import decode_gray_png, png_codec, read_frame_file
 from datasets.errors import ConfigError, RecordingError
 from datasets.records import (
     MATERIALS,
@@ -364,9 +364,11 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
 
     def load(i: int, rows: np.ndarray | None = None) -> np.ndarray:
         path = folder / names[i]
-        if not path.is_file():
+        data = read_frame_file(path, work)  # (None where path.is_file() is False)
+        if data is None:
             raise RecordingError(csv_path, f"frame file cam0/data/{names[i]} is missing", int(lines[i]))
-        image = decode_gray_png(path.read_bytes(), inflate, crc32, work, rows)
+        image = decode_gray_png(data, inflate, crc32, work, rows)
+        del data  # (a view of the loader's reused read buffer)
         if image is None:
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is None:

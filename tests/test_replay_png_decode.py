@@ -200,3 +200,46 @@ def test_partial_decode_of_opencv_written_frames_and_the_loader(tmp_path: Path):
     ok, buf = cv2.imencode(".png", rec.frames.load(1), [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH])
     paeth.write_bytes(buf.tobytes())
     assert np.array_equal(load(1, rows=rows)[rows], rec.frames.load(1)[rows])  # partial or OpenCV's whole frame
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_partial_decode_with_a_reused_work_dict_and_any_bytes_like_input(dtype):
+    """The loader's way of calling (one ``work`` dict for every frame, the file in a reused
+    buffer: a memoryview of a larger bytearray): the Sub-only shortcut, the general path and
+    cv2 agree on the asked rows, across frames of other sizes, other rows and filter mixes
+    (a non-Sub asked row leaves the shortcut for the general path)."""
+    rng = np.random.default_rng(8)
+    work: dict = {}
+    inflate, crc = _png_codec()[:2]
+    cases = []
+    for h, w in ((29, 19), (29, 19), (12, 40), (29, 19)):
+        image = _image(rng, dtype, h=h, w=w)
+        for filters in ([1] * h, [1] * (h - 3) + [2, 0, 1], [0] + [1] * (h - 1), [2] * h,
+                        rng.integers(0, 3, h).tolist()):
+            for wanted in (np.arange(2, 9), np.array([0, h - 1]), np.r_[1:4, h - 5:h - 2], np.array([5, 2, 3]),
+                           np.array([2, 2, 7])):  # (unsorted or repeated rows: the general path)
+                cases.append((image, filters, wanted))
+    shortcut = 0
+    for image, filters, wanted in cases:
+        data = png(image, filters)
+        ref = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        buf = bytearray(b"\x00" * 7 + data + b"\xff" * 50)  # the file inside a larger reused buffer
+        for blob in (data, bytearray(data), memoryview(buf)[7:7 + len(data)]):
+            out = _decode_gray_png(blob, inflate, crc, work, rows=wanted)
+            plain = _decode_gray_png(data, inflate, crc, None, rows=wanted)  # no work dict: the general path
+            assert out is not None and out.dtype == dtype and out.shape == image.shape
+            assert np.array_equal(out[wanted], ref[wanted]) and np.array_equal(out, plain)
+            assert not np.delete(out, wanted, axis=0).any() or any(filters[r] == 2 for r in wanted.tolist())
+        shortcut += all(filters[r] == 1 for r in wanted.tolist())
+    assert shortcut >= 20 and work["rows"][0][0] == 29  # the shortcut ran; its plan follows the frame
+
+
+def test_partial_decode_rejects_rows_outside_the_frame_with_or_without_work():
+    rng = np.random.default_rng(9)
+    data = png(_image(rng, np.uint8, h=10, w=8), [1] * 10)
+    inflate, crc = _png_codec()[:2]
+    for work in (None, {}):
+        with pytest.raises(ValueError, match="rows must lie in 0..9"):
+            _decode_gray_png(data, inflate, crc, work, rows=np.array([3, 10]))
+        with pytest.raises(ValueError, match="rows must lie in 0..9"):
+            _decode_gray_png(data, inflate, crc, work, rows=np.array([-1, 3]))

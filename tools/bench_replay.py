@@ -17,6 +17,10 @@ Figures (``refrec bench`` pins the process to one core first and says whether it
   ``vlp_s`` (POI means, sliding DFT, solves), ``fused_s``, ``pdr_s``, ``mcap_s`` and ``rrd_s``
   (time inside each writer, its construction included), ``other_s`` (the rest: driver,
   trajectories); ``cpu_breakdown_s`` the same parts in CPU seconds;
+- ``non_vlp_s`` / ``non_vlp_cpu_s``: the median run's wall / CPU seconds outside the VLP stage
+  (``vlp_s``: POI means, sliding DFT, solves), i.e. what reading, decoding, the filters and the
+  writers cost together; ``walk_s_per_non_vlp_cpu_s`` the walk's seconds per such CPU second
+  (10x real time needs the non-VLP and the VLP seconds together under 1 s per 10 s of walk);
 - ``png_decoder`` and ``opencv_decode_walk_s_per_wall_s``: the frames decoded by
   ``cv2.imread`` instead, for comparison with ``decode_s``;
 - ``mcap_mb_per_min``, ``rrd_mb_per_min``: log sizes per minute of walk;
@@ -124,6 +128,9 @@ def bench() -> dict:
     }
     out.update(median["parts"])
     out["cpu_breakdown_s"] = {k[:-2]: round(v, 3) for k, v in median["parts_cpu"].items()}
+    out["non_vlp_s"] = median["wall_s"] - median["parts"]["vlp_s"]
+    out["non_vlp_cpu_s"] = median["cpu_s"] - median["parts_cpu"]["vlp_s"]
+    out["walk_s_per_non_vlp_cpu_s"] = duration / out["non_vlp_cpu_s"]
     out.update({
         "png_decoder": png_codec()[2],
         "decode_walk_s_per_wall_s": duration / median["parts"]["decode_s"],

@@ -4,7 +4,8 @@ INPUT is a recording folder (RECORDING.md) or an MCAP written by refrec: a logge
 replays from its own log (raw IMU, every frame's POI means, models and the resolved
 configuration) with identical estimates.  The MCAP keeps one lossless frame in ``--raw-every``
 (default 50) and JPEG previews; ``--raw-every 1`` keeps every frame, so that the log can be
-replayed with other VLP POI settings too.
+replayed with other VLP POI settings too.  ``--preview-every N`` sets the JPEG preview rate of
+both logs (default every 10th frame; the previews are a large part of both logs' size and time).
 The log writers are observers; a replay stopped with Ctrl-C still closes them, so the MCAP
 and RRD written so far stay readable.
 """
@@ -31,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rrd", metavar="RUN.rrd", help="log every stage to this rerun recording")
     parser.add_argument("--raw-every", type=int, default=None, metavar="N",
                         help="lossless frames in the MCAP: every N-th (default 50; 1 = every frame)")
+    parser.add_argument("--preview-every", type=int, default=None, metavar="N",
+                        help="JPEG preview of every N-th frame in both logs (default 10; encoding the previews is "
+                             "a large part of the logs' time, so fewer make the replay faster and the logs smaller)")
     parser.add_argument("--tum-dir", metavar="DIR", help="write DIR/NAME.tum for each estimator")
     parser.add_argument("--room", metavar="ROOM.yaml", help="room file overriding the recording's (e.g. from `refrec calibrate`)")
     parser.add_argument("--no-progress", action="store_true")
@@ -115,12 +119,16 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         from tools.logs.mcap_io import McapRunWriter, McapWriterConfig
 
-        writer_config = McapWriterConfig() if args.raw_every is None else McapWriterConfig(raw_every=args.raw_every)
-        observers.append(McapRunWriter(args.out, writer_config, previews=previews))
+        options = {} if args.raw_every is None else {"raw_every": args.raw_every}
+        if getattr(args, "preview_every", None) is not None:
+            options["frame_every"] = args.preview_every
+        observers.append(McapRunWriter(args.out, McapWriterConfig(**options), previews=previews))
     if args.rrd:
-        from tools.logs.rerun_io import RerunRunWriter
+        from tools.logs.rerun_io import RerunRunWriter, RerunWriterConfig
 
-        observers.append(RerunRunWriter(args.rrd, previews=previews))
+        every = getattr(args, "preview_every", None)
+        rrd_config = RerunWriterConfig() if every is None else RerunWriterConfig(frame_every=every)
+        observers.append(RerunRunWriter(args.rrd, rrd_config, previews=previews))
     observer = None
     if observers:
         from tools.logs.observer import MultiObserver

@@ -8,7 +8,10 @@ Header, Metadata records, zstd Chunks each followed by its MessageIndex records,
 then the summary: Schemas, Channels, Statistics, ChunkIndexes, MetadataIndexes,
 SummaryOffsets, Footer with the summary CRC, magic), using ``mcap.records`` for every record
 but Message, whose 31-byte head (opcode, length, channel, sequence, log time, publish time)
-it packs with one ``struct`` call.  ``add_messages`` takes a whole topic's series at once.
+it packs with one ``struct`` call.  ``add_messages`` takes a whole topic's series at once
+(16 messages or more: the heads packed by numpy in one structured array, the chunk breaks found
+with one cumulative sum; 14,000 JSON messages in 9.4-10.0 ms against 11.4-13.8 ms one head at a
+time, measured session 4).
 
 As with ``mcap.writer.Writer``: schemas and channels go into the chunk in progress when first
 registered (and again in the summary), a chunk is closed once its uncompressed records pass
@@ -41,10 +44,16 @@ def message_record(channel_id: int, log_time: int, publish_time: int, data: byte
     return _pack_head(Opcode.MESSAGE, _HEAD_FIELDS + len(data), channel_id, sequence, log_time, publish_time) + data
 
 
-def _message_index(channel_id: int, records: list[tuple[int, int]]) -> bytes:
+# the Message record heads of a bulk add, packed by numpy at once (no padding: 31 bytes each)
+_HEADS = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                   ("log_time", "<u8"), ("publish_time", "<u8")])
+_BULK_MIN = 16  # fewer messages than this go through the plain loop (numpy's set-up costs more)
+
+
+def _message_index(channel_id: int, records: tuple[list[int], list[int]]) -> bytes:
     """A MessageIndex record (``mcap.records.MessageIndex.write``'s layout: channel id, then the
-    (log time, offset) pairs as u64), packed at once."""
-    pairs = np.asarray(records, dtype="<u8").tobytes()
+    (log time, offset) pairs as u64), packed at once; ``records``: (log times, offsets)."""
+    pairs = np.column_stack([np.asarray(records[0], dtype="<u8"), np.asarray(records[1], dtype="<u8")]).tobytes()
     return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(pairs), channel_id, len(pairs)) + pairs
 
 
@@ -82,7 +91,7 @@ class ChunkedMcapWriter:
     def _reset_chunk(self) -> None:
         self._pieces: list[bytes] = []
         self._size = 0  # uncompressed bytes of the chunk in progress
-        self._index: dict[int, list[tuple[int, int]]] = {}  # channel -> [(log_time, offset in chunk)]
+        self._index: dict[int, tuple[list[int], list[int]]] = {}  # channel -> (log times, offsets in chunk)
         self._chunk_messages = 0
 
     def _write(self, data: bytes) -> None:
@@ -138,10 +147,14 @@ class ChunkedMcapWriter:
         ``chunk_size``."""
         cid = int(channel_id)
         pubs = log_times if publish_times is None else publish_times
-        append, index = self._pieces.append, self._index.setdefault(cid, [])
+        if not isinstance(datas, (list, tuple)) or len(datas) >= _BULK_MIN:
+            self._add_bulk(cid, list(log_times), list(pubs), list(datas))
+            return
+        append, (times, offsets) = self._pieces.append, self._index.setdefault(cid, ([], []))
         size, n, limit = self._size, 0, self.chunk_size
         for t, p, data in zip(log_times, pubs, datas):
-            index.append((t, size))
+            times.append(t)
+            offsets.append(size)
             append(_pack_head(5, _HEAD_FIELDS + len(data), cid, 0, t, p))
             append(data)
             size += _MESSAGE_HEAD_SIZE + len(data)
@@ -150,10 +163,43 @@ class ChunkedMcapWriter:
                 self._size = size
                 self._count(cid, n)
                 self._finish_chunk()
-                append, index = self._pieces.append, self._index.setdefault(cid, [])
+                append, (times, offsets) = self._pieces.append, self._index.setdefault(cid, ([], []))
                 size, n = 0, 0
         self._size = size
         self._count(cid, n)
+
+    def _add_bulk(self, cid: int, log_times: list[int], pubs: list[int], datas: list[bytes]) -> None:
+        """``add_messages``' loop for many messages: the same records and chunk breaks (a chunk
+        closes after the message that takes it past ``chunk_size``), heads packed by numpy."""
+        n_all = min(len(log_times), len(pubs), len(datas))
+        if n_all == 0:
+            return
+        lengths = np.fromiter(map(len, datas[:n_all]), dtype=np.int64, count=n_all)
+        record = lengths + _MESSAGE_HEAD_SIZE
+        heads = np.zeros(n_all, dtype=_HEADS)
+        heads["op"] = 5
+        heads["length"] = lengths + _HEAD_FIELDS
+        heads["channel"] = cid
+        heads["log_time"] = np.asarray(log_times[:n_all], dtype=np.uint64)
+        heads["publish_time"] = np.asarray(pubs[:n_all], dtype=np.uint64)
+        packed = heads.tobytes()
+        a = 0
+        while a < n_all:
+            ends = self._size + np.cumsum(record[a:])  # chunk size after each message
+            over = int(np.searchsorted(ends, self.chunk_size, side="right"))  # first message past the limit
+            b = a + min(over + 1, n_all - a)
+            times, offsets = self._index.setdefault(cid, ([], []))
+            times.extend(log_times[a:b])
+            offsets.extend((ends[:b - a] - record[a:b]).tolist())
+            pieces = self._pieces
+            for i in range(a, b):
+                pieces.append(packed[31 * i:31 * i + 31])
+                pieces.append(datas[i])
+            self._size = int(ends[b - a - 1])
+            self._count(cid, b - a)
+            if self._size > self.chunk_size:
+                self._finish_chunk()
+            a = b
 
     def _count(self, cid: int, n: int) -> None:
         self._channel_counts[cid] = self._channel_counts.get(cid, 0) + n
@@ -164,8 +210,8 @@ class ChunkedMcapWriter:
         if self._chunk_messages == 0:
             return  # (a chunk with schemas/channels only is kept for the next one, as Writer does)
         data = b"".join(self._pieces)
-        start = min(min(t for t, _ in idx) for idx in self._index.values() if idx)
-        end = max(max(t for t, _ in idx) for idx in self._index.values() if idx)
+        start = min(min(times) for times, _ in self._index.values() if times)
+        end = max(max(times) for times, _ in self._index.values() if times)
         compressed = self._compress(data) if self._compress is not None else data
         # the Chunk record (mcap.records.Chunk.write's layout), its data not copied into a builder
         name = self.compression.encode("utf-8")
@@ -179,7 +225,7 @@ class ChunkedMcapWriter:
         index_start = self._offset
         offsets, parts, pos = {}, [], index_start
         for cid, records in self._index.items():
-            if not records:
+            if not records[0]:
                 continue
             rec = _message_index(cid, records)
             offsets[cid] = pos
