@@ -158,6 +158,31 @@ class ZeroVelocityConfig:
 
 
 @dataclass(frozen=True)
+class MagHeadingConfig:
+    """Magnetometer-aided heading with disturbance detection (``pdr.magnetic``).
+
+    The gyro (AHRS) heading is pulled toward the tilt-compensated magnetometer heading by a
+    first-order filter with time constant ``time_constant_s``, but only at samples whose field
+    looks undisturbed: its norm within ``max_norm_deviation_uT`` and its dip (inclination) within
+    ``max_dip_deviation_deg`` of the reference field.  The reference is the median norm and dip
+    over the whole record (offline; indoors steel and electrics change both, Afzal et al. 2011).
+    Elsewhere the gyro alone propagates the heading.
+    """
+
+    time_constant_s: float = 10.0
+    max_norm_deviation_uT: float = 6.0
+    max_dip_deviation_deg: float = 6.0
+
+    def __post_init__(self) -> None:
+        _positive("mag.time_constant_s", self.time_constant_s)
+        _positive("mag.max_norm_deviation_uT", self.max_norm_deviation_uT)
+        _positive("mag.max_dip_deviation_deg", self.max_dip_deviation_deg)
+
+
+HEADING_SOURCES = ("attitude", "accel-pca")
+
+
+@dataclass(frozen=True)
 class PdrConfig:
     """Everything the PDR tracker needs.
 
@@ -170,6 +195,10 @@ class PdrConfig:
     ``heading_delay_s`` shifts the window over which a step's heading is averaged later in time
     (0: the step itself, previous peak to this peak); an empirical knob for walkers whose phone
     yaw trails their path (tools.real_pdr_eval chooses it on half of the real walks).
+    ``heading_source="accel-pca"`` takes each step's walking direction from the principal axis of
+    the horizontal acceleration over the last ``pca_window_steps`` steps (world frame, independent
+    of how the phone is yawed; ``pdr.heading.pca_walking_heading``), its 180 deg ambiguity
+    resolved by the phone heading; ``heading_offset_rad`` is then not added.  Offline only.
     """
 
     steps: StepDetectorConfig = field(default_factory=StepDetectorConfig)
@@ -182,8 +211,14 @@ class PdrConfig:
     gyro_bias_from_standing: bool = False  # subtract the mean gyro over the standing stretches
     gyro_bias_min_standing_s: float = 0.5  # ... at least this long
     gyro_bias_max_rad_s: float = 0.05  # ... and quieter than this (else the walker was turning)
+    heading_source: str = "attitude"  # "attitude" (phone heading) or "accel-pca" (see above)
+    pca_window_steps: int = 2  # steps of horizontal acceleration per PCA direction
 
     def __post_init__(self) -> None:
+        _require(self.heading_source in HEADING_SOURCES, "heading_source",
+                 f"must be one of {', '.join(HEADING_SOURCES)}, got {self.heading_source!r}")
+        _require(isinstance(self.pca_window_steps, int) and 1 <= self.pca_window_steps <= 20, "pca_window_steps",
+                 f"must be an integer in 1..20, got {self.pca_window_steps!r}")
         axis = tuple(float(v) for v in self.right_axis_body)
         _require(len(axis) == 3 and all(math.isfinite(v) for v in axis), "right_axis_body", "must be three finite numbers")
         _require(math.hypot(*axis) > 1e-9, "right_axis_body", "must not be the zero vector")

@@ -17,8 +17,10 @@ from the phone's right axis (+x): for a phone held in portrait in front of the w
 (reading) or upright (filming), its x axis is horizontal and points to the walker's right, so
 the forward direction is the walking direction whatever the pitch, and the estimate stays
 defined when the head axis +y points up.  A constant offset between phone and walk (phone held
-crooked) is ``PdrConfig.heading_offset_rad``; a phone in a pocket or a swinging hand needs a
-different model and is not handled.
+crooked) is ``PdrConfig.heading_offset_rad``.  For a phone whose yaw is not the walking
+direction (pocket, swinging hand) ``pca_walking_heading`` takes the direction from the
+horizontal acceleration instead (``PdrConfig.heading_source="accel-pca"``); the phone heading
+still resolves its 180 deg ambiguity, so a phone facing backwards is not handled.
 """
 from __future__ import annotations
 
@@ -169,3 +171,42 @@ def run_ahrs(
         w, x, y, z = w / norm, x / norm, y / norm, z / norm
         out[k + 1] = (w, x, y, z)
     return Attitude(t_ns, out)
+
+
+def pca_walking_heading(t_ns: np.ndarray, accel_m_s2: np.ndarray, R_world_from_body: np.ndarray, start_t_ns: np.ndarray,
+                        end_t_ns: np.ndarray, reference_heading_rad: np.ndarray) -> np.ndarray:
+    """Walking direction per window from the principal axis of the horizontal acceleration.
+
+    PCA walking direction (Kourogi & Kurata 2003; Deng et al. 2015, "Heading estimation for
+    indoor pedestrian navigation using a smartphone in the pocket", RMPCA without its rotation
+    step): while walking, the body accelerates and brakes along the walking direction once per
+    step and sways sideways once per stride, so over a window of whole steps the world-frame
+    horizontal specific force a_h = [R a]_xy (mean removed) varies most along the walking
+    direction, whatever the phone's yaw relative to the body.  Per window [start_t_ns[k],
+    end_t_ns[k]] the scatter S = sum (a_h - mean)(a_h - mean)^T gives its leading eigenvector v,
+    the heading psi = atan2(-v_x, v_y) (pdr.heading convention) up to 180 deg, and the sign is the
+    one within 90 deg of ``reference_heading_rad[k]`` (the phone heading: the phone does not face
+    backwards).  A window with fewer than three samples keeps the reference.  Returns (K,) rad.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    R = np.asarray(R_world_from_body, dtype=float)
+    a_h = np.einsum("nij,nj->ni", R, np.asarray(accel_m_s2, dtype=float))[:, :2]
+    ref = np.asarray(reference_heading_rad, dtype=float)
+    lo = np.searchsorted(t_ns, np.asarray(start_t_ns, dtype=np.int64), side="left")
+    hi = np.searchsorted(t_ns, np.asarray(end_t_ns, dtype=np.int64), side="right")
+    # Window sums of a_h and a_h a_h^T from cumulative sums: the scatter of every window in O(N).
+    first = np.concatenate([np.zeros((1, 2)), np.cumsum(a_h, axis=0)])
+    outer = np.concatenate([np.zeros((1, 3)), np.cumsum(np.column_stack([a_h[:, 0] ** 2, a_h[:, 0] * a_h[:, 1], a_h[:, 1] ** 2]), axis=0)])
+    count = (hi - lo).astype(float)
+    ok = count >= 3
+    n = np.where(ok, count, 1.0)
+    mean = (first[hi] - first[lo]) / n[:, None]
+    sxx, sxy, syy = ((outer[hi] - outer[lo]) / n[:, None]).T
+    sxx, sxy, syy = sxx - mean[:, 0] ** 2, sxy - mean[:, 0] * mean[:, 1], syy - mean[:, 1] ** 2
+    # Leading eigenvector of [[sxx, sxy], [sxy, syy]] is at angle theta = atan2(2 sxy, sxx - syy) / 2
+    # from +x: v = (cos theta, sin theta).
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    psi = np.arctan2(-np.cos(theta), np.sin(theta))
+    psi = np.where(np.cos(psi - ref) < 0.0, psi + math.pi, psi)
+    psi = np.angle(np.exp(1j * psi))
+    return np.where(ok, psi, ref)

@@ -34,7 +34,7 @@ Differences from the offline ``run_pdr`` (by construction, not tuning):
   estimator cannot know the future steps).  It changes that step's heading window only;
 - ``gyro_bias_from_standing`` (a bias from all standing stretches of the recording) and an
   integral gain ``ahrs.ki_rad_s2`` > 0 (whose integral ``run_ahrs`` restarts at every call) are
-  not available online: ``ConfigError``.
+  not available online: ``ConfigError``; so is ``heading_source="accel-pca"`` (offline only).
 """
 from __future__ import annotations
 
@@ -97,6 +97,8 @@ class OnlinePdr:
         self.rate_hz = None if rate_hz is None else float(rate_hz)
         if self.config.gyro_bias_from_standing:
             raise ConfigError("online PDR: gyro_bias_from_standing needs the whole recording; disable it")
+        if self.config.heading_source != "attitude":
+            raise ConfigError(f"online PDR: heading_source {self.config.heading_source!r} is offline only; use 'attitude'")
         if self.config.ahrs.ki_rad_s2 > 0:
             raise ConfigError("online PDR: ahrs.ki_rad_s2 must be 0 (run_ahrs restarts its integral at every call)")
         if not (final_lag_s > 0 and buffer_s > final_lag_s + self.config.steps.max_step_interval_s):

@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from datasets.records import ImuData, Trajectory
 from pdr.config import PdrConfig, ZeroVelocityConfig
-from pdr.heading import Attitude, heading_from_attitude, heading_to_direction, run_ahrs, tilt_from_accel
+from pdr.heading import Attitude, heading_from_attitude, heading_to_direction, pca_walking_heading, run_ahrs, tilt_from_accel
 from pdr.length import StepLengthModel, step_rotation_rate, vertical_bounce_m
 from pdr.steps import StepEvents, detect_steps, sample_rate_hz
 
@@ -68,6 +68,25 @@ def step_headings(attitude: Attitude, steps: StepEvents, config: PdrConfig) -> n
     lo = np.minimum(lo, hi - 1)
     mean = np.arctan2(cs[hi] - cs[lo], cc[hi] - cc[lo])
     return mean + config.heading_offset_rad
+
+def pca_step_headings(imu: ImuData, attitude: Attitude, steps: StepEvents, config: PdrConfig,
+                      reference_heading_rad: np.ndarray) -> np.ndarray:
+    """Walking direction per step from the horizontal acceleration (``PdrConfig.heading_source="accel-pca"``).
+
+    Step k's window runs from the start of step max(k - pca_window_steps + 1, first step of its
+    walking bout) to its peak, shifted by ``heading_delay_s``; ``pdr.heading.pca_walking_heading``
+    on ``attitude`` (world frame) with ``reference_heading_rad`` (the phone heading) for the sign.
+    """
+    if len(steps) == 0:
+        return np.zeros(0)
+    k = np.arange(len(steps))
+    new_bout = np.ones(len(steps), dtype=bool)
+    new_bout[1:] = steps.start_t_ns[1:] != steps.t_ns[:-1]
+    bout_first = np.maximum.accumulate(np.where(new_bout, k, 0))
+    first = np.maximum(k - config.pca_window_steps + 1, bout_first)
+    delay_ns = int(round(config.heading_delay_s * 1e9))
+    return pca_walking_heading(imu.t_ns, imu.accel_m_s2, attitude.R_world_from_body, steps.start_t_ns[first] + delay_ns,
+                               steps.t_ns + delay_ns, reference_heading_rad)
 
 def step_displacements(lengths_m: np.ndarray, headings_rad: np.ndarray) -> np.ndarray:
     """(K, 2) world xy displacement per step: L (-sin psi, cos psi)."""
@@ -183,7 +202,8 @@ def run_pdr(
     at the first IMU sample is ``start_yaw_rad``.  With ``config.length.model ==
     "inverted-pendulum"`` every step carries its vertical bounce (``pdr.length.vertical_bounce_m``
     on the attitude used).  Every step carries its mean gyro norm (``pdr.length.step_rotation_rate``,
-    on the bias-corrected gyro), the input of the step length's turn term.
+    on the bias-corrected gyro), the input of the step length's turn term.  With
+    ``config.heading_source == "accel-pca"`` the step headings are ``pca_step_headings``.
     """
     config = config or PdrConfig()
     start = np.zeros(3)
@@ -215,6 +235,8 @@ def run_pdr(
     model = length_model or StepLengthModel(config.length)
     lengths = model.lengths(steps)
     headings = step_headings(attitude, steps, config)
+    if config.heading_source == "accel-pca":
+        headings = pca_step_headings(imu, attitude, steps, config, headings)
     disp = step_displacements(lengths, headings)
     p = np.empty((len(steps), 3))
     p[:, :2] = start[:2] + np.cumsum(disp, axis=0)

@@ -74,6 +74,7 @@ def test_real_smartphone_walks_pdr_figure():
     assert result["median_error_pct"] <= MEASURED_MEDIAN_PCT + 0.05
     assert result["test_median_error_pct"] <= MEASURED_TEST_MEDIAN_PCT + 0.05
     assert result["tune_median_error_pct"] <= MEASURED_TUNE_MEDIAN_PCT + 0.05
+    assert np.mean(pct[split == "tune"]) == pytest.approx(MEASURED_TUNE_MEAN_PCT, abs=0.01)
     # Better than session 2's pendulum on the held-out half, walk by walk on average too.
     assert result["test_median_error_pct"] < SESSION2_TEST_MEDIAN_PCT - 1.0
     assert result["mean_error_pct"] < SESSION2_MEAN_PCT - 1.5
@@ -89,9 +90,26 @@ def test_real_walks_previous_weinberg_figure_is_reproduced():
     assert result["test_median_error_pct"] > MEASURED_TEST_MEDIAN_PCT + 0.5  # the headline is better on the test half
 
 
+@pytest.mark.skipif(not COMPETITION.is_dir(), reason=f"../shared/data not present: {COMPETITION}")
+def test_real_walks_session4_heading_methods_are_reproduced_and_not_better_on_the_tune_half():
+    # PCA walking direction and magnetometer-aided gyro heading (session 4): each its own (K, c)
+    # from the tune half; neither beats the rotation-vector headline on the tune half, so neither
+    # is the headline (the rule of the module docstring).
+    for method, (median, tune, test) in SESSION4_MEDIANS_PCT.items():
+        result = evaluate_indoor_competition(DATA, method=method)
+        assert result["fit_half"] == "tune" and 0.2 < result["rotation_coef_s_per_rad"] < 0.4
+        assert (result["median_error_pct"], result["tune_median_error_pct"], result["test_median_error_pct"]) == pytest.approx(
+            (median, tune, test), abs=0.01)
+        assert result["tune_median_error_pct"] > MEASURED_TUNE_MEDIAN_PCT + 0.1  # the headline's (checked above)
+        tune_mean = np.mean([f["error_pct"] for f in result["traces"].values() if f["split"] == "tune"])
+        assert tune_mean > MEASURED_TUNE_MEAN_PCT + 0.02  # mag: 3.31 %, only just worse
+
+
+SESSION4_MEDIANS_PCT = {"pendulum-turn-pca": (5.55, 4.61, 5.63), "pendulum-turn-mag": (4.25, 3.40, 4.45)}  # all / tune / test
 MEASURED_MEDIAN_PCT = 4.06  # method "pendulum-turn-rv" (session 3), all 15 walks
 MEASURED_TUNE_MEDIAN_PCT = 3.25  # ... the 8 walks of the tune half
 MEASURED_TEST_MEDIAN_PCT = 4.24  # ... the 7 walks of the test half
+MEASURED_TUNE_MEAN_PCT = 3.28  # ... mean over the tune half
 SESSION2_TEST_MEDIAN_PCT = 5.37  # method "pendulum" (session 2), test half
 SESSION2_MEAN_PCT = 5.48  # ... mean over the 15 walks
 PREVIOUS_MEDIAN_PCT = 5.52  # Weinberg, leave-one-out K (session 1)

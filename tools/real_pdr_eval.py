@@ -49,6 +49,19 @@ Methods (``METHODS``), each a fixed configuration for this phone:
   reaches a tune mean of 3.05 % and an all-15 median of 2.89 %, but its held-out mean rises to
   4.83 % and fitted on the test half it gives p = 0.05: an overfit, not kept.  ``main`` prints the
   cross-check: the turn model fitted on the test half and scored on the tune half.
+- ``pendulum-turn-pca`` and ``pendulum-turn-mag`` (session 4, literature methods that use only
+  the phone's data; (K, c) refitted on the tune half for each): the walking direction from the
+  principal axis of the world-frame horizontal acceleration over 2 steps (PCA, Kourogi & Kurata
+  2003; ``PdrConfig.heading_source="accel-pca"``, the rotation vector's attitude for the world
+  frame and the sign), and the gyro AHRS with a magnetometer-aided, disturbance-gated yaw
+  (``pdr.magnetic``; ``MAG_*``).  Neither is better than the rotation vector on the tune half (the
+  phone is held flat in front of the walker on every segment of every trace, so the phone
+  heading already is the walking direction up to a constant that the rigid alignment absorbs;
+  PCA adds per-step noise of ~20 deg; the magnetometer is the rotation vector's own input), so
+  neither is the headline.  Session 4's diagnosis of what is left (out/s4-pdr/SUMMARY.md): the
+  per-segment residuals are lateral offsets of ~1 m whatever the segment length, anti-correlated
+  between consecutive segments (a waypoint tapped off the walked point or at the wrong time), and
+  a per-walk length scale (0.86-1.19) that no step feature tried predicts.
 - ``weinberg-online``: CAUSAL calibration from the waypoints (reported separately, it uses the
   ground truth): the steps between waypoints j and j+1 get the K that the scalar Kalman filter of
   ``pdr.length.StepLengthModel`` had after absorbing segments 0..j-1 (surveyed chord against the
@@ -71,9 +84,10 @@ from pathlib import Path
 import numpy as np
 
 TRACE_GLOB = "site1/*/path_data_files/*.txt"
-METHODS = ("weinberg-loo", "pendulum-d0", "pendulum", "pendulum-rv", "pendulum-turn", "pendulum-turn-rv", "weinberg-online",
-           "oracle-segments", "oracle-scale")
-TURN_METHODS = ("pendulum-turn", "pendulum-turn-rv")
+METHODS = ("weinberg-loo", "pendulum-d0", "pendulum", "pendulum-rv", "pendulum-turn", "pendulum-turn-rv", "pendulum-turn-pca",
+           "pendulum-turn-mag", "weinberg-online", "oracle-segments", "oracle-scale")
+TURN_METHODS = ("pendulum-turn", "pendulum-turn-rv", "pendulum-turn-pca", "pendulum-turn-mag")
+RV_METHODS = ("pendulum-rv", "pendulum-turn-rv", "pendulum-turn-pca")  # attitude: the phone's rotation vector
 HEADLINE_METHOD = "pendulum-turn-rv"  # the tune half's choice (module docstring)
 TURN_START = (1.0, 0.3)  # Nelder-Mead start (K, c in s/rad) of fit_turn_model
 DIAGNOSTICS = ("weinberg-online", "oracle-segments", "oracle-scale")
@@ -88,6 +102,15 @@ PENDULUM_HEADING_DELAY_S = 0.4
 ONLINE_REFERENCE_SIGMA_M = 1.0
 ONLINE_REFERENCE_SIGMA_FRACTION = 0.2
 ONLINE_K_SIGMA = 0.05
+# Session 4 (out/s4-pdr/SUMMARY.md), both chosen on the tune half by its mean error_pct:
+# ``pendulum-turn-pca``: PCA window of 2 steps (1, 2, 4 steps x delay 0, 0.4 s tried).
+PCA_WINDOW_STEPS = 2
+# ``pendulum-turn-mag``: magnetometer gate and time constant (tau 0.4 / 2 / 10 s x norm 3 / 6 / 100
+# uT x dip 3 / 6 / 90 deg tried: tune means 3.31-3.57 %, all worse than the rotation vector's 3.28 %).
+# The tune half's choice has no norm gate (100 uT) and a 6 deg dip gate.
+MAG_TIME_CONSTANT_S = 10.0
+MAG_MAX_NORM_DEVIATION_UT = 100.0
+MAG_MAX_DIP_DEVIATION_DEG = 6.0
 
 
 def rigid_align_2d(source_xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,8 +223,10 @@ def method_config(method: str):
 
     if method.startswith("pendulum") or method == "oracle-scale":
         delay = 0.0 if method == "pendulum-d0" else PENDULUM_HEADING_DELAY_S
+        pca = method == "pendulum-turn-pca"
         return PdrConfig(length=StepLengthConfig(model="inverted-pendulum", leg_length_m=PENDULUM_LEG_LENGTH_M),
-                         heading_delay_s=delay)
+                         heading_delay_s=delay, heading_source="accel-pca" if pca else "attitude",
+                         pca_window_steps=PCA_WINDOW_STEPS if pca else 2)
     if method == "weinberg-online":
         return PdrConfig(length=StepLengthConfig(reference_sigma_m=ONLINE_REFERENCE_SIGMA_M, k_sigma=ONLINE_K_SIGMA,
                                                  reference_sigma_fraction=ONLINE_REFERENCE_SIGMA_FRACTION))
@@ -232,13 +257,39 @@ def fit_turn_model(walks: list[_Walk], config, start: tuple[float, float] = TURN
     return float(res.x[0]), float(abs(res.x[1]))
 
 
+def read_magnetometer(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(t_ns, (M, 3) uT) of a trace's TYPE_MAGNETIC_FIELD rows (Android's calibrated field, device frame)."""
+    t, v = [], []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            cells = line.rstrip("\r\n").split("\t")
+            if len(cells) >= 5 and cells[1] == "TYPE_MAGNETIC_FIELD":
+                t.append(int(cells[0]))
+                v.append([float(c) for c in cells[2:5]])
+    return np.array(t, dtype=np.int64) * 1_000_000, np.array(v, dtype=float).reshape(-1, 3)
+
+
+def mag_attitude(trace, config):
+    """Gyro AHRS (``config.ahrs``) with the magnetometer-aided yaw of ``pdr.magnetic`` (method ``pendulum-turn-mag``)."""
+    from pdr.config import MagHeadingConfig
+    from pdr.heading import run_ahrs
+    from pdr.magnetic import mag_aided_attitude
+
+    imu = trace.imu
+    ahrs = run_ahrs(imu.t_ns, imu.gyro_rad_s, imu.accel_m_s2, config.ahrs)
+    mag_t, mag = read_magnetometer(trace.path)
+    return mag_aided_attitude(ahrs, mag_t, mag, MagHeadingConfig(MAG_TIME_CONSTANT_S, MAG_MAX_NORM_DEVIATION_UT,
+                                                                 MAG_MAX_DIP_DEVIATION_DEG))
+
+
 def _walks(traces, names, config, heading: str) -> list[_Walk]:
     from pdr.length import step_length_feature
     from pdr.tracker import run_pdr
 
     out = []
     for name, tr in zip(names, traces):
-        attitude = rotation_vector_attitude(tr) if heading == "rotation-vector" else None
+        attitude = {"rotation-vector": rotation_vector_attitude, "magnetometer": lambda t: mag_attitude(t, config)}.get(
+            heading, lambda t: None)(tr)
         run = run_pdr(tr.imu, np.zeros(2), 0.0, config, attitude=attitude)
         out.append(_Walk(name, tr, run, step_length_feature(run.steps, config.length)))
     return out
@@ -305,7 +356,8 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_
         raise FileNotFoundError(f"no traces matching {TRACE_GLOB} under {data_dir}")
     traces = [read_indoor_competition(f) for f in files]
     names = [f"{f.parts[-3]}/{f.stem}" for f in files]
-    walks = _walks(traces, names, config, "rotation-vector" if method in ("pendulum-rv", "pendulum-turn-rv") else "gyro")
+    heading = "rotation-vector" if method in RV_METHODS else "magnetometer" if method == "pendulum-turn-mag" else "gyro"
+    walks = _walks(traces, names, config, heading)
     n = len(walks)
     tune = np.zeros(n, dtype=bool)
     tune[tune_indices(n)] = True
@@ -385,7 +437,8 @@ def format_comparison(results: dict[str, dict]) -> str:
     methods = list(results)
     first = results[methods[0]]
     head = f"{'trace':34s} {'split':5s} " + " ".join(f"{m:>16s}" for m in methods)
-    lines = [f"Per-walk error_pct by method (session 1 = weinberg-loo, session 2 = pendulum, session 3 = {HEADLINE_METHOD})", head]
+    lines = [f"Per-walk error_pct by method (session 1 = weinberg-loo, session 2 = pendulum, session 3 = {HEADLINE_METHOD}, "
+             "session 4 = pendulum-turn-pca and pendulum-turn-mag, not better on the tune half)", head]
     for name in first["traces"]:
         lines.append(f"{name:34s} {first['traces'][name]['split']:5s} " + " ".join(f"{results[m]['traces'][name]['error_pct']:16.2f}" for m in methods))
     for key, label in (("median_error_pct", "median (all 15)"), ("tune_median_error_pct", "median (tune 8)"),
