@@ -15,6 +15,14 @@ sigma_psi, a random walk on dpsi (gyro bias, per sqrt(s)) and on k.  Updates: po
 their NIS (filterpy's ``mahalanobis``); after ``max_consecutive_rejections`` the filter
 re-anchors on the next fix (so a wrong heading cannot lock it out forever).  The attitude
 output is the AHRS attitude with its yaw corrected by dpsi.  Knows no file format.
+
+Walk model options (session 4, the handheld default of ``tools.pipeline``): the stops
+(``stop_model``, ``fusion.pdr_stops``: the position holds while the
+accelerometer is still, a deceleration leg into each stop), fixes applied at their own instant
+(``split_steps_at_fixes``: the step around a fix is split there), a fifth state x[4], the rate
+of dpsi (the AHRS's yaw drift from a gyro z bias: dpsi <- dpsi + x[4] dt), and the fixed-lag /
+Rauch-Tung-Striebel smoother of the output (``smoother``; ``fusion.smoother.rts_gains``,
+``fixed_lag_smooth``).
 """
 from __future__ import annotations
 
@@ -53,12 +61,40 @@ class PdrFilterConfig:
     # the output trajectory also passes through the state after each accepted fix (a knot at
     # the fix's instant), not only through the step states; False = steps only (the default)
     fix_knots: bool = False
+    # stop-aware motion model (``stop_aware_steps``): while the accelerometer is still (std of
+    # |a| over ``stop_window_s`` below ``stop_accel_std_max_m_s2``, no gyro condition: a walker
+    # turns on the spot while standing) the position holds and steps detected there are dropped;
+    # the ramp down into a stop, where PDR detects no step, is a leg of ``stop_decel_gain`` x
+    # (the last step's PDR speed) x (the time from that step to the stop) along its heading,
+    # at most one step long; False = off (the default)
+    stop_model: bool = False
+    stop_accel_std_max_m_s2: float = 0.1
+    stop_window_s: float = 0.5
+    stop_min_duration_s: float = 0.3
+    stop_decel_gain: float = 0.6
+    # the first step after a stop: None = its PDR length, placed between the stop's end and the
+    # step; a gain g = min(L, g L / T (t - b)) with T the period of the step after it
+    stop_accel_gain: float | None = None
+    stop_step_period_min_s: float = 0.3  # a step's period (time since the step before) clamped to
+    stop_step_period_max_s: float = 1.0  # [min, max] for its speed
+    # fixes update the state at their own instant (the next step split there, ``_replay_from``)
+    # rather than the state of the step before them; False = the step before (the default)
+    split_steps_at_fixes: bool = False
+    # a fifth state, the rate of dpsi (rad/s: the AHRS's yaw drift from a gyro z bias), with this
+    # random walk (rad/s per sqrt(s)) and initial sigma; None = no rate state (the default)
+    heading_rate_walk_rad_s_per_sqrt_s: float | None = None
+    initial_sigma_heading_rate_rad_s: float = 0.005
+    # output smoothed (``fixed_lag_smooth``): each knot from the data up to smoother_lag_s later
+    # (None: the whole recording, Rauch-Tung-Striebel); False = the causal filter (the default)
+    smoother: bool = False
+    smoother_lag_s: float | None = None
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad") and value is None:
+            if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad", "stop_accel_gain", "smoother_lag_s",
+                        "heading_rate_walk_rad_s_per_sqrt_s") and value is None:
                 continue
-            if name == "fix_knots":
+            if name in ("fix_knots", "stop_model", "split_steps_at_fixes", "smoother"):
                 continue
             if name == "max_consecutive_rejections":
                 if value < 1:
@@ -67,6 +103,8 @@ class PdrFilterConfig:
                 raise ConfigError(f"PdrFilterConfig.{name} must be > 0, got {value!r}")
         if not 0 < self.gate_probability < 1:
             raise ConfigError("PdrFilterConfig.gate_probability must lie in (0, 1)")
+        if not self.stop_step_period_min_s <= self.stop_step_period_max_s:
+            raise ConfigError("PdrFilterConfig.stop_step_period_min_s must not exceed stop_step_period_max_s")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -85,7 +123,7 @@ class PdrFixLog:
 class PdrFusedResult:
     trajectory: Trajectory  # at the IMU rate from the first fix on
     step_t_ns: np.ndarray
-    step_state: np.ndarray  # (K, 4) state after each step
+    step_state: np.ndarray  # (K, 4) state after each step ((K, 5) with the heading-rate state)
     logs: tuple[PdrFixLog, ...] = field(default_factory=tuple)
 
     @property
@@ -105,29 +143,45 @@ def _u(psi: float) -> np.ndarray:
 
 
 def predict_step(x: np.ndarray, P: np.ndarray, length_m: float, heading_rad: float, dt_s: float,
-                 config: PdrFilterConfig) -> tuple[np.ndarray, np.ndarray]:
-    """One step of the motion model (pure): returns the predicted (x, P)."""
+                 config: PdrFilterConfig, fraction: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the motion model (pure): returns the predicted (x, P).  ``fraction`` in
+    (0, 1]: only that part of the step (displacement f k L u, position and scale noise f times
+    a whole step's, so the parts of a step split at fixes add up to the whole step's noise)."""
+    f = float(fraction)
     psi = heading_rad + x[2]
     u, n = _u(psi), np.array([-np.cos(psi), -np.sin(psi)])  # n = du/dpsi
     step = x[3] * length_m
     x_new = x.copy()
-    x_new[:2] = x[:2] + step * u
-    F = np.eye(4)
-    F[:2, 2] = step * n
-    F[:2, 3] = length_m * u
+    x_new[:2] = x[:2] + f * step * u
+    F = step_jacobian(x, length_m, heading_rad, f, dt_s)
     sigma_l = config.sigma_length_rel * step
-    Q = np.zeros((4, 4))
-    Q[:2, :2] = sigma_l**2 * np.outer(u, u) + (step * config.sigma_heading_step_rad) ** 2 * np.outer(n, n)
+    Q = np.zeros((len(x), len(x)))
+    if len(x) > 4:  # dpsi drifts at the rate x[4] (random walk)
+        x_new[2] = x[2] + x[4] * max(dt_s, 0.0)
+        Q[4, 4] = config.heading_rate_walk_rad_s_per_sqrt_s**2 * max(dt_s, 0.0)
+    Q[:2, :2] = f * (sigma_l**2 * np.outer(u, u) + (step * config.sigma_heading_step_rad) ** 2 * np.outer(n, n))
     Q[2, 2] = config.heading_walk_rad_per_sqrt_s**2 * max(dt_s, 0.0)
-    Q[3, 3] = config.scale_walk_per_sqrt_step**2
+    Q[3, 3] = f * config.scale_walk_per_sqrt_step**2
     P_new = F @ P @ F.T + Q
     return x_new, 0.5 * (P_new + P_new.T)
+
+
+def step_jacobian(x: np.ndarray, length_m: float, heading_rad: float, fraction: float = 1.0,
+                  dt_s: float = 0.0) -> np.ndarray:
+    """F = d(x after the step) / dx of ``predict_step`` (4 x 4, or 5 x 5 with the rate state)."""
+    psi = heading_rad + x[2]
+    F = np.eye(len(x))
+    if len(x) > 4:
+        F[2, 4] = max(dt_s, 0.0)
+    F[:2, 2] = fraction * x[3] * length_m * np.array([-np.cos(psi), -np.sin(psi)])
+    F[:2, 3] = fraction * length_m * _u(psi)
+    return F
 
 
 def update_position(x: np.ndarray, P: np.ndarray, z_xy: np.ndarray, R: np.ndarray,
                     threshold: float) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """Gated position update (pure, Joseph form): (x, P, nis, accepted)."""
-    H = np.zeros((2, 4))
+    H = np.zeros((2, len(x)))
     H[:, :2] = np.eye(2)
     y = z_xy - x[:2]
     S = H @ P @ H.T + R
@@ -135,7 +189,7 @@ def update_position(x: np.ndarray, P: np.ndarray, z_xy: np.ndarray, R: np.ndarra
     if nis > threshold:
         return x, P, nis, False
     K = P @ H.T @ np.linalg.inv(S)
-    I_KH = np.eye(4) - K @ H
+    I_KH = np.eye(len(x)) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
     return x + K @ y, 0.5 * (P_new + P_new.T), nis, True
 
@@ -183,6 +237,10 @@ class PdrFilter:
         self._sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
         x = np.array([first.p_m[0], first.p_m[1], 0.0, 1.0])
         P = np.diag([0.0, 0.0, self._sig_h**2, config.initial_sigma_scale**2])
+        if config.heading_rate_walk_rad_s_per_sqrt_s is not None:  # x[4]: the rate of dpsi
+            x = np.append(x, 0.0)
+            P = np.diag([0.0, 0.0, self._sig_h**2, config.initial_sigma_scale**2,
+                         config.initial_sigma_heading_rate_rad_s**2])
         P[:2, :2] = first.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
         self.t0_ns = int(first.t_ns)
         self.first_p_m = np.asarray(first.p_m, float).copy()
@@ -190,6 +248,7 @@ class PdrFilter:
         # (x, P, consecutive rejections, log or None)
         self._events: list[tuple[str, int, object]] = []
         self._after: list[tuple[np.ndarray, np.ndarray, int, PdrFixLog | None]] = []
+        self._pred: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (x, P) before event i's update, F
         self._start = (x, P, 0)
         self._init_log = PdrFixLog(int(first.t_ns), 0.0, self.threshold, True, "init")
         self._z0 = float(first.p_m[2])
@@ -231,7 +290,17 @@ class PdrFilter:
         return x, P, rej, PdrFixLog(int(f.t_ns), nis, self.threshold, decision in ("accepted", "reanchor"), decision)
 
     def _replay_from(self, i: int) -> None:
-        """Recompute the states of events i, i+1, ... from the state before event i."""
+        """Recompute the states of events i, i+1, ... from the state before event i.
+
+        With ``split_steps_at_fixes`` a fix between steps k and k+1 is applied to the state AT
+        ITS INSTANT: the part (t_fix - t_k) / (t_k+1 - t_k) of step k+1 is predicted first
+        (``predict_step(fraction=)``) and the step later applies the rest; without step k+1 yet
+        (streaming) the fix meets the state of step k and is applied again, split, when the step
+        comes (the replay then starts at the first fix after step k)."""
+        split = self.config.split_steps_at_fixes
+        if split:
+            while i > 0 and self._events[i - 1][0] == "fix":
+                i -= 1
         x, P, rej = self._state(i - 1)
         t_prev = self.t0_ns
         for j in range(i - 1, -1, -1):
@@ -239,11 +308,37 @@ class PdrFilter:
                 t_prev = self._events[j][1]
                 break
         del self._after[i:]
-        for kind, t, item in self._events[i:]:
-            x, P, rej, log = self._apply(kind, t, item, x, P, rej, t_prev)
+        del self._pred[i:]
+        t_last, done, nxt = t_prev, 0.0, None
+        for n in range(i, len(self._events)):
+            kind, t, item = self._events[n]
+            F = np.eye(len(x))
+            if kind == "step":
+                frac = 1.0 - done if split else 1.0
+                dt_s = (t - (t_last if split else t_prev)) * 1e-9
+                F = step_jacobian(x, float(item.length_m), float(item.heading_rad), frac, dt_s)
+                x, P = predict_step(x, P, float(item.length_m), float(item.heading_rad), dt_s, self.config,
+                                    fraction=frac)
+                log, t_last, done, nxt = None, t, 0.0, None
+                pred = (x, P, F)
+            else:
+                if split and (nxt is None or nxt <= n):
+                    nxt = next((m for m in range(n + 1, len(self._events)) if self._events[m][0] == "step"), -1)
+                if split and nxt > n and t > t_prev:
+                    t_s, step = self._events[nxt][1], self._events[nxt][2]
+                    alpha = (t - t_prev) / (t_s - t_prev)
+                    if alpha > done:
+                        F = step_jacobian(x, float(step.length_m), float(step.heading_rad), alpha - done,
+                                          (t - t_last) * 1e-9)
+                        x, P = predict_step(x, P, float(step.length_m), float(step.heading_rad), (t - t_last) * 1e-9,
+                                            self.config, fraction=alpha - done)
+                        t_last, done = t, alpha
+                pred = (x, P, F)
+                x, P, rej, log = self._apply(kind, t, item, x, P, rej, t_prev)
             if kind == "step":
                 t_prev = t
             self._after.append((x, P, rej, log))
+            self._pred.append(pred)
 
     def predict(self, step: PdrStep) -> None:
         """Apply one step after the first fix (placed in time order: after the fixes at or
@@ -285,15 +380,15 @@ class PdrFilter:
         return float(np.median(z))
 
     def step_states(self) -> tuple[np.ndarray, np.ndarray]:
-        """(step instants (K,), state after each step (K, 4))."""
+        """(step instants (K,), state after each step (K, 4), or (K, 5) with the rate state)."""
         idx = [i for i, e in enumerate(self._events) if e[0] == "step"]
         t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
-        x = np.array([self._after[i][0] for i in idx]).reshape(len(idx), 4)
+        x = np.array([self._after[i][0] for i in idx]).reshape(len(idx), len(self._start[0]))
         return t, x
 
     def _knots(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
         t, xs = self.step_states()
-        start = np.array([self.first_p_m[0], self.first_p_m[1], 0.0, 1.0])
+        start = self._start[0]
         covs = [self._start[1]] + [self._after[i][1] for i, e in enumerate(self._events) if e[0] == "step"]
         return np.concatenate([[self.t0_ns], t]).astype(np.int64), np.vstack([start, xs]), covs
 
@@ -306,7 +401,12 @@ class PdrFilter:
     def poses_at(self, t_ns) -> list[PdrPose | None]:
         """``pose_at`` at several instants (the knots are gathered once)."""
         kt, kx, covs = self._knots()
-        if self._events and self._events[-1][0] == "fix":  # fixes after the last step move it
+        if self._events and self._events[-1][0] == "fix" and self.config.split_steps_at_fixes:
+            # the state after the last fix is the state at ITS instant: a knot of its own
+            kt = np.append(kt, max(int(self._events[-1][1]), int(kt[-1]) + 1))
+            kx = np.vstack([kx, self._after[-1][0]])
+            covs = covs + [self._after[-1][1]]
+        elif self._events and self._events[-1][0] == "fix":  # fixes after the last step move it
             kx = kx.copy()
             kx[-1] = self._after[-1][0]
             covs[-1] = self._after[-1][1]
@@ -337,6 +437,22 @@ class PdrFilter:
         R = (Rotation.from_euler("z", float(dpsi)) * R_ahrs).as_matrix()
         return PdrPose(np.array([xy[0], xy[1], z]), R, np.asarray(cov)[:2, :2].copy())
 
+    def smoothed_states(self) -> np.ndarray:
+        """(N + 1, 4 or 5): the start state and the state after each event, smoothed with the data up
+        to ``smoother_lag_s`` later (``fixed_lag_smooth``; None: the whole run, RTS)."""
+        d = len(self._start[0])
+        x = np.array([self._start[0]] + [a[0] for a in self._after]).reshape(-1, d)
+        P = np.array([self._start[1]] + [a[1] for a in self._after]).reshape(-1, d, d)
+        x_pred = np.array([self._start[0]] + [q[0] for q in self._pred]).reshape(-1, d)
+        P_pred = np.array([self._start[1]] + [q[1] for q in self._pred]).reshape(-1, d, d)
+        F = np.array([np.eye(d)] + [q[2] for q in self._pred]).reshape(-1, d, d)
+        t = np.array([self.t0_ns] + [e[1] for e in self._events], dtype=np.int64)
+        if len(x) < 2:
+            return x
+        from fusion.smoother import fixed_lag_smooth, rts_gains
+
+        return fixed_lag_smooth(x, x_pred, rts_gains(P, P_pred, F), t, self.config.smoother_lag_s)
+
     def result(self, imu_t_ns: np.ndarray) -> PdrFusedResult:
         """The trajectory at the IMU instants from the first fix on (positions linear between the
         step states, the last state held after the last step, attitude = AHRS with the yaw
@@ -344,15 +460,15 @@ class PdrFilter:
         step_t, states = self.step_states()
         t_imu = np.asarray(imu_t_ns, dtype=np.int64)
         t_imu = t_imu[t_imu >= self.t0_ns]
-        knot_t, knot_x = step_t, states
-        if self.config.fix_knots:
-            idx = [i for i, (kind, _, _) in enumerate(self._events)
-                   if kind == "step" or (self._after[i][3] is not None and self._after[i][3].accepted)]
-            knot_t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
-            knot_x = np.array([self._after[i][0] for i in idx]).reshape(len(idx), 4)
+        idx = [i for i, (kind, _, _) in enumerate(self._events)
+               if kind == "step" or (self.config.fix_knots and self._after[i][3] is not None and self._after[i][3].accepted)]
+        all_x = self.smoothed_states() if self.config.smoother else np.array(
+            [self._start[0]] + [a[0] for a in self._after]).reshape(-1, len(self._start[0]))
+        knot_t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
+        knot_x = all_x[np.array(idx, dtype=int) + 1].reshape(len(idx), all_x.shape[1])
         if len(knot_x):
             knots_t = np.concatenate([[self.t0_ns], knot_t]).astype(np.int64)
-            knots = np.vstack([[self.first_p_m[0], self.first_p_m[1], 0.0, 1.0], knot_x])
+            knots = np.vstack([all_x[0], knot_x])
         else:
             knots_t = np.array([self.t0_ns], dtype=np.int64)
             knots = self.x[None]
@@ -436,7 +552,7 @@ def update_heading(x: np.ndarray, P: np.ndarray, z_rad: float, r_rad2: float,
     if nis > threshold:
         return x, P, nis, False
     K = P[:, 2] / S
-    I_KH = np.eye(4)
+    I_KH = np.eye(len(x))
     I_KH[:, 2] -= K
     P_new = I_KH @ P @ I_KH.T + r_rad2 * np.outer(K, K)
     return x + K * y, 0.5 * (P_new + P_new.T), nis, True
@@ -469,7 +585,9 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
     pdr = start_pdr(imu, first, pdr_config)
     filt = PdrFilter(first, pdr.attitude, config)
     fi = 1
-    for step in pdr_steps_after(pdr.log, int(first.t_ns)):
+    from fusion.pdr_stops import filter_steps
+
+    for step in filter_steps(pdr.log, imu, int(first.t_ns), config):
         while fi < len(fixes) and fixes[fi].t_ns <= step.t_ns:
             filt.update(fixes[fi])
             fi += 1

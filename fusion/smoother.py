@@ -113,3 +113,35 @@ def run_smoothed(imu: ImuData, imu_model: ImuModel, fixes: Sequence[PoseMeasurem
 
     return (as_traj("smoothed", smooth_nom, smooth_P),
             as_traj("filtered", [s.nominal for s in posts], [s.P for s in posts]))
+
+
+# -- the PDR-propagated filter's smoother (fusion.pdr_filter, ``PdrFilterConfig.smoother``) --
+
+def rts_gains(P: np.ndarray, P_pred: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Rauch-Tung-Striebel gains C_n = P_n F_n+1^T P_pred,n+1^-1 (n = 0 .. N-2) from the filtered
+    covariances P (N, 4, 4), the predicted ones P_pred and the transitions F (F[n], P_pred[n]:
+    from state n-1 to n; index 0 unused)."""
+    A = np.einsum("nij,nkj->nik", P[:-1], F[1:])  # P_n F_n+1^T
+    return np.linalg.solve(P_pred[1:], np.transpose(A, (0, 2, 1))).transpose(0, 2, 1)
+
+
+def fixed_lag_smooth(x: np.ndarray, x_pred: np.ndarray, C: np.ndarray, t_ns: np.ndarray,
+                     lag_s: float | None) -> np.ndarray:
+    """Smoothed states (pure): state n from the data up to t_n + lag (None: all data, the RTS
+    smoother), by the RTS recursion x_s,n = x_n + C_n (x_s,n+1 - x_pred,n+1) (Rauch, Tung &
+    Striebel 1965; the fixed-lag form runs it back from the last state inside the lag)."""
+    N = len(x)
+    out = np.array(x, dtype=float, copy=True)
+    if N < 2:
+        return out
+    if lag_s is None:
+        for n in range(N - 2, -1, -1):
+            out[n] = x[n] + C[n] @ (out[n + 1] - x_pred[n + 1])
+        return out
+    last = np.searchsorted(t_ns, np.asarray(t_ns) + int(lag_s * 1e9), side="right") - 1
+    for n in range(N - 1):
+        xs = x[last[n]]
+        for m in range(last[n] - 1, n - 1, -1):
+            xs = x[m] + C[m] @ (xs - x_pred[m + 1])
+        out[n] = xs
+    return out

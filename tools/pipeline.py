@@ -73,6 +73,7 @@ def _fusion_config_default():
 
 HANDHELD_MAX_TILT_ERROR_DEG = 20.0
 HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD = 0.1
+HANDHELD_STOP_RAMP_GAIN = 0.6  # PdrFilterConfig.stop_decel_gain / stop_accel_gain (0.5: a linear ramp)
 
 
 def _pdr_filter_default():
@@ -90,13 +91,29 @@ def _pdr_filter_default():
     5.04, 0.619 / 8.61; + fix_knots 0.476 / 5.11, 0.611 / 5.13, 0.572 / 8.61; + the heading
     update 0.477 / 4.28, 0.607 / 2.50, 0.599 / 10.21 (held-out seed 3: the heading update
     costs 1.6 deg of yaw p90 there).  These are with the VLP's floor warm start; without it
-    (the tracker's default since) README "The same on other walks" has the figures."""
+    (the tracker's default since) README "The same on other walks" has the figures.
+
+    Since session 4 also the stop-aware motion model (``stop_model``: the position holds while
+    the accelerometer is still, a deceleration leg into each stop and the first step after it
+    from the stop's end, ramp gains 0.6), fixes applied at their own instant
+    (``split_steps_at_fixes``), per-step length noise 5 %, scale walk 0.01 per sqrt(step), fix
+    floor 0.4 m, and a heading-rate state (the AHRS's yaw drift, random walk 1e-4 rad/s per
+    sqrt(s), initial sigma 0.002 rad/s); all chosen on seeds 1, 2 (the session's notes,
+    out/s4-walk/SUMMARY.md, have the search).  Horizontal p90 m / yaw p90 deg (the session-3
+    default in brackets): seeds 1, 2 (tune) 0.233 / 3.97 (0.476 / 4.59), 0.307 / 2.44 (0.422 /
+    2.37); held out 3, 4, 5: 0.255 / 5.49 (0.484 / 5.92), 0.416 / 11.14 (0.580 / 12.17),
+    0.502 / 3.70 (0.596 / 3.80).  ``smoother`` (RTS over the whole run; not the default: it is
+    not causal) gives 0.165 / 0.196 / 0.196 / 0.353 / 0.392 m."""
     import math
 
     from fusion.pdr_filter import PdrFilterConfig
 
     return PdrFilterConfig(max_tilt_error_rad=math.radians(HANDHELD_MAX_TILT_ERROR_DEG), fix_knots=True,
-                           fix_heading_sigma_floor_rad=HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD)
+                           fix_heading_sigma_floor_rad=HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD,
+                           stop_model=True, stop_decel_gain=HANDHELD_STOP_RAMP_GAIN,
+                           stop_accel_gain=HANDHELD_STOP_RAMP_GAIN, split_steps_at_fixes=True,
+                           sigma_length_rel=0.05, scale_walk_per_sqrt_step=0.01, fix_sigma_floor_m=0.4,
+                           heading_rate_walk_rad_s_per_sqrt_s=1e-4, initial_sigma_heading_rate_rad_s=0.002)
 
 
 def _aided_default():
@@ -567,7 +584,18 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             if observer is not None:
                 observer.on_fused_result(fused)
             trajectories["fused"] = fused.trajectory
-    if "smoothed" in config.estimators and fixes:
+    if "smoothed" in config.estimators and fixes and config.fused_model == "pdr":
+        # the PDR-propagated filter's RTS smoother (``PdrFilterConfig.smoother``, whole run; the
+        # strapdown smoother below diverges on a handheld walk: 302 m p90 on the demo walk)
+        from dataclasses import replace as _replace
+
+        from fusion.pdr_filter import run_pdr_fused
+
+        with watch.time("smoothed"):
+            smoothed_pdr = run_pdr_fused(rec.imu, fixes, config.pdr, _replace(config.pdr_filter, smoother=True))
+        t = smoothed_pdr.trajectory
+        trajectories["smoothed"] = Trajectory("smoothed", t.t_ns, t.p_m, t.q_wxyz, t.cov_p)
+    elif "smoothed" in config.estimators and fixes:
         from fusion.smoother import run_smoothed
 
         with watch.time("smoothed"):
