@@ -7,6 +7,10 @@ run on one core (``refrec bench`` pins the process; ``cpu_affinity`` says how ma
 process may use), median and p95 over the frames once the window is full:
 - ``latency_*``: ``VlpEstimator.push`` (POI means, frame-timing offset, sliding timed DFT,
   amplitudes, floor points, PnP, refinement, covariance) per frame: our default pipeline.
+- ``latency_pnp_warm_start_*``: the same with ``VlpEstimator(pnp_warm_start=True)`` (the PnP
+  refinement starts at the previous window's pose, SQPNP only when that does not converge; not
+  the default: its fixes differ from a fresh solve by a fraction of sigma, ``vlp.pose``);
+  ``pnp_warm_start_last_fix_dp_m`` is that difference on the last frame.
 - ``latency_no_timing_correction_*``: the same with ``timing_correction=False`` (eq. 3 by the
   sliding DFT alone).
 - ``naive_latency_*``: the same stages (same warm starts) but the window's spectrum recomputed
@@ -89,9 +93,9 @@ def _stage_targets():
     import vlp.pose as P
     from vlp.spectrum import SlidingTimedDft
 
-    return [(E, "poi_means", "poi_means"), (E, "timing_offset", "timing_offset"),
+    return [(E, "poi_means", "poi_means"), (E, "_timing_offset_one", "timing_offset"),
             (SlidingTimedDft, "push", "sliding_update"), (SlidingTimedDft, "mean", "sliding_update"),
-            (SlidingTimedDft, "spectrum", "spectrum_solve"),
+            (SlidingTimedDft, "spectrum_view", "spectrum_solve"),
             (E, "amplitudes", "amplitudes"), (E, "amplitude_noise", "amplitudes"),
             (E, "solve_floor_points", "floor_points"), (E, "fit_calibration_free", "floor_points"),
             (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine"), (cv2, "solvePnPGeneric", "pnp_init")]
@@ -127,6 +131,19 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
             lat.append(t1 - t0)
             wall.append(w1 - w0)
     ok = res is not None and res.accepted
+
+    # the same with the PnP refinement started at the previous window's pose (SQPNP skipped
+    # when that converges: VlpEstimator(pnp_warm_start=True), a static receiver's option)
+    est_warm = VlpEstimator(room, camera, config, pnp_warm_start=True)
+    lat_warm = []
+    for i in range(n_frames):
+        fr = frames[i % len(frames)]
+        t0 = time.thread_time()
+        res_warm = est_warm.push(stamp(i), fr)
+        if i >= N:
+            lat_warm.append(time.thread_time() - t0)
+    ok_warm = res_warm is not None and res_warm.accepted
+    warm_dp = float(np.max(np.abs(res_warm.p_m - res.p_m))) if ok_warm and ok else float("nan")
 
     # the same without the frame-timing correction: the paper's eq. (3) by the sliding DFT alone
     est_plain = VlpEstimator(room, camera, replace(config, timing_correction=False))
@@ -246,6 +263,9 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         "latency_p95_ms": _p95_ms(lat),
         "latency_p90_ms": float(np.percentile(lat, 90) * 1e3),
         "latency_wall_median_ms": _median_ms(wall),
+        "latency_pnp_warm_start_median_ms": _median_ms(lat_warm),
+        "latency_pnp_warm_start_p95_ms": _p95_ms(lat_warm),
+        "pnp_warm_start_last_fix_dp_m": warm_dp,
         "latency_no_timing_correction_median_ms": _median_ms(lat_plain),
         "latency_no_timing_correction_p95_ms": _p95_ms(lat_plain),
         "naive_latency_median_ms": _median_ms(naive),

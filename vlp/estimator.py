@@ -36,11 +36,11 @@ from .floorpoint import FloorFit, FloorGrid, fit_calibration_free, make_floor_gr
 from .intensity import linearisation_lut, patch_index, poi_means
 from .joint import JointFit, fit_joint
 from .poi import PoiLayout, layout_from_config
-from .pose import PoseFit, project_body, solve_pnp, undistort_pixels
+from .pose import PoseFit, pnp_setup, project_body, solve_pnp, undistort_pixels
 from .ranging import LedModel, inflate_sigma, models_from_calibration, nominal_lambertian_model, uniform_model
 from .synthetic import pose_from_ypr_deg
-from .spectrum import (AmplitudeCorrection, SlidingDft, SlidingTimedDft, amplitude_noise, amplitudes,
-                       corrected_window_spectrum, led_bins_checked, noise_bins_for, timing_offset,
+from .spectrum import (AmplitudeCorrection, SlidingDft, SlidingTimedDft, _timing_offset_one, amplitude_noise,
+                       amplitudes, corrected_window_spectrum, led_bins_checked, noise_bins_for,
                        window_end_indices, window_spectra)
 
 
@@ -116,7 +116,9 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
                              phases_rad: np.ndarray | None = None,
                              undistorted: bool = False, grid: FloorGrid | None = None,
                              xy_init: np.ndarray | None = None, shape_init: float | None = None,
-                             up_in_body: np.ndarray | None = None, up_sigma_rad: float = 0.02) -> VlpResult:
+                             up_in_body: np.ndarray | None = None, up_sigma_rad: float = 0.02,
+                             pnp_setup: Any | None = None,
+                             pnp_start: tuple[np.ndarray, np.ndarray] | None = None) -> VlpResult:
     """One window's (P, K) amplitudes -> pose, by ``config.method`` (stateless).
 
     ``pixels_px``: (P, 2) POI centres (raw pixels unless ``undistorted``).  ``grid`` and
@@ -128,7 +130,10 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
     fits then weight each amplitude by sqrt(s^2 + (log_sigma_model A)^2) instead of s, so that
     floor-point and pose covariances include the model error (``vlp.ranging.inflate_sigma``).
     The result's ``amplitude_sigma`` stays the measured noise.  ``up_in_body`` (joint method
-    only): the gravity prior of ``vlp.joint.fit_joint`` with std ``up_sigma_rad``.
+    only): the gravity prior of ``vlp.joint.fit_joint`` with std ``up_sigma_rad``.  ``pnp_setup``:
+    ``vlp.pose.pnp_setup(camera)`` built once by the caller (only saves its construction);
+    ``pnp_start``: (p, R) where the PnP refinement starts before SQPNP is tried
+    (``vlp.pose.solve_pnp``'s ``start``).
     """
     if model is None:
         model, calibration_free = resolve_led_model(room, config)
@@ -149,21 +154,28 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
         fit_model = model
     valid = floor.valid
     pnp = None
-    if np.sum(valid) >= 4:
-        pnp = solve_pnp(camera, floor.points_m[valid], uv[valid], floor_cov_xy=floor.cov_xy[valid],
+    n_valid = int(np.count_nonzero(valid))
+    floor_points = floor.points_m  # (a new array per access of the property)
+    if n_valid >= 4:
+        if n_valid == len(valid):  # every POI: no copies by mask
+            pts, uv_v, cov_v = floor_points, uv, floor.cov_xy
+        else:
+            pts, uv_v, cov_v = floor_points[valid], uv[valid], floor.cov_xy[valid]
+        pnp = solve_pnp(camera, pts, uv_v, floor_cov_xy=cov_v,
                         method=config.pnp_method, pixel_sigma_px=config.pixel_sigma_px,
                         max_rms_px=config.max_reprojection_rms_px, undistorted=True,
-                        refine_iterations=config.pnp_refine_iterations)
+                        refine_iterations=config.pnp_refine_iterations, setup=pnp_setup,
+                        start=pnp_start)
     phases = np.full(amp.shape, np.nan) if phases_rad is None else phases_rad
     common = dict(t_ns=int(t_ns), arrival_t_ns=int(arrival_t_ns), amplitudes=amp,
                   amplitude_sigma=amp_sigma_measured, phases_rad=phases,
                   floor_cov_xy=floor.cov_xy, poi_valid=valid, floor=floor, two_stage=pnp)
     if config.method == "paper":
         if pnp is None:
-            return VlpResult(method="paper", floor_points_m=floor.points_m, residuals=floor.residuals,
+            return VlpResult(method="paper", floor_points_m=floor_points, residuals=floor.residuals,
                              p_m=None, R_world_from_body=None, cov=None, reprojection_rms_px=np.nan,
                              accepted=False, shape_fit=floor.shape_fit, **common)
-        return VlpResult(method="paper", floor_points_m=floor.points_m, residuals=floor.residuals,
+        return VlpResult(method="paper", floor_points_m=floor_points, residuals=floor.residuals,
                          p_m=pnp.p_m, R_world_from_body=pnp.R_world_from_body, cov=pnp.cov,
                          reprojection_rms_px=pnp.reprojection_rms_px, accepted=pnp.accepted,
                          shape_fit=floor.shape_fit, **common)
@@ -242,7 +254,13 @@ class VlpEstimator:
     ``window_frames`` frames are in, else None."""
 
     def __init__(self, room: Room, camera: CameraModel, config: VlpConfig = VlpConfig(),
-                 model: LedModel | None = None):
+                 model: LedModel | None = None, *, pnp_warm_start: bool = False):
+        """``pnp_warm_start``: start each window's PnP refinement at the previous accepted
+        two-stage pose and skip SQPNP when that converges (``vlp.pose.solve_pnp``'s ``start``;
+        for a static or slow receiver solving every frame: ``tools.bench_vlp``).  Off by default:
+        the refinement's weights are frozen at its start, so the fixes then differ from a fresh
+        solve of the window by a fraction of sigma (``vlp.pose``), and the live stage's worker
+        copies carry back the floor warm start only."""
         self.room, self.camera, self.config = room, camera, config
         if model is None:
             self.model, self.calibration_free = resolve_led_model(room, config)
@@ -257,6 +275,7 @@ class VlpEstimator:
         self.correction = AmplitudeCorrection.for_camera(f, camera.exposure_s, camera.line_time_s,
                                                          config.poi_size_px, config.exposure_correction)
         self._freqs = f
+        self._omega = 2.0 * np.pi * np.asarray(f, float)  # rad/s, of ``timing_offset``
         self._noise_freqs = self.noise_bins * camera.rate_hz / config.window_frames
         if config.timing_correction:
             self._sdft = SlidingTimedDft(config.window_frames, np.concatenate([f, self._noise_freqs]),
@@ -275,6 +294,9 @@ class VlpEstimator:
         self._up_in_body: np.ndarray | None = None
         self.last_poi_means: np.ndarray | None = None  # (P,) of the last frame pushed
         self._up_sigma_rad = 0.02
+        self._pnp_setup = pnp_setup(camera)  # the camera's constants of every PnP solve
+        self.pnp_warm_start = bool(pnp_warm_start)
+        self._prev_pose: tuple[np.ndarray, np.ndarray] | None = None  # last accepted two-stage pose
 
     @property
     def floor_warm_start_xy(self) -> np.ndarray | None:
@@ -317,9 +339,11 @@ class VlpEstimator:
             t_s = (int(t_ns) - self._t0_ns) * 1e-9
             delta = 0.0
             if self._sdft.full:
-                k = len(self._freqs)
-                delta = float(timing_offset(x[None], np.array([t_s]), self._sdft.spectrum()[:, :k],
-                                            self._freqs, self._sdft.mean())[0])
+                # ``timing_offset`` of one frame, its per-call set-up done once (same steps)
+                B = self._sdft.spectrum_view()[:, : len(self._freqs)]
+                w = self._omega
+                C = np.concatenate([B, B * w], axis=0).T
+                delta = _timing_offset_one(x - self._sdft.mean(), t_s, C, w, len(x), 2)
                 lim = self.config.max_timing_offset_s
                 delta = min(max(delta, -lim), lim)
             self.last_timing_offset_s = delta
@@ -336,7 +360,8 @@ class VlpEstimator:
 
     def spectrum(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(amplitudes (P, K), amplitude_sigma (P, K), phases (P, K)) of the current window."""
-        B = self._sdft.spectrum()
+        sd = self._sdft
+        B = sd.spectrum_view() if hasattr(sd, "spectrum_view") else sd.spectrum()  # (read only here)
         k = len(self.led_bins)
         return amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction), np.angle(B[:, :k])
 
@@ -352,8 +377,13 @@ class VlpEstimator:
                                        arrival_t_ns=arrival, phases_rad=ph, undistorted=True,
                                        grid=self._grid,
                                        xy_init=self._prev_xy if self.config.floor_warm_start else None,
-                                       up_in_body=self._up_in_body, up_sigma_rad=self._up_sigma_rad)
+                                       up_in_body=self._up_in_body, up_sigma_rad=self._up_sigma_rad,
+                                       pnp_setup=self._pnp_setup,
+                                       pnp_start=self._prev_pose if self.pnp_warm_start else None)
         self._prev_xy = res.floor.xy_m if res.floor is not None and np.all(res.floor.valid) else None
+        if self.pnp_warm_start:
+            ts = res.two_stage
+            self._prev_pose = (ts.p_m, ts.R_world_from_body) if ts is not None and ts.accepted else None
         return res
 
 

@@ -17,7 +17,11 @@ Speed (issue 3): at 9 POIs x 4 LEDs numpy's per-call overhead is the cost, so ea
 evaluates the stacked [J | r] once and takes J^T J, J^T r and the cost from one batched product
 (``_lm``), the Lambertian law is written out without square roots (``_stacked``), and the final
 J^T J is reused for the covariance; tests/test_vlp_floorpoint_fast.py compares this to a plain
-per-POI LM to 1e-9.
+per-POI LM to 1e-9.  Since session 4 (the replay's 15 POIs x 3 grid starts): the grid costs are
+three small products on centred log-amplitudes (``_grid_gain_cost``, not (P, G, K) arrays), the
+best starts come from repeated argmin, rows that have stopped leave the LM's working set, and the
+stacked 3 x 3 solves / inverses call numpy's LAPACK gufuncs without the wrapper (``_solve3``,
+``_inv3``); tests/test_vlp_fast_paths.py compares each to the formulas it replaces.
 
 ``fit_calibration_free`` is eq. (8): equal C' for all LEDs, one spread (sigma, or the Lambertian
 order m) shared by every LED and POI of the window, fitted together with every POI's floor point
@@ -31,10 +35,16 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import least_squares
 
-from .ranging import (LOG_2PI, LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy,
+from .ranging import (LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy,
                       range_from_amplitude)
 
 _TINY = 1e-300
+try:  # the stacked LAPACK solvers behind numpy.linalg.solve / inv (no Python-level wrapper)
+    from numpy.linalg import _umath_linalg
+
+    _GUFUNC_SOLVE, _GUFUNC_INV = _umath_linalg.solve, _umath_linalg.inv
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    _GUFUNC_SOLVE = _GUFUNC_INV = None
 
 
 @dataclass(frozen=True)
@@ -89,11 +99,9 @@ def _residuals_jac(model: LedModel, y: np.ndarray, w: np.ndarray, theta: np.ndar
 
 def _lambertian_terms(model: LedModel) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """(c, (m + 3) / 2, h^2) per LED of a Lambertian model without multipath term, else None:
-    log A = c - (m + 3)/2 log(d^2 + h^2), c = log P + log(m + 1) - log 2 pi + (m + 1) log h."""
-    if model.kind != "lambertian" or model.correction is not None:
-        return None
-    m, h = model.shape, model.height_m
-    return np.log(model.scale) + np.log(m + 1.0) - LOG_2PI + (m + 1.0) * np.log(h), 0.5 * (m + 3.0), h * h
+    log A = c - (m + 3)/2 log(d^2 + h^2), c = log P + log(m + 1) - log 2 pi + (m + 1) log h.
+    Computed once per model (``LedModel.lambertian_terms``, cached)."""
+    return model.lambertian_terms
 
 
 def _stacked(model: LedModel, y: np.ndarray, w: np.ndarray, theta: np.ndarray, lam_terms=None) -> np.ndarray:
@@ -132,6 +140,15 @@ class FloorGrid:
     points_m: np.ndarray
     log_amplitude: np.ndarray
 
+    @cached_property
+    def centred(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(f'^T (K, G), (f'^2)^T (K, G), mean over LEDs (G,), f' (G, K)) with f' = log A minus
+        its mean over the LEDs at each grid point: the terms of ``_grid_gain_cost`` (cached)."""
+        f = np.asarray(self.log_amplitude, float)
+        fbar = f.mean(axis=1)
+        fc = f - fbar[:, None]
+        return np.ascontiguousarray(fc.T), np.ascontiguousarray((fc * fc).T), fbar, fc
+
 
 def make_floor_grid(model: LedModel, bounds_xy: np.ndarray, n_grid: int = 25, margin_m: float = 0.5) -> FloorGrid:
     """An n x n grid over the floor bounds (plus ``margin_m``) with the model evaluated on it."""
@@ -151,14 +168,45 @@ def _best_gain_cost(f: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.nda
     return lg, (w2 * (e - lg[..., None]) ** 2).sum(-1)
 
 
+def _grid_gain_cost(grid: FloorGrid, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_best_gain_cost`` on the whole grid (P, G) by products instead of (P, G, K) arrays.
+
+    A log gain absorbs a constant per POI and per grid point, so with y' = y - ybar (ybar the
+    w^2-weighted mean of the POI's used log-amplitudes) and f' = f - mean_k f (small numbers:
+    log-amplitude differences between LEDs), lg' = sum_k w^2 (y' - f') / sum_k w^2 and
+    cost = sum w^2 y'^2 - 2 (w^2 y') f'^T + w^2 (f'^2)^T - sum w^2 lg'^2 (the same values to
+    rounding; tests/test_vlp_fast_paths.py), lg = lg' + ybar - mean f.
+    """
+    fcT, fc2T, fbar, _ = grid.centred
+    w2 = w * w
+    sw = np.maximum(np.add.reduce(w2, axis=1), _TINY)[:, None]
+    ybar = np.add.reduce(w2 * y, axis=1) / sw[:, 0]  # unused amplitudes (w = 0) do not shift it
+    yc = y - ybar[:, None]
+    w2y = w2 * yc
+    lgc = (np.add.reduce(w2y, axis=1)[:, None] - w2 @ fcT) / sw
+    cost = w2 @ fc2T
+    cost -= 2.0 * (w2y @ fcT)
+    cost += np.add.reduce(w2y * yc, axis=1)[:, None]
+    cost -= sw * lgc * lgc
+    np.maximum(cost, 0.0, out=cost)
+    return lgc + (ybar[:, None] - fbar), cost
+
+
 def grid_start(model: LedModel, y: np.ndarray, w: np.ndarray, bounds_xy: np.ndarray,
                grid: FloorGrid | None = None, n_best: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ``n_best`` best (xy, log g, cost) per POI on the floor grid, shaped (P, n_best, …);
     the gain at its closed-form optimum.  n_best = 1 drops that axis."""
     grid = grid if grid is not None else make_floor_grid(model, bounds_xy)
-    lg, cost = _best_gain_cost(grid.log_amplitude[None], y, w)
-    best = np.argsort(cost, axis=1)[:, :n_best]
+    lg, cost = _grid_gain_cost(grid, y, w)
     idx = np.arange(len(y))[:, None]
+    if n_best <= 4:  # the n_best smallest in order, by repeated argmin (a few (P, G) passes)
+        best = np.empty((len(y), n_best), dtype=np.intp)
+        c = cost.copy()
+        for j in range(n_best):
+            best[:, j] = k = c.argmin(axis=1)
+            c[idx[:, 0], k] = np.inf
+    else:
+        best = np.argsort(cost, axis=1)[:, :n_best]
     xy, lgb, cb = grid.points_m[best], lg[idx, best], cost[idx, best]
     if n_best == 1:
         return xy[:, 0], lgb[:, 0], cb[:, 0]
@@ -187,9 +235,14 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
             f0 = lt[0] - lt[1] * np.log(np.square(xy0[:, None, :] - model.led_xy_m).sum(axis=-1) + lt[2])
         else:
             f0 = log_model_xy(model, xy0, _geometry(model, xy0)[1])
-        lg0, c0 = _best_gain_cost(f0[:, None, :], y, w)
-        lg0, c0 = lg0[:, 0], c0[:, 0]
-        warm_ok = bool(np.all(c0 <= 9.0 * np.maximum(np.sum(w > 0, axis=1), 1)))
+        # ``_best_gain_cost`` at one candidate per POI, on (P, K) arrays (the same sums)
+        w2 = w * w
+        e = y - f0
+        sw = np.maximum(np.add.reduce(w2, axis=1), _TINY)
+        lg0 = np.add.reduce(w2 * e, axis=1) / sw
+        e -= lg0[:, None]
+        c0 = np.add.reduce(w2 * (e * e), axis=1)
+        warm_ok = bool((c0 <= 9.0 * np.maximum(np.add.reduce(w > 0, axis=1), 1)).all())
     if warm_ok:
         theta, r, J, cost, JtJ = _lm(model, y, w, np.column_stack([xy0, lg0]), iterations)
         return _finish(model, a, w, theta, r, J, cost, JtJ=JtJ)
@@ -214,51 +267,90 @@ def _lm(model: LedModel, y, w, theta, iterations):
     cost by <= 1e-3 + 1e-9 cost (chi-square units: far below the noise).  J^T J, J^T r and the
     cost come from one product N = M^T M of the stacked M = [J | r] (``_stacked``), kept for
     the accepted point.  Returns (theta, r, J, cost, J^T J).
+
+    A stopped row never changes again, so it leaves the working set (rows still iterating are
+    gathered, the stopped ones written to the output as they stop): the same iterates per row
+    as iterating all rows to the last one's stop (tests/test_vlp_fast_paths.py).
     """
     lt = _lambertian_terms(model)
+    n = len(theta)
+    theta = np.array(theta, dtype=float)
     M = _stacked(model, y, w, theta, lt)
     N = np.matmul(M.transpose(0, 2, 1), M)  # (P, 4, 4) [[J^T J, J^T r], [r^T J, r^T r]]
-    cost = N[:, 3, 3]  # a view: N is replaced, never written, below
-    lam = np.full(len(theta), 1e-3)
-    done = np.zeros(len(theta), dtype=bool)
-    eye = np.eye(3)
+    out = None  # (theta, M, N) of every row once some have stopped; ``rows``: the working rows
+    rows = None
+    lam = np.full(n, 1e-3)
     for _ in range(iterations):
-        diag = np.diagonal(N, axis1=1, axis2=2)[:, :3]
-        A = N[:, :3, :3] + (lam[:, None] * diag + 1e-12 * (diag.max(axis=1, keepdims=True) + 1.0))[..., None] * eye
-        trial = theta - np.linalg.solve(A, N[:, :3, 3:])[..., 0]
+        Nf = N.reshape(-1, 16)
+        diag = Nf[:, 0:11:5]  # J^T J diagonal (a view)
+        reg = lam[:, None] * diag
+        reg += 1e-12 * (diag.max(axis=1, keepdims=True) + 1.0)
+        A = N[:, :3, :3].copy()
+        A.reshape(-1, 9)[:, 0:9:4] += reg
+        trial = theta - _solve3(A, N[:, :3, 3:])[..., 0]
         M2 = _stacked(model, y, w, trial, lt)
         N2 = np.matmul(M2.transpose(0, 2, 1), M2)
-        cost2 = N2[:, 3, 3]
-        better = (cost2 <= cost) & ~done
-        done |= np.abs(cost - cost2) <= 1e-3 + 1e-9 * cost
-        theta = np.where(better[:, None], trial, theta)
-        M = np.where(better[:, None, None], M2, M)
-        N = np.where(better[:, None, None], N2, N)
-        cost = N[:, 3, 3]
-        lam = np.where(better, lam * 0.2, lam * 10.0)
-        if done.all():
+        cost, cost2 = Nf[:, 15], N2[:, 3, 3]
+        better = cost2 <= cost
+        stop = np.abs(cost - cost2) <= 1e-3 + 1e-9 * cost
+        np.copyto(theta, trial, where=better[:, None])
+        np.copyto(M, M2, where=better[:, None, None])
+        np.copyto(N, N2, where=better[:, None, None])
+        if stop.all():
             break
-    return theta, M[..., 3], M[..., :3], cost, N[:, :3, :3]
+        lam *= np.where(better, 0.2, 10.0)
+        if stop.any():  # write the stopped rows out, keep iterating the others
+            if out is None:
+                out, rows = (theta.copy(), M.copy(), N.copy()), np.arange(n)
+            else:
+                out[0][rows], out[1][rows], out[2][rows] = theta, M, N
+            keep = ~stop
+            rows, theta, M, N, lam, y, w = rows[keep], theta[keep], M[keep], N[keep], lam[keep], y[keep], w[keep]
+    if out is not None:
+        out[0][rows], out[1][rows], out[2][rows] = theta, M, N
+        theta, M, N = out
+    return theta, M[..., 3], M[..., :3], N[:, 3, 3], N[:, :3, :3]
+
+
+def _solve3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """numpy.linalg.solve on stacks of small systems (n, 3, 3), (n, 3, 1): the same LAPACK
+    gufunc without the wrapper's per-call checks (a third of its cost at 9 POIs).  A singular
+    system gives NaN (a rejected LM trial) instead of raising."""
+    if _GUFUNC_SOLVE is None:
+        return np.linalg.solve(A, b)
+    with np.errstate(all="ignore"):
+        return _GUFUNC_SOLVE(A, b, signature="dd->d")
+
+
+def _inv3(A: np.ndarray) -> np.ndarray:
+    """numpy.linalg.inv on a stack (n, 3, 3) as ``_solve3``; NaN for a singular matrix."""
+    if _GUFUNC_INV is None:
+        try:
+            return np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            out = np.full(A.shape, np.nan)
+            for i in range(len(A)):
+                try:
+                    out[i] = np.linalg.inv(A[i])
+                except np.linalg.LinAlgError:
+                    pass
+            return out
+    with np.errstate(all="ignore"):
+        return _GUFUNC_INV(A, signature="d->d")
 
 
 def _finish(model, a, w, theta, r, J, cost, shape_fit=None, shape_sigma=None, cov_xy=None, JtJ=None):
-    n_used = np.sum(w > 0, axis=1)
-    valid = n_used >= 3
+    used = w > 0
+    valid = np.add.reduce(used, axis=1) >= 3
     if cov_xy is None:
         if JtJ is None:
             JtJ = np.matmul(np.transpose(J, (0, 2, 1)), J)
-        try:
-            cov_xy = np.linalg.inv(JtJ)[:, :2, :2]
-        except np.linalg.LinAlgError:  # some POI singular: one by one
-            cov_xy = np.full((len(theta), 2, 2), np.inf)
-            for i in np.flatnonzero(valid):
-                try:
-                    cov_xy[i] = np.linalg.inv(JtJ[i])[:2, :2]
-                except np.linalg.LinAlgError:
-                    valid[i] = False
-    finite = np.all(np.isfinite(cov_xy.reshape(len(theta), -1)), axis=1)
-    valid &= finite & np.all(np.isfinite(theta), axis=1)
-    residuals = np.where(w > 0, r, np.nan)
+        cov_xy = _inv3(JtJ)[:, :2, :2]  # NaN where singular: not valid, reported as inf
+    finite = np.isfinite(cov_xy.reshape(len(theta), -1)).all(axis=1)
+    if not finite.all():
+        cov_xy = np.where(np.isnan(cov_xy), np.inf, cov_xy)
+    valid &= finite & np.isfinite(theta).all(axis=1)
+    residuals = np.where(used, r, np.nan)
     return FloorFit(theta[:, :2].copy(), theta[:, 2].copy(), cov_xy, residuals, valid, a,
                     model, cost, shape_fit, shape_sigma)
 

@@ -56,7 +56,7 @@ def poi_means(frame: np.ndarray, layout: PoiLayout, lut: np.ndarray | None = Non
     ``patch_index`` (one gather instead of P slices).
     """
     if index is not None:
-        px = np.ravel(frame)[index]
+        px = np.ravel(frame).take(index)  # = np.ravel(frame)[index], a faster gather
         if lut is None:
             return px.mean(axis=1)
         if px.dtype == np.uint8 and lut.shape == (256,) and lut.dtype == np.float64:

@@ -23,8 +23,17 @@ product (``_Projection``); the weighted normal equations, gradient and chi-squar
 fallback.  The iterations, step control and results are those of the plain formulas above
 (tests/test_vlp_pose_fast.py compares them to rounding).
 
+``pnp_setup(camera)`` holds those constants for many solves (``VlpEstimator`` builds it once).
+
 The reprojection check is ours: the unweighted RMS of the refined pixel residuals; a pose above
 ``max_rms_px`` is returned with ``accepted`` False.
+
+Warm start (``solve_pnp(start=)``, opt-in, ``VlpEstimator(pnp_warm_start=True)``): the refinement
+runs from a given pose (the previous window's) and SQPNP is skipped when it converges.  Because
+the weights are frozen at the start pose, the two starts do not end at the same point: on the
+bench's static scene the warm fixes sit 0.2-0.3 sigma from the SQPNP-started ones (covariances
+within ~15 %), and were no better against the truth (out/s4-vlpfast/warm_eval.txt), so the
+default keeps SQPNP in every window.
 """
 from __future__ import annotations
 
@@ -121,6 +130,8 @@ class _Projection:
     c_m: np.ndarray  # (3,) R_cb t_bc
     neg_skew_R_cb: np.ndarray  # (3, 9): v -> vec(-[v]_x R_cb)
     T_template: np.ndarray  # (6, 6) the constant blocks of T
+    neg_c_m: np.ndarray | None = None  # (3,) -c_m
+    T_body_from_camera: np.ndarray | None = None  # (4, 4) of the camera it was built for
 
     @staticmethod
     def of(camera: CameraModel) -> "_Projection":
@@ -128,8 +139,14 @@ class _Projection:
         R_cb = T_bc[:3, :3].T.copy()
         T = np.zeros((6, 6))
         T[:3, 3:] = -R_cb
-        return _Projection(camera.K, R_cb, R_cb @ T_bc[:3, 3],
-                           -(_SKEW.reshape(3, 3, 3) @ R_cb).reshape(3, 9), T)
+        c = R_cb @ T_bc[:3, 3]
+        return _Projection(camera.K, R_cb, c, -(_SKEW.reshape(3, 3, 3) @ R_cb).reshape(3, 9), T, -c, T_bc)
+
+
+def pnp_setup(camera: CameraModel) -> _Projection:
+    """What ``solve_pnp`` derives from the camera alone (intrinsics, body-camera transform), to
+    build once and pass as ``solve_pnp(..., setup=)`` when solving many windows of one camera."""
+    return _Projection.of(camera)
 
 
 def _terms(pr: _Projection, p_m: np.ndarray, R_wb: np.ndarray, Pw: np.ndarray, uv_flat: np.ndarray) -> np.ndarray:
@@ -137,9 +154,10 @@ def _terms(pr: _Projection, p_m: np.ndarray, R_wb: np.ndarray, Pw: np.ndarray, u
     residuals r = pi(X_c) - uv (``uv_flat`` (2P,) undistorted pixels); see ``_Projection``."""
     A = pr.R_cb @ R_wb.T  # R_cw
     Ap = A @ p_m
-    img, jac = cv2.projectPoints(Pw @ A.T, _ZERO3, -Ap - pr.c_m, pr.K, None)
+    neg_c = pr.neg_c_m if pr.neg_c_m is not None else -pr.c_m
+    img, jac = cv2.projectPoints(Pw @ A.T, _ZERO3, neg_c - Ap, pr.K, None)  # t = -Ap - c
     T = pr.T_template.copy()
-    T[3:, :3] = -A
+    np.negative(A, out=T[3:, :3])
     T[3:, 3:] = (Ap @ pr.neg_skew_R_cb).reshape(3, 3)
     Jr = np.empty((len(uv_flat), 7))
     np.matmul(jac[:, :6], T, out=Jr[:, :6])
@@ -158,7 +176,7 @@ def _residuals_jacobians(camera, p_m, R_wb, Pw, uv):
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula Exp(phi) (Sola 2017 eq. 77) on floats: I + a [phi]_x + b [phi]_x^2,
     [phi]_x^2 = phi phi^T - |phi|^2 I (hot loop; numpy and scipy are slower at 3 x 3)."""
-    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    x, y, z = np.asarray(phi, dtype=float).ravel().tolist()
     t2 = x * x + y * y + z * z
     th = math.sqrt(t2)
     if th < 1e-8:
@@ -172,6 +190,7 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
 
 
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_PNP_FLAGS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "iterative": cv2.SOLVEPNP_ITERATIVE, "ippe": cv2.SOLVEPNP_IPPE}
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:
@@ -213,13 +232,17 @@ def refine_pose(camera: CameraModel, p_m: np.ndarray, R_world_from_body: np.ndar
 
 
 def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_flat: np.ndarray,
-            Jr: np.ndarray, floor_cov_xy, pixel_sigma_px: float, iterations: int):
+            Jr: np.ndarray, floor_cov_xy, pixel_sigma_px: float, iterations: int,
+            status: list | None = None):
     """``refine_pose`` from ``Jr`` = ``_terms`` at (p, R).
 
     With Jr = [J | r], one product Jr^T W Jr = [[H, g], [g^T, chi2]] gives the normal matrix
     H = J^T W J, the gradient g = J^T W r and chi2 = r^T W r together (W block-diagonal, 2 x 2
-    per POI).
+    per POI).  ``status`` (a list) gets whether the iterations converged: a step gained at most
+    the stopping tolerance, 1e-2 + 1e-6 chi2 (or the full step changed chi2 by no more than that
+    and no shorter step lowered it: already at the minimum).
     """
+    converged = False
     n = len(Pw)
     covF = None if floor_cov_xy is None else np.asarray(floor_cov_xy, float)
     s2 = float(pixel_sigma_px) ** 2
@@ -231,69 +254,90 @@ def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_fl
         else:
             J_F = Jr[:, :2].reshape(n, 2, 2)  # the sign cancels in J_F Sigma J_F^T
             S = J_F @ covF @ np.transpose(J_F, (0, 2, 1))
-        S[:, 0, 0] += s2
-        S[:, 1, 1] += s2
+        S.reshape(n, 4)[:, ::3] += s2  # the diagonal of each 2 x 2
         return _inv2(S)
 
-    def normal(Jr, W):
-        N = Jr.T @ (W @ Jr.reshape(n, 2, 7)).reshape(-1, 7)  # (7, 7)
-        return N[:6, :6], N[:6, 6], float(N[6, 6])
+    def normal(Jr, W):  # (7, 7) [[H, g], [g^T, chi2]]
+        return Jr.T @ (W @ Jr.reshape(n, 2, 7)).reshape(-1, 7)
 
     # The weights are frozen during the iterations (re-evaluated at the end): letting them
     # follow the pose turns Gauss-Newton into a slow fixed-point iteration.
     W = weights(Jr)
-    H, g, chi2 = normal(Jr, W)
+    N = normal(Jr, W)
+    chi2 = float(N[6, 6])
     for _ in range(iterations):
+        H, g = N[:6, :6], N[:6, 6]
         Hr = H.copy()
         Hr.flat[::7] += 1e-9 * (float(H.trace()) / 6.0 + 1e-12)  # H + reg, reg = 1e-9 (tr H / 6 + 1e-12) I
         try:
             step = -_solve_spd(Hr, g)
         except np.linalg.LinAlgError:
             break
+        tol = 1e-2 + 1e-6 * chi2  # chi-square units: further gains are noise
         for _halving in range(6):  # backtracking: large floor-point noise makes the problem curved
             p2, R2 = p + step[:3], R @ so3_exp(step[3:])
             Jr2 = _terms(pr, p2, R2, Pw, uv_flat)
-            H2, g2, chi2_2 = normal(Jr2, W)
+            N2 = normal(Jr2, W)
+            chi2_2 = float(N2[6, 6])
             if chi2_2 <= chi2:
                 break
+            if _halving == 0:
+                converged = abs(chi2_2 - chi2) <= tol
             step = 0.5 * step
         if not chi2_2 <= chi2:
             break
-        done = chi2 - chi2_2 <= 1e-2 + 1e-6 * chi2  # chi-square units: further gains are noise
-        p, R, Jr, H, g, chi2 = p2, R2, Jr2, H2, g2, chi2_2
+        converged = done = chi2 - chi2_2 <= tol
+        p, R, Jr, N, chi2 = p2, R2, Jr2, N2, chi2_2
         if done:
             break
     # information with the weights at the solution
-    H = normal(Jr, weights(Jr))[0]
+    H = normal(Jr, weights(Jr))[:6, :6]
     try:
         cov = _inv_spd(np.ascontiguousarray(H))
     except np.linalg.LinAlgError:
         cov = np.full((6, 6), np.inf)
     cov = 0.5 * (cov + cov.T)
+    if status is not None:
+        status.append(converged)
     return p, R, cov, Jr[:, 6].reshape(n, 2)
 
 
 def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.ndarray, *,
               floor_cov_xy: np.ndarray | None = None, method: str = "sqpnp",
               pixel_sigma_px: float = 1.0, max_rms_px: float = 60.0,
-              undistorted: bool = False, refine_iterations: int = 10) -> PoseFit | None:
+              undistorted: bool = False, refine_iterations: int = 10,
+              setup: _Projection | None = None,
+              start: tuple[np.ndarray, np.ndarray] | None = None) -> PoseFit | None:
     """eq. (10-12) + refinement + reprojection check; None with fewer than 4 points or no solution.
 
-    ``pixels_px`` are raw (distorted) pixels unless ``undistorted``.
+    ``pixels_px`` are raw (distorted) pixels unless ``undistorted``; ``setup``: ``pnp_setup(camera)``
+    built once (else derived from ``camera`` here).
+
+    ``start`` (p_m, R_world_from_body), e.g. the previous window's pose of a static receiver:
+    the refinement runs from it first, and its result is returned when the iterations converge
+    (``_refine``'s stopping rule), the camera is above the floor and the reprojection check
+    passes; otherwise (and without ``start``) SQPNP / ITERATIVE gives the start as usual.  The
+    weights are frozen at the start pose, so the two starts end a fraction of sigma apart (module
+    docstring).
     """
     Pw = np.ascontiguousarray(np.asarray(floor_points_m, dtype=np.float64).reshape(-1, 3))
     n = len(Pw)
     if n < 4:
         return None
     uv = np.asarray(pixels_px, float) if undistorted else undistort_pixels(camera, pixels_px)
-    flag = {"sqpnp": cv2.SOLVEPNP_SQPNP, "iterative": cv2.SOLVEPNP_ITERATIVE,
-            "ippe": cv2.SOLVEPNP_IPPE}[method]
-    pr = _Projection.of(camera)
+    flag = _PNP_FLAGS[method]
+    pr = setup if setup is not None else _Projection.of(camera)
+    T_bc = pr.T_body_from_camera if pr.T_body_from_camera is not None else camera.T_body_from_camera
     centre = np.zeros(3)  # centred object points: better conditioned
     centre[:2] = np.add.reduce(Pw[:, :2], axis=0) / n
     Pc = Pw - centre
     img = np.ascontiguousarray(uv.reshape(-1, 1, 2))
     uv_flat = img.reshape(-1)
+    if start is not None and refine_iterations > 0:
+        fit = _refine_from(pr, T_bc, np.asarray(start[0], float), np.asarray(start[1], float), Pw, uv_flat,
+                           floor_cov_xy, pixel_sigma_px, refine_iterations, max_rms_px)
+        if fit is not None:
+            return fit
     candidates = []
     for f in (flag, cv2.SOLVEPNP_IPPE):  # IPPE (planar, both solutions) when the first one fails
         try:
@@ -306,7 +350,7 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
             c_w = centre - R_wc @ tv.reshape(3)
             if not c_w[2] > 0:
                 continue  # a mirror below the floor
-            p, R = body_from_camera_pose(R_wc, c_w, camera.T_body_from_camera)
+            p, R = body_from_camera_pose(R_wc, c_w, T_bc)
             Jr = _terms(pr, p, R, Pw, uv_flat)
             rms0 = _rms(Jr[:, 6])
             if math.isfinite(rms0):
@@ -320,6 +364,21 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
     rms = _rms(r.reshape(-1))
     ok = bool(math.isfinite(rms) and rms <= max_rms_px and np.isfinite(cov).all())
     return PoseFit(p, R, cov, rms, r, ok, n)
+
+
+def _refine_from(pr, T_bc, p0, R0, Pw, uv_flat, floor_cov_xy, pixel_sigma_px, iterations, max_rms_px):
+    """``solve_pnp``'s warm path: the refinement from (p0, R0); the fit when it converged with
+    the camera above the floor and an accepted reprojection RMS, else None."""
+    Jr0 = _terms(pr, p0, R0, Pw, uv_flat)
+    if not math.isfinite(_rms(Jr0[:, 6])):
+        return None
+    status: list = []
+    p, R, cov, r = _refine(pr, p0, R0, Pw, uv_flat, Jr0, floor_cov_xy, pixel_sigma_px, iterations, status)
+    rms = _rms(r.reshape(-1))
+    camera_z = p[2] + R[2] @ T_bc[:3, 3]
+    if status[0] and camera_z > 0 and math.isfinite(rms) and rms <= max_rms_px and np.isfinite(cov).all():
+        return PoseFit(p, R, cov, rms, r, True, len(Pw))
+    return None
 
 
 def _rms(r_flat: np.ndarray) -> float:

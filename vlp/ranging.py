@@ -25,6 +25,7 @@ over all POIs of a window (each POI keeping its own gain and floor point; ``vlp.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -56,6 +57,16 @@ class LedModel:
 
     def __len__(self) -> int:
         return len(self.scale)
+
+    @cached_property
+    def lambertian_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(c, (m + 3) / 2, h^2) per LED of a Lambertian model without multipath term, else None:
+        log A = c - (m + 3)/2 log(d^2 + h^2), c = log P + log(m + 1) - log 2 pi + (m + 1) log h
+        (``vlp.floorpoint``'s written-out law; computed on first use, the model being frozen)."""
+        if self.kind != "lambertian" or self.correction is not None:
+            return None
+        m, h = self.shape, self.height_m
+        return np.log(self.scale) + np.log(m + 1.0) - LOG_2PI + (m + 1.0) * np.log(h), 0.5 * (m + 3.0), h * h
 
     def with_shape(self, shape: float | np.ndarray) -> "LedModel":
         return replace(self, shape=np.broadcast_to(np.asarray(shape, float), self.scale.shape).copy())

@@ -391,10 +391,14 @@ class SlidingTimedDft(_FrameWindow):
 
     def spectrum(self) -> np.ndarray:
         """(P, M) B of ``timed_dft`` over the window (cached until the next push / retime)."""
+        return self.spectrum_view().copy()
+
+    def spectrum_view(self) -> np.ndarray:
+        """``spectrum()`` without the copy: the cached array itself, read-only by contract."""
         if not self.full:
             raise ValueError(f"sliding DFT holds {self._count} of {self.n_window} frames")
         if self._B is None:
             G = self._G
             coef = _solve_spd(G[:, : self._m], G[:, self._m:])
             self._B = _coefficients_to_B(coef, self._n_freq)
-        return self._B.copy()
+        return self._B
