@@ -14,28 +14,17 @@ from vlp.floorpoint import (_best_gain_cost, _finish, _grid_gain_cost, _inv3, _l
 from vlp.intensity import poi_means
 from vlp.pose import _refine, _terms, pnp_setup, project_body, solve_pnp
 from vlp.poi import layout_from_config
-from vlp.ranging import LedModel, log_model
+from vlp.ranging import log_model
 from vlp.spectrum import timing_offset
 from vlp.synthetic import paper_camera, paper_room, pose_from_ypr_deg, render_frames
 
-_LED_XY = np.array([[0.8, 0.6], [2.6, 0.7], [0.9, 2.4], [2.7, 2.5]])
-_H = np.array([2.9, 3.0, 2.95, 3.05])
+from floorcases import floor_problem, led_model
 
-
-def _model(kind="lambertian"):
-    if kind == "lambertian":
-        return LedModel("lambertian", np.array([1.0, 1.3, 0.8, 1.1]), np.array([1.0, 1.5, 0.8, 2.0]), _H, _LED_XY)
-    return LedModel("sech", np.array([1.0, 1.3, 0.8, 1.1]), np.array([0.6, 0.5, 0.7, 0.55]), _H, _LED_XY)
+_model = led_model
 
 
 def _problem(model, rng, n_poi=15, rel_noise=0.03):
-    xy = rng.uniform([0.2, 0.2], [3.3, 3.1], (n_poi, 2))
-    lg = rng.normal(0.0, 0.5, n_poi)
-    d = np.linalg.norm(xy[:, None, :] - model.led_xy_m, axis=-1)
-    a = np.exp(lg[:, None] + log_model(model, d)) * (1.0 + rel_noise * rng.standard_normal((n_poi, len(model))))
-    sig = np.full(a.shape, rel_noise * np.median(a))
-    sig[0, 3] = 10.0 * a[0, 3]  # one amplitude below min_snr
-    return a, sig
+    return floor_problem(model, rng, n_poi, rel_noise)[2:]
 
 
 def _lm_all_rows(model, y, w, theta, iterations):

@@ -6,28 +6,13 @@ import numpy as np
 
 from vlp.floorpoint import (_lambertian_terms, _lm, _stacked, amplitude_weights, make_floor_grid,
                             solve_floor_points)
-from vlp.ranging import LedModel, dlog_dxy, log_model, nominal_lambertian_model, uniform_model
+from vlp.ranging import dlog_dxy, log_model, nominal_lambertian_model, uniform_model
 from vlp.synthetic import paper_room
 
-_LED_XY = np.array([[0.8, 0.6], [2.6, 0.7], [0.9, 2.4], [2.7, 2.5]])
-_H = np.array([2.9, 3.0, 2.95, 3.05])
+from floorcases import floor_problem, led_model
 
-
-def _model(kind="lambertian"):
-    if kind == "lambertian":
-        return LedModel("lambertian", np.array([1.0, 1.3, 0.8, 1.1]), np.array([1.0, 1.5, 0.8, 2.0]), _H, _LED_XY)
-    return LedModel("sech", np.array([1.0, 1.3, 0.8, 1.1]), np.array([0.6, 0.5, 0.7, 0.55]), _H, _LED_XY)
-
-
-def _problem(model, rng, n_poi=9, rel_noise=0.02):
-    """Amplitudes of random floor points at random gains with multiplicative noise; some dropped."""
-    xy = rng.uniform([0.2, 0.2], [3.3, 3.1], (n_poi, 2))
-    lg = rng.normal(0.0, 0.5, n_poi)
-    d = np.linalg.norm(xy[:, None, :] - model.led_xy_m, axis=-1)
-    a = np.exp(lg[:, None] + log_model(model, d)) * (1.0 + rel_noise * rng.standard_normal((n_poi, len(model))))
-    sig = np.full(a.shape, rel_noise * np.median(a))
-    sig[0, 3] = 10.0 * a[0, 3]  # below min_snr: weight 0 (a missing amplitude)
-    return xy, lg, a, sig
+_model = led_model
+_problem = floor_problem
 
 
 def _plain_residuals(model, y, w, theta):
