@@ -59,6 +59,11 @@ def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
     text = cmd_experiment_walks.table(result)
     assert "vlp               0.500         7.25              -             9.00" in text
     assert "worst material p90 [m]: fused_gated=0.400" in text and "targets met: x=False" in text
+    scores = [{"true_positive": 9, "false_positive": 1, "false_negative": 0},
+              {"true_positive": 0, "false_positive": 0, "false_negative": 3}]
+    pooled = shadow_walk.pool_gate_scores(scores)
+    assert pooled["precision"] == 0.9 and pooled["recall"] == 0.75
+    assert "precision 0.900 recall 0.750" in cmd_experiment_walks.table(dict(result, gate_vs_truth_pooled=pooled))
     seen = {}
 
     def fake(name, **kw):
@@ -72,7 +77,7 @@ def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
     args = parser.parse_args(["shadow-walk", "--json", str(out), "--room", "R.yaml", "--seeds", "2"])
     assert cmd_experiment_walks.run(args) == 0
     assert seen == {"name": "shadow-walk", "seed": 0, "quick": False, "out_dir": None, "room": "R.yaml",
-                    "ranging": "oracle_fixtures", "seeds": 2, "recordings": None}
+                    "ranging": "oracle_fixtures", "seeds": 2, "recordings": None, "receiver": "tracker"}
     back = json.loads(out.read_text())
     assert back["summary_median_over_seeds"]["fused_gated"]["horizontal_p90_m"] is None  # NaN -> null
     # `refrec experiment`'s own parser lacks the walk-only options: their defaults are used
@@ -81,3 +86,52 @@ def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
     assert seen["room"] is None and seen["seeds"] == 3 and seen["name"] == "materials-walk"
     assert cmd_experiment_walks.run(parser.parse_args(["shadow-walk", "--json", str(out), "--seeds", "0"])) == 2
     capsys.readouterr()
+
+
+def test_receivers_are_the_tracker_vlp_and_the_paper_grid():
+    """``receiver="tracker"`` (default) is ``tools.pipeline.tracker_vlp_config`` at the walks' hop,
+    so the experiments' ``fused`` is the estimator ``refrec replay`` gives; ``"paper"`` the
+    paper's receiver; the gate covers the receiver's POIs."""
+    from dataclasses import replace
+
+    from datasets.records import Led, Room
+    from tools.pipeline import tracker_vlp_config
+    from vlp.config import VlpConfig
+
+    room = Room(2.6, np.array([[0.0, 0.0], [4.0, 4.0]]),
+                tuple(Led(i, np.array([x, y, 2.6]), f) for i, (x, y, f) in
+                      enumerate([(1.0, 0.5, 101.0), (1.0, 3.0, 106.0), (3.2, 0.5, 113.0), (3.2, 3.0, 120.0)])))
+    got, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None)
+    assert got is room and cfg == replace(tracker_vlp_config(), hop=shadow_walk.VLP_HOP)
+    assert (cfg.poi_layout, cfg.model, cfg.floor_warm_start) == ("spread:5x3", "lambertian", False)
+    _, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None, receiver="paper")
+    assert cfg == VlpConfig(hop=shadow_walk.VLP_HOP)
+    g = shadow_walk.default_gating(shadow_walk.receiver_config("tracker"))
+    assert (g.candidate_layout, g.n_select, g.place) == ("spread:5x3", 15, False)
+    g = shadow_walk.default_gating(shadow_walk.receiver_config("paper"))
+    assert (g.candidate_layout, g.n_select) == ("paper3x3", 9)
+    assert [shadow_walk.layout_size(s) for s in ("paper3x3", "grid:5", "spread:5x3")] == [9, 25, 15]
+    with pytest.raises(ConfigError, match="receiver must be"):
+        shadow_walk.receiver_config("phone")
+
+
+def test_common_span_scores_only_the_instants_both_tracks_cover():
+    from types import SimpleNamespace
+
+    def err(t0, n, h):
+        t = np.arange(t0, t0 + n, dtype=np.int64)
+        return SimpleNamespace(assoc=SimpleNamespace(t_ns=t), horizontal_m=np.asarray(h, float),
+                               err_ypr_deg=np.column_stack([np.asarray(h, float) * 10, np.zeros(n), np.zeros(n)]))
+
+    # "b" starts 5 samples earlier with 5 large errors; over the common span both are 0.1 m
+    errs = {"a": err(5, 10, np.full(10, 0.1)), "b": err(0, 15, np.r_[np.full(5, 3.0), np.full(10, 0.1)])}
+    scores = {"a": {}, "b": {}}
+    shadow_walk.add_common_span(scores, errs, ("a", "b"), mask_fn=lambda t: t >= 10)
+    for n in ("a", "b"):
+        assert scores[n]["common_n"] == 10
+        assert scores[n]["common_horizontal_p90_m"] == pytest.approx(0.1)
+        assert scores[n]["common_yaw_p90_deg"] == pytest.approx(1.0)
+        assert scores[n]["common_segment_horizontal_p90_m"] == pytest.approx(0.1)
+    empty = {"a": {}}
+    shadow_walk.add_common_span(empty, {"a": errs["a"]}, ("a", "b"))
+    assert empty == {"a": {}}  # one track missing: nothing added

@@ -35,6 +35,40 @@ def test_filter_predictor_refuses_unsure_or_outside_poses():
     assert pred(2) is None and pred(3) is None and pred(4) is None
 
 
+def test_filter_predictor_holds_the_last_pose_past_the_extrapolation_limit():
+    """``hold_s``: beyond the filter's extrapolation limit (no step for ``max_extrapolation_s``)
+    the position of the limit instant is held, the attitude turned by the AHRS since then."""
+    from scipy.spatial.transform import Rotation
+
+    from fusion.pdr_filter import PdrPose
+
+    class _Stopped:
+        t_last_step_ns = 10_000_000_000
+        max_extrapolation_s = 1.0
+
+        def ahrs_at(self, t_ns):  # the phone turns at 0.5 rad/s about the vertical
+            return Rotation.from_euler("z", 0.5 * t_ns * 1e-9).as_matrix()
+
+        def pose_at(self, t_ns):
+            if t_ns > self.t_last_step_ns + self.max_extrapolation_s * 1e9:
+                return None
+            R = Rotation.from_euler("z", 0.3) * Rotation.from_matrix(self.ahrs_at(t_ns))  # heading offset 0.3
+            return PdrPose(np.array([1.0, 2.0, 1.1]), R.as_matrix(), np.eye(2) * 0.01)
+
+    pred = FilterPredictor(max_sigma_m=0.5, hold_s=3.0)
+    pred.filter = _Stopped()
+    p, R = pred(12_500_000_000)  # 1.5 s past the limit at 11 s
+    np.testing.assert_array_equal(p, [1.0, 2.0, 1.1])
+    np.testing.assert_allclose(R, Rotation.from_euler("z", 0.3 + 0.5 * 12.5).as_matrix(), atol=1e-12)
+    assert pred(14_000_000_001) is None  # past the hold
+    assert FilterPredictor(max_sigma_m=0.5)._held_pose(12_500_000_000) is None
+    no_hold = FilterPredictor(max_sigma_m=0.5)
+    no_hold.filter = _Stopped()
+    assert no_hold(12_500_000_000) is None
+    with pytest.raises(ConfigError):
+        GatingConfig(prediction_hold_s=-1.0)
+
+
 def test_gating_config_is_validated():
     with pytest.raises(ConfigError):
         GatingConfig(n_select=3)
@@ -84,6 +118,16 @@ def test_ungated_loop_is_run_pdr_fused_on_the_same_fixes(short_walk):
     offline = run_pdr_fused(rec.imu, run.fixes)
     np.testing.assert_array_equal(run.fused.p_m, offline.trajectory.p_m)
     np.testing.assert_array_equal(run.filter_result.step_state, offline.step_state)
+    assert run.filter_result.logs == offline.logs
+    # the same with replay's hand-held filter (stop-aware steps, fixes split into the steps)
+    from tools.pipeline import ReplayConfig
+
+    fcfg = replace(ReplayConfig().pdr_filter, max_tilt_error_rad=None)  # (no fix of this 3-s walk passes the tilt check)
+    assert fcfg.stop_model and fcfg.split_steps_at_fixes
+    run = run_gated_fusion(rec, rec.room, VlpConfig(hop=10), fcfg, off)
+    assert len(run.fixes) >= 2
+    offline = run_pdr_fused(rec.imu, run.fixes, None, fcfg)
+    np.testing.assert_array_equal(run.fused.p_m, offline.trajectory.p_m)
     assert run.filter_result.logs == offline.logs
 
 
@@ -159,3 +203,29 @@ def test_replay_fused_vlp_aided_is_the_aided_loop(short_walk):
     assert again.fused_vlp == "aided" and again.aided == rc.aided
     with pytest.raises(ConfigError):
         ReplayConfig(fused_vlp="oracle")
+
+
+def test_tracker_receiver_gate_off_is_the_replay_vlp(short_walk):
+    """With the tracker's VLP (``tools.pipeline.tracker_vlp_config``: 15 spread POIs, generalized
+    Lambertian, no floor warm start) and every gate off, the gated loop's VLP results are bit for
+    bit ``run_vlp``'s (what ``refrec replay`` solves), and every window logs all 15 POIs."""
+    from tools.experiments.shadow_walk import room_with_fixtures
+    from tools.pipeline import tracker_vlp_config
+    from vlp.estimator import run_vlp
+    from vlp.gated import tracker_gating
+
+    rec = short_walk
+    room = room_with_fixtures(rec.room, "paper-walk")
+    cfg = replace(tracker_vlp_config(), hop=10, ranging="nominal")
+    off = replace(tracker_gating(), predict=False, materials=False)
+    run = run_gated_fusion(rec, room, cfg, None, off)
+    _, plain = run_vlp(rec, room, cfg)
+    assert len(run.results) == len(plain) == 1 + (len(rec.frames) - 50) // 10
+    assert sum(r.accepted for r in plain) >= 1
+    for a, b in zip(run.results, plain):
+        assert a.accepted == b.accepted and a.t_ns == b.t_ns
+        np.testing.assert_array_equal(a.amplitudes, b.amplitudes)
+        if b.p_m is not None:
+            np.testing.assert_array_equal(a.p_m, b.p_m)
+    assert all(log.gated.shape == (15, 4) and not log.gated.any() and np.array_equal(log.poi_index, np.arange(15))
+               for log in run.logs)

@@ -50,13 +50,19 @@ def test_body_sits_behind_the_phone_opposite_its_heading():
 
 
 @pytest.fixture(scope="module")
-def shadow_set():
-    """Truth and noisy amplitudes for 30 hand-held poses in the paper room (walls on)."""
+def noise_free_world():
     sc = load_scenario("paper-walk")
     sc = replace(sc, camera=replace(sc.camera, noise=False))
-    world = World(sc)
-    cam = camera_model(sc)
-    lay = layout_from_config("grid:5", 32, cam.resolution)
+    return World(sc), camera_model(sc)
+
+
+@pytest.fixture(scope="module", params=["grid:5", "spread:5x3"])
+def shadow_set(request, noise_free_world):
+    """Truth and noisy amplitudes for 30 hand-held poses in the paper room (walls on), on the
+    5 x 5 candidate grid and on the tracker's 15 POIs spread over the image
+    (``tools.pipeline.tracker_vlp_config``)."""
+    world, cam = noise_free_world
+    lay = layout_from_config(request.param, 32, cam.resolution)
     uv = undistort_pixels(cam, lay.patch_centers_px)
     rng = np.random.default_rng(0)
     T = cam.exposure_s
@@ -185,3 +191,38 @@ def test_reasons_first_wins_and_counts():
     assert precision_recall(gated, b, ~b) == (1.0, 1.0)
     with pytest.raises(Exception):
         combine_reasons([("bogus", a)], (2, 3))
+
+
+def test_window_prediction_needs_min_window_samples_instants():
+    """``ShadowConfig.min_window_samples``: a window whose instants the predictor covers fewer
+    times than this gets no body-model prediction (``GateLog.predicted_fraction`` None)."""
+    from vlp.config import VlpConfig
+    from vlp.gated import GatedVlpEstimator, GatingConfig
+
+    with pytest.raises(Exception):
+        ShadowConfig(min_window_samples=6)
+    from datasets.records import Led, Room
+
+    room = Room(2.6, np.array([[-0.5, -0.5], [4.5, 4.5]]),
+                tuple(Led(i, np.array([x, y, 2.6]), f, power=1.0, lambertian_m=1.0) for i, (x, y, f) in
+                      enumerate([(1.0, 0.5, 101.0), (1.0, 3.0, 106.0), (3.2, 0.5, 113.0), (3.2, 3.0, 120.0)])))
+    cam = camera_model(load_scenario("paper-walk"))
+    R = matrix_from_euler_ypr(0.0, np.radians(28.0), 0.0)
+    t_ns = (np.arange(50) * 1e9 / cam.rate_hz).astype(np.int64)
+    rng = np.random.default_rng(0)
+    x = 100.0 + rng.standard_normal((50, 15))
+    got = {}
+    for k in (2, 3):  # the predictor knows the first k of the window's 5 instants
+        limit = int(np.linspace(t_ns[0], t_ns[-1], 5)[k - 1])
+        pred = lambda t, limit=limit: (np.array([2.0, 1.0, 1.15]), R) if t <= limit else None  # noqa: E731
+        gating = GatingConfig(candidate_layout="spread:5x3", n_select=15, materials=False,
+                              shadow=ShadowConfig(min_window_samples=3))
+        est = GatedVlpEstimator(room, cam, VlpConfig(poi_layout="spread:5x3", ranging="nominal", model="lambertian"),
+                                gating, predictor=pred)
+        for i in range(50):
+            est.push_intensities(int(t_ns[i]), x[i])
+        got[k] = est.last_log.predicted_fraction
+    assert got[2] is None
+    assert got[3] is not None and got[3].shape == (15, 4)
+    # the fraction is over the predicted instants only (0, 1/3, 2/3 or 1)
+    np.testing.assert_allclose(np.round(got[3] * 3), got[3] * 3, atol=1e-12)

@@ -5,7 +5,9 @@ the walker: the paper's Section 5.4 failure), frames rendered in memory from 2.0
 the walk (seed 3).  Both estimators get the same frames and the same ranging model (nominal
 Lambertian with the simulator's fixture parameters, a stand-in for a calibrated room); the gated
 one gets the true pose 5 cm and 2 deg off as its "filter prediction".  The simulator's occlusion
-(true pose, true heading) says which pairs are blocked.
+(true pose, true heading) says which pairs are blocked.  Two receivers on the same frames: the
+paper's 3 x 3 grid (``VlpConfig``) and the tracker's 15 spread POIs with its gate
+(``tools.pipeline.tracker_vlp_config``, ``vlp.gated.tracker_gating``).
 """
 from __future__ import annotations
 
@@ -23,30 +25,36 @@ from vlp.joint import floor_points_from_pose
 
 
 @pytest.fixture(scope="module")
-def walk_run():
+def walk_frames():
     ww = seeded_walk_world(3)
     path, world, cam, room, rng_cam = ww.path, ww.world, ww.cam, ww.room, ww.rng_cam
-    cfg = VlpConfig(hop=10, ranging="nominal", model="lambertian")
     t = 2.0 + np.arange(100) / cam.rate_hz
     mid = cam.exposure_s / 2 + cam.line_time_s * cam.resolution[1] / 2
     p_all, R_all = path.pose(t + mid)
     head = path.heading(t + mid)
+    frames = [(1_000_000_000 + int(round(t[n] * 1e9)),
+               world.render(float(t[n]), R_all[n], p_all[n], heading_rad=float(head[n]), rng=rng_cam))
+              for n in range(len(t))]
 
     def truth(t_ns):
         s = (t_ns - 1_000_000_000) / 1e9 + mid
         p, R = path.pose(np.array([s]))
         return p[0], R[0], float(path.heading(np.array([s]))[0])
 
+    return frames, truth, cam, room
+
+
+def _walk_run(walk_frames, cfg, gating):
+    frames, truth, cam, room = walk_frames
+
     def predictor(t_ns):
         p, R, h = truth(t_ns)
         return p + np.array([0.05, 0.0, 0.0]), matrix_from_euler_ypr(h - np.pi / 2 + np.radians(2.0), np.radians(28.0), 0.0)
 
     base = VlpEstimator(room, cam, cfg)
-    gated = GatedVlpEstimator(room, cam, cfg, GatingConfig(materials=False), predictor=predictor)
+    gated = GatedVlpEstimator(room, cam, cfg, gating, predictor=predictor)
     rows = []
-    for n in range(len(t)):
-        img = world.render(float(t[n]), R_all[n], p_all[n], heading_rad=float(head[n]), rng=rng_cam)
-        t_ns = 1_000_000_000 + int(round(t[n] * 1e9))
+    for t_ns, img in frames:
         rb, rg = base.push(t_ns, img), gated.push(t_ns, img)
         if rb is None:
             continue
@@ -60,10 +68,16 @@ def walk_run():
             used = r.amplitudes > 0
             if name == "gated":
                 used &= ~gated.last_log.gated
-            out[name] = (float(np.median(np.linalg.norm(r.floor.xy_m - F[:, :2], axis=1))), int(np.sum(blocked)),
-                         int(np.sum(blocked & used)))
+            err = np.linalg.norm(r.floor.xy_m - F[:, :2], axis=1)
+            out[name] = (float(np.median(err)), int(np.sum(blocked)), int(np.sum(blocked & used)),
+                         float(np.median(err[np.any(blocked, axis=1)])) if np.any(blocked) else np.nan)
         rows.append(out)
     return rows
+
+
+@pytest.fixture(scope="module")
+def walk_run(walk_frames):
+    return _walk_run(walk_frames, VlpConfig(hop=10, ranging="nominal", model="lambertian"), GatingConfig(materials=False))
 
 
 def test_gate_keeps_shadowed_pairs_out_and_floor_points_improve(walk_run):
@@ -78,3 +92,26 @@ def test_gate_keeps_shadowed_pairs_out_and_floor_points_improve(walk_run):
     fb = np.median([r["base"][0] for r in rows])
     fg = np.median([r["gated"][0] for r in rows])
     assert fg <= 0.85 * fb, (fg, fb)  # measured: 0.45 m gated vs 0.60 m ungated
+
+
+def test_tracker_gate_on_the_same_walk(walk_frames):
+    """The tracker's receiver and gate: most pairs blocked at the window centre stay out of the
+    floor fit (measured: 8 of 44 kept, pairs shadowed for less than 3 of the window's 5 instants,
+    ``tracker_gating``'s ``predict_fraction`` 0.6) and the floor points of the shadowed POIs
+    improve (median 0.54 m gated vs 0.69 m ungated; all POIs 0.56 vs 0.64 m: the walking window,
+    ~1 m of floor per POI, dominates the rest of the error)."""
+    from dataclasses import replace
+
+    from tools.pipeline import tracker_vlp_config
+    from vlp.gated import tracker_gating
+
+    cfg = replace(tracker_vlp_config(), hop=10, ranging="nominal")
+    rows = _walk_run(walk_frames, cfg, replace(tracker_gating(), materials=False))
+    assert len(rows) == 6
+    n_blocked = sum(r["base"][1] for r in rows)
+    assert n_blocked >= 30 and sum(r["base"][2] for r in rows) == n_blocked
+    assert sum(r["gated"][2] for r in rows) <= 0.25 * n_blocked
+    sb = np.median([r["base"][3] for r in rows])
+    sg = np.median([r["gated"][3] for r in rows])
+    assert sg <= 0.85 * sb, (sg, sb)
+    assert np.median([r["gated"][0] for r in rows]) <= np.median([r["base"][0] for r in rows])

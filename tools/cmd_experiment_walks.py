@@ -1,5 +1,6 @@
 """`refrec experiment shadow-walk|materials-walk --json OUT [--seed N] [--quick] [--plots DIR]
-[--room ROOM.yaml] [--ranging oracle_fixtures|default] [--seeds N] [--recordings DIR]`: issue 5's
+[--room ROOM.yaml] [--ranging oracle_fixtures|default] [--seeds N] [--recordings DIR]
+[--receiver tracker|paper]`: issue 5's
 walking experiments (tools/experiments/shadow_walk.py, materials_walk.py); ``--plots`` writes the
 Fig. 19B/C heat maps.  ``python -m tools.cmd_experiment_walks`` takes every option;
 ``refrec experiment`` (tools/cmd_experiment.py) defines the same options and passes them here."""
@@ -29,13 +30,17 @@ def add_walk_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds from --seed (without --quick)")
     parser.add_argument("--recordings", default=None, metavar="DIR",
                         help="keep the simulated recordings here and reuse them on the next run")
+    parser.add_argument("--receiver", default="tracker", choices=("tracker", "paper"),
+                        help="VLP receiver of every estimator: the tracker's (refrec replay: 15 spread POIs, "
+                             "generalized Lambertian) or the paper's 3 x 3 grid")
 
 
 def run_experiment(name: str, *, seed: int = 0, quick: bool = False, out_dir=None, room=None,
-                   ranging: str = "oracle_fixtures", seeds: int = 3, recordings=None) -> dict:
+                   ranging: str = "oracle_fixtures", seeds: int = 3, recordings=None,
+                   receiver: str = "tracker") -> dict:
     """The library call behind the command."""
     kw = dict(seed=seed, quick=quick, out_dir=out_dir, ranging=ranging, room_path=room, n_seeds=seeds,
-              recordings=recordings)
+              recordings=recordings, receiver=receiver)
     if name == "shadow-walk":
         from tools.experiments.shadow_walk import run as run_shadow
 
@@ -62,6 +67,15 @@ def table(result: dict) -> str:
                      f"{_f(v['segment_horizontal_p90_m']):>14} {_f(v['segment_yaw_p90_deg'], 2):>16}")
     if "worst_material_p90_m" in result:
         lines.append("worst material p90 [m]: " + " ".join(f"{k}={_f(v)}" for k, v in result["worst_material_p90_m"].items()))
+    common = [(n, v) for n, v in s.items() if v.get("common_horizontal_p90_m") is not None]
+    if common:
+        lines.append("over the span both fused tracks cover: " + "  ".join(
+            f"{n} {_f(v['common_horizontal_p90_m'])} m / {_f(v.get('common_yaw_p90_deg'), 2)} deg "
+            f"(seg {_f(v.get('common_segment_horizontal_p90_m'))})" for n, v in common))
+    g = result.get("gate_vs_truth_pooled")
+    if g:
+        lines.append(f"gate vs true blocked pairs (pooled over seeds): precision {_f(g['precision'])} "
+                     f"recall {_f(g['recall'])}")
     lines.append("targets met: " + " ".join(f"{k}={v}" for k, v in result["targets_met"].items()))
     return "\n".join(lines)
 
@@ -91,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     result = run_experiment(args.name, seed=args.seed, quick=args.quick, out_dir=args.plots,
                             room=getattr(args, "room", None), ranging=getattr(args, "ranging", "oracle_fixtures"),
-                            seeds=seeds, recordings=getattr(args, "recordings", None))
+                            seeds=seeds, recordings=getattr(args, "recordings", None),
+                            receiver=getattr(args, "receiver", "tracker"))
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n", encoding="utf-8")

@@ -43,7 +43,7 @@ from .config import VlpConfig
 from .estimator import VlpEstimator, VlpResult, estimate_from_amplitudes, trajectory_from_results, window_times_ns
 from .joint import floor_points_from_pose
 from .spectrum import amplitude_noise, amplitudes
-from .shadow import (DropTracker, GateLog, ShadowConfig, blocked_fraction, combine_reasons, confirm_predicted,
+from .shadow import (BodyModel, DropTracker, GateLog, ShadowConfig, blocked_fraction, combine_reasons, confirm_predicted,
                      pair_deviation, place_pois, ratio_outliers, residual_outliers, unit_gain_log_model)
 
 Predictor = Callable[[int], "tuple[np.ndarray, np.ndarray] | None"]
@@ -69,6 +69,12 @@ class GatingConfig:
       prediction only: gate precision 0.50-0.56, fused_gated p90 0.93 m / 8.7 deg against
       0.97 m / 10.7 deg with every detector (docs/experiments.md).
     - ``materials``: classify each POI's floor and gate / down-weight (``vlp.materials``).
+    - ``max_prediction_sigma_m`` / ``prediction_hold_s``: ``run_gated_fusion``'s
+      ``FilterPredictor``.
+
+    These defaults are the paper-grid study's; ``tracker_gating`` is the gate for the tracker's
+    15 spread POIs (``tools.pipeline.tracker_vlp_config``), which shadow-walk and
+    materials-walk use since session 4.
     """
 
     candidate_layout: str = "grid:3"
@@ -83,6 +89,7 @@ class GatingConfig:
     material: object | None = None  # vlp.materials.MaterialConfig (default when None)
     detrend_order: int = 0  # polynomial in time fitted with the tones (0 = the base spectrum)
     max_prediction_sigma_m: float = 0.5  # run_gated_fusion: no prediction from a filter less sure
+    prediction_hold_s: float = 0.0  # run_gated_fusion: ``FilterPredictor.hold_s``
     room_margin_m: float | None = 0.5  # run_gated_fusion: drop fixes this far outside the floor
     # bounds or outside 0 < z < ceiling (``plausible_fix``); None keeps every fix
 
@@ -94,6 +101,8 @@ class GatingConfig:
             raise ConfigError(f"detrend_order must be 0..3, got {self.detrend_order}")
         if self.n_select < 4:
             raise ConfigError(f"n_select must be >= 4 (PnP), got {self.n_select}")
+        if not self.prediction_hold_s >= 0:
+            raise ConfigError(f"prediction_hold_s must be >= 0, got {self.prediction_hold_s}")
 
     def to_dict(self) -> dict:
         from dataclasses import asdict
@@ -101,6 +110,41 @@ class GatingConfig:
         d = asdict(replace(self, material=None))
         d["material"] = None if self.material is None else asdict(self.material)
         return d
+
+
+def tracker_gating(candidate_layout: str = "spread:5x3", n_select: int = 15) -> GatingConfig:
+    """The gate for the tracker's VLP (``tools.pipeline.tracker_vlp_config``): every POI of its
+    layout tracked and used (``n_select`` = the layout's size, no placement), the body-model
+    prediction and material awareness on, and thresholds chosen on shadow-walk seeds 0-1 (calibrated
+    paper room) against the simulator's true blocked pairs (a pair blocked at >= 3 of 5 instants
+    of its window; ``tools.experiments.shadow_walk.gate_truth_scores``):
+
+    - ``predict_fraction`` 0.6 (blocked at >= 3 of the 5 instants, the truth's own definition)
+      and no body margin: with the filter's poses (median position error 0.33 m) the pairs of
+      the windows with all 5 poses scored precision / recall 0.91 / 0.90 before the amplitude
+      check below, 0.93 / 0.89 after it (0.2 and 0.05 m, the paper-grid defaults: 0.55 / 1.00 on
+      seed 0; 0.8 and 0.05 m: 0.90 / 0.93).  The prediction hardly
+      needs the position: the body's shadow moves with the phone, so which POI loses which LED
+      depends on where the LEDs are relative to the phone (a few 0.1 m matter little at 1-2 m);
+    - a window's prediction needs >= 3 of its 5 instants predicted (``min_window_samples``;
+      with 1-2 the gate's precision was 0.44-0.54 on seed 0), a filter std up to 1 m
+      (``max_prediction_sigma_m``) and the position held for 3 s past the filter's extrapolation
+      limit (``prediction_hold_s``: the walker stands at each lane's end);
+    - a predicted pair is kept only when its amplitude is within 0.1 (log) of its POI's gain at
+      an SNR above 20 (``contradict_*``; the paper-grid 0.25 / 8 cost 0.13 of recall for 0.04
+      of precision on those windows).
+    Loop figures with session 3's filter (seeds 0-1, this gate against
+    ``GatingConfig(candidate_layout, n_select)``): gate precision 0.88 / 0.87 (was 0.58 / 0.58),
+    recall 0.79 / 0.89 (0.79 / 0.86); held-out seeds 2, 3: 0.90 / 0.91, recall 0.86 / 0.91.
+    With replay's stop-aware filter (session 4): precision 0.97 / 0.95 / 0.93 / 0.97, recall
+    0.80 / 0.87 / 0.83 / 0.86 on seeds 0-3 (old gate 0.54-0.61 / 0.82-0.87); fused_gated
+    horizontal p90 0.306 / 0.236 / 0.289 / 0.254 m against fused 0.307 / 0.233 / 0.307 / 0.255
+    (the walking window, not the shadow, limits the VLP fixes: an oracle gate does not make them
+    better either)."""
+    shadow = ShadowConfig(body=BodyModel(margin_m=0.0), predict_fraction=0.6, min_window_samples=3,
+                          contradict_log=0.1, contradict_snr=20.0)
+    return GatingConfig(candidate_layout=candidate_layout, n_select=n_select, shadow=shadow,
+                        max_prediction_sigma_m=1.0, prediction_hold_s=3.0)
 
 
 class GatedVlpEstimator(VlpEstimator):
@@ -177,6 +221,8 @@ class GatedVlpEstimator(VlpEstimator):
                 pr = self.predictor(int(t))
                 if pr is not None:
                     poses.append(pr)
+            if len(poses) < S.min_window_samples:
+                poses = []  # the filter covers too little of the window (it just started or lost track)
         frac = None
         predicted = None
         log_pred = None
@@ -291,17 +337,43 @@ class FilterPredictor:
     """The gate's ``Predictor`` from a ``fusion.pdr_filter.PdrFilter`` (set ``filter`` once it
     starts): ``(p_m, R_world_from_body)`` at a past instant, or None before the filter starts,
     while its horizontal position std sqrt(trace P_xy) exceeds ``max_sigma_m`` or when the
-    position leaves the floor bounds (a wrong pose would gate the wrong pairs)."""
+    position leaves the floor bounds (a wrong pose would gate the wrong pairs).
 
-    def __init__(self, max_sigma_m: float = 0.5, bounds_m: np.ndarray | None = None) -> None:
+    ``hold_s``: beyond the filter's extrapolation limit (no step for ``max_extrapolation_s``,
+    e.g. the walker turning on the spot at a lane's end) the position of the last predictable
+    instant is held for up to ``hold_s`` more, with the attitude turned by the AHRS since then
+    (``R(t) = R(t_c) R_ahrs(t_c)^T R_ahrs(t)``, the filter's heading offset fixed); 0 = off.
+    On shadow-walk seed 0 (tracker receiver, ``max_sigma_m`` 1) fewer than 3 of a window's 5
+    instants had a pose in 157 of 562 windows (at the lane ends, where the walker stands),
+    holding 220 of the 2070 truly blocked pairs; with a 3-s hold 121 windows and 199 pairs."""
+
+    def __init__(self, max_sigma_m: float = 0.5, bounds_m: np.ndarray | None = None, hold_s: float = 0.0) -> None:
         self.filter = None
         self.max_sigma_m = float(max_sigma_m)
         self.bounds_m = None if bounds_m is None else np.asarray(bounds_m, float)
+        self.hold_s = float(hold_s)
+
+    def _held_pose(self, t_ns: int):
+        f = self.filter
+        t_last = getattr(f, "t_last_step_ns", None)
+        extra = getattr(f, "max_extrapolation_s", None)
+        if self.hold_s <= 0 or t_last is None or extra is None or not hasattr(f, "ahrs_at"):
+            return None
+        t_c = int(t_last + extra * 1e9)
+        if not t_c < t_ns <= t_c + self.hold_s * 1e9:
+            return None
+        pose = f.pose_at(t_c)
+        if pose is None:
+            return None
+        R = pose.R_world_from_body @ np.asarray(f.ahrs_at(t_c)).T @ np.asarray(f.ahrs_at(int(t_ns)))
+        return replace(pose, R_world_from_body=R)
 
     def __call__(self, t_ns: int):
         if self.filter is None:
             return None
         pose = self.filter.pose_at(int(t_ns))
+        if pose is None:
+            pose = self._held_pose(int(t_ns))
         if pose is None or not np.all(np.isfinite(pose.p_m)):
             return None
         if np.sqrt(max(float(np.trace(pose.cov_xy)), 0.0)) > self.max_sigma_m:
@@ -343,7 +415,8 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
     still apply).  ``poi_means`` (T, P): the frames' POI means for ``gating_config``'s
     candidate layout (e.g. logged), pushed instead of decoding the frames (no material
     awareness then).  ``name``: the fused trajectory's name."""
-    from fusion.pdr_filter import PdrFilter, PdrFilterConfig, first_consistent_fix, pdr_steps_after, start_pdr
+    from fusion.pdr_filter import PdrFilter, PdrFilterConfig, first_consistent_fix, start_pdr
+    from fusion.pdr_stops import filter_steps
 
     filter_config = filter_config or PdrFilterConfig()
     room = room if room is not None else recording.room
@@ -365,7 +438,8 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         predictor = FilterAid(aided.max_prediction_sigma_m, room.floor_bounds_m, aided.z_sigma_m)
         est = AidedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor, aided)
     else:
-        predictor = FilterPredictor(gating_config.max_prediction_sigma_m, room.floor_bounds_m)
+        predictor = FilterPredictor(gating_config.max_prediction_sigma_m, room.floor_bounds_m,
+                                    gating_config.prediction_hold_s)
         est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=predictor)
     cam = recording.camera
     exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
@@ -404,7 +478,7 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
             pdr = start_pdr(imu, m, pdr_config)
             filt = PdrFilter(m, pdr.attitude, filter_config)
             predictor.filter = filt
-            steps = pdr_steps_after(pdr.log, int(m.t_ns))
+            steps = filter_steps(pdr.log, imu, int(m.t_ns), filter_config)  # as run_pdr_fused (stop model)
             while si < len(steps) and steps[si].t_ns <= arrival:
                 filt.predict(steps[si])
                 si += 1

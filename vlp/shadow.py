@@ -66,6 +66,7 @@ class ShadowConfig:
     body: BodyModel = field(default_factory=BodyModel)
     predict_fraction: float = 0.2  # gate a pair predicted blocked for >= this fraction of the window
     window_samples: int = 5  # instants of a window at which the body is placed
+    min_window_samples: int = 1  # ... of which at least this many must have a predicted pose
     ratio_drop: float = 0.8  # a pair this far (log) below its POI's median deviation is shadowed
     ratio_sigma: float = 4.0  # ... and this many amplitude stds below it
     drop_log: float = 0.7  # sudden fall against the pair's history
@@ -81,6 +82,8 @@ class ShadowConfig:
             raise ConfigError(f"predict_fraction must be in (0, 1], got {self.predict_fraction}")
         if self.window_samples < 1 or self.drop_lag < 1:
             raise ConfigError("window_samples and drop_lag must be >= 1")
+        if not 1 <= self.min_window_samples <= self.window_samples:
+            raise ConfigError(f"min_window_samples must be in [1, window_samples], got {self.min_window_samples}")
         for name in ("ratio_drop", "ratio_sigma", "drop_log", "residual_sigma", "residual_log",
                      "contradict_log", "contradict_snr", "drop_confirm_log"):
             if not getattr(self, name) > 0:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.experiments.shadow_walk import _p90, run_walk, summarise
+from tools.experiments.shadow_walk import _p90, receiver_config, run_walk, summarise
 
 DIFFICULT = ("black_mat", "glossy_wood", "artificial_grass")
 
@@ -47,10 +47,12 @@ def per_material(rec, err) -> dict[str, float | None]:
 
 def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         ranging: str = "oracle_fixtures", room_path: str | Path | None = None,
-        recordings: str | Path | None = None, n_seeds: int = 3, gating=None) -> dict[str, Any]:
+        recordings: str | Path | None = None, n_seeds: int = 3, gating=None,
+        receiver: str = "tracker") -> dict[str, Any]:
     """The experiment as a JSON-able dict.  ``quick``: one seed, the first 20 s.  ``room_path``
-    / ``recordings``: as ``tools.experiments.shadow_walk.run`` (the materials room has its own
-    fixtures, seed 5252: a room calibrated on paper-calib does not fit it)."""
+    / ``recordings`` / ``receiver``: as ``tools.experiments.shadow_walk.run`` (the materials room
+    has its own fixtures, seed 5252: a room calibrated on paper-calib does not fit it)."""
+    receiver_config(receiver)
     from datasets.recording import read_recording
     from tools.evaluation.metrics import estimator_errors, truth_from
 
@@ -62,7 +64,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         work = Path(recordings) if recordings is not None else Path(tmp)
         for s in seeds:
             res = run_walk("materials-walk", s, duration, work, segment="materials", out_dir=out_path,
-                           keep=True, ranging=ranging, room_path=room_path, gating=gating)
+                           keep=True, ranging=ranging, room_path=room_path, gating=gating, receiver=receiver)
             rec = read_recording(res["recording"])
             res["per_material_horizontal_p90_m"] = {
                 name: per_material(rec, estimator_errors(truth_from(rec), traj))
@@ -74,7 +76,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         vals = [v for s in per_seed for v in s["per_material_horizontal_p90_m"].get(name, {}).values() if v is not None]
         worst[name] = max(vals) if vals else None
     return {"experiment": "materials-walk", "scenario": "materials-walk", "seeds": seeds, "quick": quick,
-            "ranging": per_seed[0]["ranging"], "fused_filter": "pdr_filter",
+            "ranging": per_seed[0]["ranging"], "receiver": receiver, "fused_filter": "pdr_filter",
             "summary_median_over_seeds": summary, "worst_material_p90_m": worst,
             "targets_met": {"fused_gated_no_material_worse_than_0.35_m":
                             None if worst["fused_gated"] is None else bool(worst["fused_gated"] <= 0.35)},

@@ -1,20 +1,25 @@
 """`refrec experiment shadow-walk`: shadow-aware gating on the paper's walk (issue 5, Fig. 19).
 
 For each seed: simulate ``paper-walk`` (``quick``: the first 14 s, the first lane and its
-turn), then three estimators on the same recording:
+turn), then three estimators on the same recording, all with the same VLP receiver
+(``receiver``): ``"tracker"`` (default), ``tools.pipeline.tracker_vlp_config`` (15 POIs
+``spread:5x3``, generalized Lambertian model, no floor warm start, a solve every 5 frames), so
+that ``fused`` is the estimator ``refrec replay`` gives; or ``"paper"``, the paper's receiver
+(``VlpConfig()``: 3 x 3 POIs, sech model, floor warm start) at the same hop:
 
-- ``vlp``: VLP-only, ``vlp.estimator.run_vlp`` (the paper's 3 x 3 POIs, no gating);
+- ``vlp``: VLP-only, ``vlp.estimator.run_vlp`` (no gating);
 - ``fused``: the PDR-propagated filter ``fusion.pdr_filter.run_pdr_fused`` over those fixes
   (no gating; the same room-plausibility filter of fixes as the gated loop,
   ``vlp.gated.plausible_fix``, so only the gate differs);
 - ``fused_gated``: ``vlp.gated.run_gated_fusion`` (VLP with body-shadow prediction from the
   filter, detection and material awareness, in one loop with the same PDR-propagated filter),
-  and its own VLP fixes ``vlp_gated``.
+  and its own VLP fixes ``vlp_gated``; the gate is ``default_gating`` (``vlp.gated.tracker_gating``
+  over the receiver's POIs) unless ``gating`` is given.
 
 Scores (CONVENTIONS.md p90 of absolute errors, by time against the simulator's ground truth):
 horizontal position and yaw, overall and in the *shadowed* segment, the instants where the
 walker's body (``datasets.sim.occlusion.body_cylinder`` at the true pose and heading) blocks at
-least one (paper POI floor point, LED) pair.  ``run`` also measures the gate against that truth
+least one (POI floor point, LED) pair of the receiver's layout.  ``run`` also measures the gate against that truth
 per window (precision / recall of the gated pairs) and writes heat maps of the error over the
 floor (paper Fig. 19B/C) when ``out_dir`` is given.
 """
@@ -28,24 +33,57 @@ from typing import Any
 import numpy as np
 
 VLP_HOP = 5  # estimates every 5 frames (10 Hz) for every estimator: the filter needs no more
+RECEIVERS = ("tracker", "paper")
+
+
+def receiver_config(receiver: str = "tracker"):
+    """The VLP receiver of every estimator (module docstring): ``"tracker"`` is
+    ``tools.pipeline.tracker_vlp_config()`` (its hop is ``VLP_HOP``), ``"paper"`` the paper's
+    ``VlpConfig()`` at ``VLP_HOP``."""
+    from dataclasses import replace
+
+    from vlp.config import VlpConfig
+
+    if receiver == "tracker":
+        from tools.pipeline import tracker_vlp_config
+
+        return replace(tracker_vlp_config(), hop=VLP_HOP)
+    if receiver == "paper":
+        return VlpConfig(hop=VLP_HOP)
+    from datasets.errors import ConfigError
+
+    raise ConfigError(f"receiver must be one of {', '.join(RECEIVERS)}, got {receiver!r}")
+
+
+def layout_size(poi_layout: str) -> int:
+    """Number of POIs of a ``VlpConfig.poi_layout`` string."""
+    if poi_layout == "paper3x3":
+        return 9
+    if poi_layout.startswith("grid:"):
+        return int(poi_layout[5:]) ** 2
+    nu, nv = (int(v) for v in poi_layout[7:].split("x"))
+    return nu * nv
+
+
+def default_gating(vlp_config):
+    """The gate of ``fused_gated`` for a receiver: ``vlp.gated.tracker_gating`` over the
+    receiver's own POIs (every one tracked and used: the gate drops pairs, not POIs)."""
+    from vlp.gated import tracker_gating
+
+    return tracker_gating(vlp_config.poi_layout, layout_size(vlp_config.poi_layout))
 
 
 def filter_config():
-    """The PDR-propagated filter of both fused estimators: the defaults plus the fix checks a
-    hand-held walk allows, a fix's tilt against the AHRS (within 20 deg) and its heading as a
-    measurement of the heading offset (sigma floor 0.1 rad).  On the first 14 s of paper-walk
-    seed 0 (oracle fixtures) the default filter gave horizontal / yaw p90 1.62 m / 40.3 deg,
-    tilt check alone 0.47 m / 10.8 deg, both 0.49 m / 5.1 deg.  Since session 3 also
-    ``fix_knots`` (the output passes through each accepted fix's state): `refrec experiment
-    shadow-walk --room out/demo/paper-room.yaml`, median over seeds 0-2, fused / fused_gated
-    horizontal p90 0.830 / 0.810 m without it, 0.798 / 0.776 m with it (shadowed segments
-    0.765 / 0.752 -> 0.721 / 0.699 m; yaw unchanged)."""
-    import numpy as np
+    """The PDR-propagated filter of both fused estimators: the one ``refrec replay`` runs for a
+    hand-held walk (``tools.pipeline.ReplayConfig().pdr_filter``: the tilt check against the
+    AHRS within 20 deg, the fix heading with sigma floor 0.1 rad, ``fix_knots`` and, since
+    session 4, the stop-aware walk model), so that ``fused`` is replay's estimator.  Session 3's
+    figures (before the stop model): `refrec experiment shadow-walk --room
+    out/demo/paper-room.yaml`, median over seeds 0-2, fused / fused_gated horizontal p90
+    0.830 / 0.810 m without ``fix_knots``, 0.798 / 0.776 m with it (paper receiver)."""
+    from tools.pipeline import ReplayConfig
 
-    from fusion.pdr_filter import PdrFilterConfig
-
-    return PdrFilterConfig(max_tilt_error_rad=float(np.radians(20.0)), fix_heading_sigma_floor_rad=0.1,
-                           fix_knots=True)
+    return ReplayConfig().pdr_filter
 
 
 def room_with_fixtures(room, scenario: str):
@@ -73,8 +111,8 @@ def _truth_heading(R: np.ndarray) -> np.ndarray:
     return np.arctan2(R[:, 1, 1], R[:, 0, 1])
 
 
-def shadowed_mask(rec, t_ns: np.ndarray, *, body=None) -> np.ndarray:
-    """(N,) bool at ``t_ns``: the body (true pose) blocks >= 1 (paper-grid POI, LED) pair."""
+def shadowed_mask(rec, t_ns: np.ndarray, *, poi_layout: str = "paper3x3") -> np.ndarray:
+    """(N,) bool at ``t_ns``: the body (true pose) blocks >= 1 (POI of ``poi_layout``, LED) pair."""
     from datasets.sim.occlusion import body_cylinder, visibility
     from tools.evaluation.metrics import interpolate_positions, interpolate_rotations
     from vlp.joint import floor_points_from_pose
@@ -83,7 +121,7 @@ def shadowed_mask(rec, t_ns: np.ndarray, *, body=None) -> np.ndarray:
 
     gt = rec.groundtruth
     cam = rec.camera
-    lay = layout_from_config("paper3x3", 32, cam.resolution)
+    lay = layout_from_config(poi_layout, 32, cam.resolution)
     uv = undistort_pixels(cam, lay.patch_centers_px)
     p = interpolate_positions(gt.t_ns, gt.p_m, t_ns)
     R = interpolate_rotations(gt.t_ns, gt.q_wxyz, t_ns)
@@ -114,6 +152,29 @@ def score(rec, traj, mask_fn=None) -> dict[str, Any]:
         out["segment_horizontal_p90_m"] = _p90(h[m]) if np.any(m) else None
         out["segment_yaw_p90_deg"] = None if yaw is None or not np.any(m) else _p90(yaw[m])
     return out, err
+
+
+def add_common_span(scores: dict, errs: dict, names: tuple[str, ...], mask_fn=None) -> None:
+    """Add ``common_*`` p90s to ``scores[name]`` for ``names``, over the instants every one of
+    them covers: a fused trajectory starts at its first accepted fix, so two of them can span
+    different parts of the walk (on shadow-walk seed 0 ``fused_gated`` started 11 s before
+    ``fused`` and was scored over its harder first seconds too)."""
+    if not all(n in errs for n in names):
+        return
+    lo = max(int(errs[n].assoc.t_ns[0]) for n in names)
+    hi = min(int(errs[n].assoc.t_ns[-1]) for n in names)
+    for n in names:
+        t = errs[n].assoc.t_ns
+        m = (t >= lo) & (t <= hi)
+        h = errs[n].horizontal_m
+        yaw = None if errs[n].err_ypr_deg is None else errs[n].err_ypr_deg[:, 0]
+        sc = scores[n]
+        sc["common_n"] = int(np.sum(m))
+        sc["common_horizontal_p90_m"] = _p90(h[m]) if np.any(m) else None
+        sc["common_yaw_p90_deg"] = None if yaw is None or not np.any(m) else _p90(yaw[m])
+        if mask_fn is not None:
+            ms = m & mask_fn(t)
+            sc["common_segment_horizontal_p90_m"] = _p90(h[ms]) if np.any(ms) else None
 
 
 def gate_truth_scores(rec, run) -> dict[str, Any]:
@@ -153,22 +214,24 @@ def gate_truth_scores(rec, run) -> dict[str, Any]:
             "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
 
 
-def resolve_ranging(rec_room, scenario: str, ranging: str, room_path: str | Path | None):
-    """(room, VlpConfig, label) for the experiment's ranging choice: ``room_path`` (a room.yaml
-    calibrated by ``refrec calibrate``; ``VlpConfig`` then resolves to its calibration), else
-    ``"oracle_fixtures"`` (nominal Lambertian with the simulator's fixture parameters,
-    ``room_with_fixtures``) or ``"default"`` (calibration-free sech on the recording's room)."""
-    from vlp.config import VlpConfig
+def resolve_ranging(rec_room, scenario: str, ranging: str, room_path: str | Path | None,
+                    receiver: str = "tracker"):
+    """(room, VlpConfig, label) for the experiment's ranging choice on ``receiver_config(receiver)``:
+    ``room_path`` (a room.yaml calibrated by ``refrec calibrate``; ``VlpConfig`` then resolves to
+    its calibration), else ``"oracle_fixtures"`` (nominal Lambertian with the simulator's fixture
+    parameters, ``room_with_fixtures``) or ``"default"`` (calibration-free, the receiver's model,
+    on the recording's room)."""
+    from dataclasses import replace
 
+    base = receiver_config(receiver)
     if room_path is not None:
         from datasets.recording import read_room_yaml
 
-        return read_room_yaml(Path(room_path)), VlpConfig(hop=VLP_HOP), f"room:{Path(room_path).name}"
+        return read_room_yaml(Path(room_path)), base, f"room:{Path(room_path).name}"
     if ranging == "oracle_fixtures":
-        return (room_with_fixtures(rec_room, scenario), VlpConfig(hop=VLP_HOP, ranging="nominal", model="lambertian"),
-                ranging)
+        return room_with_fixtures(rec_room, scenario), replace(base, ranging="nominal", model="lambertian"), ranging
     if ranging == "default":
-        return rec_room, VlpConfig(hop=VLP_HOP), ranging
+        return rec_room, base, ranging
     from datasets.errors import ConfigError
 
     raise ConfigError(f"ranging must be 'oracle_fixtures' or 'default' (or pass a room), got {ranging!r}")
@@ -190,21 +253,21 @@ def simulate_or_reuse(scenario: str, seed: int, duration_s: float | None, work: 
 
 def run_walk(scenario: str, seed: int, duration_s: float | None, work: Path, *, segment: str,
              out_dir: Path | None = None, keep: bool = False, ranging: str = "oracle_fixtures",
-             room_path: str | Path | None = None, gating=None) -> dict[str, Any]:
+             room_path: str | Path | None = None, gating=None, receiver: str = "tracker") -> dict[str, Any]:
     """One seed of one scenario: simulate (or reuse ``work``'s folder), run the three
-    estimators, score them.  ``ranging`` / ``room_path``: ``resolve_ranging``.  ``gating``: a
-    ``vlp.gated.GatingConfig`` (default ``GatingConfig()``).  Both fused estimators are the
+    estimators, score them.  ``ranging`` / ``room_path`` / ``receiver``: ``resolve_ranging``.
+    ``gating``: a ``vlp.gated.GatingConfig`` (default ``default_gating`` of the receiver).  Both fused estimators are the
     PDR-propagated filter (``fusion.pdr_filter``) with default settings, the handheld default
     of ``refrec replay``, with the fix checks of ``filter_config``."""
     from datasets.recording import read_recording
     from fusion.pdr_filter import run_pdr_fused
     from vlp.estimator import run_vlp
-    from vlp.gated import GatingConfig, plausible_fix, run_gated_fusion
+    from vlp.gated import plausible_fix, run_gated_fusion
 
     rec_dir, t_sim = simulate_or_reuse(scenario, seed, duration_s, work)
     rec = read_recording(rec_dir)
-    room, vcfg, ranging = resolve_ranging(rec.room, scenario, ranging, room_path)
-    gcfg = gating or GatingConfig()
+    room, vcfg, ranging = resolve_ranging(rec.room, scenario, ranging, room_path, receiver)
+    gcfg = gating or default_gating(vcfg)
     t0 = time.perf_counter()
     vlp_traj, results = run_vlp(rec, room=room, config=vcfg)
     fixes = [r.measurement for r in results if r.measurement is not None
@@ -216,12 +279,13 @@ def run_walk(scenario: str, seed: int, duration_s: float | None, work: Path, *, 
     gated = run_gated_fusion(rec, room, vcfg, filter_config(), gcfg)
     t_gated = time.perf_counter() - t0
     if segment == "shadow":
-        mask_fn = lambda t: shadowed_mask(rec, t)  # noqa: E731
+        mask_fn = lambda t: shadowed_mask(rec, t, poi_layout=vcfg.poi_layout)  # noqa: E731
     else:
         from tools.experiments.materials_walk import difficult_mask
 
         mask_fn = lambda t: difficult_mask(rec, t)  # noqa: E731
-    out: dict[str, Any] = {"seed": seed, "recording": str(rec_dir), "duration_s": rec.duration_s, "ranging": ranging, "n_vlp_windows": len(results),
+    out: dict[str, Any] = {"seed": seed, "recording": str(rec_dir), "duration_s": rec.duration_s, "ranging": ranging,
+                           "receiver": receiver, "poi_layout": vcfg.poi_layout, "n_vlp_windows": len(results),
                            "n_vlp_accepted": len(fixes), "n_gated_windows": len(gated.results),
                            "n_gated_accepted": gated.n_fixes,
                            "runtime_s": {"simulate": t_sim, "baseline": t_base, "gated": t_gated},
@@ -234,6 +298,7 @@ def run_walk(scenario: str, seed: int, duration_s: float | None, work: Path, *, 
         s, e = score(rec, traj, mask_fn)
         out["estimators"][name] = s
         errs[name] = e
+    add_common_span(out["estimators"], errs, ("fused", "fused_gated"), mask_fn)
     counts: dict[str, int] = {}
     for log in gated.logs:
         for k, v in log.counts().items():
@@ -266,30 +331,37 @@ def run_walk(scenario: str, seed: int, duration_s: float | None, work: Path, *, 
 def summarise(per_seed: list[dict]) -> dict[str, Any]:
     """Median over seeds of each estimator's figures."""
     names = ("vlp", "fused", "vlp_gated", "fused_gated")
-    keys = ("horizontal_p90_m", "yaw_p90_deg", "segment_horizontal_p90_m", "segment_yaw_p90_deg")
+    keys = ("horizontal_p90_m", "yaw_p90_deg", "segment_horizontal_p90_m", "segment_yaw_p90_deg",
+            "common_horizontal_p90_m", "common_yaw_p90_deg", "common_segment_horizontal_p90_m")
     out = {}
     for n in names:
         out[n] = {}
         for k in keys:
             v = [s["estimators"][n][k] for s in per_seed if s["estimators"].get(n) and s["estimators"][n].get(k) is not None]
-            out[n][k] = float(np.median(v)) if v else None
+            if v or not k.startswith("common_"):
+                out[n][k] = float(np.median(v)) if v else None
     return out
 
 
 def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         ranging: str = "oracle_fixtures", room_path: str | Path | None = None,
-        recordings: str | Path | None = None, n_seeds: int = 3, gating=None) -> dict[str, Any]:
+        recordings: str | Path | None = None, n_seeds: int = 3, gating=None,
+        receiver: str = "tracker") -> dict[str, Any]:
     """The experiment as a JSON-able dict (module docstring).  ``quick``: one seed, 14 s.
     ``room_path``: a calibrated room.yaml (``resolve_ranging``); ``recordings``: a folder where
-    the simulated recordings are kept and reused (default: a temporary folder)."""
+    the simulated recordings are kept and reused (default: a temporary folder); ``receiver``:
+    ``receiver_config``."""
+    receiver_config(receiver)  # a wrong name fails before any simulation
     seeds = [seed] if quick else [seed + i for i in range(n_seeds)]
     duration = 14.0 if quick else None
     out_path = Path(out_dir) if out_dir is not None else None
     with tempfile.TemporaryDirectory(prefix="shadow_walk_") as tmp:
         work = Path(recordings) if recordings is not None else Path(tmp)
         per_seed = [run_walk("paper-walk", s, duration, work, segment="shadow", out_dir=out_path,
-                             ranging=ranging, room_path=room_path, gating=gating) for s in seeds]
+                             ranging=ranging, room_path=room_path, gating=gating, receiver=receiver)
+                    for s in seeds]
     summary = summarise(per_seed)
+    pooled = pool_gate_scores([s["gate_vs_truth"] for s in per_seed])
     fg, fu = summary["fused_gated"], summary["fused"]
     targets = {
         "fused_gated_horizontal_p90_le_0.20_m": _le(fg["horizontal_p90_m"], 0.20),
@@ -298,15 +370,19 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
                                             else bool(2.0 * fg["segment_horizontal_p90_m"] <= fu["segment_horizontal_p90_m"])),
     }
     return {"experiment": "shadow-walk", "scenario": "paper-walk", "seeds": seeds, "quick": quick,
-            "ranging": per_seed[0]["ranging"], "vlp_hop": VLP_HOP, "fused_filter": "pdr_filter",
-            "gating": (gating or _default_gating()).to_dict(), "filter": filter_config().to_dict(),
-            "summary_median_over_seeds": summary, "targets_met": targets, "per_seed": per_seed}
+            "ranging": per_seed[0]["ranging"], "receiver": receiver, "vlp_hop": VLP_HOP, "fused_filter": "pdr_filter",
+            "gating": (gating or default_gating(receiver_config(receiver))).to_dict(), "filter": filter_config().to_dict(),
+            "summary_median_over_seeds": summary, "gate_vs_truth_pooled": pooled, "targets_met": targets,
+            "per_seed": per_seed}
 
 
-def _default_gating():
-    from vlp.gated import GatingConfig
-
-    return GatingConfig()
+def pool_gate_scores(scores: list[dict]) -> dict[str, Any]:
+    """``gate_truth_scores`` summed over seeds (precision / recall of the pooled pairs)."""
+    tp = sum(s["true_positive"] for s in scores)
+    fp = sum(s["false_positive"] for s in scores)
+    fn = sum(s["false_negative"] for s in scores)
+    return {"true_positive": tp, "false_positive": fp, "false_negative": fn,
+            "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
 
 
 def _le(v, limit):
