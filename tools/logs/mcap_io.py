@@ -220,7 +220,10 @@ class McapRunWriter(Observer):
         if rec.room is not None:
             self.write("/room/scene", "foxglove.SceneUpdate", t0, room_scene_msg(rec.room, t0))
         if rec.camera is not None:
-            self.write("/cam0/calibration", "foxglove.CameraCalibration", t0, camera_calibration_msg(rec.camera, t0))
+            # stamped with the first frame it describes, not t_start (the IMU may start before any body pose on /tf)
+            t_cam = int(frames.t_ns[0]) if frames is not None and len(frames) else t0
+            self.write("/cam0/calibration", "foxglove.CameraCalibration", t_cam,
+                       camera_calibration_msg(rec.camera, t_cam))
             T = rec.camera.T_body_from_camera
             self.write("/tf", "foxglove.FrameTransform", t0, transform_msg(t0, "body", "camera", T[:3, 3], T[:3, :3]))
         self.on_imu(rec.imu.t_ns, rec.imu.gyro_rad_s, rec.imu.accel_m_s2)

@@ -72,9 +72,14 @@ def _line(points: list, rgba, kind: int = 1, thickness: float = 0.02) -> dict[st
 
 
 def _entity(t_ns: int, entity_id: str, **primitives: list) -> dict[str, Any]:
+    """foxglove.SceneEntity; every primitive list is present (Foxglove's schema requires them all)."""
     out = {"timestamp": time_json(t_ns), "frame_id": "room", "id": entity_id,
            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-           "cubes": [], "spheres": [], "lines": [], "texts": []}
+           "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [], "triangles": [], "texts": [],
+           "models": []}
+    unknown = set(primitives) - set(out)
+    if unknown:
+        raise KeyError(f"not a foxglove.SceneEntity primitive list: {sorted(unknown)}")
     out.update(primitives)
     return out
 
