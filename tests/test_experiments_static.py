@@ -112,3 +112,32 @@ def test_static6dof_spread_layout_and_long_window_lower_the_bound_and_the_error(
     assert q["pitch_deg"] < 1.0 and q["roll_deg"] < 0.5 and q["yaw_deg"] < 3.2
     met = static_quick["target_joint_calibrated"]["met_by_method"]
     assert all(met["joint_calibrated_gravity_spread5x3_n200_noise_weights"].values())
+
+
+def test_static6dof_common_mode_rows(static_quick):
+    """The per-LED common-mode noise rows (issue 3; quick: 4 windows, seed 0): s_k estimated
+    from each window's own sub-windows, the GLS fit, and the model error in the covariance only."""
+    m = static_quick["methods"]
+    cm = m["joint_calibrated_gravity_spread5x3_n200_common_mode"]
+    nw = m["joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode"]
+    me = m["joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode_me_cov"]
+    for row in (cm, nw, me):
+        assert row["accepted"] == 1.0 and row["uses"]["common_mode_noise"].startswith("per-LED common mode")
+    assert me["uses"]["model_error_in_covariance_only"] and not nw["uses"]["model_error_in_covariance_only"]
+    # the same estimate: only the covariance differs (the sandwich only adds)
+    assert me["p90"] == nw["p90"]
+    assert me["consistency"]["nees_mean"] < nw["consistency"]["nees_mean"] / 3.0
+    for k in ("x_m", "y_m", "z_m"):
+        assert me["consistency"]["claimed_std_median"][k] > nw["consistency"]["claimed_std_median"][k]
+    # measured 0.066 / 0.050 / 0.094 m, 0.84 / 0.41 / 3.16 deg (noise weights) and
+    # 0.078 / 0.113 / 0.216 m, 1.06 / 0.71 / 4.48 deg (model-error weights)
+    q = nw["p90"]
+    assert q["x_m"] < 0.08 and q["y_m"] < 0.07 and q["z_m"] < 0.12 and q["yaw_deg"] < 3.5
+    assert cm["p90"]["x_m"] < 0.1 and cm["p90"]["yaw_deg"] < 5.0
+    c = static_quick["crb"]["beyond"]["spread:5x3_n200"]["common_mode"]
+    s_est, s_win = c["common_mode_rel_estimated_median"], c["common_mode_rel_across_windows"]
+    assert len(s_est) == 4 and all(0.0 < v < 0.1 for v in s_est)
+    # the estimate follows the noise-bin sigma per LED (the pooling), LED 0 (overhead) the lowest
+    r = c["noise_bin_rel_sigma_median_per_led"]
+    assert s_est[0] == min(s_est) and r[0] == min(r)
+    assert all(v > 0 for v in s_win)

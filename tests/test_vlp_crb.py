@@ -1,6 +1,7 @@
 """``vlp.joint.pose_crb``: the Cramer-Rao bound of the pose from POI x LED amplitudes, against
 an independent Fisher information with the POI gains as explicit parameters, and its gravity
-prior term against the closed form [g]_x^T [g]_x / sigma^2."""
+prior term against the closed form [g]_x^T [g]_x / sigma^2, and the bound with per-LED
+common-mode noise against a Monte-Carlo of the linearised model."""
 from __future__ import annotations
 
 import numpy as np
@@ -80,3 +81,53 @@ def test_gravity_prior_adds_exactly_the_skew_information(pitch_deg, roll_deg):
     tilt_axes = np.linalg.svd(G)[2][:2]  # the two body directions orthogonal to g
     for v in tilt_axes:
         assert np.sqrt(v @ crb_up[3:, 3:] @ v) <= s_up * (1 + 1e-9)
+
+
+def test_pose_crb_with_common_mode_matches_a_monte_carlo_of_the_linearised_model():
+    """Noise Sigma = D + sum_k s_k^2 1_k 1_k^T on log A (D = (s/A)^2 per amplitude, s_k a factor
+    common to every POI of LED k): 4000 seeded draws through the linearised model
+    y = J [dpose, log g] + noise, each solved by generalised least squares with the dense
+    Sigma^-1; the sample std of the pose agrees with sqrt(diag pose_crb(common_mode_rel=s)) to
+    6 % (sampling error ~1.1 %), and lies between the bound of D alone and that of the same
+    total variance taken as independent."""
+    model, cam, uv, p, R, amp, sigma = _setup()
+    P, K = amp.shape
+    s_k = np.array([0.02, 0.03, 0.015, 0.025])
+    crb = pose_crb(model, amp, sigma, cam, uv, p, R, common_mode_rel=s_k)
+    crb_indep = pose_crb(model, amp, sigma, cam, uv, p, R)
+    # the unwhitened Jacobian of y = log A over [dp, dtheta, log g] (row index i K + k)
+    h = 1e-6
+
+    def pred(x):
+        pts, _ = floor_points_from_pose(cam, p + x[:3], R @ so3_exp(x[3:6]), uv)
+        d = np.linalg.norm(pts[:, None, :2] - model.led_xy_m[None], axis=-1)
+        return (x[6:, None] + log_model_xy(model, pts[:, :2], d)).ravel()
+
+    x0 = np.zeros(6 + P)
+    J = np.empty((amp.size, len(x0)))
+    for j in range(len(x0)):
+        e = np.zeros_like(x0)
+        e[j] = h
+        J[:, j] = (pred(x0 + e) - pred(x0 - e)) / (2 * h)
+    D = ((sigma / amp) ** 2).ravel()
+    L1 = np.kron(np.ones((P, 1)), np.eye(K))  # (P K, K): LED k's common factor on its P entries
+    Sig = np.diag(D) + L1 @ np.diag(s_k ** 2) @ L1.T
+    Si = np.linalg.inv(Sig)
+    H = np.linalg.solve(J.T @ Si @ J, J.T @ Si)  # GLS estimator of the linearised model
+    rng = np.random.default_rng(11)
+    n = 4000
+    noise = rng.standard_normal((n, amp.size)) * np.sqrt(D) + rng.standard_normal((n, K)) * s_k @ L1.T
+    est = noise @ H.T
+    sd_mc = est[:, :6].std(axis=0)
+    np.testing.assert_allclose(np.sqrt(np.diag(crb)), sd_mc, rtol=0.06)
+    # the GLS estimator's covariance is the bound exactly (the identity the MC samples)
+    np.testing.assert_allclose(crb, np.linalg.inv(J.T @ Si @ J)[:6, :6], rtol=1e-4,
+                               atol=1e-6 * np.abs(crb).max())
+    # the common mode costs information against D alone (x, y: +11 %, +14 % measured) ...
+    assert np.all(sd_mc[:2] > 1.05 * np.sqrt(np.diag(crb_indep))[:2])
+    # ... but far less than the same total variance s^2 + s_k^2 taken as independent per
+    # amplitude (the bound a diagonal model reports; measured ratio 0.54-0.62): a per-LED offset
+    # is nearly orthogonal to the pose directions
+    sig_total = amp * np.sqrt((sigma / amp) ** 2 + s_k[None, :] ** 2)
+    crb_total = pose_crb(model, amp, sig_total, cam, uv, p, R)
+    assert np.all(sd_mc < 0.7 * np.sqrt(np.diag(crb_total)))

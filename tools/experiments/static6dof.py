@@ -26,7 +26,18 @@ whole image (``VlpConfig.poi_layout = "spread:5x3"``), and the ``_n200`` rows in
 the same pose and room (the simulator renders only the POI windows, so another layout is
 another rendering: LED phases and noise are drawn anew); ``..._n200_noise_weights`` is the
 last one with ``VlpConfig.model_error=False`` (amplitudes weighted by their measured noise
-alone, not inflated by the calibration's 7 % model-error std).  Every method's ``uses`` says its
+alone, not inflated by the calibration's 7 % model-error std).  ``..._common_mode`` rows: the
+same windows with the per-LED common-mode noise modelled (``vlp.joint.fit_joint``'s
+``common_mode_rel``: Sigma = D + s_k^2 1_k 1_k^T over the POIs of LED k, generalised least
+squares); s_k is estimated from each window's own amplitudes, by
+``vlp.joint.common_mode_from_subwindows`` on its ``COMMON_MODE_SUBWINDOWS`` consecutive
+sub-windows (N / 4 = 50 frames each; pooled over the LEDs) -- the simulator's
+``led_intensity_noise_rel`` is never read.  These rows take the two-stage start of the
+estimator (``estimate_from_amplitudes`` with method "paper", identical inputs) and call
+``fit_joint`` with the estimator's joint settings (``_estimate_common_mode``);
+``..._noise_weights_common_mode_me_cov`` is the same estimate as ``..._noise_weights_common_mode``
+with the calibration's model-error std (``log_sigma_model``) put into its covariance only
+(``fit_joint``'s ``cov_log_sigma_extra``: the sandwich over independent model errors).  Every method's ``uses`` says its
 layout, POI size, window length, ranging, model and whether the gravity prior is on.  Why:
 the CRB of the paper layout at this pose is metres / tens of degrees (the nine floor points
 span ~0.6 m right below LED 0, see docs/experiments.md); spreading the POIs over the image
@@ -45,18 +56,21 @@ noise; the ratio std(estimate) / sqrt(CRB) per axis (position, and local dtheta 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
+from datasets.errors import ConfigError
 from datasets.sim import load_scenario
 from datasets.sim.engine import camera_model
 from datasets.sim.render import World
 from vlp.config import VlpConfig
-from vlp.estimator import estimate_from_amplitudes, resolve_led_model
+from vlp.estimator import batch_amplitudes, estimate_from_amplitudes, resolve_led_model
 from vlp.floorpoint import make_floor_grid
-from vlp.joint import pose_crb
+from vlp.joint import common_mode_from_subwindows, fit_joint, pose_crb
 from vlp.poi import layout_from_config
 from vlp.pose import undistort_pixels
+from vlp.ranging import inflate_sigma
 
 from .calib import calibrate_paper_room, room_with_calibration
 from .common import AXES, StaticScene, clean_json, p90_axes, pose_error, pose_from_ypr_deg, window_amplitudes
@@ -66,12 +80,18 @@ PAPER_FIG18_MEAN_P90 = {"pitch_deg": 5.78, "roll_deg": 5.69, "yaw_deg": 3.96}
 TARGET_JOINT_CALIBRATED = {"x_m": 0.10, "y_m": 0.10, "pitch_deg": 3.0, "roll_deg": 3.0, "yaw_deg": 3.0}
 GRID_CENTRE_M = (2.1, 1.75, 1.15)  # centre of the LED square: every tilted view stays on the floor
 GRAVITY_NOISE_RAD = 0.01  # ~0.6 deg: a phone accelerometer averaged over a 1 s window at rest
-# beyond the paper's receiver: (poi_layout, window_frames, gravity prior, model-error weights)
-BEYOND = {"joint_calibrated_spread5x3": ("spread:5x3", 50, False, True),
-          "joint_calibrated_gravity_spread5x3": ("spread:5x3", 50, True, True),
-          "joint_calibrated_spread5x3_n200": ("spread:5x3", 200, False, True),
-          "joint_calibrated_gravity_spread5x3_n200": ("spread:5x3", 200, True, True),
-          "joint_calibrated_gravity_spread5x3_n200_noise_weights": ("spread:5x3", 200, True, False)}
+COMMON_MODE_SUBWINDOWS = 4  # sub-windows per window for the common-mode estimate (200 -> 4 x 50 frames)
+# beyond the paper's receiver: (poi_layout, window_frames, gravity prior, model-error weights,
+# common-mode noise modelled)
+BEYOND = {"joint_calibrated_spread5x3": ("spread:5x3", 50, False, True, False),
+          "joint_calibrated_gravity_spread5x3": ("spread:5x3", 50, True, True, False),
+          "joint_calibrated_spread5x3_n200": ("spread:5x3", 200, False, True, False),
+          "joint_calibrated_gravity_spread5x3_n200": ("spread:5x3", 200, True, True, False),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights": ("spread:5x3", 200, True, False, False),
+          "joint_calibrated_gravity_spread5x3_n200_common_mode": ("spread:5x3", 200, True, True, True),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode": ("spread:5x3", 200, True, False, True),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode_me_cov":
+              ("spread:5x3", 200, True, False, True)}
 
 
 def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
@@ -91,12 +111,15 @@ def method_uses(name: str, cfg: VlpConfig) -> dict:
             "poi_size_px": cfg.poi_size_px, "window_frames": cfg.window_frames,
             "gravity_prior_rad": GRAVITY_NOISE_RAD if "_gravity" in name else None,
             "model_error_in_weights": bool(cfg.model_error) if cfg.ranging == "calibrated" else None,
+            "common_mode_noise": (f"per-LED common mode, s_k from {COMMON_MODE_SUBWINDOWS} sub-windows "
+                                  "(pooled in proportion to the noise-bin sigma)" if _is_common_mode(name) else None),
+            "model_error_in_covariance_only": name.endswith("_me_cov"),
             "room": "calibrated (paper-calib walk)" if "_calibrated" in name else "room.yaml (no calibration)"}
 
 
 def beyond_configs(preferred_model: str) -> dict[str, VlpConfig]:
     return {name: VlpConfig(method="joint", ranging="calibrated", model=preferred_model, poi_layout=lay,
-                            window_frames=n, model_error=me) for name, (lay, n, _, me) in BEYOND.items()}
+                            window_frames=n, model_error=me) for name, (lay, n, _, me, _) in BEYOND.items()}
 
 
 def spread_world(sc, layout, rng: np.random.Generator) -> tuple[World, object]:
@@ -141,14 +164,78 @@ def noisy_up(R_true: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray
     return np.array([so3_exp(rng.normal(0.0, GRAVITY_NOISE_RAD, 3)).T @ R_true[2] for _ in range(n)])
 
 
-def _run_method(runner, name, amps, sigs, p_true, R_true, ups):
+def _is_common_mode(name: str) -> bool:
+    return BEYOND.get(name, (None,) * 5)[4] is True
+
+
+def _estimate_common_mode(runner, name, a, s, up_in_body, common_mode_rel, cov_log_sigma_extra=None):
+    """``_Runner.estimate`` of a calibrated joint method with ``fit_joint``'s ``common_mode_rel``
+    (and ``cov_log_sigma_extra``): the estimator's two-stage start and joint settings
+    (``estimate_from_amplitudes``, joint branch), the generalised least-squares fit.  Returns
+    the ``JointFit`` or None (rejected)."""
+    cfg, room, model, cf, grid = runner.cases[name]
+    two = estimate_from_amplitudes(a, s, runner.uv, room, runner.cam, replace(cfg, method="paper"), model=model,
+                                   calibration_free=cf, undistorted=True, grid=grid)
+    if two.two_stage is not None:
+        starts = [(two.two_stage.p_m, two.two_stage.R_world_from_body)]
+    else:
+        valid = two.poi_valid
+        xy = two.floor.xy_m[valid].mean(axis=0) if np.any(valid) else room.floor_bounds_m.mean(axis=0)
+        starts = [pose_from_ypr_deg([xy[0], xy[1], 1.2], yaw) for yaw in (0.0, 90.0, 180.0, 270.0)]
+    up = up_in_body if "_gravity" in name else None
+    jf = fit_joint(model, a, inflate_sigma(model, a, s), runner.cam, runner.uv, starts, loss=cfg.joint_loss,
+                   f_scale=cfg.joint_f_scale, min_snr=cfg.min_snr, n_starts=cfg.joint_starts, up_in_body=up,
+                   up_sigma_rad=GRAVITY_NOISE_RAD, common_mode_rel=common_mode_rel,
+                   cov_log_sigma_extra=cov_log_sigma_extra)
+    if jf is None or not (jf.success and np.all(np.isfinite(jf.cov))):
+        return None
+    return jf
+
+
+def _run_method(runner, name, amps, sigs, p_true, R_true, ups, cms=None):
+    """``cms`` (W, K): per-window common-mode std for the ``_common_mode`` rows."""
     errs, covs = [], []
+    extra = None
+    if name.endswith("_me_cov"):  # the calibration's model error, not zeroed by model_error=False
+        cfg, room = runner.cases[name][:2]
+        extra = resolve_led_model(room, replace(cfg, model_error=True))[0].log_sigma_model
     for i in range(len(amps)):
+        if cms is not None and _is_common_mode(name):
+            jf = _estimate_common_mode(runner, name, amps[i], sigs[i], ups[i], cms[i], extra)
+            if jf is not None:
+                errs.append(pose_error(p_true, R_true, jf.p_m, jf.R_world_from_body))
+                covs.append(jf.cov)
+            continue
         r = runner.estimate(name, amps[i], sigs[i], ups[i])
         if r.accepted and r.p_m is not None:
             errs.append(pose_error(p_true, R_true, r.p_m, r.R_world_from_body))
             covs.append(r.cov)
     return errs, covs
+
+
+def amplitudes_with_common_mode(scene: StaticScene, room, cam, config: VlpConfig, n_windows: int,
+                                rng: np.random.Generator, n_sub: int = COMMON_MODE_SUBWINDOWS):
+    """``common.window_amplitudes`` (same frames for the same rng) plus each window's common-mode
+    std from its ``n_sub`` sub-windows (``vlp.joint.common_mode_from_subwindows``).  Returns
+    (amplitudes (W, P, K), sigma (W, P, K), common_mode_rel (W, K))."""
+    N = config.window_frames
+    t_ns, x = scene.poi_series(n_windows * N, rng)
+    a, s, _ = batch_amplitudes(x, t_ns, room, cam, config, hop=N)
+    sub = replace(config, window_frames=N // n_sub)
+    a_s, s_s, _ = batch_amplitudes(x, t_ns, room, cam, sub, hop=N // n_sub)
+    shp = (n_windows, n_sub) + a_s.shape[1:]
+    a_s, s_s = a_s[: n_windows * n_sub].reshape(shp), s_s[: n_windows * n_sub].reshape(shp)
+    cms = np.array([common_mode_from_subwindows(a_s[i], s_s[i], min_snr=config.min_snr) for i in range(n_windows)])
+    return a, s, cms
+
+
+def common_mode_across_windows(amps: np.ndarray) -> np.ndarray:
+    """(K,) std over the static windows of each LED's common log factor (mean over POIs of
+    log A_w - mean_w log A): the reference for the per-window estimate (includes the
+    independent noise averaged over the POIs)."""
+    y = np.log(np.maximum(amps, 1e-300))
+    f = (y - y.mean(axis=0)).mean(axis=1)  # (W, K)
+    return f.std(axis=0, ddof=1)
 
 
 def consistency(errs: list, covs: list) -> dict | None:
@@ -347,23 +434,33 @@ def _ratio_dict(sd: np.ndarray, ref: np.ndarray) -> dict:
                     (sd / np.where(ref > 0, ref, np.nan)).tolist()))
 
 
-def run_beyond(sc, cal_room, model_name: str, p_true, R_true, n_est: int, ss: np.random.SeedSequence
-               ) -> tuple[dict, dict]:
+def run_beyond(sc, cal_room, model_name: str, p_true, R_true, n_est: int, ss: np.random.SeedSequence,
+               only: set[str] | None = None) -> tuple[dict, dict]:
     """The ``BEYOND`` methods (module docstring): per (layout, N) one rendering of ``n_est``
     disjoint windows at the paper pose, both gravity variants on the same windows.  Returns
-    (method figures with ``uses`` and a private ratio entry, CRB per window set)."""
+    (method figures with ``uses`` and a private ratio entry, CRB per window set).  ``only``: run
+    just these rows (the windows are the same as in a full run: every set's seeds are spawned)."""
     cfgs = beyond_configs(model_name)
     sets: dict[tuple[str, int], list[str]] = {}
-    for name, (lay, n, _, _) in BEYOND.items():
+    for name, (lay, n, _, _, _) in BEYOND.items():
         sets.setdefault((lay, n), []).append(name)
     methods, crbs = {}, {}
     for (lay, n), names in sets.items():
         rng_world, rng_noise, rng_up = (np.random.default_rng(s) for s in ss.spawn(3))
+        if only is not None:
+            names = [nm for nm in names if nm in only]
+            if not names:
+                continue
         cfg0 = cfgs[names[0]]
         layout = layout_from_config(lay, cfg0.poi_size_px, sc.camera.resolution)
         world, cam = spread_world(sc, layout, rng_world)
         uv = undistort_pixels(cam, layout.patch_centers_px)
-        amps, sigs = window_amplitudes(StaticScene(world, R_true, p_true, layout), world.room, cam, cfg0, n_est, rng_noise)
+        scene = StaticScene(world, R_true, p_true, layout)
+        cms = None
+        if any(BEYOND[nm][4] for nm in names):
+            amps, sigs, cms = amplitudes_with_common_mode(scene, world.room, cam, cfg0, n_est, rng_noise)
+        else:
+            amps, sigs = window_amplitudes(scene, world.room, cam, cfg0, n_est, rng_noise)
         runner = _Runner({name: (cfgs[name], cal_room) for name in names}, cam, uv)
         ups = noisy_up(R_true, n_est, rng_up)
         model_cal = runner.cases[names[0]][2]  # the CRB's noise is the measured spread: model_error plays no part
@@ -372,14 +469,87 @@ def run_beyond(sc, cal_room, model_name: str, p_true, R_true, n_est: int, ss: np
         crbs[f"{lay}_n{n}"] = {"std": _crb_dict(ref[False]), "std_with_gravity_prior": _crb_dict(ref[True]),
                                "amplitude_rel_spread_median_per_led":
                                    np.median(amps.std(axis=0, ddof=1) / amps.mean(axis=0), axis=0).tolist()}
+        if cms is not None:
+            cmc = _common_mode_crb(model_cal, amps, sigs, cms, cam, uv, p_true, R_true)
+            crbs[f"{lay}_n{n}"]["common_mode"] = cmc
+            ref_cm = {g: np.array([*(cmc[key][k] for k in _CRB_KEYS[:3]),
+                                   *np.radians([cmc[key][k] for k in _CRB_KEYS[3:]])])
+                      for g, key in ((False, "std"), (True, "std_with_gravity_prior"))}
         for name in names:
             t0 = time.perf_counter()
-            errs, covs = _run_method(runner, name, amps, sigs, p_true, R_true, ups)
+            errs, covs = _run_method(runner, name, amps, sigs, p_true, R_true, ups, cms)
             fig = _method_figures(errs, n_est, time.perf_counter() - t0, covs)
             fig["uses"] = method_uses(name, cfgs[name])
             e = np.array(errs).reshape(-1, 9)
             if len(e) > 1:
                 sd = np.concatenate([np.std(e[:, :3], axis=0), np.std(e[:, 6:], axis=0)])
-                fig["_ratio_std_over_sqrt_crb"] = _ratio_dict(sd, ref[BEYOND[name][2]])
+                # the common-mode rows against the bound with their own noise model
+                bound = ref_cm if _is_common_mode(name) else ref
+                fig["_ratio_std_over_sqrt_crb"] = _ratio_dict(sd, bound[BEYOND[name][2]])
             methods[name] = fig
     return methods, crbs
+
+
+def _common_mode_crb(model, amps, sigs, cms, cam, uv, p_true, R_true) -> dict:
+    """The bound with the correlated noise: D = the windows' median noise-bin sigma (independent
+    per POI x LED), s_k = the median per-window estimate; beside it the estimate's figures."""
+    a_mean, s_med, s_k = amps.mean(axis=0), np.median(sigs, axis=0), np.median(cms, axis=0)
+    sd = {}
+    for key, up_sig in (("std", None), ("std_with_gravity_prior", GRAVITY_NOISE_RAD)):
+        crb = pose_crb(model, a_mean, s_med, cam, uv, p_true, R_true, up_sigma_rad=up_sig, common_mode_rel=s_k)
+        sd[key] = _crb_dict(np.sqrt(np.clip(np.diag(crb), 0.0, None)))
+    return {**sd, "common_mode_rel_estimated_median": s_k.tolist(),
+            "common_mode_rel_estimated_p10_p90": np.percentile(cms, [10, 90], axis=0).tolist(),
+            "common_mode_rel_across_windows": common_mode_across_windows(amps).tolist(),
+            "noise_bin_rel_sigma_median_per_led": np.median(s_med / a_mean, axis=0).tolist(),
+            "note": "pose_crb with common_mode_rel: D = median noise-bin sigma, s_k = median of the "
+                    "per-window sub-window estimates; across_windows = std over the static windows of "
+                    "each LED's POI-mean log amplitude (a check of the estimate)"}
+
+
+def run_rows(names: list[str], seed: int = 0, n_estimates: int = 100, quick: bool = False) -> dict:
+    """Only the named ``BEYOND`` rows at the paper pose, on the windows a full ``run`` gives them
+    (same seeds), with their CRBs: ``python -m tools.experiments.static6dof --methods A,B``."""
+    unknown = [nm for nm in names if nm not in BEYOND]
+    if unknown:
+        raise ConfigError(f"not a beyond-paper static6dof row: {unknown}; known: {sorted(BEYOND)}")
+    t_start = time.perf_counter()
+    sc = load_scenario("paper-static")
+    ss = np.random.SeedSequence([int(seed), 0x6D0F])
+    rng_world = np.random.default_rng(ss.spawn(4)[0])  # the paper-layout streams of ``run``
+    pose0 = sc.trajectory[0]
+    p_true, R_true = pose_from_ypr_deg(pose0.position_m, pose0.yaw_deg, pose0.pitch_deg, pose0.roll_deg)
+    cal, _ = calibrate_paper_room(seed, quick, VlpConfig())
+    cal_room = room_with_calibration(World(sc, rng=rng_world).room, cal)
+    methods, crbs = run_beyond(sc, cal_room, cal.preferred_model, p_true, R_true, n_estimates, ss, only=set(names))
+    for m in methods.values():
+        m["ratio_std_over_sqrt_crb"] = m.pop("_ratio_std_over_sqrt_crb", None)
+    return clean_json({"methods": methods, "crb_beyond": crbs, "attenuation_model": cal.preferred_model,
+                       "setup": {"n_estimates": n_estimates, "seed": seed, "quick": quick},
+                       "seconds": round(time.perf_counter() - t_start, 1)})
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(prog="python -m tools.experiments.static6dof",
+                                 description="static6dof: only the named beyond-paper rows (run_rows)")
+    ap.add_argument("--methods", required=True, help="comma-separated BEYOND row names")
+    ap.add_argument("--json", required=True, metavar="OUT")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-estimates", type=int, default=100)
+    ap.add_argument("--quick", action="store_true", help="quick calibration walk")
+    args = ap.parse_args(argv)
+    out = run_rows([m.strip() for m in args.methods.split(",") if m.strip()], args.seed, args.n_estimates, args.quick)
+    with open(args.json, "w") as fh:
+        json.dump(out, fh, indent=1)
+    axes = ("x_m", "y_m", "z_m", "pitch_deg", "roll_deg", "yaw_deg")
+    for name, m in out["methods"].items():
+        nees = (m.get("consistency") or {}).get("nees_mean")
+        print(f"{name:<64}" + " ".join(f"{m['p90'][a]:.3f}" for a in axes) + f"  NEES {nees}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
