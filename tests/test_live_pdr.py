@@ -195,7 +195,7 @@ def test_live_pdr_config_is_validated():
     with pytest.raises(ConfigError, match="ki_rad_s2"):
         PdrLiveTracker(None, None, vlp=False, pdr_config=PdrConfig(ahrs=AhrsConfig(ki_rad_s2=0.01)))
     with pytest.raises(ConfigError, match="extrapolate_max_steps"):
-        PdrLiveConfig(extrapolate_max_steps=1.5)
+        PdrLiveConfig(extrapolate_max_steps=3.5)
     with pytest.raises(ConfigError, match="buffer_s"):
         PdrLiveTracker(None, None, vlp=False, live=PdrLiveConfig(buffer_s=3.0))  # < lag + 2 s
     with pytest.raises(ConfigError, match="room and a camera"):
@@ -237,3 +237,127 @@ def test_motion_presets_pick_the_live_tracker(tmp_path):
     args = parser.parse_args(["--sim", "paper-walk", "--motion", "cart", "--room", str(tmp_path / "r.yaml")])
     assert cmd_live._session_config(args).motion == "cart" and args.room.endswith("r.yaml")
     assert cmd_live._session_config(parser.parse_args(["--sim", "x"])).motion == "handheld"
+
+
+def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
+    """The handheld default: the fifth state (heading-offset rate) runs live and the committed
+    (K, 5) states are ``run_pdr_fused``'s with ``live_filter_config``'s switches, to rounding; the
+    switches not run live (stop model, split at fixes) are set off by name, in the stats and in
+    the session's configuration, not ignored."""
+    from tools.live.pdr_tracker import live_filter_config
+    from tools.live.session import SessionConfig
+    from tools.pipeline import ReplayConfig
+
+    cfg = ReplayConfig.preset("handheld").pdr_filter
+    live_cfg, off_live = live_filter_config(cfg)
+    assert off_live == ("split_steps_at_fixes", "stop_model")
+    assert not (live_cfg.stop_model or live_cfg.split_steps_at_fixes)
+    assert replace(live_cfg, stop_model=True, split_steps_at_fixes=True) == cfg
+    assert live_filter_config(live_cfg) == (live_cfg, ())
+    imu, gt, fixes = walk("smooth")
+    off = run_pdr_fused(imu, fixes, config=live_cfg)
+    tracker = PdrLiveTracker(None, None, vlp=False, pdr_filter_config=cfg)
+    assert tracker.filter_config == live_cfg and tracker.requested_filter_config == cfg
+    t_out, p_out = feed(tracker, imu, fixes)
+    st = tracker.stats()
+    assert st["filter_off_live"] == ["split_steps_at_fixes", "stop_model"] and st["filter_states"] == 5
+    t_live, x_live, t_off, x_off = compare(tracker, off)
+    assert x_live.shape[1] == 5 and len(t_live) >= 11
+    np.testing.assert_array_equal(t_live, t_off)
+    np.testing.assert_allclose(x_live, x_off, rtol=0, atol=1e-9)
+    assert np.abs(x_live[:, 4]).max() > 1e-5  # the rate state was estimated, not held at 0
+    # the 4-state run of the same walk differs: the fifth state is not a no-op
+    four = run_pdr_fused(imu, fixes, config=replace(live_cfg, heading_rate_walk_rad_s_per_sqrt_s=None))
+    assert np.abs(four.step_state[:len(x_live), :2] - x_live[:, :2]).max() > 1e-4
+    assert rmse_xy(t_out, p_out, gt) < 0.35
+    d = SessionConfig().to_dict()
+    assert d["pdr_filter_off_live"] == ["split_steps_at_fixes", "stop_model"]
+    assert d["pdr_filter"]["stop_model"] and not d["pdr_filter_live"]["stop_model"]
+
+
+def test_live_pdr_splits_steps_at_fixes_as_offline():
+    """``split_steps_at_fixes`` ported (``PdrLiveConfig.live_switches``): a fix between two steps
+    meets the state at its own instant, the part of the next step up to it predicted first; live,
+    a fix newer than every detected step meets the last step's state and is re-applied split
+    when its step comes.  The committed states are ``run_pdr_fused``'s with the split, to
+    rounding, and differ from the unsplit filter's by centimetres."""
+    from tools.live.pdr_tracker import live_filter_config
+    from tools.pipeline import ReplayConfig
+
+    cfg = ReplayConfig.preset("handheld").pdr_filter
+    live = PdrLiveConfig(live_switches=("split_steps_at_fixes",))
+    live_cfg, off_live = live_filter_config(cfg, live.live_switches)
+    assert off_live == ("stop_model",) and live_cfg.split_steps_at_fixes
+    imu, gt, fixes = walk("smooth")
+    off = run_pdr_fused(imu, fixes, config=live_cfg)
+    tracker = PdrLiveTracker(None, None, vlp=False, pdr_filter_config=cfg, live=live)
+    t_out, p_out = feed(tracker, imu, fixes)
+    st = tracker.stats()
+    assert st["filter_off_live"] == ["stop_model"] and st["fixes_late"] == 0 and st["fixes_unsplit"] == 0
+    t_live, x_live, t_off, x_off = compare(tracker, off)
+    assert len(t_live) >= 11
+    np.testing.assert_array_equal(t_live, t_off)
+    np.testing.assert_allclose(x_live, x_off, rtol=0, atol=1e-9)
+    unsplit = run_pdr_fused(imu, fixes, config=replace(live_cfg, split_steps_at_fixes=False))
+    assert np.abs(unsplit.step_state[:len(x_live), :2] - x_live[:, :2]).max() > 0.01
+    # the output lags (head + a quarter step; measured 0.363 m against 0.114 offline, which
+    # interpolates to the next step): why the switch is off live by default
+    assert rmse_xy(t_out, p_out, gt) < 0.40
+    with pytest.raises(ConfigError, match="not ported live"):
+        PdrLiveConfig(live_switches=("smoother",))
+
+
+def test_online_still_detector_finds_the_offline_still_stretches():
+    """``fusion.pdr_online_stops.OnlineStill`` on an 8-s ring buffer updated every 0.1 s: the
+    stretches of ``fusion.pdr_stops.still_intervals`` over the whole walk, to the sample, except
+    the one still open within ``margin_s`` of the end."""
+    from fusion.pdr_online_stops import OnlineStill
+    from fusion.pdr_stops import still_intervals
+    from tools.pipeline import ReplayConfig
+
+    cfg = ReplayConfig.preset("handheld").pdr_filter
+    imu, gt, fixes = walk("stop", route=LAP_AND_A_HALF)
+    offline = still_intervals(imu, cfg)
+    still = OnlineStill(cfg)
+    for k in range(20, len(imu) + 1, 20):
+        lo = int(np.searchsorted(imu.t_ns, imu.t_ns[k - 1] - 8_000_000_000))
+        still.update(ImuData(imu.t_ns[lo:k], imu.gyro_rad_s[lo:k], imu.accel_m_s2[lo:k]))
+    assert still.horizon_ns == imu.t_ns[-1] - still.margin_ns
+    closed = np.array(still.closed, np.int64)
+    assert len(offline) >= 7 and len(closed) == len(offline) - 1  # the end pause is still open
+    np.testing.assert_array_equal(closed, offline[:-1])
+    assert still.open_start_ns == offline[-1, 0] and still.intervals()[-1, 1] == still.horizon_ns
+
+
+@pytest.mark.parametrize("switches", [("stop_model",), ("split_steps_at_fixes", "stop_model")])
+def test_live_pdr_stop_model_commits_the_offline_states(switches):
+    """``stop_model`` ported: steps inside still stretches dropped, the deceleration leg into each
+    stop, the zero-length hold at its end and the shortened first step after it, from the online
+    still detector; committed only once final (``fusion.pdr_online_stops.final_horizon_ns``).
+    With stops after the first fix: the same step instants as ``run_pdr_fused`` with these
+    switches, states within 1e-3 (measured 3e-5: the bouts' first steps, as without the stop
+    model), and far from the filter without the stop model."""
+    from fusion.pdr_stops import still_intervals
+    from tools.live.pdr_tracker import live_filter_config
+    from tools.pipeline import ReplayConfig
+
+    cfg = ReplayConfig.preset("handheld").pdr_filter
+    live = PdrLiveConfig(live_switches=switches)
+    live_cfg, off_live = live_filter_config(cfg, live.live_switches)
+    assert live_cfg.stop_model and live_cfg.split_steps_at_fixes == ("split_steps_at_fixes" in switches)
+    imu, gt, fixes = walk("stop", first_fix_s=1.0)
+    off = run_pdr_fused(imu, fixes, config=live_cfg)
+    tracker = PdrLiveTracker(None, None, vlp=False, pdr_filter_config=cfg, live=live)
+    t_out, p_out = feed(tracker, imu, fixes)
+    st = tracker.stats()
+    assert st["filter_off_live"] == list(off_live) and st["fixes_late"] == 0 and st["fixes_unsplit"] == 0
+    t_live, x_live, t_off, x_off = compare(tracker, off)
+    assert len(t_live) >= 18 and len(off.step_t_ns) - len(t_live) <= 3
+    np.testing.assert_array_equal(t_live, t_off)
+    err = np.abs(x_live - x_off)
+    assert err[:, :2].max() < 1e-3 and err[:, 2:].max() < 1e-3
+    stretches = still_intervals(imu, live_cfg)  # the legs at their starts, the holds at their ends
+    assert np.isin(stretches[:, 0], t_live).sum() >= 2 and np.isin(stretches[:, 1], t_live).sum() >= 2
+    no_stops = run_pdr_fused(imu, fixes, config=replace(live_cfg, stop_model=False))
+    assert not np.array_equal(no_stops.step_t_ns[:len(t_live)], t_live)
+    assert rmse_xy(t_out, p_out, gt) < 0.40

@@ -58,6 +58,29 @@ are the VLP fixes themselves (runner).  Frame holes restart the VLP window (``Vl
 
 ``committed_steps()`` returns the checkpointed state after every step: the rows of
 ``run_pdr_fused``'s ``step_state`` for the same steps and fixes (tests/test_live_pdr.py).
+
+Session 4's walk model (``PdrFilterConfig``; ``live_filter_config`` says what runs live): the
+heading-rate state runs live always.  Ported, on only when named in
+``PdrLiveConfig.live_switches`` (default: none):
+- ``split_steps_at_fixes``: a fix between two events' steps meets the state at its instant
+  (``split_at_fix``: the part of the next step, final or provisional, up to it); a fix newer
+  than every detected step meets the head's guess of the next step (``_guessed_step``: the last
+  step again, one period on) and is re-applied split when the real step comes; the checkpoint
+  ends at a step (or a fix committed ``unsplit`` when ``max_pending_fixes`` overflows, counted).
+- ``stop_model``: ``fusion.pdr_online_stops.OnlineStill`` finds the still stretches on the IMU
+  ring buffer (to the sample those of ``fusion.pdr_stops.still_intervals``), the filter's steps
+  are ``stop_aware_steps`` of the PDR steps kept since the last stretch that ended 10 s before
+  the checkpoint, final up to ``fusion.pdr_online_stops.final_horizon_ns``; the output holds
+  (no extrapolation) while the newest ``stop_window_s`` of samples is still.
+The committed states equal ``run_pdr_fused``'s with the same switches (tests).  The OUTPUT with
+them is worse than without: emulated on the session-4 soak walk (out/s4-liveport/emu.py, the
+offline replay's 150 fixes fed at arrival + 20 ms), live RMSE / p90 m: none 0.324 / 0.478
+(offline same switches 0.306 / 0.476), split alone 0.490 / 0.788 (0.396 / 0.663), stop model
+alone 0.376 / 0.574 (0.208 / 0.326), both 0.377 / 0.614, both with extrapolate_max_steps 1.0
+0.301 / 0.498 (0.185 / 0.275, the offline default: x1.63 / x1.81).  With both on, the live error is along
+track while walking (mean -0.16 m at f_max 1: the head's last step is 0.37 s old at the median
+and 2.0 s at p90 while walking, so the head lags; offline interpolates to the next step) --
+hence off by default.
 """
 from __future__ import annotations
 
@@ -69,8 +92,9 @@ from typing import Any
 import numpy as np
 
 from datasets.errors import ConfigError
-from datasets.frames import euler_ypr_from_matrix
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
+                                  apply_fix, apply_step, live_filter_config, rot_z, split_at_fix, start_state)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
 
 
@@ -88,92 +112,32 @@ class PdrLiveConfig:
     max_z_values: int = 1000  # accepted fix heights kept for the median
     extrapolate_max_steps: float = 0.25  # output: at most this fraction of a step past the head (0: hold)
     detector_rate_hz: float | None = None  # step detector's sample rate (None: the buffer's median interval)
+    # the ported switches of the filter configuration that run live (``LIVE_PORTED``; the others
+    # are set off, ``live_filter_config``)
+    live_switches: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not (self.buffer_s > 0 and self.final_lag_s > 0 and self.max_fix_delay_s > 0 and self.max_camera_silence_s > 0):
             raise ConfigError("PdrLiveConfig needs buffer_s, final_lag_s, max_fix_delay_s and max_camera_silence_s > 0")
-        if not 0 <= self.extrapolate_max_steps <= 1:
-            raise ConfigError(f"PdrLiveConfig.extrapolate_max_steps must lie in [0, 1], got {self.extrapolate_max_steps}")
+        if not 0 <= self.extrapolate_max_steps <= 3:
+            raise ConfigError(f"PdrLiveConfig.extrapolate_max_steps must lie in [0, 3], got {self.extrapolate_max_steps}")
         if min(self.update_every, self.max_pending_fixes, self.max_committed_steps, self.max_z_values) < 1:
             raise ConfigError("PdrLiveConfig counts must be >= 1")
+        unknown = [name for name in self.live_switches if name not in LIVE_PORTED]
+        if unknown:
+            raise ConfigError(f"PdrLiveConfig.live_switches: {', '.join(unknown)} not ported live "
+                              f"(ported: {', '.join(LIVE_PORTED)})")
 
 
-# ---- the filter as pure functions on a small state (run_pdr_fused's loop, event by event) -----
+# ---- which parts of the offline filter run live (tools.live.pdr_state) ----------------------
 
-@dataclass(frozen=True)
-class PdrState:
-    """Filter state after the events up to ``t_ns``; ``t_step_ns`` is the instant ``dt`` of the
-    next step counts from (run_pdr_fused's ``t_prev``: the first fix, then each step)."""
-
-    t_ns: int
-    t_step_ns: int
-    x: np.ndarray  # [p_x, p_y, dpsi, k]
-    P: np.ndarray  # (4, 4)
-    rejections: int = 0
-
-
-@dataclass(frozen=True)
-class FilterSetup:
-    """What stays fixed from the first fix on: gate thresholds, initial heading sigma, start yaw."""
-
-    config: Any  # PdrFilterConfig
-    threshold: float
-    threshold_heading: float
-    sigma_heading_rad: float
-    yaw0_rad: float  # heading of the AHRS frame in the room (the start yaw)
-
-
-def start_state(fix: PoseMeasurement, config: Any, R_ahrs_at_fix: np.ndarray | None = None,
-                right_axis_body=(1.0, 0.0, 0.0)) -> tuple[PdrState, FilterSetup]:
-    """``run_pdr_fused``'s initial state at ``fix`` (``PdrFilter``'s start): x = [fix xy, 0, 1];
-    the start yaw is the fix's yaw, shifted like ``fusion.pdr_filter.start_pdr`` by the heading
-    error at the fix's instant when that exceeds 5 deg (``R_ahrs_at_fix``: the AHRS-frame
-    attitude of the first sample at or after the fix)."""
-    from scipy.stats import chi2
-
-    from datasets.frames import wrap_angle_rad
-    from pdr.heading import heading_from_attitude
-
-    has_attitude = fix.R_world_from_body is not None
-    yaw0 = float(euler_ypr_from_matrix(fix.R_world_from_body)[0]) if has_attitude else 0.0
-    if has_attitude and R_ahrs_at_fix is not None:
-        delta = float(wrap_angle_rad(heading_from_attitude(fix.R_world_from_body, right_axis_body)
-                                     - heading_from_attitude(_rz(yaw0) @ R_ahrs_at_fix, right_axis_body)))
-        if abs(delta) > np.radians(5.0):
-            yaw0 += delta
-    sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
-    x = np.array([fix.p_m[0], fix.p_m[1], 0.0, 1.0])
-    P = np.diag([0.0, 0.0, sig_h**2, config.initial_sigma_scale**2])
-    P[:2, :2] = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
-    setup = FilterSetup(config, float(chi2.ppf(config.gate_probability, df=2)),
-                        float(chi2.ppf(config.gate_probability, df=1)), sig_h, yaw0)
-    return PdrState(int(fix.t_ns), int(fix.t_ns), x, P), setup
-
-
-def apply_fix(state: PdrState, fix: PoseMeasurement, setup: FilterSetup,
-              R_ahrs: np.ndarray | None = None) -> tuple[PdrState, str, float]:
-    """One fix as ``fusion.pdr_filter.PdrFilter`` applies it: the optional tilt test against the
-    AHRS (``tilt_error_rad``), the gated position update (``update_position``), the optional
-    heading update (``fix_heading_offset`` / ``update_heading``) and the re-anchoring after
-    ``max_consecutive_rejections``.  ``R_ahrs``: the room-frame AHRS attitude at the fix's instant
-    (needed by the two optional parts).  Returns (state, "accepted" | "gated" | "reanchor" |
-    "tilt", NIS)."""
-    from fusion.pdr_filter import apply_fix as filter_apply_fix
-
-    x, P, rejections, decision, nis = filter_apply_fix(state.x, state.P, state.rejections, fix, R_ahrs, setup.config,
-                                                       setup.threshold, setup.threshold_heading,
-                                                       setup.sigma_heading_rad)
-    return replace(state, t_ns=max(state.t_ns, int(fix.t_ns)), x=x, P=P, rejections=rejections), decision, nis
-
-
-def apply_step(state: PdrState, t_ns: int, length_m: float, heading_rad: float, setup: FilterSetup) -> PdrState:
-    """One step (``fusion.pdr_filter.predict_step``); ``heading_rad`` in the room frame."""
-    from fusion.pdr_filter import predict_step
-
-    x, P = predict_step(state.x, state.P, float(length_m), float(heading_rad), (int(t_ns) - state.t_step_ns) * 1e-9,
-                        setup.config)
-    return replace(state, t_ns=int(t_ns), t_step_ns=int(t_ns), x=x, P=P)
-
+# ``PdrFilterConfig`` switches the live tracker does not run: ``live_filter_config`` sets them
+# off and ``PdrLiveTracker.stats()["filter_off_live"]`` names the ones a configuration asked for
+# (never ignored silently).  ``smoother`` is not causal.  ``LIVE_PORTED`` are ported to the
+# checkpoint / head replay and run live when named in ``PdrLiveConfig.live_switches``.  ``fix_knots`` is an option of the offline output only (the
+# live output is the head state, fixes after the last step included, plus the extrapolated
+# fraction of a step: module docstring).  The heading-rate state
+# (``heading_rate_walk_rad_s_per_sqrt_s``) always runs live (``start_state``, ``predict_step``).
 
 # ---- events ------------------------------------------------------------------------------------
 
@@ -197,6 +161,7 @@ class _Done:
     item: Any  # _FixEntry | _Step
     state: PdrState
     outcome: str | None  # fixes: "accepted" | "gated" | "reanchor"
+    split_by: Any = None  # fixes with split_steps_at_fixes: the next step the state was split at
 
 
 _OUTCOME_COUNT = {"accepted": "fixes_accepted", "gated": "fixes_gated", "reanchor": "fixes_reanchored",
@@ -210,11 +175,7 @@ class _FixEntry:
     fix: PoseMeasurement
     frame_t_ns: int | None
     R_ahrs: np.ndarray | None  # room-frame AHRS attitude at the fix's instant
-
-
-def _rz(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    unsplit: bool = False  # committed before its step was final (``max_pending_fixes``): not split
 
 
 def _qz_times(angle: float, q_wxyz: np.ndarray) -> np.ndarray:
@@ -242,9 +203,13 @@ class PdrLiveTracker:
         self.config = config or TrackerConfig()
         self.live = live or PdrLiveConfig()
         self.pdr_config = pdr_config or PdrConfig()
-        self.filter_config = pdr_filter_config or PdrFilterConfig()
+        self.requested_filter_config = pdr_filter_config or PdrFilterConfig()
+        self.filter_config, self.filter_off_live = live_filter_config(self.requested_filter_config,
+                                                                      self.live.live_switches)
         self._OnlinePdr = OnlinePdr
         self._pdr = self._new_pdr()
+        self._still = self._new_still()
+        self._raw: deque[_Step] = deque(maxlen=512)  # stop model: final PDR steps (room frame)
         self._feed = None
         if vlp:
             if room is None or camera is None:
@@ -278,6 +243,7 @@ class PdrLiveTracker:
         self._last_committed_step: _Step | None = None
         self._unannounced: list[_FixEntry] = []
         self._head_z = float("nan")
+        self._still_now = False
         self._dirty = False
         self._since_update = 0
         self._R_ahrs: np.ndarray | None = None
@@ -285,8 +251,15 @@ class PdrLiveTracker:
         self._update_ms: deque[float] = deque(maxlen=2000)
         self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0, "fixes_dropped": 0,
                        "fixes_late": 0, "fixes_accepted": 0, "fixes_gated": 0, "fixes_reanchored": 0,
-                       "fixes_tilt_rejected": 0,
+                       "fixes_tilt_rejected": 0, "fixes_unsplit": 0,
                        "steps_final": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0}
+
+    def _new_still(self):
+        if not self.filter_config.stop_model:
+            return None
+        from fusion.pdr_online_stops import OnlineStill
+
+        return OnlineStill(self.filter_config)
 
     def _new_pdr(self):
         return self._OnlinePdr(self.pdr_config, buffer_s=self.live.buffer_s, final_lag_s=self.live.final_lag_s,
@@ -305,7 +278,8 @@ class PdrLiveTracker:
                "vlp_hop": self.config.vlp_hop,
                "pdr_update_ms_p50": float(np.median(upd)) if len(upd) else None,
                "pdr_update_ms_max": float(upd.max()) if len(upd) else None,
-               "late_fix_examples": list(self._late_examples)}
+               "late_fix_examples": list(self._late_examples), "filter_off_live": list(self.filter_off_live),
+               "filter_states": 5 if self.filter_config.heading_rate_walk_rad_s_per_sqrt_s is not None else 4}
         if self._feed is not None:
             out.update(self._feed.stats())
         return out
@@ -364,6 +338,9 @@ class PdrLiveTracker:
         self._fixes.sort(key=lambda e: (e.t_ns, e.seq))
         self._dirty = True
         if len(self._fixes) > self.live.max_pending_fixes:  # bounded: commit up to the oldest
+            if self.filter_config.split_steps_at_fixes:  # before its step is final: not split
+                self._fixes[0] = replace(self._fixes[0], unsplit=True)
+                self.counts["fixes_unsplit"] += 1
             self._commit(max(self._fixes[0].t_ns, self._ck.t_ns + 1))
 
     def current(self) -> Estimate | None:
@@ -409,6 +386,8 @@ class PdrLiveTracker:
     def _reset(self, t_ns: int) -> None:
         """Drop the filter and the IMU buffer (an IMU hole): start again from the next fix."""
         self._pdr = self._new_pdr()
+        self._still = self._new_still()
+        self._raw.clear()
         for e in self._unannounced:
             self._drop(e.fix, e.frame_t_ns)
         self._ck = self._head = self._setup = self._head_step = self._last_committed_step = None
@@ -427,7 +406,7 @@ class PdrLiveTracker:
         R = self._pdr.attitude_at(t_ns)
         if R is None or self._setup is None:
             return None
-        return _rz(self._setup.yaw0_rad) @ R
+        return rot_z(self._setup.yaw0_rad) @ R
 
     def _try_start(self) -> bool:
         """Start at the newest fix received (after the last IMU hole) once the AHRS has its tilt;
@@ -469,16 +448,70 @@ class PdrLiveTracker:
         yaw0 = self._setup.yaw0_rad
         rows = [_Step(int(t), int(s), float(L), float(h) + yaw0, bool(f))
                 for t, s, L, h, f in zip(steps.t_ns, steps.start_t_ns, steps.length_m, steps.heading_rad, steps.final)]
-        for row in rows:
-            if row.final and row.t_ns > self._ck.t_step_ns:  # run_pdr_fused: steps after the first fix
-                self._steps.append(row)
-                self.counts["steps_final"] += 1
-        self._provisional = [r for r in rows if not r.final and r.t_ns > self._ck.t_step_ns]
-        self._dirty = True
         horizon = self._pdr.final_horizon_t_ns()
+        if self._still is not None:
+            horizon = self._stop_aware(rows, horizon)
+        else:
+            for row in rows:
+                if row.final and row.t_ns > self._ck.t_step_ns:  # run_pdr_fused: steps after the first fix
+                    self._steps.append(row)
+                    self.counts["steps_final"] += 1
+            self._provisional = [r for r in rows if not r.final and r.t_ns > self._ck.t_step_ns]
+        self._dirty = True
         if horizon is not None:
             self._commit(min(horizon, self._fix_horizon()))
         self._update_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _stop_aware(self, rows: list[_Step], horizon: int | None) -> int | None:
+        """``stop_model``: the filter's steps are ``fusion.pdr_stops.stop_aware_steps`` of the PDR
+        steps and the still stretches found so far (``fusion.pdr_online_stops.OnlineStill`` on the
+        IMU buffer); those up to ``final_horizon_ns`` are final, the rest provisional.  Returns
+        that horizon (the checkpoint's step horizon)."""
+        from fusion.pdr_filter import PdrStep
+        from fusion.pdr_online_stops import final_horizon_ns
+        from fusion.pdr_stops import stop_aware_steps
+
+        buf = self._pdr.buffer()[0]
+        self._still.update(buf)
+        recent = np.asarray(buf.t_ns) >= buf.t_ns[-1] - int(self.filter_config.stop_window_s * 1e9)
+        mag = np.linalg.norm(np.asarray(buf.accel_m_s2)[recent], axis=1)
+        self._still_now = bool(len(mag) > 2 and mag.std() < self.filter_config.stop_accel_std_max_m_s2)
+        for row in rows:
+            if row.final:
+                self._raw.append(row)
+                self.counts["steps_final"] += row.t_ns > self._ck.t_step_ns
+        if horizon is None:
+            return None
+        cfg = self.filter_config
+        raw = list(self._raw) + [r for r in rows if not r.final]
+        h = final_horizon_ns(np.array([r.t_ns for r in self._raw], np.int64), horizon, self._still, cfg)
+        derived = stop_aware_steps([PdrStep(r.t_ns, r.length_m, r.heading_rad) for r in raw],
+                                   self._still.intervals(), cfg)
+        start_of = {r.t_ns: r.start_t_ns for r in raw}
+        old = {(st.t_ns, st.length_m, st.heading_rad): st for st in self._steps}
+        final, provisional, prev_t = [], [], None
+        for d in derived:
+            t, L, hd = int(d.t_ns), float(d.length_m), float(d.heading_rad)
+            if t > self._ck.t_step_ns:
+                start = start_of.get(t, prev_t if prev_t is not None else t - 500_000_000)
+                if t <= h:
+                    final.append(old.get((t, L, hd)) or _Step(t, start, L, hd, True))
+                else:
+                    provisional.append(_Step(t, start, L, hd, False))
+            prev_t = t
+        self._steps, self._provisional = final, provisional
+        return h
+
+    def _prune_stop_history(self) -> None:
+        """Forget PDR steps and still stretches that no longer bear on steps after the checkpoint:
+        before the newest stretch that ended 10 s before the checkpoint's last step."""
+        if self._still is None:
+            return
+        self._still.prune(self._ck.t_step_ns - 10_000_000_000)
+        if self._still.closed and self._still.closed[0][1] < self._ck.t_step_ns - 10_000_000_000:
+            a = self._still.closed[0][0]
+            while self._raw and self._raw[0].t_ns < a:
+                self._raw.popleft()
 
     def _fix_horizon(self) -> int:
         """No fix still to come describes an instant before this: the newest VLP result (they come
@@ -501,33 +534,69 @@ class PdrLiveTracker:
         return events
 
     @staticmethod
-    def _same(done: _Done, kind: int, item: Any) -> bool:
-        """Can the cached state after ``done`` stand for ``item``?  Fixes and final steps: only
-        the very same event; provisional steps: the same peak, length and heading within 0.1 mm /
-        0.1 mrad (they move a little as samples come in; the head is an output, not the record)."""
-        if done.kind != kind:
+    def _same_step(a: _Step | None, b: _Step | None) -> bool:
+        """Final steps (or none): the very same; provisional steps: the same peak, length and
+        heading within 0.1 mm / 0.1 mrad (they move a little as samples come in; the head is an
+        output, not the record)."""
+        if a is b:
+            return True
+        if a is None or b is None:
             return False
-        if kind == FIX or done.item is item:
-            return done.item is item
-        a, b = done.item, item
         return (not a.final and not b.final and a.t_ns == b.t_ns and a.start_t_ns == b.start_t_ns
                 and abs(a.length_m - b.length_m) <= 1e-4 and abs(a.heading_rad - b.heading_rad) <= 1e-4)
+
+    def _same(self, done: _Done, kind: int, item: Any, split_by: _Step | None) -> bool:
+        """Can the cached state after ``done`` stand for ``item``?  Fixes: the very same, split at
+        the same next step (``_same_step``; split off: None); steps: ``_same_step``."""
+        if done.kind != kind:
+            return False
+        if kind == FIX:
+            return done.item is item and self._same_step(done.split_by, split_by)
+        return self._same_step(done.item, item)
+
+    def _guessed_step(self, events: list[tuple[int, int, Any]]) -> _Step | None:
+        """The head's stand-in for the step after the last one detected (split at fixes newer
+        than every step): the last step again, one period (peak minus start) after it.  It moves
+        the head to the newest fix's instant only: such fixes are not committed before their real
+        step is final (``_commit``)."""
+        last = next((item for _, kind, item in reversed(events) if kind == STEP), self._last_committed_step)
+        if last is None:
+            return None
+        period = max(last.t_ns - last.start_t_ns, 1)
+        return _Step(last.t_ns + period, last.t_ns, last.length_m, last.heading_rad, False)
+
+    def _split_steps(self, events: list[tuple[int, int, Any]]) -> list[_Step | None]:
+        """Per event: for a fix with ``split_steps_at_fixes`` (and not ``unsplit``), the next step
+        after it among the events (None: none yet); None for the rest."""
+        out: list[_Step | None] = [None] * len(events)
+        if not self.filter_config.split_steps_at_fixes:
+            return out
+        nxt = self._guessed_step(events)
+        for j in range(len(events) - 1, -1, -1):
+            _, kind, item = events[j]
+            if kind == STEP:
+                nxt = item
+            elif not item.unsplit:
+                out[j] = nxt
+        return out
 
     def _replay(self) -> None:
         """The head: the checkpoint + the events after it, re-applied from the first one that
         changed since the last replay (the states after the others are cached)."""
         events = self._events_after_checkpoint()
+        split_by = self._split_steps(events)
         i, cache = 0, self._cache
-        while i < len(events) and i < len(cache) and self._same(cache[i], events[i][1], events[i][2]):
+        while i < len(events) and i < len(cache) and self._same(cache[i], events[i][1], events[i][2], split_by[i]):
             i += 1
         del cache[i:]
         state = cache[-1].state if cache else self._ck
-        for _, kind, item in events[i:]:
+        for (_, kind, item), nxt in zip(events[i:], split_by[i:]):
             if kind == FIX:
+                state = split_at_fix(state, item.t_ns, nxt, self._setup)
                 state, outcome, _ = apply_fix(state, item.fix, self._setup, item.R_ahrs)
             else:
                 state, outcome = apply_step(state, item.t_ns, item.length_m, item.heading_rad, self._setup), None
-            cache.append(_Done(kind, item, state, outcome))
+            cache.append(_Done(kind, item, state, outcome, nxt))
         last_step = self._last_committed_step
         z = list(self._z_committed)
         for done in cache:
@@ -550,6 +619,9 @@ class PdrLiveTracker:
             if done.item.t_ns > horizon_ns or (done.kind == STEP and not done.item.final):
                 break
             n += 1
+        if self.filter_config.split_steps_at_fixes:  # a split fix's state needs its step final
+            while n and not (self._cache[n - 1].kind == STEP or self._cache[n - 1].item.unsplit):
+                n -= 1
         for done in self._cache[:n]:
             if done.kind == FIX:
                 self.counts[_OUTCOME_COUNT[done.outcome]] += 1
@@ -565,6 +637,7 @@ class PdrLiveTracker:
         del self._cache[:n]
         self._fixes = [e for e in self._fixes if id(e) not in done_fixes]
         self._steps = [st for st in self._steps if id(st) not in done_steps]
+        self._prune_stop_history()
 
     def _estimate(self, t_ns: int) -> Estimate:
         h = self._head
@@ -573,7 +646,7 @@ class PdrLiveTracker:
         R = q = None
         if self._R_ahrs is not None:
             yaw = x[2] + self._setup.yaw0_rad
-            R = _rz(yaw) @ self._R_ahrs
+            R = rot_z(yaw) @ self._R_ahrs
             q = _qz_times(yaw, self._q_ahrs)
         s = self._head_step
         if s is not None and R is not None and self.live.extrapolate_max_steps > 0:
@@ -581,6 +654,10 @@ class PdrLiveTracker:
 
             period = max(s.t_ns - s.start_t_ns, 1)
             frac = min(self.live.extrapolate_max_steps, max(0.0, (t_ns - s.t_ns) / period))
+            if h.t_step_ns == s.t_ns:  # the part of the next step the head already has (split at fixes)
+                frac = max(0.0, frac - h.done)
+            if self._still_now:  # stop model: the newest stop_window_s is still (no translation)
+                frac = 0.0
             psi = float(heading_from_attitude(R, self.pdr_config.right_axis_body)) + self.pdr_config.heading_offset_rad
             step = frac * x[3] * s.length_m
             p[:2] += step * np.array([-np.sin(psi), np.cos(psi)])
@@ -590,8 +667,10 @@ class PdrLiveTracker:
         return Estimate("fused", int(t_ns), p, R, cov, q)
 
     def committed_steps(self) -> tuple[np.ndarray, np.ndarray]:
-        """(t_ns (K,), state after each committed step (K, 4)) since the last (re)start."""
+        """(t_ns (K,), state after each committed step (K, 4), or (K, 5) with the heading-rate
+        state) since the last (re)start."""
         if not self._committed:
-            return np.zeros(0, np.int64), np.zeros((0, 4))
+            return np.zeros(0, np.int64), np.zeros((0, 5 if self.filter_config.heading_rate_walk_rad_s_per_sqrt_s
+                                                        is not None else 4))
         t, x = zip(*self._committed)
         return np.array(t, np.int64), np.array(x)

@@ -10,7 +10,9 @@ multiprocessing "spawn": call them from a guarded entry point (``if __name__ == 
 
 Motion models (``SessionConfig.motion``, ``refrec live --motion``, the presets of
 ``tools.pipeline.ReplayConfig``): ``handheld`` (default) is the PDR-propagated filter
-(``tools.live.pdr_tracker.PdrLiveTracker``, the offline handheld default);
+(``tools.live.pdr_tracker.PdrLiveTracker``, the offline handheld default minus the switches it
+does not run live, ``tools.live.pdr_tracker.live_filter_config``: recorded in the session's
+configuration as "pdr_filter_off_live" and in the tracker's stats as "filter_off_live");
 ``handheld-imu`` and ``cart`` are the strapdown ESKF (``tools.live.tracker.PipelineTracker``)
 with the preset's fusion configuration minus the zero-velocity / non-holonomic / step-speed
 pseudo-updates, which need whole-array detectors and do not run live.  The VLP configuration is
@@ -76,7 +78,16 @@ class SessionConfig:
         return {"vlp": vlp, "fusion": self.fusion or live_fusion_config(preset.fusion)}
 
     def to_dict(self) -> dict:
-        parts = {k: (v.to_dict() if hasattr(v, "to_dict") else asdict(v)) for k, v in self.resolved().items()}
+        """The configurations as dicts; handheld also "pdr_filter_live" (what the live tracker runs:
+        ``tools.live.pdr_tracker.live_filter_config``) and "pdr_filter_off_live" (the switches of
+        "pdr_filter" set off live)."""
+        resolved = self.resolved()
+        parts = {k: (v.to_dict() if hasattr(v, "to_dict") else asdict(v)) for k, v in resolved.items()}
+        if "pdr_filter" in resolved:
+            from tools.live.pdr_tracker import live_filter_config
+
+            effective, off = live_filter_config(resolved["pdr_filter"], self.pdr_live.live_switches)
+            parts.update(pdr_filter_live=effective.to_dict(), pdr_filter_off_live=list(off))
         return {"motion": self.motion, "tracker": asdict(self.tracker), "runner": asdict(self.runner),
                 "imu_stream": asdict(self.imu_stream), "camera": asdict(self.camera),
                 "pdr_live": asdict(self.pdr_live), **parts}

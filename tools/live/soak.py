@@ -14,7 +14,10 @@
    ``refrec live``), sampling this process's resident memory and the load average every second;
 4. replays the same walk offline with the same room, motion model, VLP configuration and hop
    (``tools.pipeline.replay``; for the strapdown motions with the live fusion configuration,
-   ``tools.live.session.live_fusion_config``) and scores both fused trajectories against the
+   ``tools.live.session.live_fusion_config``; for handheld the reference is the offline filter
+   with the switches the live tracker runs, ``tools.live.pdr_tracker.live_filter_config``, so
+   the ratio measures the streaming; the offline default's figures, with the switches that are
+   off live, are printed beside it) and scores the fused trajectories against the
    ground truth (position error at each trajectory's own output instants, room frame, no
    alignment);
 and prints: latency, memory (RSS at start/mid/end and its slope over the second half), accuracy
@@ -165,8 +168,9 @@ def soak_room(rec, scenario: str, room: str | Path | None, calibrated: bool, vlp
 def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int = 0, vlp_hop: int = 5,
          vlp_mode: str = "thread", recording: str | Path | None = None, out_dir: str | Path | None = None,
          offline: bool = True, verbose: bool = True, motion: str = "handheld", room: str | Path | None = None,
-         calibrated: bool = True) -> dict:
-    """Run the benchmark (module docstring) and return its figures."""
+         calibrated: bool = True, pdr_live=None) -> dict:
+    """Run the benchmark (module docstring) and return its figures.  ``pdr_live``: the live PDR
+    tracker's ``PdrLiveConfig`` (default: ``SessionConfig``'s)."""
     from datasets.recording import read_recording
     from tools.live.session import OutputOptions, SessionConfig, live_fusion_config, sim_session
     from tools.live.sim_source import simulated_recording
@@ -193,6 +197,10 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
     vlp_config = replace(preset.vlp, hop=vlp_hop)
     the_room, figures["room"] = soak_room(rec, scenario, room, calibrated, vlp_config, seed)
     config = SessionConfig(tracker=TrackerConfig(vlp_hop=vlp_hop, vlp_mode=vlp_mode), motion=motion, vlp=vlp_config)
+    if pdr_live is not None:
+        config = replace(config, pdr_live=pdr_live)
+    figures["pdr_live"] = {"live_switches": list(config.pdr_live.live_switches),
+                           "extrapolate_max_steps": config.pdr_live.extrapolate_max_steps}
     out = OutputOptions(mcap=work / "live.mcap", status=False)
     with MemorySampler() as mem:
         report = sim_session(recording, duration_s=duration_s, config=config, out=out, room=the_room)
@@ -223,6 +231,19 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
         off_err = np.zeros(0) if off is None else position_errors(off.t_ns, off.p_m, rec.groundtruth)
         figures["offline"] = {**_scores(off_err), "vlp_solves": len(res.vlp_results), "fixes": len(res.measurements),
                               "replay_s": time.monotonic() - t}
+        if motion == "handheld":  # the reference: the offline filter with the live tracker's switches
+            from fusion.pdr_filter import run_pdr_fused
+            from tools.live.pdr_tracker import live_filter_config
+
+            live_cfg, off_live = live_filter_config(cfg.pdr_filter, config.pdr_live.live_switches)
+            figures["filter_off_live"] = list(off_live)
+            if off_live and res.measurements:
+                figures["offline_default"] = figures["offline"]
+                same = run_pdr_fused(rec.imu, res.measurements, cfg.pdr, live_cfg).trajectory
+                off_err = position_errors(same.t_ns, same.p_m, rec.groundtruth)
+                figures["offline"] = {**_scores(off_err), "vlp_solves": len(res.vlp_results),
+                                      "fixes": len(res.measurements), "replay_s": time.monotonic() - t,
+                                      "filter": "live_filter_config(offline default)"}
         if "vlp" in report.trajectories:
             figures["fixes_live_vs_offline"] = compare_fixes(report.trajectories["vlp"][:2], res.measurements)
         if len(off_err) and len(live_err):
@@ -239,8 +260,11 @@ def format_figures(f: dict) -> str:
     lat = f.get("latency", {}).get("frame_to_fused", {})
     mem = f.get("memory", {})
     load = f.get("load_1min", {})
+    pl = f.get("pdr_live", {})
     lines = [f"soak: {f['scenario']} {f['duration_s']:g} s (walk {f.get('walk_s', 0):.1f} s), motion {f['motion']}, "
              f"VLP hop {f['vlp_hop']} ({f['vlp_mode']}), room: {f.get('room')}",
+             f"  live PDR tracker: ported switches on {pl.get('live_switches') or 'none'}, extrapolate_max_steps "
+             f"{pl.get('extrapolate_max_steps')}; filter switches off live: {f.get('filter_off_live') or 'none'}",
              f"  load average (1 min): start {load.get('start', 0):.1f}, mid-run {load.get('run_mid', 0):.1f}, "
              f"run max {load.get('run_max', 0):.1f}, end {load.get('end', 0):.1f} (2 cores)"]
     if lat:
@@ -255,11 +279,17 @@ def format_figures(f: dict) -> str:
     if live.get("n"):
         lines.append(f"  live fused: RMSE {live['rmse_m']:.3f} m, p90 {live['p90_m']:.3f} m ({live['n']} poses)")
     if off.get("n"):
-        lines.append(f"  offline replay (same room, motion, VLP config, hop): RMSE {off['rmse_m']:.3f} m, "
+        same = " and the live filter switches" if f.get("offline_default") else ""
+        lines.append(f"  offline replay (same room, motion, VLP config, hop{same}): RMSE {off['rmse_m']:.3f} m, "
                      f"p90 {off['p90_m']:.3f} m ({off['fixes']} fixes of {off['vlp_solves']} solves)")
     if "accuracy_ratio_rmse" in f:
         lines.append(f"  live / offline: RMSE x{f['accuracy_ratio_rmse']:.3f}, p90 x{f['accuracy_ratio_p90']:.3f} "
                      "(target <= 1.10)")
+    dflt = f.get("offline_default", {})
+    if dflt.get("n") and live.get("n"):
+        lines.append(f"  offline replay with the offline default filter (incl. {', '.join(f['filter_off_live'])}, "
+                     f"off live): RMSE {dflt['rmse_m']:.3f} m, p90 {dflt['p90_m']:.3f} m; live / that: RMSE "
+                     f"x{live['rmse_m'] / dflt['rmse_m']:.3f}, p90 x{live['p90_m'] / dflt['p90_m']:.3f}")
     fx = f.get("fixes_live_vs_offline")
     if fx:
         gaps = f.get("counts", {}).get("tracker", {}).get("frame_gaps", 0)
@@ -305,10 +335,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default="handheld")
     parser.add_argument("--room", help="room.yaml for live and offline (default: quick calibration of the paper room)")
     parser.add_argument("--uncalibrated", action="store_true", help="use the recording's uncalibrated room.yaml")
+    parser.add_argument("--live-switch", action="append", default=[], metavar="NAME",
+                        help="a ported filter switch to run live (tools.live.pdr_tracker.LIVE_PORTED; repeatable)")
+    parser.add_argument("--extrapolate-max-steps", type=float, help="PdrLiveConfig.extrapolate_max_steps")
     args = parser.parse_args(argv)
+    from tools.live.pdr_tracker import PdrLiveConfig
+
+    pdr_live = None
+    if args.live_switch or args.extrapolate_max_steps is not None:
+        pdr_live = PdrLiveConfig(live_switches=tuple(args.live_switch))
+        if args.extrapolate_max_steps is not None:
+            pdr_live = replace(pdr_live, extrapolate_max_steps=args.extrapolate_max_steps)
     soak(args.duration, scenario=args.scenario, vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
          recording=args.recording, out_dir=args.out_dir, offline=not args.no_offline, motion=args.motion,
-         room=args.room, calibrated=not args.uncalibrated)
+         room=args.room, calibrated=not args.uncalibrated, pdr_live=pdr_live)
     return 0
 
 
