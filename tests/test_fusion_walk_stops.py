@@ -42,16 +42,22 @@ def test_stop_aware_steps_follow_the_closed_form() -> None:
     assert stop_aware_steps(walk, np.zeros((0, 2)), cfg) == walk
 
 
-def test_still_intervals_find_a_turn_on_the_spot() -> None:
-    """Walking (|a| bounces at 1.8 Hz), 2 s standing while turning at 2 rad/s, walking: the
-    accelerometer-only detector finds the stop; the rotation does not hide it."""
-    t = np.arange(0, 8.0, 0.005)
-    walking = (t < 3.0) | (t >= 5.0)
+def _turn_on_the_spot_imu(duration_s: float, stop_s: float, go_s: float, turn_rad_s: float) -> ImuData:
+    """200 Hz: walking (|a| bounces 1.5 m/s^2 at 1.8 Hz) except in [stop_s, go_s), where the
+    walker stands and turns at ``turn_rad_s``; time starts at 1 s."""
+    t = np.arange(0, duration_s, 0.005)
+    walking = (t < stop_s) | (t >= go_s)
     acc = np.zeros((len(t), 3))
     acc[:, 2] = 9.81 + np.where(walking, 1.5 * np.sin(2 * np.pi * 1.8 * t), 0.0)
     gyro = np.zeros((len(t), 3))
-    gyro[~walking, 2] = 2.0
-    imu = ImuData((t * S).astype(np.int64) + S, gyro, acc)
+    gyro[~walking, 2] = turn_rad_s
+    return ImuData((t * S).astype(np.int64) + S, gyro, acc)
+
+
+def test_still_intervals_find_a_turn_on_the_spot() -> None:
+    """Walking (|a| bounces at 1.8 Hz), 2 s standing while turning at 2 rad/s, walking: the
+    accelerometer-only detector finds the stop; the rotation does not hide it."""
+    imu = _turn_on_the_spot_imu(8.0, 3.0, 5.0, 2.0)
     iv = still_intervals(imu, PdrFilterConfig())
     assert iv.shape == (1, 2)
     assert (iv[0, 0] - S) / S == pytest.approx(3.0, abs=0.3) and (iv[0, 1] - S) / S == pytest.approx(5.0, abs=0.3)
@@ -230,13 +236,7 @@ def test_run_pdr_fused_holds_through_a_detected_stop(monkeypatch) -> None:
     from pdr.steps import StepEvents
     from pdr.tracker import PdrResult, StepLog
 
-    t = np.arange(0, 10.0, 0.005)
-    walking = (t < 4.0) | (t >= 6.0)
-    acc = np.zeros((len(t), 3))
-    acc[:, 2] = 9.81 + np.where(walking, 1.5 * np.sin(2 * np.pi * 1.8 * t), 0.0)
-    gyro = np.zeros((len(t), 3))
-    gyro[~walking, 2] = 1.5
-    imu = ImuData((t * S).astype(np.int64) + S, gyro, acc)
+    imu = _turn_on_the_spot_imu(10.0, 4.0, 6.0, 1.5)
     still = still_intervals(imu, PdrFilterConfig())
     a, b = int(still[0, 0]), int(still[0, 1])
     step_s = np.r_[np.arange(1.5, 4.01, 0.5), 5.0, np.arange(6.5, 10.0, 0.5)]
@@ -244,9 +244,9 @@ def test_run_pdr_fused_holds_through_a_detected_stop(monkeypatch) -> None:
     heading = np.where(step_s < 4.5, 0.0, np.pi)
     n = len(step_t)
     log = StepLog(step_t, np.full(n, 0.6), heading, np.zeros((n, 2)), np.zeros((n, 3)))
-    att = Attitude(imu.t_ns, np.tile([1.0, 0, 0, 0], (len(t), 1)))
+    att = Attitude(imu.t_ns, np.tile([1.0, 0, 0, 0], (len(imu.t_ns), 1)))
     fake = PdrResult(None, StepEvents(step_t, step_t, np.ones(n), np.ones(n), np.ones(n)), log, att,
-                     np.zeros(len(t), bool))
+                     np.zeros(len(imu.t_ns), bool))
     monkeypatch.setattr("pdr.tracker.run_pdr", lambda *args, **kw: fake)
     first = PoseMeasurement(int(1.2 * S), int(1.2 * S), np.array([0.0, 0.0, 1.0]), None, np.eye(3) * 0.01)
     res = pdr_filter.run_pdr_fused(imu, [first], None, PdrFilterConfig(stop_model=True, stop_decel_gain=0.6))

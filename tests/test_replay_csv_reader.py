@@ -23,29 +23,28 @@ EXTRA = ("d",)
 HEADER = "#timestamp [ns],a,b,c"
 
 
-def _outcome(path: Path, optional_empty=(), extra=()):
-    """What a reader gives: ("table", t bytes, values bytes, lines bytes, shape) or ("error", text)."""
+def _described(read):
+    """What a reader gives: ("table", dtypes, bytes, shape ...), ("error", line, problem) or
+    ("raised", exception type, text)."""
     try:
-        table = csvio.read_table(path, COLUMNS, optional_empty=optional_empty, extra_columns=extra)
+        table = read()
     except RecordingError as err:
         return ("error", err.line, err.problem)
     except (OverflowError, ValueError) as err:
         return ("raised", type(err).__name__, str(err))
     return ("table", table.t_ns.dtype.str, table.t_ns.tobytes(), table.values.dtype.str, table.values.shape,
             table.values.tobytes(), table.lines.dtype.str, table.lines.tobytes())
+
+
+def _outcome(path: Path, optional_empty=(), extra=()):
+    """``read_table`` (the bulk path where it applies)."""
+    return _described(lambda: csvio.read_table(path, COLUMNS, optional_empty=optional_empty, extra_columns=extra))
 
 
 def _reference(path: Path, optional_empty=(), extra=()):
     """The same through the line-by-line reader alone."""
     lines = csvio.read_text(path).splitlines()
-    try:
-        table = csvio._table_by_lines(path, lines, COLUMNS, optional_empty, extra)
-    except RecordingError as err:
-        return ("error", err.line, err.problem)
-    except (OverflowError, ValueError) as err:
-        return ("raised", type(err).__name__, str(err))
-    return ("table", table.t_ns.dtype.str, table.t_ns.tobytes(), table.values.dtype.str, table.values.shape,
-            table.values.tobytes(), table.lines.dtype.str, table.lines.tobytes())
+    return _described(lambda: csvio._table_by_lines(path, lines, COLUMNS, optional_empty, extra))
 
 
 def _plain_rows(n: int = 6) -> list[str]:

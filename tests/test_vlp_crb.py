@@ -34,21 +34,25 @@ def _setup(layout: str = "spread:5x3", pitch_deg: float = 8.0, roll_deg: float =
 def _explicit_gain_fisher(model, cam, uv, p, R, amp, sigma, h=1e-6):
     """F over [dp (3), dtheta (3), log g_i (P)] of y_ik = log A_ik ~ N(log g_i + log A_k(d_ik), (s/A)^2),
     by central differences of the unprojected model (no variable projection)."""
-    w = amp / sigma
-    P = len(uv)
+    J = _log_amplitude_jacobian(model, cam, uv, p, R, h) * (amp / sigma).ravel()[:, None]
+    return J.T @ J
+
+
+def _log_amplitude_jacobian(model, cam, uv, p, R, h=1e-6):
+    """d(log A_ik) / d[dp (3), dtheta (3), log g_i (P)] by central differences (row i K + k)."""
 
     def pred(x):
         pts, _ = floor_points_from_pose(cam, p + x[:3], R @ so3_exp(x[3:6]), uv)
         d = np.linalg.norm(pts[:, None, :2] - model.led_xy_m[None], axis=-1)
-        return (w * (x[6:, None] + log_model_xy(model, pts[:, :2], d))).ravel()
+        return (x[6:, None] + log_model_xy(model, pts[:, :2], d)).ravel()
 
-    x0 = np.zeros(6 + P)
-    J = np.empty((amp.size, len(x0)))
+    x0 = np.zeros(6 + len(uv))
+    J = np.empty((len(uv) * len(model.led_xy_m), len(x0)))
     for j in range(len(x0)):
         e = np.zeros_like(x0)
         e[j] = h
         J[:, j] = (pred(x0 + e) - pred(x0 - e)) / (2 * h)
-    return J.T @ J
+    return J
 
 
 def test_pose_crb_equals_the_schur_complement_of_the_explicit_gain_fisher_information():
@@ -96,19 +100,7 @@ def test_pose_crb_with_common_mode_matches_a_monte_carlo_of_the_linearised_model
     crb = pose_crb(model, amp, sigma, cam, uv, p, R, common_mode_rel=s_k)
     crb_indep = pose_crb(model, amp, sigma, cam, uv, p, R)
     # the unwhitened Jacobian of y = log A over [dp, dtheta, log g] (row index i K + k)
-    h = 1e-6
-
-    def pred(x):
-        pts, _ = floor_points_from_pose(cam, p + x[:3], R @ so3_exp(x[3:6]), uv)
-        d = np.linalg.norm(pts[:, None, :2] - model.led_xy_m[None], axis=-1)
-        return (x[6:, None] + log_model_xy(model, pts[:, :2], d)).ravel()
-
-    x0 = np.zeros(6 + P)
-    J = np.empty((amp.size, len(x0)))
-    for j in range(len(x0)):
-        e = np.zeros_like(x0)
-        e[j] = h
-        J[:, j] = (pred(x0 + e) - pred(x0 - e)) / (2 * h)
+    J = _log_amplitude_jacobian(model, cam, uv, p, R)
     D = ((sigma / amp) ** 2).ravel()
     L1 = np.kron(np.ones((P, 1)), np.eye(K))  # (P K, K): LED k's common factor on its P entries
     Sig = np.diag(D) + L1 @ np.diag(s_k ** 2) @ L1.T
