@@ -29,6 +29,8 @@ and gain (an outer scan of the spread, then a joint least-squares refinement).
 """
 from __future__ import annotations
 
+import contextlib
+
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -328,12 +330,10 @@ def _inv3(A: np.ndarray) -> np.ndarray:
         try:
             return np.linalg.inv(A)
         except np.linalg.LinAlgError:
-            out = np.full(A.shape, np.nan)
+            out = np.full(A.shape, np.nan)  # a singular POI keeps NaN (marked invalid by the caller)
             for i in range(len(A)):
-                try:
+                with contextlib.suppress(np.linalg.LinAlgError):
                     out[i] = np.linalg.inv(A[i])
-                except np.linalg.LinAlgError:
-                    pass
             return out
     with np.errstate(all="ignore"):
         return _GUFUNC_INV(A, signature="d->d")
