@@ -125,6 +125,8 @@ class PdrFusedResult:
     step_t_ns: np.ndarray
     step_state: np.ndarray  # (K, 4) state after each step ((K, 5) with the heading-rate state)
     logs: tuple[PdrFixLog, ...] = field(default_factory=tuple)
+    # the same filter's smoothed output (``result(with_smoothed=True)``), None unless asked for
+    smoothed: Trajectory | None = None
 
     @property
     def n_rejected(self) -> int:
@@ -453,17 +455,26 @@ class PdrFilter:
 
         return fixed_lag_smooth(x, x_pred, rts_gains(P, P_pred, F), t, self.config.smoother_lag_s)
 
-    def result(self, imu_t_ns: np.ndarray) -> PdrFusedResult:
+    def result(self, imu_t_ns: np.ndarray, *, with_smoothed: bool = False) -> PdrFusedResult:
         """The trajectory at the IMU instants from the first fix on (positions linear between the
         step states, the last state held after the last step, attitude = AHRS with the yaw
-        offset of the time), the step states and the fix logs."""
+        offset of the time), the step states and the fix logs.  The trajectory is smoothed when
+        ``config.smoother``; ``with_smoothed`` adds the smoothed one as ``smoothed`` (one filter
+        run for both the causal and the offline output)."""
         step_t, states = self.step_states()
         t_imu = np.asarray(imu_t_ns, dtype=np.int64)
         t_imu = t_imu[t_imu >= self.t0_ns]
+        filtered = np.array([self._start[0]] + [a[0] for a in self._after]).reshape(-1, len(self._start[0]))
+        smoothed = self.smoothed_states() if (self.config.smoother or with_smoothed) else None
+        trajectory = self._trajectory(t_imu, smoothed if self.config.smoother else filtered, "fused")
+        extra = self._trajectory(t_imu, smoothed, "smoothed") if with_smoothed else None
+        return PdrFusedResult(trajectory, step_t, states, self.logs, extra)
+
+    def _trajectory(self, t_imu: np.ndarray, all_x: np.ndarray, name: str) -> Trajectory:
+        """The output through the knots (the start, every step, every accepted fix with
+        ``fix_knots``) of the states ``all_x`` (start and after each event)."""
         idx = [i for i, (kind, _, _) in enumerate(self._events)
                if kind == "step" or (self.config.fix_knots and self._after[i][3] is not None and self._after[i][3].accepted)]
-        all_x = self.smoothed_states() if self.config.smoother else np.array(
-            [self._start[0]] + [a[0] for a in self._after]).reshape(-1, len(self._start[0]))
         knot_t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
         knot_x = all_x[np.array(idx, dtype=int) + 1].reshape(len(idx), all_x.shape[1])
         if len(knot_x):
@@ -483,8 +494,7 @@ class PdrFilter:
         R_ahrs = Rotation.from_quat(att.q_wxyz[idx][:, [1, 2, 3, 0]])
         R = Rotation.from_euler("z", dpsi[:, None]) * R_ahrs
         q_xyzw = R.as_quat()
-        trajectory = Trajectory("fused", t_imu, p, q_xyzw[:, [3, 0, 1, 2]])
-        return PdrFusedResult(trajectory, step_t, states, self.logs)
+        return Trajectory(name, t_imu, p, q_xyzw[:, [3, 0, 1, 2]])
 
 
 def pdr_steps_after(log, t_ns: int) -> list[PdrStep]:
@@ -573,9 +583,10 @@ def fix_heading_offset(fix: PoseMeasurement, R_ahrs: np.ndarray, right_axis_body
 
 
 def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=None,
-                  config: PdrFilterConfig = PdrFilterConfig()) -> PdrFusedResult:
+                  config: PdrFilterConfig = PdrFilterConfig(), *, with_smoothed: bool = False) -> PdrFusedResult:
     """The PDR-propagated filter over a whole recording (offline, steps and fixes in time order:
-    a fix at or before a step's instant is applied before that step)."""
+    a fix at or before a step's instant is applied before that step); ``with_smoothed``: the
+    result also carries the smoothed output of the same run (``PdrFilter.result``)."""
     if not fixes:
         raise ConfigError("run_pdr_fused needs at least one fix to start from")
     fixes = sorted(fixes, key=lambda f: int(f.t_ns))
@@ -595,7 +606,7 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
     while fi < len(fixes):
         filt.update(fixes[fi])
         fi += 1
-    return filt.result(imu.t_ns)
+    return filt.result(imu.t_ns, with_smoothed=with_smoothed)
 
 
 def apply_fix(x: np.ndarray, P: np.ndarray, rejections: int, fix: PoseMeasurement, R_ahrs: np.ndarray | None,

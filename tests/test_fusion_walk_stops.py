@@ -178,6 +178,12 @@ def test_smoother_fixes_a_short_first_stretch_afterwards() -> None:
     smooth_err = np.abs(outs[True].p_m[early, 1] - truth_y[early]).mean()
     assert causal_err > 0.6 and smooth_err < 0.2
     np.testing.assert_allclose(filters[True].smoothed_states()[-1], filters[False].x, atol=1e-12)
+    # one causal run also hands out the smoothed output (replay's `smoothed`), bit for bit
+    both = filters[False].result(np.arange(S, int(31 * S), 10_000_000), with_smoothed=True)
+    np.testing.assert_array_equal(both.trajectory.p_m, outs[False].p_m)
+    np.testing.assert_array_equal(both.smoothed.p_m, outs[True].p_m)
+    np.testing.assert_array_equal(both.smoothed.q_wxyz, outs[True].q_wxyz)
+    assert both.smoothed.name == "smoothed" and filters[False].result(tt[:1] * S).smoothed is None
 
 
 def test_new_fields_are_validated_and_the_handheld_default_uses_them() -> None:

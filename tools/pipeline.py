@@ -571,8 +571,9 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
                     fused = run_aided_fused(rec, config, np.asarray(tap.means, float))
                     notes.append(f"fused: VLP in the filter's loop ({config.fused_vlp}), "
                                  f"{len(fused.logs) - 1} fixes to the filter")
-                else:
-                    fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter)
+                else:  # the smoothed estimator from the same filter run
+                    fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter,
+                                          with_smoothed="smoothed" in config.estimators)
             if observer is not None:
                 log_pdr_fused(observer, fused)
             trajectories["fused"] = fused.trajectory
@@ -586,15 +587,15 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             trajectories["fused"] = fused.trajectory
     if "smoothed" in config.estimators and fixes and config.fused_model == "pdr":
         # the PDR-propagated filter's RTS smoother (``PdrFilterConfig.smoother``, whole run; the
-        # strapdown smoother below diverges on a handheld walk: 302 m p90 on the demo walk)
-        from dataclasses import replace as _replace
-
+        # strapdown smoother below diverges on a handheld walk: 302 m p90 on the demo walk),
+        # from the fused run when it ran unaided, else from its own run
         from fusion.pdr_filter import run_pdr_fused
 
-        with watch.time("smoothed"):
-            smoothed_pdr = run_pdr_fused(rec.imu, fixes, config.pdr, _replace(config.pdr_filter, smoother=True))
-        t = smoothed_pdr.trajectory
-        trajectories["smoothed"] = Trajectory("smoothed", t.t_ns, t.p_m, t.q_wxyz, t.cov_p)
+        smoothed_pdr = getattr(fused, "smoothed", None)
+        if smoothed_pdr is None:
+            with watch.time("smoothed"):
+                smoothed_pdr = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter, with_smoothed=True).smoothed
+        trajectories["smoothed"] = smoothed_pdr
     elif "smoothed" in config.estimators and fixes:
         from fusion.smoother import run_smoothed
 
