@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from datasets.recording import read_recording
 from datasets.sim import simulate
 from tools import cli
+from tools.logs.foxglove_layout import layout_path_for
 from tools.logs.mcap_io import McapWriterConfig
 from tools.logs.schemas import schema_bytes
 
@@ -66,9 +67,15 @@ def runs(tmp_path_factory) -> dict:
         with open(path, "rb") as f:
             reader = make_reader(f)
             summary = reader.get_summary()
-            msgs = [(sch.name, ch.topic, m.log_time, _strict_json(m.data))
-                    for sch, ch, m in reader.iter_messages(log_time_order=True) if sch.name.startswith("foxglove.")]
+            msgs, first = [], {}
+            for sch, ch, m in reader.iter_messages(log_time_order=True):
+                if sch.name.startswith("foxglove."):
+                    msgs.append((sch.name, ch.topic, m.log_time, _strict_json(m.data)))
+                if ch.topic not in first:
+                    first[ch.topic] = json.loads(m.data)
         out[name] = (summary, msgs)
+        out[f"{name}_first"] = first
+        out[f"{name}_layout"] = json.loads(layout_path_for(path).read_text())
     return out
 
 
@@ -284,3 +291,47 @@ def test_images_decode_as_declared_and_match_the_calibration(runs):
         seen[topic] += 1
     n = len(rec.frames)
     assert seen == {"/cam0/raw": -(-n // RAW_EVERY), "/cam0/preview": -(-n // PREVIEW_EVERY)}
+
+
+def _resolve(message: dict, field_path: str):
+    """A Foxglove message path's field part (``a.b[2]``) in a decoded JSON message."""
+    value = message
+    for part in field_path.split("."):
+        name, _, index = part.partition("[")
+        value = value[name]
+        if index:
+            value = value[int(index.rstrip("]"))]
+    return value
+
+
+def test_the_layout_written_beside_the_mcap_names_only_what_the_log_holds(runs):
+    """``RUN.foxglove-layout.json``: every panel of the split tree is configured, every topic the
+    3-D and image panels show is a channel of the run, every plotted field resolves to a number
+    in that topic's first message (topics without messages in this short walk: their channel
+    exists), and the truth is shown only where the log has it."""
+    for run in ("truth", "bare"):
+        summary, _ = runs[run]
+        first, layout = runs[f"{run}_first"], runs[f"{run}_layout"]
+        channels = {c.topic for c in summary.channels.values()}
+
+        def leaves(node):
+            return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+        assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+        scene = layout["configById"]["3D!scene"]
+        assert scene["followTf"] == "room"
+        shown = [t for t, v in scene["topics"].items() if v["visible"]]
+        assert {"/room/scene", "/cam0/calibration", "/estimate/fused/path", "/estimate/vlp/pose"} <= set(shown)
+        assert set(shown) <= channels
+        assert ("/truth/path" in shown) == (run == "truth")
+        image = layout["configById"]["Image!cam0"]["imageMode"]
+        assert {image["imageTopic"], image["calibrationTopic"]} <= channels
+        resolved = 0
+        for key in ("Plot!nis", "Plot!xy"):
+            for series in layout["configById"][key]["paths"]:
+                topic, _, field = series["value"].partition(".")
+                assert topic in channels, series["value"]
+                if topic in first:
+                    assert isinstance(_resolve(first[topic], field), float), series["value"]
+                    resolved += 1
+        assert resolved >= 6  # fused, vlp, pdr x and y at least

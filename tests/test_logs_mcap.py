@@ -516,3 +516,28 @@ def test_bench_logs_reports_sizes_per_minute(tmp_path, walk8):
     assert run.counts["/cam0/raw"] == math.ceil(N_FRAMES / defaults.raw_every) == 1
     assert run.counts["/estimate/fused"] == N_IMU  # truth as fused
     assert run.counts["/cam0/preview"] == math.ceil(N_FRAMES / defaults.frame_every) == 2  # streamed frames
+
+
+def test_paths_grow_every_second_for_the_playhead_and_end_with_the_whole_path(tmp_path):
+    """3.5 s of poses at 100 Hz from t0 = 2 s: /estimate/NAME/path at t0 + 1, 2, 3 s with the
+    poses up to then thinned to one per 0.1 s (11, 21, 31 poses), then the whole path (351) at
+    the last pose; the final message is what a reader of the whole path needs."""
+    from datasets.records import Trajectory
+
+    t0 = 2_000_000_000
+    t = t0 + np.arange(351, dtype=np.int64) * 10_000_000
+    p = np.column_stack([np.arange(351) * 0.01, np.zeros(351), np.ones(351)])
+    path = tmp_path / "grow.mcap"
+    w = McapRunWriter(path)
+    try:
+        w.on_trajectory("pdr", Trajectory("pdr", t, p))
+    finally:
+        w.close()
+    with path.open("rb") as f:
+        msgs = [(m.log_time, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages(
+            topics=["/estimate/pdr/path"], log_time_order=True)]
+    assert [lt for lt, _ in msgs] == [t0 + 1_000_000_000, t0 + 2_000_000_000, t0 + 3_000_000_000, int(t[-1])]
+    assert [len(d["poses"]) for _, d in msgs] == [11, 21, 31, 351]
+    xs = [d["poses"][-1]["position"]["x"] for _, d in msgs]
+    np.testing.assert_allclose(xs, [1.0, 2.0, 3.0, 3.5], atol=1e-12)  # each ends at the pose of its time
+    assert all(d["timestamp"] == {"sec": lt // 1_000_000_000, "nsec": lt % 1_000_000_000} for lt, d in msgs)

@@ -150,4 +150,10 @@ def run(args: argparse.Namespace) -> int:
     for path in (args.out, args.rrd):
         if path:
             print(f"log: {path}")
+    if args.out:
+        from tools.logs.foxglove_layout import layout_path_for, write_foxglove_layout
+
+        layout = write_foxglove_layout(layout_path_for(args.out), list(result.trajectories),
+                                       with_truth=rec.groundtruth is not None)  # /truth/* only with it
+        print(f"Foxglove layout (Layouts > Import from file): {layout}")
     return 0

@@ -16,7 +16,7 @@ topic                      schema                      content
 /cam0/preview              foxglove.CompressedImage    every ``frame_every``-th frame, JPEG
 /vlp/poi_intensity         refrec.PoiIntensities       EVERY frame's POI means (VLP replay input)
 /truth/state               refrec.GroundTruthState     ground truth (p, q, v, biases)
-/truth/path                foxglove.PosesInFrame       truth path (one message, at the end)
+/truth/path                foxglove.PosesInFrame       truth path so far, every second (``_write_paths``)
 /vlp0/fix, /waypoints      refrec.VlpFix, .Waypoint    the recording's vlp0 fixes and waypoints
 /vlp/result                refrec.VlpResult            each VLP result, all its fields
 /filter/update             refrec.FilterUpdate         per fix: state, covariance, innovation, NIS,
@@ -25,7 +25,7 @@ topic                      schema                      content
 /pdr/step                  refrec.PdrStep              each PDR step
 /estimate/NAME             refrec.Estimate             each estimate of estimator NAME (exact)
 /estimate/NAME/pose        foxglove.PoseInFrame        the same, for Foxglove's 3-D panel
-/estimate/NAME/path        foxglove.PosesInFrame       the whole path (one message, at ``close``)
+/estimate/NAME/path        foxglove.PosesInFrame       the path so far, every second; the whole at the end
 =========================  ==========================  ============================================
 
 Metadata records ``refrec.run``, ``refrec.config`` (the resolved configuration) and
@@ -88,7 +88,9 @@ from tools.logs.schemas import schema_bytes
 
 FORMAT = "refrec-run/1"
 LIBRARY = "refrec-fusion tools.logs.mcap_io"
-MAX_PATH_POSES = 5000  # poses in one */path display message (decimated beyond)
+MAX_PATH_POSES = 5000  # poses in the final */path display message (decimated beyond)
+PATH_EVERY_NS = 1_000_000_000  # a growing */path message every second of walk
+PATH_THIN_NS = 100_000_000  # the growing messages keep one pose per 0.1 s
 
 
 class LogWarning(UserWarning):
@@ -388,9 +390,20 @@ class McapRunWriter(Observer):
             self.write_many("/tf", "foxglove.FrameTransform", t_shown, tfs)
 
     def _write_paths(self) -> None:
+        """Each path grows during playback: every ``PATH_EVERY_NS`` of walk a message with the
+        path so far (thinned to one pose per ``PATH_THIN_NS``, so the 3-D panel shows the track
+        up to the playhead), and at the last pose the whole path (at most ``MAX_PATH_POSES``)."""
         for topic, poses in self._paths.items():
             if not poses:
                 continue
+            t = np.fromiter((tp for tp, _ in poses), dtype=np.int64, count=len(poses))
+            # thinned poses: the first of each PATH_THIN_NS slot
+            slot = (t - t[0]) // PATH_THIN_NS
+            thin = np.flatnonzero(np.r_[True, slot[1:] != slot[:-1]])
+            for t_msg in range(int(t[0]) + PATH_EVERY_NS, int(t[-1]), PATH_EVERY_NS):
+                upto = thin[: int(np.searchsorted(t[thin], t_msg, side="right"))]
+                self.write_bytes(topic, "foxglove.PosesInFrame", t_msg,
+                                 rows.poses_in_frame(t_msg, [poses[i][1] for i in upto]))
             step = max(1, -(-len(poses) // MAX_PATH_POSES))
             kept = poses[::step]
             if kept[-1] is not poses[-1]:
