@@ -23,6 +23,12 @@ accelerometer is still, a deceleration leg into each stop), fixes applied at the
 of dpsi (the AHRS's yaw drift from a gyro z bias: dpsi <- dpsi + x[4] dt), and the fixed-lag /
 Rauch-Tung-Striebel smoother of the output (``smoother``; ``fusion.smoother.rts_gains``,
 ``fixed_lag_smooth``).
+
+Session 5 (``state_layout``): a state s for the AHRS's yaw scale error (``heading_scale_sigma``:
+dpsi <- dpsi + s x the AHRS heading turned), first-order Gauss-Markov fix-bias states for the
+fixes' heading (``fix_heading_bias_sigma_rad``) and position (``fix_bias_sigma_m``; z = p + b + w,
+as fusion.eskf's FixBiasConfig; exact discretisation b <- exp(-dt / tau) b + w), the first fix's
+bias in the start covariance (``initial_state``), and a per-user start scale ``initial_scale``.
 """
 from __future__ import annotations
 
@@ -48,6 +54,10 @@ class PdrFilterConfig:
     initial_sigma_heading_rad: float = 0.35  # around the first fix's yaw (or 0 without attitude)
     initial_sigma_heading_position_only_rad: float = 1.5
     initial_sigma_scale: float = 0.15
+    # the step scale k at the first fix: 1.0 = the PDR's own length model; a per-user value (the k
+    # the filter learnt against VLP on an earlier walk of the same user and phone) is an explicit
+    # input (``--config {"pdr_filter": {"initial_scale": ...}}``), never the simulator's truth
+    initial_scale: float = 1.0
     fix_sigma_floor_m: float = 0.3  # added in quadrature to every fix's own sigma
     gate_probability: float = 0.999
     max_consecutive_rejections: int = 5
@@ -84,6 +94,20 @@ class PdrFilterConfig:
     # random walk (rad/s per sqrt(s)) and initial sigma; None = no rate state (the default)
     heading_rate_walk_rad_s_per_sqrt_s: float | None = None
     initial_sigma_heading_rate_rad_s: float = 0.005
+    # time-correlated fix errors as first-order Gauss-Markov bias states (as fusion.eskf's
+    # FixBiasConfig): VLP fixes come in clusters of correlated solves (the same LEDs, the same
+    # shadow, the same stop), so a filter that treats them as white counts one error many times.
+    # A position bias b_p (2 states, x/y): z_p = p + b_p + w; a heading bias b_h (1 state):
+    # z_psi = dpsi + b_h + w; b <- exp(-dt / tau) b + noise (stationary 1-sigma as given).
+    # None = no such state (the default)
+    fix_bias_sigma_m: float | None = None
+    fix_bias_correlation_time_s: float = 2.0
+    fix_heading_bias_sigma_rad: float | None = None
+    fix_heading_bias_correlation_time_s: float = 2.0
+    # a state for the AHRS's yaw scale error (the gyro's scale factor: the AHRS heading error grows
+    # by s x the heading turned), dpsi <- dpsi + s x (the AHRS heading turned, ``PdrFilter._turn``),
+    # with this initial sigma (a constant, no walk); None = no such state (the default)
+    heading_scale_sigma: float | None = None
     # output smoothed (``fixed_lag_smooth``): each knot from the data up to smoother_lag_s later
     # (None: the whole recording, Rauch-Tung-Striebel); False = the causal filter (the default)
     smoother: bool = False
@@ -92,7 +116,8 @@ class PdrFilterConfig:
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
             if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad", "stop_accel_gain", "smoother_lag_s",
-                        "heading_rate_walk_rad_s_per_sqrt_s") and value is None:
+                        "heading_rate_walk_rad_s_per_sqrt_s", "fix_bias_sigma_m",
+                        "fix_heading_bias_sigma_rad", "heading_scale_sigma") and value is None:
                 continue
             if name in ("fix_knots", "stop_model", "split_steps_at_fixes", "smoother"):
                 continue
@@ -123,7 +148,7 @@ class PdrFixLog:
 class PdrFusedResult:
     trajectory: Trajectory  # at the IMU rate from the first fix on
     step_t_ns: np.ndarray
-    step_state: np.ndarray  # (K, 4) state after each step ((K, 5) with the heading-rate state)
+    step_state: np.ndarray  # (K, n) state after each step (n = state_layout(config).n: 4 .. 9)
     logs: tuple[PdrFixLog, ...] = field(default_factory=tuple)
     # the same filter's smoothed output (``result(with_smoothed=True)``), None unless asked for
     smoothed: Trajectory | None = None
@@ -144,23 +169,103 @@ def _u(psi: float) -> np.ndarray:
     return np.array([-np.sin(psi), np.cos(psi)])
 
 
+@dataclass(frozen=True)
+class StateLayout:
+    """Where the optional states sit in x = [p_x, p_y, dpsi, k, (rate), (s), (b_h), (b_px, b_py)]."""
+
+    n: int
+    rate: int | None = None  # the rate of dpsi (rad/s)
+    turn_scale: int | None = None  # the AHRS yaw scale error (dpsi per rad turned)
+    heading_bias: int | None = None  # the fixes' heading bias b_h (rad)
+    position_bias: int | None = None  # the first of the fixes' position bias b_p (m, x then y)
+
+
+def state_layout(config: PdrFilterConfig, n: int | None = None) -> StateLayout:
+    """The layout of ``config``'s state; ``n`` (a state's length) not matching it: the layout of
+    a state without bias states (a fifth entry is the rate), for callers that pass the state alone."""
+    i, rate, ts, hb, pb = 4, None, None, None, None
+    if config is not None and config.heading_rate_walk_rad_s_per_sqrt_s is not None:
+        rate, i = i, i + 1
+    if config is not None and config.heading_scale_sigma is not None:
+        ts, i = i, i + 1
+    if config is not None and config.fix_heading_bias_sigma_rad is not None:
+        hb, i = i, i + 1
+    if config is not None and config.fix_bias_sigma_m is not None:
+        pb, i = i, i + 2
+    if n is not None and n != i:
+        return StateLayout(n, 4 if n > 4 else None)
+    return StateLayout(i, rate, ts, hb, pb)
+
+
+def _gauss_markov(config: PdrFilterConfig, lay: StateLayout, dt_s: float) -> list[tuple[int, float, float]]:
+    """(index, phi, q) per bias state over dt_s: b <- phi b + w, phi = exp(-dt / tau), var(w) =
+    sigma^2 (1 - phi^2) (first-order Gauss-Markov, exact discretisation)."""
+    out = []
+    dt = max(float(dt_s), 0.0)
+    if lay.heading_bias is not None:
+        phi = float(np.exp(-dt / config.fix_heading_bias_correlation_time_s))
+        out.append((lay.heading_bias, phi, config.fix_heading_bias_sigma_rad**2 * (1.0 - phi**2)))
+    if lay.position_bias is not None:
+        phi = float(np.exp(-dt / config.fix_bias_correlation_time_s))
+        for j in (0, 1):
+            out.append((lay.position_bias + j, phi, config.fix_bias_sigma_m**2 * (1.0 - phi**2)))
+    return out
+
+
+def initial_state(first: PoseMeasurement, config: PdrFilterConfig, sigma_heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The state at the first fix: its position, dpsi 0 (the AHRS yaw is set from that fix), k =
+    ``initial_scale``, rate 0; the bias states 0 with their stationary variance, and since the
+    first fix carries its biases, p = z0 - b_p - w and dpsi = -b_h - w: cov(p, b_p) = -sigma^2
+    (as fusion.eskf.initial_state) and cov(dpsi, b_h) = -sigma_h^2."""
+    lay = state_layout(config)
+    x = np.zeros(lay.n)
+    x[:2], x[3] = np.asarray(first.p_m, float)[:2], config.initial_scale
+    P = np.zeros((lay.n, lay.n))
+    P[:2, :2] = first.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+    P[2, 2], P[3, 3] = sigma_heading_rad**2, config.initial_sigma_scale**2
+    if lay.rate is not None:
+        P[lay.rate, lay.rate] = config.initial_sigma_heading_rate_rad_s**2
+    if lay.turn_scale is not None:
+        P[lay.turn_scale, lay.turn_scale] = config.heading_scale_sigma**2
+    if lay.heading_bias is not None:
+        v = config.fix_heading_bias_sigma_rad**2
+        h = lay.heading_bias
+        P[h, h], P[2, 2] = v, max(P[2, 2], v)
+        P[2, h] = P[h, 2] = -v
+    if lay.position_bias is not None:
+        v = config.fix_bias_sigma_m**2
+        for j in (0, 1):
+            b = lay.position_bias + j
+            P[b, b] = v
+            P[j, j] += v
+            P[j, b] = P[b, j] = -v
+    return x, P
+
+
 def predict_step(x: np.ndarray, P: np.ndarray, length_m: float, heading_rad: float, dt_s: float,
-                 config: PdrFilterConfig, fraction: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+                 config: PdrFilterConfig, fraction: float = 1.0, turn_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """One step of the motion model (pure): returns the predicted (x, P).  ``fraction`` in
     (0, 1]: only that part of the step (displacement f k L u, position and scale noise f times
-    a whole step's, so the parts of a step split at fixes add up to the whole step's noise)."""
+    a whole step's, so the parts of a step split at fixes add up to the whole step's noise);
+    ``turn_rad``: the AHRS heading turned over this (part of the) step, for the scale state."""
     f = float(fraction)
     psi = heading_rad + x[2]
     u, n = _u(psi), np.array([-np.cos(psi), -np.sin(psi)])  # n = du/dpsi
     step = x[3] * length_m
     x_new = x.copy()
     x_new[:2] = x[:2] + f * step * u
-    F = step_jacobian(x, length_m, heading_rad, f, dt_s)
+    lay = state_layout(config, len(x))
+    F = step_jacobian(x, length_m, heading_rad, f, dt_s, config, turn_rad)
     sigma_l = config.sigma_length_rel * step
     Q = np.zeros((len(x), len(x)))
-    if len(x) > 4:  # dpsi drifts at the rate x[4] (random walk)
-        x_new[2] = x[2] + x[4] * max(dt_s, 0.0)
-        Q[4, 4] = config.heading_rate_walk_rad_s_per_sqrt_s**2 * max(dt_s, 0.0)
+    if lay.rate is not None:  # dpsi drifts at the rate x[rate] (random walk)
+        x_new[2] = x[2] + x[lay.rate] * max(dt_s, 0.0)
+        Q[lay.rate, lay.rate] = config.heading_rate_walk_rad_s_per_sqrt_s**2 * max(dt_s, 0.0)
+    if lay.turn_scale is not None:  # the AHRS yaw error grows with the heading turned
+        x_new[2] = x_new[2] + x[lay.turn_scale] * float(turn_rad)
+    for b, phi, q in _gauss_markov(config, lay, dt_s):  # fix biases decay (Gauss-Markov)
+        x_new[b] = phi * x[b]
+        Q[b, b] = q
     Q[:2, :2] = f * (sigma_l**2 * np.outer(u, u) + (step * config.sigma_heading_step_rad) ** 2 * np.outer(n, n))
     Q[2, 2] = config.heading_walk_rad_per_sqrt_s**2 * max(dt_s, 0.0)
     Q[3, 3] = f * config.scale_walk_per_sqrt_step**2
@@ -169,23 +274,33 @@ def predict_step(x: np.ndarray, P: np.ndarray, length_m: float, heading_rad: flo
 
 
 def step_jacobian(x: np.ndarray, length_m: float, heading_rad: float, fraction: float = 1.0,
-                  dt_s: float = 0.0) -> np.ndarray:
-    """F = d(x after the step) / dx of ``predict_step`` (4 x 4, or 5 x 5 with the rate state)."""
+                  dt_s: float = 0.0, config: PdrFilterConfig | None = None, turn_rad: float = 0.0) -> np.ndarray:
+    """F = d(x after the step) / dx of ``predict_step`` (4 x 4, 5 x 5 with the rate state, more
+    with ``config``'s bias states: ``state_layout``)."""
     psi = heading_rad + x[2]
     F = np.eye(len(x))
-    if len(x) > 4:
-        F[2, 4] = max(dt_s, 0.0)
+    lay = state_layout(config, len(x))
+    if lay.rate is not None:
+        F[2, lay.rate] = max(dt_s, 0.0)
+    if lay.turn_scale is not None:
+        F[2, lay.turn_scale] = float(turn_rad)
+    if config is not None:
+        for b, phi, _ in _gauss_markov(config, lay, dt_s):
+            F[b, b] = phi
     F[:2, 2] = fraction * x[3] * length_m * np.array([-np.cos(psi), -np.sin(psi)])
     F[:2, 3] = fraction * length_m * _u(psi)
     return F
 
 
 def update_position(x: np.ndarray, P: np.ndarray, z_xy: np.ndarray, R: np.ndarray,
-                    threshold: float) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """Gated position update (pure, Joseph form): (x, P, nis, accepted)."""
+                    threshold: float, bias_index: int | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Gated position update (pure, Joseph form): (x, P, nis, accepted); ``bias_index``: the
+    fixes' position bias at x[i:i+2] (z = p + b_p + w)."""
     H = np.zeros((2, len(x)))
     H[:, :2] = np.eye(2)
-    y = z_xy - x[:2]
+    if bias_index is not None:
+        H[:, bias_index:bias_index + 2] = np.eye(2)
+    y = z_xy - H @ x
     S = H @ P @ H.T + R
     nis = float(mahalanobis(y, np.zeros(2), S) ** 2)  # filterpy takes the covariance itself
     if nis > threshold:
@@ -237,13 +352,7 @@ class PdrFilter:
         self.threshold_heading = float(chi2.ppf(config.gate_probability, df=1))
         has_attitude = first.R_world_from_body is not None
         self._sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
-        x = np.array([first.p_m[0], first.p_m[1], 0.0, 1.0])
-        P = np.diag([0.0, 0.0, self._sig_h**2, config.initial_sigma_scale**2])
-        if config.heading_rate_walk_rad_s_per_sqrt_s is not None:  # x[4]: the rate of dpsi
-            x = np.append(x, 0.0)
-            P = np.diag([0.0, 0.0, self._sig_h**2, config.initial_sigma_scale**2,
-                         config.initial_sigma_heading_rate_rad_s**2])
-        P[:2, :2] = first.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+        x, P = initial_state(first, config, self._sig_h)
         self.t0_ns = int(first.t_ns)
         self.first_p_m = np.asarray(first.p_m, float).copy()
         # time-ordered events ("step" PdrStep | "fix" PoseMeasurement) and the state after each:
@@ -254,6 +363,7 @@ class PdrFilter:
         self._start = (x, P, 0)
         self._init_log = PdrFixLog(int(first.t_ns), 0.0, self.threshold, True, "init")
         self._z0 = float(first.p_m[2])
+        self._psi_u: np.ndarray | None = None  # unwrapped AHRS heading (``_turn``), on first use
 
     # -- state ------------------------------------------------------------------------------
     def _state(self, i: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -318,9 +428,10 @@ class PdrFilter:
             if kind == "step":
                 frac = 1.0 - done if split else 1.0
                 dt_s = (t - (t_last if split else t_prev)) * 1e-9
-                F = step_jacobian(x, float(item.length_m), float(item.heading_rad), frac, dt_s)
+                turn = self._turn(t_last if split else t_prev, t)
+                F = step_jacobian(x, float(item.length_m), float(item.heading_rad), frac, dt_s, self.config, turn)
                 x, P = predict_step(x, P, float(item.length_m), float(item.heading_rad), dt_s, self.config,
-                                    fraction=frac)
+                                    fraction=frac, turn_rad=turn)
                 log, t_last, done, nxt = None, t, 0.0, None
                 pred = (x, P, F)
             else:
@@ -330,10 +441,11 @@ class PdrFilter:
                     t_s, step = self._events[nxt][1], self._events[nxt][2]
                     alpha = (t - t_prev) / (t_s - t_prev)
                     if alpha > done:
+                        turn = self._turn(t_last, t)
                         F = step_jacobian(x, float(step.length_m), float(step.heading_rad), alpha - done,
-                                          (t - t_last) * 1e-9)
+                                          (t - t_last) * 1e-9, self.config, turn)
                         x, P = predict_step(x, P, float(step.length_m), float(step.heading_rad), (t - t_last) * 1e-9,
-                                            self.config, fraction=alpha - done)
+                                            self.config, fraction=alpha - done, turn_rad=turn)
                         t_last, done = t, alpha
                 pred = (x, P, F)
                 x, P, rej, log = self._apply(kind, t, item, x, P, rej, t_prev)
@@ -365,6 +477,20 @@ class PdrFilter:
         self._replay_from(i)
         return self._after[i][3]
 
+    def _turn(self, t0_ns: int, t1_ns: int) -> float:
+        """The AHRS heading turned from t0 to t1 (unwrapped over the whole attitude, samples at
+        or after each instant as ``ahrs_at``); 0 without the scale state."""
+        if self.config.heading_scale_sigma is None:
+            return 0.0
+        if self._psi_u is None:
+            from pdr.heading import heading_from_attitude
+
+            R = Rotation.from_quat(np.asarray(self.attitude.q_wxyz)[:, [1, 2, 3, 0]]).as_matrix()
+            self._psi_u = np.unwrap(heading_from_attitude(R))
+        at = np.asarray(self.attitude.t_ns, dtype=np.int64)
+        i0, i1 = (int(np.clip(np.searchsorted(at, int(t)), 0, len(at) - 1)) for t in (t0_ns, t1_ns))
+        return float(self._psi_u[i1] - self._psi_u[i0])
+
     def ahrs_at(self, t_ns: int) -> np.ndarray:
         """R_world_from_body of the AHRS at the first sample at or after ``t_ns`` (clamped)."""
         att = self.attitude
@@ -382,7 +508,7 @@ class PdrFilter:
         return float(np.median(z))
 
     def step_states(self) -> tuple[np.ndarray, np.ndarray]:
-        """(step instants (K,), state after each step (K, 4), or (K, 5) with the rate state)."""
+        """(step instants (K,), state after each step (K, n), n = ``state_layout(config).n``)."""
         idx = [i for i, e in enumerate(self._events) if e[0] == "step"]
         t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
         x = np.array([self._after[i][0] for i in idx]).reshape(len(idx), len(self._start[0]))
@@ -440,7 +566,7 @@ class PdrFilter:
         return PdrPose(np.array([xy[0], xy[1], z]), R, np.asarray(cov)[:2, :2].copy())
 
     def smoothed_states(self) -> np.ndarray:
-        """(N + 1, 4 or 5): the start state and the state after each event, smoothed with the data up
+        """(N + 1, n): the start state and the state after each event, smoothed with the data up
         to ``smoother_lag_s`` later (``fixed_lag_smooth``; None: the whole run, RTS)."""
         d = len(self._start[0])
         x = np.array([self._start[0]] + [a[0] for a in self._after]).reshape(-1, d)
@@ -553,17 +679,21 @@ def first_consistent_fix(imu: ImuData, fixes: Sequence[PoseMeasurement], max_til
 
 
 def update_heading(x: np.ndarray, P: np.ndarray, z_rad: float, r_rad2: float,
-                   threshold: float) -> tuple[np.ndarray, np.ndarray, float, bool]:
+                   threshold: float, bias_index: int | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """Gated scalar update of the heading offset dpsi = x[2] by a measured offset ``z_rad``
-    (wrapped innovation, Joseph form): (x, P, nis, accepted)."""
-    y = float(wrap_angle_rad(z_rad - x[2]))
-    S = float(P[2, 2] + r_rad2)
+    (wrapped innovation, Joseph form): (x, P, nis, accepted); ``bias_index``: the fixes'
+    heading bias at x[i] (z = dpsi + b_h + w)."""
+    h = np.zeros(len(x))
+    h[2] = 1.0
+    if bias_index is not None:
+        h[bias_index] = 1.0
+    y = float(wrap_angle_rad(z_rad - h @ x))
+    S = float(h @ P @ h + r_rad2)
     nis = y * y / S
     if nis > threshold:
         return x, P, nis, False
-    K = P[:, 2] / S
-    I_KH = np.eye(len(x))
-    I_KH[:, 2] -= K
+    K = P @ h / S
+    I_KH = np.eye(len(x)) - np.outer(K, h)
     P_new = I_KH @ P @ I_KH.T + r_rad2 * np.outer(K, K)
     return x + K * y, 0.5 * (P_new + P_new.T), nis, True
 
@@ -624,13 +754,14 @@ def apply_fix(x: np.ndarray, P: np.ndarray, rejections: int, fix: PoseMeasuremen
     if (config.max_tilt_error_rad is not None and has_att
             and tilt_error_rad(fix.R_world_from_body, R_ahrs) > config.max_tilt_error_rad):
         return x, P, rejections, "tilt", float("nan")
+    lay = state_layout(config, len(x))
     R = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
-    x_new, P_new, nis, ok = update_position(x, P, fix.p_m[:2], R, threshold)
+    x_new, P_new, nis, ok = update_position(x, P, fix.p_m[:2], R, threshold, lay.position_bias)
     if ok:
         if config.fix_heading_sigma_floor_rad is not None and has_att:
             z, var = fix_heading_offset(fix, R_ahrs)
             x_new, P_new, _, _ = update_heading(x_new, P_new, z, var + config.fix_heading_sigma_floor_rad**2,
-                                                threshold_heading)
+                                                threshold_heading, lay.heading_bias)
         return x_new, P_new, 0, "accepted", nis
     if rejections + 1 >= config.max_consecutive_rejections:
         x = x.copy()
@@ -640,5 +771,15 @@ def apply_fix(x: np.ndarray, P: np.ndarray, rejections: int, fix: PoseMeasuremen
         P[:, :2] = 0.0
         P[:2, :2] = R
         P[2, 2] = max(P[2, 2], sigma_heading_rad**2)
+        if lay.position_bias is not None:  # anchored on a fix with an unknown bias (initial_state)
+            v = config.fix_bias_sigma_m**2
+            for j in (0, 1):
+                b = lay.position_bias + j
+                x[b] = 0.0
+                P[b, :] = 0.0
+                P[:, b] = 0.0
+                P[b, b] = v
+                P[j, j] += v
+                P[j, b] = P[b, j] = -v
         return x, P, 0, "reanchor", nis
     return x, P, rejections + 1, "gated", nis

@@ -250,9 +250,10 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
 
     cfg = ReplayConfig.preset("handheld").pdr_filter
     live_cfg, off_live = live_filter_config(cfg)
-    assert off_live == ("split_steps_at_fixes", "stop_model")
-    assert not (live_cfg.stop_model or live_cfg.split_steps_at_fixes)
-    assert replace(live_cfg, stop_model=True, split_steps_at_fixes=True) == cfg
+    # the AHRS yaw scale state (session 5) is not run live: named off like the others
+    assert off_live == ("split_steps_at_fixes", "stop_model", "heading_scale_sigma")
+    assert not (live_cfg.stop_model or live_cfg.split_steps_at_fixes) and live_cfg.heading_scale_sigma is None
+    assert replace(live_cfg, stop_model=True, split_steps_at_fixes=True, heading_scale_sigma=cfg.heading_scale_sigma) == cfg
     assert live_filter_config(live_cfg) == (live_cfg, ())
     imu, gt, fixes = walk("smooth")
     off = run_pdr_fused(imu, fixes, config=live_cfg)
@@ -260,9 +261,10 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
     assert tracker.filter_config == live_cfg and tracker.requested_filter_config == cfg
     t_out, p_out = feed(tracker, imu, fixes)
     st = tracker.stats()
-    assert st["filter_off_live"] == ["split_steps_at_fixes", "stop_model"] and st["filter_states"] == 5
+    # 8 states since session 5: [p, dpsi, k, rate, heading fix bias, position fix bias (2)]
+    assert st["filter_off_live"] == ["split_steps_at_fixes", "stop_model", "heading_scale_sigma"] and st["filter_states"] == 8
     t_live, x_live, t_off, x_off = compare(tracker, off)
-    assert x_live.shape[1] == 5 and len(t_live) >= 11
+    assert x_live.shape[1] == 8 and len(t_live) >= 11
     np.testing.assert_array_equal(t_live, t_off)
     np.testing.assert_allclose(x_live, x_off, rtol=0, atol=1e-9)
     assert np.abs(x_live[:, 4]).max() > 1e-5  # the rate state was estimated, not held at 0
@@ -271,7 +273,7 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
     assert np.abs(four.step_state[:len(x_live), :2] - x_live[:, :2]).max() > 1e-4
     assert rmse_xy(t_out, p_out, gt) < 0.35
     d = SessionConfig().to_dict()
-    assert d["pdr_filter_off_live"] == ["split_steps_at_fixes", "stop_model"]
+    assert d["pdr_filter_off_live"] == ["split_steps_at_fixes", "stop_model", "heading_scale_sigma"]
     assert d["pdr_filter"]["stop_model"] and not d["pdr_filter_live"]["stop_model"]
 
 
@@ -287,13 +289,13 @@ def test_live_pdr_splits_steps_at_fixes_as_offline():
     cfg = ReplayConfig.preset("handheld").pdr_filter
     live = PdrLiveConfig(live_switches=("split_steps_at_fixes",))
     live_cfg, off_live = live_filter_config(cfg, live.live_switches)
-    assert off_live == ("stop_model",) and live_cfg.split_steps_at_fixes
+    assert off_live == ("stop_model", "heading_scale_sigma") and live_cfg.split_steps_at_fixes
     imu, gt, fixes = walk("smooth")
     off = run_pdr_fused(imu, fixes, config=live_cfg)
     tracker = PdrLiveTracker(None, None, vlp=False, pdr_filter_config=cfg, live=live)
     t_out, p_out = feed(tracker, imu, fixes)
     st = tracker.stats()
-    assert st["filter_off_live"] == ["stop_model"] and st["fixes_late"] == 0 and st["fixes_unsplit"] == 0
+    assert st["filter_off_live"] == ["stop_model", "heading_scale_sigma"] and st["fixes_late"] == 0 and st["fixes_unsplit"] == 0
     t_live, x_live, t_off, x_off = compare(tracker, off)
     assert len(t_live) >= 11
     np.testing.assert_array_equal(t_live, t_off)

@@ -103,7 +103,21 @@ def _pdr_filter_default():
     default in brackets): seeds 1, 2 (tune) 0.233 / 3.97 (0.476 / 4.59), 0.307 / 2.44 (0.422 /
     2.37); held out 3, 4, 5: 0.255 / 5.49 (0.484 / 5.92), 0.416 / 11.14 (0.580 / 12.17),
     0.502 / 3.70 (0.596 / 3.80).  ``smoother`` (RTS over the whole run; not the default: it is
-    not causal) gives 0.165 / 0.196 / 0.196 / 0.353 / 0.392 m."""
+    not causal) gives 0.165 / 0.196 / 0.196 / 0.353 / 0.392 m.
+
+    Since session 5 also Gauss-Markov fix-bias states (``fix_bias_sigma_m`` 0.2 m and
+    ``fix_heading_bias_sigma_rad`` 0.06 rad, correlation time 1 s each: the VLP fixes come in
+    clusters at each stop whose mean errors are ~0.1-0.3 m and ~3-6 deg, so they are not white;
+    out/s5-fusedwalk/SUMMARY.md), the heading-rate prior 0.005 rad/s (the mid-class gyro's turn-on
+    bias, docs/simulator.md; the AHRS yaw drift is that bias) and the dpsi random walk 0.002 rad
+    per sqrt(s) (was 0.01: the AHRS yaw error is drift + scale x turn to 0.05 deg rms, so the walk
+    only has to carry the way the phone is held), and a state for the AHRS's yaw scale error
+    (``heading_scale_sigma`` 0.01: the gyro scale factor, 0.5 % per axis for the mid class, makes
+    the AHRS heading error jump by s x 170 deg at every on-the-spot turn).  Chosen on seeds 1, 2
+    (grids in out/s5-fusedwalk); horizontal p90 m / yaw p90 deg, the session-4 default in
+    brackets: seeds 1, 2 0.213 / 2.79 (0.233 / 3.97), 0.209 / 2.72 (0.307 / 2.44); held out 3, 4,
+    5: 0.235 / 5.16 (0.255 / 5.49), 0.357 / 9.77 (0.416 / 11.14), 0.427 / 3.25 (0.502 / 3.70).
+    The live tracker runs all but the scale state (``tools.live.pdr_state.LIVE_UNSUPPORTED``)."""
     import math
 
     from fusion.pdr_filter import PdrFilterConfig
@@ -113,7 +127,11 @@ def _pdr_filter_default():
                            stop_model=True, stop_decel_gain=HANDHELD_STOP_RAMP_GAIN,
                            stop_accel_gain=HANDHELD_STOP_RAMP_GAIN, split_steps_at_fixes=True,
                            sigma_length_rel=0.05, scale_walk_per_sqrt_step=0.01, fix_sigma_floor_m=0.4,
-                           heading_rate_walk_rad_s_per_sqrt_s=1e-4, initial_sigma_heading_rate_rad_s=0.002)
+                           heading_rate_walk_rad_s_per_sqrt_s=1e-4, initial_sigma_heading_rate_rad_s=0.005,
+                           heading_walk_rad_per_sqrt_s=0.002,
+                           fix_bias_sigma_m=0.2, fix_bias_correlation_time_s=1.0,
+                           fix_heading_bias_sigma_rad=0.06, fix_heading_bias_correlation_time_s=1.0,
+                           heading_scale_sigma=0.01)
 
 
 def _aided_default():

@@ -17,8 +17,12 @@ from datasets.frames import euler_ypr_from_matrix
 from datasets.records import PoseMeasurement
 
 
-LIVE_UNSUPPORTED = ("smoother",)
+# ``heading_scale_sigma`` (the AHRS yaw scale state, session 5) needs the AHRS heading turned
+# over each step and each split part (``fusion.pdr_filter.PdrFilter._turn``): not ported to the
+# checkpoint / head replay, so set off live (None) and named
+LIVE_UNSUPPORTED = ("smoother", "heading_scale_sigma")
 LIVE_PORTED = ("split_steps_at_fixes", "stop_model")
+_OFF_IS_NONE = ("heading_scale_sigma",)  # switched off by None, not False
 
 
 def live_filter_config(config: Any, live_switches: tuple[str, ...] = ()) -> tuple[Any, tuple[str, ...]]:
@@ -28,7 +32,7 @@ def live_filter_config(config: Any, live_switches: tuple[str, ...] = ()) -> tupl
     (``tools.live.soak``), so its ratio measures the streaming alone."""
     off = tuple(name for name in LIVE_PORTED + LIVE_UNSUPPORTED
                 if getattr(config, name, False) and name not in live_switches)
-    return (replace(config, **{name: False for name in off}) if off else config), off
+    return (replace(config, **{name: None if name in _OFF_IS_NONE else False for name in off}) if off else config), off
 
 
 # ---- the filter as pure functions on a small state (run_pdr_fused's loop, event by event) -----
@@ -40,8 +44,8 @@ class PdrState:
 
     t_ns: int
     t_step_ns: int
-    x: np.ndarray  # [p_x, p_y, dpsi, k] (+ the rate of dpsi with ``heading_rate_walk_rad_s_per_sqrt_s``)
-    P: np.ndarray  # (4, 4) or (5, 5)
+    x: np.ndarray  # [p_x, p_y, dpsi, k] (+ rate, fix-bias states: ``fusion.pdr_filter.state_layout``)
+    P: np.ndarray  # (n, n), n = state_layout(config).n
     rejections: int = 0
     # ``split_steps_at_fixes``: the part ``done`` of the next step already predicted, up to
     # ``t_part_ns`` (a fix's instant; None: nothing yet, the next step counts from t_step_ns)
@@ -62,7 +66,8 @@ class FilterSetup:
 
 def start_state(fix: PoseMeasurement, config: Any, R_ahrs_at_fix: np.ndarray | None = None,
                 right_axis_body=(1.0, 0.0, 0.0)) -> tuple[PdrState, FilterSetup]:
-    """``run_pdr_fused``'s initial state at ``fix`` (``PdrFilter``'s start): x = [fix xy, 0, 1];
+    """``run_pdr_fused``'s initial state at ``fix`` (``PdrFilter``'s start,
+    ``fusion.pdr_filter.initial_state``): x = [fix xy, 0, initial_scale, ...];
     the start yaw is the fix's yaw, shifted like ``fusion.pdr_filter.start_pdr`` by the heading
     error at the fix's instant when that exceeds 5 deg (``R_ahrs_at_fix``: the AHRS-frame
     attitude of the first sample at or after the fix)."""
@@ -79,12 +84,9 @@ def start_state(fix: PoseMeasurement, config: Any, R_ahrs_at_fix: np.ndarray | N
         if abs(delta) > np.radians(5.0):
             yaw0 += delta
     sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
-    x = np.array([fix.p_m[0], fix.p_m[1], 0.0, 1.0])
-    P = np.diag([0.0, 0.0, sig_h**2, config.initial_sigma_scale**2])
-    if config.heading_rate_walk_rad_s_per_sqrt_s is not None:  # x[4]: the rate of dpsi (PdrFilter's start)
-        x = np.append(x, 0.0)
-        P = np.diag([0.0, 0.0, sig_h**2, config.initial_sigma_scale**2, config.initial_sigma_heading_rate_rad_s**2])
-    P[:2, :2] = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+    from fusion.pdr_filter import initial_state
+
+    x, P = initial_state(fix, config, sig_h)  # PdrFilter's start (rate and fix-bias states included)
     setup = FilterSetup(config, float(chi2.ppf(config.gate_probability, df=2)),
                         float(chi2.ppf(config.gate_probability, df=1)), sig_h, yaw0)
     return PdrState(int(fix.t_ns), int(fix.t_ns), x, P), setup

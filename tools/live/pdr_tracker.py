@@ -137,7 +137,9 @@ class PdrLiveConfig:
 # checkpoint / head replay and run live when named in ``PdrLiveConfig.live_switches``.  ``fix_knots`` is an option of the offline output only (the
 # live output is the head state, fixes after the last step included, plus the extrapolated
 # fraction of a step: module docstring).  The heading-rate state
-# (``heading_rate_walk_rad_s_per_sqrt_s``) always runs live (``start_state``, ``predict_step``).
+# (``heading_rate_walk_rad_s_per_sqrt_s``) and the fix-bias states (``fix_bias_sigma_m``,
+# ``fix_heading_bias_sigma_rad``) always run live (``start_state``, ``predict_step``, ``apply_fix``);
+# the AHRS yaw scale state (``heading_scale_sigma``) does not (``LIVE_UNSUPPORTED``).
 
 # ---- events ------------------------------------------------------------------------------------
 
@@ -271,6 +273,8 @@ class PdrLiveTracker:
         return events
 
     def stats(self) -> dict:
+        from fusion.pdr_filter import state_layout
+
         upd = np.asarray(self._update_ms)
         out = {**self.counts, "motion": "handheld", "tracking": self._ck is not None,
                "pending_fixes": len(self._fixes), "pending_steps": len(self._steps),
@@ -279,7 +283,7 @@ class PdrLiveTracker:
                "pdr_update_ms_p50": float(np.median(upd)) if len(upd) else None,
                "pdr_update_ms_max": float(upd.max()) if len(upd) else None,
                "late_fix_examples": list(self._late_examples), "filter_off_live": list(self.filter_off_live),
-               "filter_states": 5 if self.filter_config.heading_rate_walk_rad_s_per_sqrt_s is not None else 4}
+               "filter_states": state_layout(self.filter_config).n}
         if self._feed is not None:
             out.update(self._feed.stats())
         return out
