@@ -39,6 +39,11 @@ from datasets.frames import euler_ypr_from_matrix, wrap_angle_rad
 from datasets.records import ImuData, PoseMeasurement, Trajectory
 
 
+# The handheld phone's height bob between steps that the output's constant height does not
+# follow (a walking phone moves a few cm up and down per step); enters the output's z variance.
+Z_BOB_SIGMA_M = 0.02
+
+
 @dataclass(frozen=True)
 class PdrFilterConfig:
     sigma_length_rel: float = 0.10  # per-step length error, relative
@@ -254,6 +259,7 @@ class PdrFilter:
         self._start = (x, P, 0)
         self._init_log = PdrFixLog(int(first.t_ns), 0.0, self.threshold, True, "init")
         self._z0 = float(first.p_m[2])
+        self._cov_z0 = float(np.asarray(first.cov, float)[2, 2])
 
     # -- state ------------------------------------------------------------------------------
     def _state(self, i: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -455,6 +461,34 @@ class PdrFilter:
 
         return fixed_lag_smooth(x, x_pred, rts_gains(P, P_pred, F), t, self.config.smoother_lag_s)
 
+    def smoothed_covariances(self) -> np.ndarray | None:
+        """(N + 1, d, d): the RTS smoother's covariances of ``smoothed_states`` (the whole run);
+        None with a fixed lag (``smoother_lag_s``: its covariance is not computed)."""
+        if self.config.smoother_lag_s is not None:
+            return None
+        d = len(self._start[0])
+        P = np.array([self._start[1]] + [a[1] for a in self._after]).reshape(-1, d, d)
+        if len(P) < 2:
+            return P
+        P_pred = np.array([self._start[1]] + [q[1] for q in self._pred]).reshape(-1, d, d)
+        F = np.array([np.eye(d)] + [q[2] for q in self._pred]).reshape(-1, d, d)
+        from fusion.smoother import rts_covariances, rts_gains
+
+        return rts_covariances(P, P_pred, rts_gains(P, P_pred, F))
+
+    def _z_var(self) -> float:
+        """Variance of the output height ``_z`` (the median of the accepted fixes' heights, held
+        while the phone bobs with the steps): the median's variance pi/2 s^2 / n with s the
+        robust spread (1.4826 MAD) of those heights, plus ``Z_BOB_SIGMA_M`` squared for the
+        bob the constant output does not follow; with fewer than 3 heights the first fix's own
+        z variance instead of the median's."""
+        z = [self._z0] + [float(item.p_m[2]) for (kind, _, item), a in zip(self._events, self._after)
+                          if kind == "fix" and a[3].accepted and a[3].reason == "accepted"]
+        if len(z) < 3:
+            return float(self._cov_z0) + Z_BOB_SIGMA_M**2
+        s = 1.4826 * float(np.median(np.abs(np.asarray(z) - np.median(z))))
+        return 0.5 * np.pi * s**2 / len(z) + Z_BOB_SIGMA_M**2
+
     def result(self, imu_t_ns: np.ndarray, *, with_smoothed: bool = False) -> PdrFusedResult:
         """The trajectory at the IMU instants from the first fix on (positions linear between the
         step states, the last state held after the last step, attitude = AHRS with the yaw
@@ -464,15 +498,25 @@ class PdrFilter:
         step_t, states = self.step_states()
         t_imu = np.asarray(imu_t_ns, dtype=np.int64)
         t_imu = t_imu[t_imu >= self.t0_ns]
-        filtered = np.array([self._start[0]] + [a[0] for a in self._after]).reshape(-1, len(self._start[0]))
-        smoothed = self.smoothed_states() if (self.config.smoother or with_smoothed) else None
-        trajectory = self._trajectory(t_imu, smoothed if self.config.smoother else filtered, "fused")
-        extra = self._trajectory(t_imu, smoothed, "smoothed") if with_smoothed else None
+        d = len(self._start[0])
+        filtered = np.array([self._start[0]] + [a[0] for a in self._after]).reshape(-1, d)
+        P_filtered = np.array([self._start[1]] + [a[1] for a in self._after]).reshape(-1, d, d)
+        smooth = self.config.smoother or with_smoothed
+        smoothed = self.smoothed_states() if smooth else None
+        P_smoothed = self.smoothed_covariances() if smooth else None
+        trajectory = (self._trajectory(t_imu, smoothed, "fused", P_smoothed) if self.config.smoother
+                      else self._trajectory(t_imu, filtered, "fused", P_filtered))
+        extra = self._trajectory(t_imu, smoothed, "smoothed", P_smoothed) if with_smoothed else None
         return PdrFusedResult(trajectory, step_t, states, self.logs, extra)
 
-    def _trajectory(self, t_imu: np.ndarray, all_x: np.ndarray, name: str) -> Trajectory:
+    def _trajectory(self, t_imu: np.ndarray, all_x: np.ndarray, name: str,
+                    all_P: np.ndarray | None = None) -> Trajectory:
         """The output through the knots (the start, every step, every accepted fix with
-        ``fix_knots``) of the states ``all_x`` (start and after each event)."""
+        ``fix_knots``) of the states ``all_x`` (start and after each event).  With their
+        covariances ``all_P`` the output carries ``cov_p``: the knots' horizontal blocks
+        interpolated linearly in time like the positions (a convex combination: stays positive
+        definite; the cross-covariance of neighbouring knots is not kept, so between steps this
+        is an approximation) and the height variance of ``_z_var`` (z uncorrelated)."""
         idx = [i for i, (kind, _, _) in enumerate(self._events)
                if kind == "step" or (self.config.fix_knots and self._after[i][3] is not None and self._after[i][3].accepted)]
         knot_t = np.array([self._events[i][1] for i in idx], dtype=np.int64)
@@ -480,9 +524,11 @@ class PdrFilter:
         if len(knot_x):
             knots_t = np.concatenate([[self.t0_ns], knot_t]).astype(np.int64)
             knots = np.vstack([all_x[0], knot_x])
+            knots_P = None if all_P is None else np.concatenate([all_P[:1], all_P[np.array(idx, dtype=int) + 1]])
         else:
             knots_t = np.array([self.t0_ns], dtype=np.int64)
             knots = self.x[None]
+            knots_P = None if all_P is None else self.P[None]
         tt = (t_imu - knots_t[0]).astype(float)
         kt = (knots_t - knots_t[0]).astype(float)
         px = np.interp(tt, kt, knots[:, 0])
@@ -494,7 +540,13 @@ class PdrFilter:
         R_ahrs = Rotation.from_quat(att.q_wxyz[idx][:, [1, 2, 3, 0]])
         R = Rotation.from_euler("z", dpsi[:, None]) * R_ahrs
         q_xyzw = R.as_quat()
-        return Trajectory(name, t_imu, p, q_xyzw[:, [3, 0, 1, 2]])
+        cov_p = None
+        if knots_P is not None:
+            cov_p = np.zeros((len(t_imu), 3, 3))
+            for a, b in ((0, 0), (0, 1), (1, 1)):
+                cov_p[:, a, b] = cov_p[:, b, a] = np.interp(tt, kt, knots_P[:, a, b])
+            cov_p[:, 2, 2] = self._z_var()
+        return Trajectory(name, t_imu, p, q_xyzw[:, [3, 0, 1, 2]], cov_p)
 
 
 def pdr_steps_after(log, t_ns: int) -> list[PdrStep]:

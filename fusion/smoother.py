@@ -145,3 +145,14 @@ def fixed_lag_smooth(x: np.ndarray, x_pred: np.ndarray, C: np.ndarray, t_ns: np.
             xs = x[m] + C[m] @ (xs - x_pred[m + 1])
         out[n] = xs
     return out
+
+
+def rts_covariances(P: np.ndarray, P_pred: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Smoothed covariances of the RTS smoother (pure; the whole run, ``lag_s=None``):
+    P_s,n = P_n + C_n (P_s,n+1 - P_pred,n+1) C_n^T (Rauch, Tung & Striebel 1965), from the
+    filtered P (N, d, d), the predicted P_pred (index 0 unused) and the gains of ``rts_gains``."""
+    out = np.array(P, dtype=float, copy=True)
+    for n in range(len(P) - 2, -1, -1):
+        out[n] = P[n] + C[n] @ (out[n + 1] - P_pred[n + 1]) @ C[n].T
+        out[n] = 0.5 * (out[n] + out[n].T)
+    return out

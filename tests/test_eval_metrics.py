@@ -272,3 +272,29 @@ def test_skip_unscorable_leaves_the_estimator_out_with_its_reason():
     assert ev.metrics["estimators"]["vlp"]["position_m"]["x"]["max"] == pytest.approx(0.1, abs=1e-12)
     with pytest.raises(EvaluationError, match="no estimator could be scored"):
         evaluate_run_detailed(gt, {"pdr": late}, skip_unscorable=True)
+
+
+def test_nees_horizontal_is_present_only_with_a_covariance_and_has_the_closed_form():
+    """Errors (0.1, 0) and (0, 0.2) m against diag(0.01, 0.04) m^2: NEES 1 and 1 exactly; a
+    conservative covariance (x4) gives 0.25; without cov_p the key is absent."""
+    gt = _linear_truth()
+    t_est = gt.t_ns[::10]
+    m = len(t_est)
+    offset = np.zeros((m, 3))
+    offset[0::2, 0] = 0.1
+    offset[1::2, 1] = 0.2
+    cov = np.tile(np.diag([0.01, 0.04, 0.01]), (m, 1, 1))
+    doc = evaluate_run(gt, {"fused": Trajectory("fused", t_est, _truth_at(t_est) + offset, None, cov),
+                            "wide": Trajectory("wide", t_est, _truth_at(t_est) + offset, None, 4 * cov),
+                            "pdr": Trajectory("pdr", t_est, _truth_at(t_est) + offset, None)}, recording_name="r")
+    n = doc["estimators"]["fused"]["nees_horizontal"]
+    assert n["mean"] == pytest.approx(1.0, rel=1e-9) and n["median"] == pytest.approx(1.0, rel=1e-9)
+    assert n["inside_95"] == 1.0  # chi2(2) 95 % interval [0.0506, 7.38]
+    w = doc["estimators"]["wide"]["nees_horizontal"]
+    assert w["mean"] == pytest.approx(0.25, rel=1e-9) and w["inside_95"] == 1.0
+    assert "nees_horizontal" not in doc["estimators"]["pdr"]
+    cov_bad = cov.copy()
+    cov_bad[:, 1, 1] = 0.0  # singular: no pair scored, key absent
+    doc = evaluate_run(gt, {"fused": Trajectory("fused", t_est, _truth_at(t_est) + offset, None, cov_bad)},
+                       recording_name="r")
+    assert "nees_horizontal" not in doc["estimators"]["fused"]

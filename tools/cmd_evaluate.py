@@ -122,7 +122,10 @@ def run(args: argparse.Namespace) -> int:
     for est, entry in metrics["estimators"].items():
         rpe = entry.get("rpe_m_per_m")
         rpe_text = "-" if rpe is None else f"{rpe:.4f}"
-        print(f"{est}: APE rmse {entry['ape_rmse_m']:.4f} m, RPE {rpe_text} m/m")
+        nees = entry.get("nees_horizontal")
+        nees_text = "" if nees is None else (f", horizontal NEES mean {nees['mean']:.2f} (2 if the covariance "
+                                             f"is right), {100 * nees['inside_95']:.0f} % inside the 95 % bounds")
+        print(f"{est}: APE rmse {entry['ape_rmse_m']:.4f} m, RPE {rpe_text} m/m{nees_text}")
     if args.report:
         from tools.evaluation.report import write_evaluation
 

@@ -379,7 +379,37 @@ def estimator_metrics(errors: EstimatorErrors, t_est_ns: np.ndarray, truth: Trut
         rpe = rpe_m_per_m(errors.assoc.p_true_m[:, :2], errors.assoc.p_est_m[:, :2], cfg.rpe_delta_m)
     if rpe is not None:
         out["rpe_m_per_m"] = rpe
+    nees = horizontal_nees(errors)
+    if nees is not None:
+        out["nees_horizontal"] = nees
     return out
+
+
+def horizontal_nees(errors: EstimatorErrors, probability: float = 0.95) -> dict[str, float] | None:
+    """Consistency of an estimator that claims a position covariance (optional metrics.json
+    key ``nees_horizontal``): the NEES e^T P_xy^-1 e of the horizontal error at the scored
+    pairs (2 dof: mean 2 when the covariance is right, below when it is conservative), its
+    median and the fraction of pairs inside the two-sided ``probability`` chi-square(2)
+    interval.  Pairs without a finite positive-definite covariance are left out; None when
+    none is left."""
+    cov = errors.assoc.cov_p
+    if cov is None:
+        return None
+    C = np.asarray(cov, dtype=float)[:, :2, :2]
+    ok = np.all(np.isfinite(C.reshape(len(C), 4)), axis=1)
+    det = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
+    ok &= (C[:, 0, 0] > 0) & (det > 0)
+    if not np.any(ok):
+        return None
+    from scipy.stats import chi2
+
+    e, C, det = errors.err_p_m[ok, :2], C[ok], det[ok]
+    # closed-form 2x2 inverse: e^T C^-1 e = (c11 ex^2 - (c01 + c10) ex ey + c00 ey^2) / det
+    n = (C[:, 1, 1] * e[:, 0] ** 2 - (C[:, 0, 1] + C[:, 1, 0]) * e[:, 0] * e[:, 1]
+         + C[:, 0, 0] * e[:, 1] ** 2) / det
+    lo, hi = chi2.ppf([(1 - probability) / 2, (1 + probability) / 2], df=2)
+    return {"mean": float(np.mean(n)), "median": float(np.median(n)),
+            "inside_95": float(np.mean((n >= lo) & (n <= hi)))}
 
 
 def evaluate_run_detailed(recording_truth: Any, trajectories: Mapping[str, Trajectory], room: Any = None,

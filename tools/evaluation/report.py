@@ -109,6 +109,12 @@ def report_html(metrics: Mapping[str, Any], plots: Mapping[str, str], title: str
         parts.append(_detail_table(e, "position_m", "m"))
         if "attitude_deg" in e:
             parts.append(_detail_table(e, "attitude_deg", "deg"))
+        if "nees_horizontal" in e:
+            n = e["nees_horizontal"]
+            parts.append(f'<p class="note">Consistency: horizontal NEES mean {_fmt(n["mean"], 2)}, median '
+                         f'{_fmt(n["median"], 2)} (2 dof: mean 2 when the claimed covariance is right, '
+                         f'below when it is conservative); {_fmt(100 * n["inside_95"], 1)} % of the pairs inside '
+                         "the 95 % chi-square interval.</p>")
         if f"error_time_{est}" in plots:
             caption = f"{est}: position error against time (band: +-3 sigma where the estimator gives a covariance)."
             parts.append(_figure(plots[f"error_time_{est}"], caption))
