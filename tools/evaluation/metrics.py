@@ -36,6 +36,11 @@ successive time differences.  Each interval between two successive estimates tha
 intervals intersected with T| / |T|, in [0, 1].  An estimator timed exactly like a gap-free
 truth has coverage 1; one with fewer than two estimates has coverage 0.
 
+Consistency (optional key ``nees_horizontal`` = {"mean", "median", "inside_95"}, beyond the
+issue's shape): present for an estimator whose trajectory claims a position covariance
+(``Trajectory.cov_p``: from a RUN.mcap; TUM files carry none): the horizontal NEES at the
+scored pairs, see ``horizontal_nees``.
+
 Rules instead of NaN (metrics.json never holds NaN):
     * an estimator with no scored pair raises ``EvaluationError`` (a run whose estimator
       produced nothing usable is broken; a silent omission would hide it in the comparison).
