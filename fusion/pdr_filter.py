@@ -682,7 +682,7 @@ def pdr_steps_after(log, t_ns: int) -> list[PdrStep]:
     return [PdrStep(int(step_t[i]), float(log.length_m[i]), float(log.heading_rad[i])) for i in keep]
 
 
-def start_pdr(imu: ImuData, first: PoseMeasurement, pdr_config=None):
+def start_pdr(imu: ImuData, first: PoseMeasurement, pdr_config=None, *, first_run=None):
     """``pdr.tracker.run_pdr`` started at the first fix: its position, and its heading AT THE
     FIX'S INSTANT when it has an attitude (else 0 at the start).
 
@@ -691,14 +691,16 @@ def start_pdr(imu: ImuData, first: PoseMeasurement, pdr_config=None):
     180 deg off).  The AHRS is equivariant under a rotation about world z (gyro integration
     R_k+1 = R_k Exp(w dt) and the gravity feedback through R^T e_z both commute with it), so a
     second run with the start yaw shifted by the heading error at the fix's instant is the run
-    started at that heading; without a turn the first run is kept as it is."""
+    started at that heading; without a turn the first run is kept as it is.  ``first_run``: that
+    first run, ``run_pdr(imu, first.p_m, yaw0, pdr_config)``, when the caller has it already (the
+    AHRS is then not integrated again)."""
     from pdr.config import PdrConfig
     from pdr.heading import heading_from_attitude
     from pdr.tracker import run_pdr
 
     has_attitude = first.R_world_from_body is not None
     yaw0 = float(euler_ypr_from_matrix(first.R_world_from_body)[0]) if has_attitude else 0.0
-    pdr = run_pdr(imu, first.p_m, yaw0, pdr_config)
+    pdr = run_pdr(imu, first.p_m, yaw0, pdr_config) if first_run is None else first_run
     if not has_attitude or pdr.attitude is None or not len(pdr.attitude.t_ns):
         return pdr
     axis = (pdr_config or PdrConfig()).right_axis_body
@@ -765,17 +767,27 @@ def fix_heading_offset(fix: PoseMeasurement, R_ahrs: np.ndarray, right_axis_body
 
 
 def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=None,
-                  config: PdrFilterConfig = PdrFilterConfig(), *, with_smoothed: bool = False) -> PdrFusedResult:
+                  config: PdrFilterConfig = PdrFilterConfig(), *, with_smoothed: bool = False,
+                  pdr_run=None) -> PdrFusedResult:
     """The PDR-propagated filter over a whole recording (offline, steps and fixes in time order:
     a fix at or before a step's instant is applied before that step); ``with_smoothed``: the
-    result also carries the smoothed output of the same run (``PdrFilter.result``)."""
+    result also carries the smoothed output of the same run (``PdrFilter.result``).
+
+    ``pdr_run``: ``pdr.tracker.run_pdr`` started at the earliest fix as ``start_pdr`` starts it
+    (its position; its yaw, or 0 without attitude), when the caller has it (the replay's `pdr`
+    estimator is that run).  Its AHRS attitude then serves the tilt check (``first_consistent_fix``:
+    the tilt does not depend on the start yaw) and, when the earliest fix passes the check, it is
+    ``start_pdr``'s first run: one AHRS pass for the tilt check, the start run and the caller's
+    `pdr` estimator instead of three (about 12 ms each on 10 s of 200 Hz IMU)."""
     if not fixes:
         raise ConfigError("run_pdr_fused needs at least one fix to start from")
     fixes = sorted(fixes, key=lambda f: int(f.t_ns))
+    earliest = fixes[0]
     if config.max_tilt_error_rad is not None:
-        fixes = fixes[first_consistent_fix(imu, fixes, config.max_tilt_error_rad, pdr_config):]
+        attitude = None if pdr_run is None else pdr_run.attitude
+        fixes = fixes[first_consistent_fix(imu, fixes, config.max_tilt_error_rad, pdr_config, attitude=attitude):]
     first = fixes[0]
-    pdr = start_pdr(imu, first, pdr_config)
+    pdr = start_pdr(imu, first, pdr_config, first_run=pdr_run if first is earliest else None)
     filt = PdrFilter(first, pdr.attitude, config)
     fi = 1
     from fusion.pdr_stops import filter_steps

@@ -465,6 +465,18 @@ def _pdr_start(rec: Recording, fixes: list[PoseMeasurement], notes: list[str]) -
     return np.zeros(3), 0.0
 
 
+def _first_fix_pdr(rec: Recording, fixes: list[PoseMeasurement], config: ReplayConfig) -> Any | None:
+    """``run_pdr`` from the first fix (``_pdr_start``: the `pdr` estimator's own run), shared with
+    the `fused` filter (``run_pdr_fused(pdr_run=...)``: its tilt check and start run), so the AHRS
+    runs once for both; None when the first fix is not the earliest (the filter then starts its own)."""
+    from pdr.tracker import run_pdr
+
+    if not fixes or any(int(f.t_ns) < int(fixes[0].t_ns) for f in fixes):
+        return None
+    start_p, start_yaw = _pdr_start(rec, fixes, [])
+    return run_pdr(rec.imu, start_p, start_yaw, config.pdr)
+
+
 class _MeansTap:
     """Observer shim for ``run_camera_vlp``: keeps every frame's POI means (for the aided loop's
     second VLP pass over the same frames, without decoding them again) and forwards every call
@@ -555,7 +567,7 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
     room = rec.room
     trajectories: dict[str, Trajectory] = {}
     vlp_results: list[Any] = []
-    fused = pdr_result = None
+    fused = pdr_result = pdr_first = None
     if observer is not None:
         observer.on_config(config.to_dict())
         observer.on_recording(rec)
@@ -590,8 +602,9 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
                     notes.append(f"fused: VLP in the filter's loop ({config.fused_vlp}), "
                                  f"{len(fused.logs) - 1} fixes to the filter")
                 else:  # the smoothed estimator from the same filter run
+                    pdr_first = _first_fix_pdr(rec, fixes, config)
                     fused = run_pdr_fused(rec.imu, fixes, config.pdr, config.pdr_filter,
-                                          with_smoothed="smoothed" in config.estimators)
+                                          with_smoothed="smoothed" in config.estimators, pdr_run=pdr_first)
             if observer is not None:
                 log_pdr_fused(observer, fused)
             trajectories["fused"] = fused.trajectory
@@ -625,7 +638,8 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
 
         with watch.time("pdr"):
             start_p, start_yaw = _pdr_start(rec, fixes, notes)
-            pdr_result = run_pdr(rec.imu, start_p, start_yaw, config.pdr)
+            # the `fused` filter's start run when it made one: the same call (``_first_fix_pdr``)
+            pdr_result = pdr_first if pdr_first is not None else run_pdr(rec.imu, start_p, start_yaw, config.pdr)
         trajectories["pdr"] = pdr_result.trajectory
         if observer is not None:
             observer.on_pdr_result(pdr_result)
