@@ -5,6 +5,12 @@ Prints each LED's fitted parameters of both attenuation models (sech, eq. 5; gen
 Lambertian) and which one the data supports better (smaller whitened RMS residual).
 ``--config``: a YAML mapping of ``vlp.config.VlpConfig`` fields (window_frames, poi_size_px, ...);
 without it, the VLP set-up of `refrec replay` (tools.pipeline.tracker_vlp_config).
+``--bounce`` (opt-in): fit the physical one-bounce wall term (``vlp.multipath.BounceFitConfig``:
+one wall albedo for the room, walls on the room's floor bounds up to its ceiling) instead of the
+learnt P-spline correction; the room file then says ``multipath_model: bounce`` and
+``multipath_wall_albedo`` in each LED's ``calibration``, and the correction sits in the same
+``*_multipath_log_coef`` keys (applied by the estimator when ``VlpConfig.multipath_correction``
+is on).
 """
 from __future__ import annotations
 
@@ -19,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-motion-m", type=float, default=0.15,
                         help="use a (window, POI) sample only if its true floor point moves less than this over "
                              "the window (default 0.15 m; the library's 0.05 m leaves too few samples on a walk)")
+    parser.add_argument("--bounce", action="store_true",
+                        help="fit a one-bounce wall term (one wall albedo) instead of the learnt multipath correction")
 
 
 def load_config(path: str | None):
@@ -75,8 +83,16 @@ def run(args: argparse.Namespace) -> int:
     room = read_room_yaml(args.room, warnings) if args.room else rec.room
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    cal = calibrate_recording(rec, config, room=room, max_motion_m=args.max_motion_m)
+    kw = {}
+    if getattr(args, "bounce", False):
+        from vlp.multipath import BounceFitConfig
+
+        kw["multipath"] = BounceFitConfig()
+    cal = calibrate_recording(rec, config, room=room, max_motion_m=args.max_motion_m, **kw)
     path = write_calibrated_room(args.out, room, cal)
     print(format_calibration(cal, room))
+    bounce = (cal.info or {}).get("bounce")
+    if bounce is not None:
+        print(f"one-bounce wall term: wall albedo {bounce['wall_albedo']:.3f}, walls {bounce['wall_height_m']:g} m high")
     print(f"room: {path}")
     return 0

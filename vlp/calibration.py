@@ -32,7 +32,13 @@ and, from this session on (optional: older files read as no correction, no model
                                     std of log A the law (with c_k) leaves on the walk's
                                     slowest windows: the model error the estimator adds to
                                     the amplitude noise (``vlp.ranging.inflate_sigma``)
-``vlp.ranging.models_from_calibration`` reads them back.
+and, with ``refrec calibrate --bounce`` (``fit_models(multipath=BounceFitConfig())``, optional),
+    multipath_model       "bounce": the ``*_multipath_log_coef`` keys hold the physical
+                          one-bounce wall term c_k = log(1 + rho R_k) of ``vlp.multipath``
+                          (absent: the learnt P-spline)
+    multipath_wall_albedo rho, the fitted albedo of the walls (one per room)
+``vlp.ranging.models_from_calibration`` reads them back (the two bounce keys are information
+only: the correction reads as any other).
 
 Motion-aware samples (``calibrate_recording``): a walking window's POI sweeps a path of floor
 points, and its DFT amplitude is (to first order in the envelope's variation) the mean of the
@@ -68,7 +74,8 @@ from datasets.errors import ConfigError
 from datasets.records import CameraModel, Recording, Room
 
 from .config import VlpConfig
-from .multipath import FloorCorrection, MultipathFitConfig, empty_correction, fit_floor_correction
+from .multipath import (BounceFitConfig, FloorCorrection, MultipathFitConfig, bounce_correction, bounce_map,
+                        empty_correction, fit_floor_correction)
 from .estimator import batch_amplitudes, window_setup
 from .spectrum import amplitude_noise, amplitudes, corrected_window_spectrum
 from .floorpoint import amplitude_weights
@@ -135,6 +142,65 @@ def _path_log_model(kind, d, scale_log, shape, h, offset):
     return (fm + np.log(np.mean(np.exp(f - fm), axis=-2, keepdims=True)))[..., 0, :]
 
 
+def _fit_law(amp, amp_sigma, d_m, height_m, kind, *, min_snr, loss, f_scale, offset, log_sigma_floor,
+             bounce=None, albedo_max=0.95):
+    """``fit_led_parameters``' fit; ``bounce`` (S[, T], K): the unit-albedo bounce-to-direct ratio
+    R_k of ``vlp.multipath`` at each sample's floor path, whose wall albedo rho (one per room,
+    rho = albedo_max / (1 + e^-z)) is then fitted with the law: offset + log(1 + rho R).
+    Returns (scale_rel, shape, rms, rho or None)."""
+    a = np.asarray(amp, float)
+    s_amp = np.asarray(amp_sigma, float)
+    if np.any(log_sigma_floor):
+        s_amp = np.sqrt(s_amp * s_amp + (log_sigma_floor * a) ** 2)
+    w = amplitude_weights(a, s_amp, min_snr)
+    y = np.log(np.maximum(a, _TINY))
+    d = np.asarray(d_m, float)
+    if d.ndim == 2:
+        d = d[:, None, :]
+    off = None if offset is None else np.asarray(offset, float).reshape(d.shape)
+    rb = None if bounce is None else np.asarray(bounce, float).reshape(d.shape)
+    h = np.asarray(height_m, float)
+    K = a.shape[1]
+    keep = np.sum(w > 0, axis=1) >= 2
+    a, w, y, d = a[keep], w[keep], y[keep], d[keep]
+    off = None if off is None else off[keep]
+    rb = None if rb is None else rb[keep]
+    if len(a) < K:
+        raise ConfigError(f"calibration needs more samples: {len(a)} usable (window, POI) pairs")
+    w2 = w * w
+
+    def unpack(x):
+        scale_log = np.concatenate([[0.0], x[: K - 1]])
+        return scale_log, np.exp(x[K - 1:2 * K - 1])
+
+    def offset_of(x):
+        if rb is None:
+            return off
+        c = np.log1p(albedo_max / (1.0 + np.exp(-x[-1])) * rb)
+        return c if off is None else off + c
+
+    def fun(x):
+        scale_log, shape = unpack(x)
+        e = y - _path_log_model(kind, d, scale_log, shape, h, offset_of(x))
+        lg = (w2 * e).sum(1) / np.maximum(w2.sum(1), _TINY)
+        return (w * (e - lg[:, None])).ravel()
+
+    best = None
+    scan = np.geomspace(0.1, 5.0, 15) if kind == "sech" else np.geomspace(0.3, 20.0, 15)
+    for sc in scan:  # common spread first: the cost is not convex in it
+        x0 = np.concatenate([np.zeros(K - 1), np.full(K, np.log(sc))] + ([[0.0]] if rb is not None else []))
+        c = float(np.sum(fun(x0) ** 2))
+        if best is None or c < best[0]:
+            best = (c, x0)
+    sol = least_squares(fun, best[1], method="trf", x_scale="jac", loss=loss, f_scale=f_scale,
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
+    scale_log, shape = unpack(sol.x)
+    n_used = max(int(np.sum(w > 0)) - len(a) - (2 * K - 1) - (rb is not None), 1)
+    rms = float(np.sqrt(np.sum(sol.fun**2) / n_used))
+    rho = None if rb is None else float(albedo_max / (1.0 + np.exp(-sol.x[-1])))
+    return np.exp(scale_log), shape, rms, rho
+
+
 def fit_led_parameters(amp: np.ndarray, amp_sigma: np.ndarray, d_m: np.ndarray, height_m: np.ndarray,
                        kind: str, *, min_snr: float = 2.0, loss: str = "linear", f_scale: float = 3.0,
                        offset: np.ndarray | None = None, log_sigma_floor: float | np.ndarray = 0.0
@@ -149,48 +215,8 @@ def fit_led_parameters(amp: np.ndarray, amp_sigma: np.ndarray, d_m: np.ndarray, 
     (``"soft_l1"`` for real walks with shadows and smeared windows; ``"linear"`` is exact on
     noiseless data).
     """
-    a = np.asarray(amp, float)
-    s_amp = np.asarray(amp_sigma, float)
-    if np.any(log_sigma_floor):
-        s_amp = np.sqrt(s_amp * s_amp + (log_sigma_floor * a) ** 2)
-    w = amplitude_weights(a, s_amp, min_snr)
-    y = np.log(np.maximum(a, _TINY))
-    d = np.asarray(d_m, float)
-    if d.ndim == 2:
-        d = d[:, None, :]
-    off = None if offset is None else np.asarray(offset, float).reshape(d.shape)
-    h = np.asarray(height_m, float)
-    K = a.shape[1]
-    keep = np.sum(w > 0, axis=1) >= 2
-    a, w, y, d = a[keep], w[keep], y[keep], d[keep]
-    off = None if off is None else off[keep]
-    if len(a) < K:
-        raise ConfigError(f"calibration needs more samples: {len(a)} usable (window, POI) pairs")
-    w2 = w * w
-
-    def unpack(x):
-        scale_log = np.concatenate([[0.0], x[: K - 1]])
-        return scale_log, np.exp(x[K - 1:])
-
-    def fun(x):
-        scale_log, shape = unpack(x)
-        e = y - _path_log_model(kind, d, scale_log, shape, h, off)
-        lg = (w2 * e).sum(1) / np.maximum(w2.sum(1), _TINY)
-        return (w * (e - lg[:, None])).ravel()
-
-    best = None
-    scan = np.geomspace(0.1, 5.0, 15) if kind == "sech" else np.geomspace(0.3, 20.0, 15)
-    for sc in scan:  # common spread first: the cost is not convex in it
-        x0 = np.concatenate([np.zeros(K - 1), np.full(K, np.log(sc))])
-        c = float(np.sum(fun(x0) ** 2))
-        if best is None or c < best[0]:
-            best = (c, x0)
-    sol = least_squares(fun, best[1], method="trf", x_scale="jac", loss=loss, f_scale=f_scale,
-                        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
-    scale_log, shape = unpack(sol.x)
-    n_used = max(int(np.sum(w > 0)) - len(a) - (2 * K - 1), 1)
-    rms = float(np.sqrt(np.sum(sol.fun**2) / n_used))
-    return np.exp(scale_log), shape, rms
+    return _fit_law(amp, amp_sigma, d_m, height_m, kind, min_snr=min_snr, loss=loss, f_scale=f_scale,
+                    offset=offset, log_sigma_floor=log_sigma_floor)[:3]
 
 
 @dataclass(frozen=True)
@@ -247,10 +273,15 @@ def fit_models(samples: CalibrationSamples, room: Room, *, min_snr: float = 2.0,
                still_m: float = 0.15) -> LedCalibration:
     """Both laws' per-LED parameters, each with its multipath correction and model error.
 
-    ``multipath`` None: the laws only (the pre-correction calibration).  ``still_m``: the model
+    ``multipath`` None: the laws only (the pre-correction calibration); a
+    ``vlp.multipath.BounceFitConfig``: the physical one-bounce wall term instead of the learnt
+    P-spline (``_fit_models_bounce``).  ``still_m``: the model
     error is measured on samples whose floor point moved less than this (the estimator's case
     for a phone held still; walking windows also carry the smearing of the motion).
     """
+    if isinstance(multipath, BounceFitConfig):
+        return _fit_models_bounce(samples, room, multipath, min_snr=min_snr, loss=loss, rounds=rounds,
+                                  still_m=still_m)
     a, s = samples.amplitude, samples.amplitude_sigma
     h = room.led_positions_m[:, 2]
     K = a.shape[1]
@@ -303,6 +334,78 @@ def fit_models(samples: CalibrationSamples, room: Room, *, min_snr: float = 2.0,
     return LedCalibration(c, sig, pw, m, rs, rl, int(len(a)), cs, cl, ss, sl, info)
 
 
+def _residual_stats(kind, samples, scale, shape, h, offset, sigma_floor, min_snr, still_m):
+    """Gain-projected log residuals of one fitted law and the model-error figures of
+    ``fit_models``: (rms whitened by the noise alone, log_sigma over all / still samples, the
+    next round's error floor (S, K), used (S, K))."""
+    a, s = samples.amplitude, samples.amplitude_sigma
+    K = a.shape[1]
+    y = np.log(np.maximum(a, _TINY))
+    rel = np.asarray(s, float) / np.maximum(a, _TINY)
+    pred = _path_log_model(kind, samples.path_d_m, np.log(scale), shape, h, offset)
+    w = amplitude_weights(a, s, min_snr)
+    used = (w > 0) & (np.sum(w > 0, axis=1, keepdims=True) >= 2)
+    e = np.where(used, y - pred, 0.0)
+    ww = amplitude_weights(a, np.sqrt(s * s + (sigma_floor * a) ** 2), min_snr) ** 2
+    res = e - ((ww * e).sum(1) / np.maximum(ww.sum(1), _TINY))[:, None]
+    still = (samples.motion_m < still_m)[:, None] & used
+    sigma_all = _log_sigma_model(res, rel, used, K)
+    sigma_still = _log_sigma_model(res, rel, still, K) if np.sum(still) >= 8 else sigma_all
+    wn = w * used
+    n_used = max(int(np.sum(wn > 0)) - int(np.sum(np.any(wn > 0, axis=1))) - (2 * K - 1), 1)
+    rms = float(np.sqrt(np.sum((wn * res) ** 2) / n_used))
+    return rms, sigma_all, sigma_still, _error_floor(res, rel, used, samples.motion_m), int(np.sum(np.any(still, axis=1)))
+
+
+def _fit_models_bounce(samples: CalibrationSamples, room: Room, config: BounceFitConfig, *, min_snr: float,
+                       loss: str, rounds: int, still_m: float) -> LedCalibration:
+    """``fit_models`` with the one-bounce wall term of ``vlp.multipath`` (one wall albedo rho for
+    the room).  The Lambertian law first: per round the ratio map R_k for the current orders m_k
+    (``bounce_map``), then (P_k, m_k, rho) fitted together (``_fit_law``), then the weights' error
+    floor.  The stored correction c_k = log(1 + rho R_k) (``bounce_correction``) is then the
+    offset of the sech law (a sech 'fixture' has no radiation pattern to light the walls with,
+    so it borrows the Lambertian one).  Both laws' ``*_correction`` hold that c_k, so the
+    estimator applies it when ``VlpConfig.multipath_correction`` is on."""
+    if config.max_motion_m is not None:
+        samples = samples.subset(samples.motion_m < config.max_motion_m)
+    a, s = samples.amplitude, samples.amplitude_sigma
+    led = room.led_positions_m
+    h = led[:, 2]
+    wall_h = float(config.wall_height_m or room.ceiling_height_m)
+    bounds = np.asarray(room.floor_bounds_m, float)
+    _, m, _ = fit_led_parameters(a, s, samples.path_d_m, h, "lambertian", min_snr=min_snr, loss=loss)
+    sigma_floor, rho, history = 0.0, 0.0, []
+    for _ in range(max(1, rounds)):
+        bmap = bounce_map(led, m, bounds, wall_h, config.map_step_m, config.patch_m)
+        pw, m, _, rho = _fit_law(a, s, samples.path_d_m, h, "lambertian", min_snr=min_snr, loss=loss, f_scale=3.0,
+                                 offset=None, log_sigma_floor=sigma_floor, bounce=bmap(samples.path_xy_m),
+                                 albedo_max=config.albedo_max)
+        offset = np.log1p(rho * bmap(samples.path_xy_m))
+        _, _, _, sigma_floor, _ = _residual_stats("lambertian", samples, pw, m, h, offset, sigma_floor, min_snr, still_m)
+        history.append(round(rho, 4))
+    bmap = bounce_map(led, m, bounds, wall_h, config.map_step_m, config.patch_m)
+    corr = bounce_correction(bmap, rho, bounds, config.spline_step_m)
+    offset = corr.log_factor(samples.path_xy_m)
+    out, info = {}, {}
+    for kind in ("lambertian", "sech"):
+        sf = sigma_floor
+        if kind == "lambertian":
+            scale, shape = pw, m
+        else:
+            sf = 0.0
+            for _ in range(max(1, rounds)):
+                scale, shape, _ = fit_led_parameters(a, s, samples.path_d_m, h, "sech", min_snr=min_snr, loss=loss,
+                                                     offset=offset, log_sigma_floor=sf)
+                _, _, _, sf, _ = _residual_stats("sech", samples, scale, shape, h, offset, sf, min_snr, still_m)
+        rms, s_all, s_still, _, n_still = _residual_stats(kind, samples, scale, shape, h, offset, sf, min_snr, still_m)
+        out[kind] = (scale, shape, rms, corr, s_still)
+        info[kind] = {"rms": rms, "log_sigma_all": s_all, "log_sigma_still": s_still, "still_samples": n_still}
+    info["bounce"] = {"wall_albedo": rho, "wall_height_m": wall_h, "albedo_per_round": history,
+                      "patch_m": config.patch_m, "spline_step_m": config.spline_step_m}
+    (c, sig, rs, cs, ss), (pw, m, rl, cl, sl) = out["sech"], out["lambertian"]
+    return LedCalibration(c, sig, pw, m, rs, rl, int(len(a)), cs, cl, ss, sl, info)
+
+
 def calibrate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray,
                               poses: list[tuple[np.ndarray, np.ndarray]], camera: CameraModel,
                               pixels_undist_px: np.ndarray, room: Room, *, min_snr: float = 2.0,
@@ -338,6 +441,10 @@ def calibrated_room(room: Room, cal: LedCalibration) -> Room:
             if corr is not None:
                 entry.update(corr.led_entry(k, kind))
             entry[f"{kind}_log_sigma_model"] = round(float(getattr(cal, f"{kind}_log_sigma_model")), 5)
+        bounce = (cal.info or {}).get("bounce")
+        if bounce is not None:  # the correction is the physical one-bounce term (vlp.multipath)
+            entry["multipath_model"] = "bounce"
+            entry["multipath_wall_albedo"] = round(float(bounce["wall_albedo"]), 5)
         leds.append(replace(led, calibration=entry))
     return replace(room, leds=tuple(leds))
 

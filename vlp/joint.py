@@ -62,6 +62,7 @@ class JointFit:
     success: bool
     starts_tried: int
     led_common_log: np.ndarray | None = None  # (K,) fitted per-LED common log offsets c_k (common_mode_rel)
+    chi2_reduced: float | None = None  # whitened chi-square per degree of freedom (data + offset priors)
 
 
 def floor_points_from_pose(camera: CameraModel, p_m: np.ndarray, R_world_from_body: np.ndarray,
@@ -192,7 +193,8 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
               shape_init: float | None = None, n_starts: int = 4,
               up_in_body: np.ndarray | None = None, up_sigma_rad: float = 0.02,
               common_mode_rel: np.ndarray | float | None = None,
-              cov_log_sigma_extra: np.ndarray | float | None = None) -> JointFit | None:
+              cov_log_sigma_extra: np.ndarray | float | None = None,
+              scale_cov_by_chi2: bool = False) -> JointFit | None:
     """Fit (p, R[, shared spread]) to the (P, K) amplitudes from the given and derived starts.
 
     ``starts``: [(p_m, R_world_from_body), ...], e.g. the two-stage pose; for each of the first
@@ -210,6 +212,13 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
     but left out of the weights, e.g. the calibration's model error ``LedModel.log_sigma_model``
     when ``amplitude_sigma`` is the measured noise alone; the covariance is then the sandwich of
     ``_covariance`` over those independent errors (the weights, and so the estimate, unchanged).
+
+    ``scale_cov_by_chi2`` (default False): multiply the covariance by max(1, chi2 / dof), the
+    window's own reduced chi-square of the whitened amplitude residuals (with the common-mode
+    priors), dof = used amplitudes - POIs - 6 (- 1 with ``free_shape``): when the noise model
+    under-states the scatter the fit sees, the covariance grows with it (the Birge ratio; e.g.
+    Press et al., Numerical Recipes 3rd ed., 15.1, 15.6).  ``JointFit.chi2_reduced`` holds the
+    ratio either way.
     """
     a = np.asarray(amplitude, float)
     w = amplitude_weights(a, amplitude_sigma, min_snr)
@@ -270,11 +279,17 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
     if cov_log_sigma_extra is not None:
         extra = _data_sensitivity(make_fun, R, x_star, y, w, cov_log_sigma_extra)
     cov = _covariance(make_fun(R), x_star, a.size + n_prior + (0 if up is None else 3), extra)
-    r, lg, pts, hits, c, _ = _projected_residuals(m, y, w, camera, p, R, uv, inv_common_var=icv)
+    r, lg, pts, hits, c, prior = _projected_residuals(m, y, w, camera, p, R, uv, inv_common_var=icv)
     residuals = np.where(w > 0, r, np.nan)
+    used = w > 0
+    dof = int(used.sum()) - int(np.sum(used.any(axis=1))) - 6 - (1 if free_shape else 0)
+    chi2 = float(np.sum(r[used] ** 2) + (0.0 if prior is None else np.sum(prior ** 2)))
+    chi2_red = chi2 / dof if dof > 0 else None
+    if scale_cov_by_chi2 and chi2_red is not None:
+        cov = cov * max(1.0, chi2_red)
     return JointFit(p, R, cov, lg, pts, residuals, float(sol.cost),
                     float(np.exp(sol.x[6])) if free_shape else None,
-                    bool(sol.success and np.all(hits)), len(all_starts), c)
+                    bool(sol.success and np.all(hits)), len(all_starts), c, chi2_red)
 
 
 def _data_sensitivity(make_fun, R, x_star: np.ndarray, y: np.ndarray, w: np.ndarray, log_sigma_extra):

@@ -262,3 +262,158 @@ def fit_floor_correction(e: np.ndarray, w: np.ndarray, phi: np.ndarray, grid: Fl
             "used": bool(cv[lam] <= (1.0 - config.min_cv_gain) * cv_zero),
             "rms_before": float(np.sqrt(btb / n_res)), "rms_after": float(np.sqrt(max(after, 0.0) / n_res))}
     return FloorCorrection(grid.origin_xy_m.copy(), grid.step_m, c.reshape(K, ny, nx)), info
+
+
+# ---------------------------------------------------------------------------------------------
+# The physical alternative: one diffuse bounce off the room's walls (``refrec calibrate --bounce``)
+#
+# The walls stand on room.yaml's ``floor_bounds_m`` up to ``ceiling_height_m`` (what a room file
+# says about the room; the estimator assumes nothing else).  A wall patch W of area dA, normal
+# n_W into the room, receives from LED k (generalised Lambertian, ``vlp.ranging``)
+#     E_W = (m_k + 1) / (2 pi) cos^m_k(phi) cos(psi_W) / |L - W|^2   (per unit power),
+# reflects it diffusely with albedo rho (radiance rho E_W / pi), and a floor point F receives
+#     dE_F = (rho E_W / pi) cos(theta_W) cos(theta_F) / |F - W|^2 dA
+# (the radiosity form factor of a small patch; Cohen & Wallace 1993 eq. 4.6; Barry et al. 1993).
+# Divided by the direct irradiance at F the power P_k cancels:
+#     A_k = A_k^direct (1 + rho R_k(x, y)),   c_k = log(1 + rho R_k),
+# R_k the unit-albedo bounce-to-direct ratio, which depends on the LED position, its order m_k
+# and the room's walls only.  One unknown per room (rho, fitted by ``vlp.calibration``), against
+# the P-spline's hundreds per LED.  c_k is stored as a ``FloorCorrection`` (the same room.yaml
+# keys, ``vlp.calibration``), projected by least squares on a finer knot grid.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BounceFitConfig:
+    """Knobs of the one-bounce wall term (``vlp.calibration.fit_models(multipath=...)``).
+
+    - ``patch_m``: wall patch size of the quadrature (m; midpoint rule);
+    - ``map_step_m``: spacing of the floor map of R_k the calibration interpolates (m);
+    - ``spline_step_m``: knot spacing of the stored correction (m);
+    - ``wall_height_m``: height of the walls (None: the room's ceiling height);
+    - ``albedo_max``: upper bound of the fitted wall albedo;
+    - ``max_motion_m``: fit only samples whose floor point moved less than this over the window
+      (None: all).
+    """
+
+    patch_m: float = 0.1
+    map_step_m: float = 0.1
+    spline_step_m: float = 0.25
+    wall_height_m: float | None = None
+    albedo_max: float = 0.95
+    max_motion_m: float | None = None
+
+    def __post_init__(self) -> None:
+        for key in ("patch_m", "map_step_m", "spline_step_m"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"{key} must be > 0, got {getattr(self, key)}")
+        if self.wall_height_m is not None and not self.wall_height_m > 0:
+            raise ConfigError(f"wall_height_m must be > 0, got {self.wall_height_m}")
+        if not 0.0 < self.albedo_max < 1.0:
+            raise ConfigError(f"albedo_max must be in (0, 1), got {self.albedo_max}")
+
+
+def wall_patches(floor_bounds_m: np.ndarray, height_m: float, patch_m: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The four walls on the floor bounds cut into patches: centres (Q, 3), unit normals into the
+    room (Q, 3), areas (Q,)."""
+    (x0, y0), (x1, y1) = np.asarray(floor_bounds_m, float)
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    centre = corners.mean(axis=0)
+    cs, ns, areas = [], [], []
+    for i in range(4):
+        p0, p1 = corners[i], corners[(i + 1) % 4]
+        along = p1 - p0
+        length = float(np.hypot(*along))
+        nu, nz = max(1, int(np.ceil(length / patch_m))), max(1, int(np.ceil(height_m / patch_m)))
+        u = (np.arange(nu) + 0.5) / nu
+        z = (np.arange(nz) + 0.5) * (height_m / nz)
+        uu, zz = np.meshgrid(u, z, indexing="ij")
+        xy = p0 + uu.reshape(-1, 1) * along
+        n = np.array([-along[1], along[0]]) / length
+        if np.dot(centre - p0, n) < 0:
+            n = -n
+        cs.append(np.column_stack([xy, zz.ravel()]))
+        ns.append(np.tile([n[0], n[1], 0.0], (len(xy), 1)))
+        areas.append(np.full(len(xy), length / nu * height_m / nz))
+    return np.concatenate(cs), np.concatenate(ns), np.concatenate(areas)
+
+
+def bounce_ratio(led_positions_m: np.ndarray, lambertian_m: np.ndarray, floor_bounds_m: np.ndarray,
+                 wall_height_m: float, xy_m: np.ndarray, patch_m: float = 0.1, chunk: int = 1024) -> np.ndarray:
+    """R_k (..., K): unit-albedo one-bounce irradiance over direct irradiance of each LED at floor
+    points ``xy_m`` (..., 2) (block comment above; midpoint rule over ``patch_m`` patches)."""
+    W, n, area = wall_patches(floor_bounds_m, wall_height_m, patch_m)
+    xy = np.asarray(xy_m, float)
+    pts = xy.reshape(-1, 2)
+    led = np.asarray(led_positions_m, float)
+    m = np.broadcast_to(np.asarray(lambertian_m, float), (len(led),))
+    out = np.empty((len(pts), len(led)))
+    for k in range(len(led)):
+        v = led[k] - W
+        dist = np.linalg.norm(v, axis=1)
+        cos_phi = np.clip(v[:, 2] / dist, 0.0, 1.0)
+        cos_psi = np.clip(np.einsum("qi,qi->q", v, n) / dist, 0.0, 1.0)
+        radiance_area = (m[k] + 1.0) / (2.0 * np.pi) * cos_phi ** m[k] * cos_psi / (dist * dist) * area / np.pi
+        h = led[k, 2]
+        for s0 in range(0, len(pts), chunk):
+            p = pts[s0:s0 + chunk]
+            rx = p[:, None, 0] - W[None, :, 0]
+            ry = p[:, None, 1] - W[None, :, 1]
+            r2 = rx * rx + ry * ry + W[None, :, 2] ** 2
+            # cos(theta_W) cos(theta_F) / r^2 = ((F - W).n_W / r) (W_z / r) / r^2
+            g = np.clip(rx * n[None, :, 0] + ry * n[None, :, 1], 0.0, None) * W[None, :, 2] / (r2 * r2)
+            D2 = (p[:, 0] - led[k, 0]) ** 2 + (p[:, 1] - led[k, 1]) ** 2 + h * h
+            direct = (m[k] + 1.0) / (2.0 * np.pi) * h ** (m[k] + 1.0) / D2 ** (0.5 * (m[k] + 3.0))
+            out[s0:s0 + chunk, k] = (g @ radiance_area) / direct
+    return out.reshape(*xy.shape[:-1], len(led))
+
+
+@dataclass(frozen=True)
+class BounceMap:
+    """R_k on a regular floor grid (bilinear interpolation; border value outside)."""
+
+    origin_xy_m: np.ndarray  # (2,) grid point [0, 0]
+    step_m: float
+    ratio: np.ndarray  # (K, ny, nx)
+
+    def __call__(self, xy_m: np.ndarray) -> np.ndarray:
+        """R_k at ``xy_m`` (..., 2) -> (..., K)."""
+        _, ny, nx = self.ratio.shape
+        u = np.clip((np.asarray(xy_m[..., 0], float) - self.origin_xy_m[0]) / self.step_m, 0.0, nx - 1.0)
+        v = np.clip((np.asarray(xy_m[..., 1], float) - self.origin_xy_m[1]) / self.step_m, 0.0, ny - 1.0)
+        i0, j0 = np.minimum(v.astype(int), ny - 2), np.minimum(u.astype(int), nx - 2)
+        fv, fu = (v - i0)[..., None], (u - j0)[..., None]
+        r = np.moveaxis(self.ratio, 0, -1)  # (ny, nx, K)
+        return ((1 - fv) * ((1 - fu) * r[i0, j0] + fu * r[i0, j0 + 1])
+                + fv * ((1 - fu) * r[i0 + 1, j0] + fu * r[i0 + 1, j0 + 1]))
+
+
+def bounce_map(led_positions_m: np.ndarray, lambertian_m: np.ndarray, floor_bounds_m: np.ndarray,
+               wall_height_m: float, step_m: float = 0.1, patch_m: float = 0.1) -> BounceMap:
+    """``bounce_ratio`` on a grid over the floor bounds (grid points on the bounds)."""
+    (x0, y0), (x1, y1) = np.asarray(floor_bounds_m, float)
+    xs = np.linspace(x0, x1, int(np.ceil((x1 - x0) / step_m)) + 1)
+    ys = np.linspace(y0, y1, int(np.ceil((y1 - y0) / step_m)) + 1)
+    xx, yy = np.meshgrid(xs, ys)
+    r = bounce_ratio(led_positions_m, lambertian_m, floor_bounds_m, wall_height_m, np.stack([xx, yy], -1), patch_m)
+    return BounceMap(np.array([x0, y0]), float(xs[1] - xs[0]), np.moveaxis(r, -1, 0))
+
+
+def bounce_correction(bmap: BounceMap, albedo: float, floor_bounds_m: np.ndarray,
+                      spline_step_m: float = 0.25, smooth: float = 1e-3) -> FloorCorrection:
+    """c_k = log(1 + albedo R_k) as a ``FloorCorrection``: cubic B-spline coefficients fitted by
+    least squares to the map's grid values, with a small second-difference penalty ``smooth``
+    (in units of the grid points' squared error; it stops the border coefficients, constrained
+    by a strip of map only, from oscillating where R_k rises steeply toward a wall)."""
+    grid = empty_correction(floor_bounds_m, bmap.ratio.shape[0], spline_step_m)
+    _, ny, nx = bmap.ratio.shape
+    xs = bmap.origin_xy_m[0] + bmap.step_m * np.arange(nx)
+    ys = bmap.origin_xy_m[1] + bmap.step_m * np.arange(ny)
+    xx, yy = np.meshgrid(xs, ys)
+    X = grid.design(np.stack([xx, yy], -1).reshape(-1, 2))  # (n_pts, nb)
+    target = np.log1p(float(albedo) * bmap.ratio.reshape(len(bmap.ratio), -1)).T  # (n_pts, K)
+    A = X.T @ X + smooth * _penalty(gy := grid.shape[0], grid.shape[1]) + 1e-8 * np.eye(X.shape[1])
+    coef = np.linalg.solve(A, X.T @ target).T  # (K, nb)
+    gx = grid.shape[1]
+    return FloorCorrection(grid.origin_xy_m.copy(), grid.step_m, coef.reshape(-1, gy, gx))

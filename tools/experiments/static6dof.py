@@ -44,6 +44,14 @@ span ~0.6 m right below LED 0, see docs/experiments.md); spreading the POIs over
 lowers it ~9x, the gravity prior removes the tilt-shift ambiguity, and N = 200 halves the
 amplitude noise, which is dominated by the per-frame LED intensity fluctuation.
 
+``..._bounce`` rows (session 5): the same windows with the room calibrated by
+``bounce_calibration`` -- the one-bounce wall term of ``vlp.multipath`` (one wall albedo for the
+room) fitted with the law on the same paper-calib walk, samples whose floor point moved less than
+``BOUNCE_MAX_MOTION_M`` -- and the correction applied (``VlpConfig.multipath_correction``): the
+walls' bounce is what biased yaw (docs/experiments.md, static6dof).  ``..._chi2cov``: the same
+estimate with ``fit_joint``'s ``scale_cov_by_chi2``.  ``run_rows(..., calib_recording=DIR)`` /
+``--calib-recording DIR`` reuse a paper-calib recording of the seed instead of simulating it.
+
 Covariance check per method (``consistency``): the median claimed std sqrt(diag cov) per axis
 (x, y, z, local dtheta), the RMS actual error, their ratio, and the mean NEES e^T cov^-1 e
 (6 for a consistent 6-DoF estimate).
@@ -91,7 +99,16 @@ BEYOND = {"joint_calibrated_spread5x3": ("spread:5x3", 50, False, True, False),
           "joint_calibrated_gravity_spread5x3_n200_common_mode": ("spread:5x3", 200, True, True, True),
           "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode": ("spread:5x3", 200, True, False, True),
           "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode_me_cov":
+              ("spread:5x3", 200, True, False, True),
+          # the room calibrated with the one-bounce wall term (``bounce_calibration``), applied
+          "joint_calibrated_gravity_spread5x3_n200_common_mode_bounce": ("spread:5x3", 200, True, True, True),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode_bounce":
+              ("spread:5x3", 200, True, False, True),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode_bounce_me_cov":
+              ("spread:5x3", 200, True, False, True),
+          "joint_calibrated_gravity_spread5x3_n200_noise_weights_common_mode_bounce_chi2cov":
               ("spread:5x3", 200, True, False, True)}
+BOUNCE_MAX_MOTION_M = 0.3  # the bounce calibration's samples: floor motion over the window below this
 
 
 def method_configs(preferred_model: str) -> dict[str, VlpConfig]:
@@ -113,13 +130,76 @@ def method_uses(name: str, cfg: VlpConfig) -> dict:
             "model_error_in_weights": bool(cfg.model_error) if cfg.ranging == "calibrated" else None,
             "common_mode_noise": (f"per-LED common mode, s_k from {COMMON_MODE_SUBWINDOWS} sub-windows "
                                   "(pooled in proportion to the noise-bin sigma)" if _is_common_mode(name) else None),
-            "model_error_in_covariance_only": name.endswith("_me_cov"),
+            "model_error_in_covariance_only": "_me_cov" in name,
+            "covariance_scaled_by_reduced_chi2": "_chi2cov" in name,
+            "wall_bounce": ("one-bounce wall term fitted by the calibration, applied" if _is_bounce(name) else None),
             "room": "calibrated (paper-calib walk)" if "_calibrated" in name else "room.yaml (no calibration)"}
 
 
-def beyond_configs(preferred_model: str) -> dict[str, VlpConfig]:
-    return {name: VlpConfig(method="joint", ranging="calibrated", model=preferred_model, poi_layout=lay,
-                            window_frames=n, model_error=me) for name, (lay, n, _, me, _) in BEYOND.items()}
+def beyond_configs(preferred_model: str, bounce_model: str | None = None) -> dict[str, VlpConfig]:
+    """``bounce_model``: the bounce calibration's preferred law for the ``_bounce`` rows, which
+    apply its correction (``VlpConfig.multipath_correction``)."""
+    return {name: VlpConfig(method="joint", ranging="calibrated",
+                            model=(bounce_model or preferred_model) if _is_bounce(name) else preferred_model,
+                            poi_layout=lay, window_frames=n, model_error=me, multipath_correction=_is_bounce(name))
+            for name, (lay, n, _, me, _) in BEYOND.items()}
+
+
+def _is_bounce(name: str) -> bool:
+    return "_bounce" in name
+
+
+def bounce_calibration(seed: int, quick: bool, room, calib_recording: str | None = None):
+    """(calibration, info) with the one-bounce wall term (``vlp.multipath.BounceFitConfig``), from
+    the same calibration walk as ``calib.calibrate_paper_room``: the paper-calib recording of
+    ``seed`` (simulated anew into a temporary folder, or ``calib_recording``, which must be that
+    recording), samples of ``calib.CALIB_POI_LAYOUT`` whose floor point moved less than
+    ``BOUNCE_MAX_MOTION_M``; quick: ``calib.calibrate_static_stops``' 16 static stops with a
+    coarse wall quadrature (tests)."""
+    import tempfile
+    from pathlib import Path
+
+    from datasets.recording import read_recording
+    from datasets.sim import simulate
+    from vlp.calibration import calibrate_from_amplitudes, calibrate_recording
+    from vlp.multipath import BounceFitConfig
+
+    from .calib import CALIB_POI_LAYOUT, static_stops
+    from .common import with_camera
+
+    t0 = time.perf_counter()
+    cfg = VlpConfig()
+    if quick:
+        sc = load_scenario("paper-calib")
+        layout = layout_from_config(cfg.poi_layout, cfg.poi_size_px, sc.camera.resolution)
+        wins = tuple((int(round(u)), int(round(v))) for u, v in layout.patch_centers_px)
+        sc = with_camera(sc, windows_px=wins, window_half_px=24)
+        rng_world, rng_pose, rng_noise = (np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0xCA1B]).spawn(3))
+        world = World(sc, rng=rng_world)
+        cm = camera_model(sc)
+        poses, amps, sigs = [], [], []
+        for p, R in static_stops(16, rng_pose):
+            a, s_ = window_amplitudes(StaticScene(world, R, p, layout), world.room, cm, cfg, 1, rng_noise)
+            poses.append((p, R))
+            amps.append(a[0])
+            sigs.append(s_[0])
+        cal = calibrate_from_amplitudes(np.array(amps), np.array(sigs), poses, cm, undistort_pixels(cm, layout.patch_centers_px),
+                                        world.room, min_snr=cfg.min_snr,
+                                        multipath=BounceFitConfig(patch_m=0.25, map_step_m=0.25, spline_step_m=0.5))
+        source = "quick: 16 static stops of the paper-calib room, coarse wall quadrature"
+    else:
+        mp = BounceFitConfig(max_motion_m=BOUNCE_MAX_MOTION_M)
+        with tempfile.TemporaryDirectory(prefix="refrec-calib-") as tmp:
+            path = calib_recording or simulate("paper-calib", Path(tmp) / "paper-calib", seed=seed)
+            cal = calibrate_recording(read_recording(path), cfg, poi_layout=CALIB_POI_LAYOUT, multipath=mp)
+        source = (f"paper-calib recording (seed {seed}{', ' + str(calib_recording) if calib_recording else ''}), "
+                  f"calibrate_recording(poi_layout={CALIB_POI_LAYOUT}, multipath=BounceFitConfig("
+                  f"max_motion_m={BOUNCE_MAX_MOTION_M}))")
+    info = {"source": source, "seconds": round(time.perf_counter() - t0, 1),
+            "bounce": (cal.info or {}).get("bounce"), "lambertian_power_rel": cal.lambertian_power_rel.tolist(),
+            "lambertian_m": cal.lambertian_m.tolist(), "lambertian_log_sigma_model": cal.lambertian_log_sigma_model,
+            "preferred_model": cal.preferred_model}
+    return cal, info
 
 
 def spread_world(sc, layout, rng: np.random.Generator) -> tuple[World, object]:
@@ -170,9 +250,9 @@ def _is_common_mode(name: str) -> bool:
 
 def _estimate_common_mode(runner, name, a, s, up_in_body, common_mode_rel, cov_log_sigma_extra=None):
     """``_Runner.estimate`` of a calibrated joint method with ``fit_joint``'s ``common_mode_rel``
-    (and ``cov_log_sigma_extra``): the estimator's two-stage start and joint settings
-    (``estimate_from_amplitudes``, joint branch), the generalised least-squares fit.  Returns
-    the ``JointFit`` or None (rejected)."""
+    (and ``cov_log_sigma_extra``; ``_chi2cov`` rows: ``scale_cov_by_chi2``, the same estimate):
+    the estimator's two-stage start and joint settings (``estimate_from_amplitudes``, joint
+    branch), the generalised least-squares fit.  Returns the ``JointFit`` or None (rejected)."""
     cfg, room, model, cf, grid = runner.cases[name]
     two = estimate_from_amplitudes(a, s, runner.uv, room, runner.cam, replace(cfg, method="paper"), model=model,
                                    calibration_free=cf, undistorted=True, grid=grid)
@@ -186,7 +266,7 @@ def _estimate_common_mode(runner, name, a, s, up_in_body, common_mode_rel, cov_l
     jf = fit_joint(model, a, inflate_sigma(model, a, s), runner.cam, runner.uv, starts, loss=cfg.joint_loss,
                    f_scale=cfg.joint_f_scale, min_snr=cfg.min_snr, n_starts=cfg.joint_starts, up_in_body=up,
                    up_sigma_rad=GRAVITY_NOISE_RAD, common_mode_rel=common_mode_rel,
-                   cov_log_sigma_extra=cov_log_sigma_extra)
+                   cov_log_sigma_extra=cov_log_sigma_extra, scale_cov_by_chi2="_chi2cov" in name)
     if jf is None or not (jf.success and np.all(np.isfinite(jf.cov))):
         return None
     return jf
@@ -196,7 +276,7 @@ def _run_method(runner, name, amps, sigs, p_true, R_true, ups, cms=None):
     """``cms`` (W, K): per-window common-mode std for the ``_common_mode`` rows."""
     errs, covs = [], []
     extra = None
-    if name.endswith("_me_cov"):  # the calibration's model error, not zeroed by model_error=False
+    if "_me_cov" in name:  # the calibration's model error, not zeroed by model_error=False
         cfg, room = runner.cases[name][:2]
         extra = resolve_led_model(room, replace(cfg, model_error=True))[0].log_sigma_model
     for i in range(len(amps)):
@@ -309,7 +389,9 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
         methods[name]["uses"] = method_uses(name, cases[name][0])
         e = np.array(errs).reshape(-1, 9)
         std_local[name] = np.concatenate([np.std(e[:, :3], axis=0), np.std(e[:, 6:], axis=0)]) if len(e) > 1 else None
-    beyond, crb_beyond = run_beyond(sc, cal_room, cal.preferred_model, p_true, R_true, n_est, ss)
+    cal_b, bounce_info = bounce_calibration(seed, quick, world.room)
+    beyond, crb_beyond = run_beyond(sc, cal_room, cal.preferred_model, p_true, R_true, n_est, ss,
+                                    bounce=(room_with_calibration(world.room, cal_b), cal_b.preferred_model))
     methods.update(beyond)
 
     # Cramer-Rao bound of the same measurements (calibrated model, measured amplitude spread)
@@ -363,6 +445,7 @@ def run(seed: int = 0, quick: bool = False, *, grid: str | None = None, n_estima
                         "_gravity methods against the bound with the gravity prior (std_with_gravity_prior); "
                         "beyond: the same per layout / window length of the extra methods"},
         "calibration": cal_info,
+        "bounce_calibration": bounce_info,
         "attenuation_model": cal.preferred_model,
         "pose_grid": grid_out,
         "room_centre": centre,
@@ -435,12 +518,16 @@ def _ratio_dict(sd: np.ndarray, ref: np.ndarray) -> dict:
 
 
 def run_beyond(sc, cal_room, model_name: str, p_true, R_true, n_est: int, ss: np.random.SeedSequence,
-               only: set[str] | None = None) -> tuple[dict, dict]:
+               only: set[str] | None = None, bounce: tuple | None = None) -> tuple[dict, dict]:
     """The ``BEYOND`` methods (module docstring): per (layout, N) one rendering of ``n_est``
     disjoint windows at the paper pose, both gravity variants on the same windows.  Returns
     (method figures with ``uses`` and a private ratio entry, CRB per window set).  ``only``: run
-    just these rows (the windows are the same as in a full run: every set's seeds are spawned)."""
-    cfgs = beyond_configs(model_name)
+    just these rows (the windows are the same as in a full run: every set's seeds are spawned).
+    ``bounce``: (room, preferred model) of ``bounce_calibration`` for the ``_bounce`` rows (None:
+    those rows are left out)."""
+    cfgs = beyond_configs(model_name, None if bounce is None else bounce[1])
+    if bounce is None:
+        only = {nm for nm in (BEYOND if only is None else only) if not _is_bounce(nm)}
     sets: dict[tuple[str, int], list[str]] = {}
     for name, (lay, n, _, _, _) in BEYOND.items():
         sets.setdefault((lay, n), []).append(name)
@@ -461,7 +548,7 @@ def run_beyond(sc, cal_room, model_name: str, p_true, R_true, n_est: int, ss: np
             amps, sigs, cms = amplitudes_with_common_mode(scene, world.room, cam, cfg0, n_est, rng_noise)
         else:
             amps, sigs = window_amplitudes(scene, world.room, cam, cfg0, n_est, rng_noise)
-        runner = _Runner({name: (cfgs[name], cal_room) for name in names}, cam, uv)
+        runner = _Runner({name: (cfgs[name], bounce[0] if _is_bounce(name) else cal_room) for name in names}, cam, uv)
         ups = noisy_up(R_true, n_est, rng_up)
         model_cal = runner.cases[names[0]][2]  # the CRB's noise is the measured spread: model_error plays no part
         ref = {False: crb_std(model_cal, amps, cam, uv, p_true, R_true),
@@ -507,9 +594,12 @@ def _common_mode_crb(model, amps, sigs, cms, cam, uv, p_true, R_true) -> dict:
                     "each LED's POI-mean log amplitude (a check of the estimate)"}
 
 
-def run_rows(names: list[str], seed: int = 0, n_estimates: int = 100, quick: bool = False) -> dict:
+def run_rows(names: list[str], seed: int = 0, n_estimates: int = 100, quick: bool = False,
+             calib_recording: str | None = None) -> dict:
     """Only the named ``BEYOND`` rows at the paper pose, on the windows a full ``run`` gives them
-    (same seeds), with their CRBs: ``python -m tools.experiments.static6dof --methods A,B``."""
+    (same seeds), with their CRBs: ``python -m tools.experiments.static6dof --methods A,B``.
+    ``calib_recording``: an existing paper-calib recording of ``seed`` instead of simulating it
+    (the same recording, so the same calibrations: it only saves time)."""
     unknown = [nm for nm in names if nm not in BEYOND]
     if unknown:
         raise ConfigError(f"not a beyond-paper static6dof row: {unknown}; known: {sorted(BEYOND)}")
@@ -519,13 +609,30 @@ def run_rows(names: list[str], seed: int = 0, n_estimates: int = 100, quick: boo
     rng_world = np.random.default_rng(ss.spawn(4)[0])  # the paper-layout streams of ``run``
     pose0 = sc.trajectory[0]
     p_true, R_true = pose_from_ypr_deg(pose0.position_m, pose0.yaw_deg, pose0.pitch_deg, pose0.roll_deg)
-    cal, _ = calibrate_paper_room(seed, quick, VlpConfig())
-    cal_room = room_with_calibration(World(sc, rng=rng_world).room, cal)
-    methods, crbs = run_beyond(sc, cal_room, cal.preferred_model, p_true, R_true, n_estimates, ss, only=set(names))
+    if calib_recording is not None and not quick:
+        from datasets.recording import read_recording
+        from vlp.calibration import calibrate_recording
+
+        from .calib import CALIB_POI_LAYOUT, MAX_MOTION_M
+
+        cal = calibrate_recording(read_recording(calib_recording), VlpConfig(), max_motion_m=MAX_MOTION_M,
+                                  poi_layout=CALIB_POI_LAYOUT)
+    else:
+        cal, _ = calibrate_paper_room(seed, quick, VlpConfig())
+    room0 = World(sc, rng=rng_world).room
+    cal_room = room_with_calibration(room0, cal)
+    bounce, b_info = None, None
+    if any(_is_bounce(nm) for nm in names):
+        cal_b, b_info = bounce_calibration(seed, quick, room0, calib_recording)
+        bounce = (room_with_calibration(room0, cal_b), cal_b.preferred_model)
+    methods, crbs = run_beyond(sc, cal_room, cal.preferred_model, p_true, R_true, n_estimates, ss, only=set(names),
+                               bounce=bounce)
     for m in methods.values():
         m["ratio_std_over_sqrt_crb"] = m.pop("_ratio_std_over_sqrt_crb", None)
     return clean_json({"methods": methods, "crb_beyond": crbs, "attenuation_model": cal.preferred_model,
-                       "setup": {"n_estimates": n_estimates, "seed": seed, "quick": quick},
+                       "bounce_calibration": b_info,
+                       "setup": {"n_estimates": n_estimates, "seed": seed, "quick": quick,
+                                 "calib_recording": calib_recording},
                        "seconds": round(time.perf_counter() - t_start, 1)})
 
 
@@ -540,8 +647,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-estimates", type=int, default=100)
     ap.add_argument("--quick", action="store_true", help="quick calibration walk")
+    ap.add_argument("--calib-recording", metavar="DIR",
+                    help="an existing paper-calib recording of --seed (`refrec simulate paper-calib --seed N`) "
+                         "instead of simulating it anew")
     args = ap.parse_args(argv)
-    out = run_rows([m.strip() for m in args.methods.split(",") if m.strip()], args.seed, args.n_estimates, args.quick)
+    out = run_rows([m.strip() for m in args.methods.split(",") if m.strip()], args.seed, args.n_estimates, args.quick,
+                   args.calib_recording)
     with open(args.json, "w") as fh:
         json.dump(out, fh, indent=1)
     axes = ("x_m", "y_m", "z_m", "pitch_deg", "roll_deg", "yaw_deg")
