@@ -96,10 +96,10 @@ def test_gate_keeps_shadowed_pairs_out_and_floor_points_improve(walk_run):
 
 def test_tracker_gate_on_the_same_walk(walk_frames):
     """The tracker's receiver and gate: most pairs blocked at the window centre stay out of the
-    floor fit (measured: 8 of 44 kept, pairs shadowed for less than 3 of the window's 5 instants,
-    ``tracker_gating``'s ``predict_fraction`` 0.6) and the floor points of the shadowed POIs
-    improve (median 0.54 m gated vs 0.69 m ungated; all POIs 0.56 vs 0.64 m: the walking window,
-    ~1 m of floor per POI, dominates the rest of the error)."""
+    floor fit (measured: 2 of 44 kept with ``tracker_gating``'s 9 instants and
+    ``predict_fraction`` 0.4; 8 of 44 with session 4's 5 instants and 0.6) and the floor points
+    of the shadowed POIs improve (median 0.54 m gated vs 0.69 m ungated; all POIs 0.58 vs 0.64 m:
+    the walking window, ~1 m of floor per POI, dominates the rest of the error)."""
     from dataclasses import replace
 
     from tools.pipeline import tracker_vlp_config
@@ -115,3 +115,57 @@ def test_tracker_gate_on_the_same_walk(walk_frames):
     sg = np.median([r["gated"][3] for r in rows])
     assert sg <= 0.85 * sb, (sg, sb)
     assert np.median([r["gated"][0] for r in rows]) <= np.median([r["base"][0] for r in rows])
+
+
+def _gate_scores(walk_frames, gating, predictor):
+    """(tp, fp, fn) of the gate's pairs against the simulator's body shadow per window: truly
+    blocked at >= 3 of 5 instants of the window (true pose and walking heading), truly clear at
+    none (``tools.experiments.shadow_walk.gate_truth_scores``' truth)."""
+    from dataclasses import replace
+
+    from tools.pipeline import tracker_vlp_config
+
+    frames, truth, cam, room = walk_frames
+    est = GatedVlpEstimator(room, cam, replace(tracker_vlp_config(), hop=10, ranging="nominal"), gating, predictor=predictor)
+    half = int(0.5e9 * 50 / cam.rate_hz)
+    tp = fp = fn = 0
+    for t_ns, img in frames:
+        if est.push(t_ns, img) is None:
+            continue
+        log = est.last_log
+        blocked = np.zeros(log.gated.shape)
+        for ts in np.linspace(log.t_ns - half, log.t_ns + half, 5):
+            p, R, h = truth(ts)
+            F = floor_points_from_pose(cam, p, R, est.pixels_undist_px[log.poi_index])[0]
+            blocked += np.column_stack([visibility(F, L, (body_cylinder(p, h),)) < 0.5 for L in room.led_positions_m])
+        tb, tc = blocked >= 3, blocked == 0
+        tp += int(np.sum(log.gated & tb))
+        fp += int(np.sum(log.gated & tc))
+        fn += int(np.sum(~log.gated & tb))
+    return tp, fp, fn
+
+
+def test_walking_gate_precision_recall_with_a_filter_like_pose_error(walk_frames):
+    """The tracker gate on the shadowed lane with the prediction 0.3 m ahead along the walk (the
+    walking filter's typical error, median 0.33 m on shadow-walk): precision / recall >= 0.9
+    against the true blocked pairs (measured 41 / 0 / 2 tp / fp / fn: 1.00 / 0.95).  Session 4's
+    thresholds (5 instants, >= 3 of them, no margin) missed the shadow's temporal edges: recall
+    0.86 (37 / 0 / 6); on shadow-walk seeds 0-3 in the loop 0.841 against 0.915 now."""
+    from dataclasses import replace
+
+    from vlp.gated import tracker_gating
+    from vlp.shadow import BodyModel, ShadowConfig
+
+    truth = walk_frames[1]
+
+    def predictor(t_ns):
+        p, R, h = truth(t_ns)
+        return p + np.array([-0.3, 0.0, 0.0]), matrix_from_euler_ypr(h - np.pi / 2, np.radians(28.0), 0.0)
+
+    tp, fp, fn = _gate_scores(walk_frames, replace(tracker_gating(), materials=False), predictor)
+    assert tp + fn >= 40  # the lane is in LED 2's body shadow
+    assert tp / (tp + fp) >= 0.9 and tp / (tp + fn) >= 0.9, (tp, fp, fn)
+    s4 = ShadowConfig(body=BodyModel(margin_m=0.0), predict_fraction=0.6, min_window_samples=3,
+                      contradict_log=0.1, contradict_snr=20.0)
+    tp4, fp4, fn4 = _gate_scores(walk_frames, replace(tracker_gating(), materials=False, shadow=s4), predictor)
+    assert tp4 / (tp4 + fn4) < 0.9 and tp4 < tp, (tp4, fp4, fn4)

@@ -119,30 +119,31 @@ def tracker_gating(candidate_layout: str = "spread:5x3", n_select: int = 15) -> 
     paper room) against the simulator's true blocked pairs (a pair blocked at >= 3 of 5 instants
     of its window; ``tools.experiments.shadow_walk.gate_truth_scores``):
 
-    - ``predict_fraction`` 0.6 (blocked at >= 3 of the 5 instants, the truth's own definition)
-      and no body margin: with the filter's poses (median position error 0.33 m) the pairs of
-      the windows with all 5 poses scored precision / recall 0.91 / 0.90 before the amplitude
-      check below, 0.93 / 0.89 after it (0.2 and 0.05 m, the paper-grid defaults: 0.55 / 1.00 on
-      seed 0; 0.8 and 0.05 m: 0.90 / 0.93).  The prediction hardly
-      needs the position: the body's shadow moves with the phone, so which POI loses which LED
-      depends on where the LEDs are relative to the phone (a few 0.1 m matter little at 1-2 m);
-    - a window's prediction needs >= 3 of its 5 instants predicted (``min_window_samples``;
-      with 1-2 the gate's precision was 0.44-0.54 on seed 0), a filter std up to 1 m
-      (``max_prediction_sigma_m``) and the position held for 3 s past the filter's extrapolation
-      limit (``prediction_hold_s``: the walker stands at each lane's end);
+    - the body placed at 9 instants of the window (``window_samples``; >= 5 of them with a filter
+      pose, ``min_window_samples``), a pair gated when blocked at >= 4 of them
+      (``predict_fraction`` 0.4) with a 1 cm margin.  Session 4's 5 instants with >= 3 blocked
+      (0.6, no margin) missed the shadow's temporal edges: of seed 0's 420 missed pairs (of 2070
+      truly blocked) 295 were predicted at 0-2 of 5 instants while truly blocked at 3 (light loss
+      over the window median 0.65: they matter), 111 fell in the 17 windows before the filter's
+      first fix (no pose to predict from), 14 were kept by the amplitude check.  Offline on the
+      loop's predicted poses, pooled precision / recall: session 4's gate 0.958 / 0.831 (seeds
+      0-1) and 0.952 / 0.847 (held-out 2-3); 5 instants at >= 2: 0.916 / 0.911 and 0.892 / 0.925;
+      this gate 0.926 / 0.907 and 0.908 / 0.918.  The prediction hardly needs the position: the
+      body's shadow moves with the phone, so which POI loses which LED depends on where the LEDs
+      are relative to the phone (a few 0.1 m matter little at 1-2 m);
+    - a filter std up to 1 m (``max_prediction_sigma_m``) and the position held for 3 s past the
+      filter's extrapolation limit (``prediction_hold_s``: the walker stands at each lane's end);
     - a predicted pair is kept only when its amplitude is within 0.1 (log) of its POI's gain at
       an SNR above 20 (``contradict_*``; the paper-grid 0.25 / 8 cost 0.13 of recall for 0.04
-      of precision on those windows).
-    Loop figures with session 3's filter (seeds 0-1, this gate against
-    ``GatingConfig(candidate_layout, n_select)``): gate precision 0.88 / 0.87 (was 0.58 / 0.58),
-    recall 0.79 / 0.89 (0.79 / 0.86); held-out seeds 2, 3: 0.90 / 0.91, recall 0.86 / 0.91.
-    With replay's stop-aware filter (session 4): precision 0.97 / 0.95 / 0.93 / 0.97, recall
-    0.80 / 0.87 / 0.83 / 0.86 on seeds 0-3 (old gate 0.54-0.61 / 0.82-0.87); fused_gated
-    horizontal p90 0.306 / 0.236 / 0.289 / 0.254 m against fused 0.307 / 0.233 / 0.307 / 0.255
-    (the walking window, not the shadow, limits the VLP fixes: an oracle gate does not make them
-    better either)."""
-    shadow = ShadowConfig(body=BodyModel(margin_m=0.0), predict_fraction=0.6, min_window_samples=3,
-                          contradict_log=0.1, contradict_snr=20.0)
+      of precision).
+    In the loop with replay's filter (`refrec experiment shadow-walk --seeds 4`, session 5's
+    tree), seeds 0-3: precision 0.950 / 0.942 / 0.935 / 0.944, recall 0.889 / 0.946 / 0.946 /
+    0.936, pooled 0.942 / 0.929 (seeds 0-1 0.946 / 0.918, held-out 2-3 0.939 / 0.941); session 4's
+    gate on the same tree 0.973 / 0.861.  The fused track hardly changes (0.223 m against 0.224
+    ungated and 0.222 with session 4's gate): the walking window, not the shadow, limits the VLP
+    fixes (an oracle gate does not make them better either)."""
+    shadow = ShadowConfig(body=BodyModel(margin_m=0.01), predict_fraction=0.4, window_samples=9,
+                          min_window_samples=5, contradict_log=0.1, contradict_snr=20.0)
     return GatingConfig(candidate_layout=candidate_layout, n_select=n_select, shadow=shadow,
                         max_prediction_sigma_m=1.0, prediction_hold_s=3.0)
 

@@ -84,20 +84,27 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
 
 
 def simulated_patches(n_poses: int, rng: np.random.Generator, *, frames_per_pose: int = 2,
-                      scenario: str = "materials-walk", layout: str = "grid:5"):
+                      scenario: str = "materials-walk", layout: str = "grid:5", fixtures: bool = True,
+                      session4: bool = False):
     """Labelled simulated floor patches for ``vlp.materials``: (features (N, 5), labels (N,),
     kappa).  Random hand-held poses (height 1.1-1.2 m, pitch 20-36 deg, any heading) over the
     scenario's floor, no body; every candidate POI whose footprint (centre and four corners,
     +-0.05 m around the centre's floor point) is one material inside the floor is a sample.  The
     window DC is the noise-free mean of the LED terms (``World.source_gains_dn``: what the
     sliding DFT's mean converges to at a still pose); the spatial statistics come from
-    ``frames_per_pose`` noisy rendered frames.  ``kappa`` is fitted on the white-mat samples."""
+    ``frames_per_pose`` noisy rendered frames (``vlp.materials.frame_patch_measures``).
+    ``fixtures``: the illumination model knows the LEDs' power and Lambertian order (the
+    simulator's fixture values, as ``room_with_fixtures`` gives the materials-walk tracker; a
+    calibrated room.yaml carries them too), else unit-power m = 1 LEDs (session 4).  ``kappa``
+    is fitted on the white-mat samples.  ``session4``: also return session 4's features of the
+    same samples (unit-power m = 1 illumination, per-frame median coherence) as a second
+    (features, kappa) pair: (features, labels, kappa, (features_s4, kappa_s4))."""
     from dataclasses import replace
 
     from datasets.frames import matrix_from_euler_ypr
     from datasets.sim import World, load_scenario
     from datasets.sim.engine import camera_model
-    from vlp.materials import frame_patch_stats, patch_features, predicted_illumination
+    from vlp.materials import frame_patch_measures, patch_features, predicted_illumination
     from vlp.joint import floor_points_from_pose
     from vlp.poi import layout_from_config
     from vlp.pose import undistort_pixels
@@ -110,7 +117,7 @@ def simulated_patches(n_poses: int, rng: np.random.Generator, *, frames_per_pose
     room = world.room
     T = cam.exposure_s
     n_led = world.n_leds_on
-    dcs, illums, stats, labels = [], [], [], []
+    dcs, illums, illums_unit, stats, labels = [], [], [], [], []
     lo, hi = np.array([-0.2, -0.2]), np.array([4.2, 4.2])
     for _ in range(n_poses):
         p = np.array([*rng.uniform(lo, hi), rng.uniform(1.1, 1.2)])
@@ -119,7 +126,9 @@ def simulated_patches(n_poses: int, rng: np.random.Generator, *, frames_per_pose
         gains = world.source_gains_dn(R, p, body=False)
         frames = [world.render(float(rng.uniform(0, 10)), R, p, body=False, rng=rng).astype(float)
                   for _ in range(frames_per_pose)]
-        illum = predicted_illumination(F, room.led_positions_m)
+        illum_unit = predicted_illumination(F, room.led_positions_m)
+        illum = (predicted_illumination(F, room.led_positions_m, world.fixtures.power_factor, world.fixtures.lambertian_m)
+                 if fixtures else illum_unit)
         for i in range(len(lay)):
             (v0, v1), (u0, u1) = lay.rows[i], lay.cols[i]
             corners = F[i, :2] + np.array([[0, 0], [0.05, 0.05], [-0.05, 0.05], [0.05, -0.05], [-0.05, -0.05]])
@@ -137,10 +146,16 @@ def simulated_patches(n_poses: int, rng: np.random.Generator, *, frames_per_pose
                 continue
             dcs.append(dc)
             illums.append(illum[i])
-            stats.append([frame_patch_stats(f[v0:v1, u0:u1]) for f in frames])
+            illums_unit.append(illum_unit[i])
+            stats.append([frame_patch_measures(f[v0:v1, u0:u1]) for f in frames])
             labels.append(mats.pop())
     dcs, illums, labels = np.array(dcs), np.array(illums), np.array(labels, dtype=object)
     white = labels == "white_mat"
     kappa = float(np.median(dcs[white] / (illums[white] * 0.80))) if np.any(white) else 1.0
-    feats = patch_features(dcs, illums, kappa, np.transpose(np.array(stats), (1, 0, 2)))
-    return feats, labels, kappa
+    st = np.transpose(np.array(stats), (1, 0, 2))  # (frames, N, 8)
+    feats = patch_features(dcs, illums, kappa, st)
+    if not session4:
+        return feats, labels, kappa
+    illums_unit = np.array(illums_unit)
+    kappa4 = float(np.median(dcs[white] / (illums_unit[white] * 0.80))) if np.any(white) else 1.0
+    return feats, labels, kappa, (patch_features(dcs, illums_unit, kappa4, st[..., :4]), kappa4)
