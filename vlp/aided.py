@@ -38,9 +38,14 @@ spread:5x3, every 5th frame; scripts under out/aided/, not part of the package):
 - with the TRUE centre pose as start and the true relative motion, per window (563): horizontal
   error p50 / p90 0.379 / 1.162 m, yaw p50 9.3 deg with this model; 0.441 / 1.249 m, 11.6 deg
   with a static window (``path_samples=1``); with the simulator's true fixtures instead of the
-  calibration 0.437 m (static 0.472).  The motion accounts for ~0.06 m of the median error;
-  the rest is model error the window model does not describe (one-bounce wall light, the
-  body's shadow), so a fit started at the truth walks ~0.4 m away from it;
+  calibration 0.437 m (static 0.472).  Session 5 took that apart (out/s5-walkvlp/SUMMARY.md,
+  25 s of seed 1 re-rendered with one simulator effect off at a time): no physical effect
+  explains it (any one off: 0.33-0.38 m p50), the motion ALONE does (every other effect off,
+  noise-free: 1.10 / 1.92 m).  The cause was the spectrum's per-frame timing correction, which
+  compares each new frame with the window's mean level and tones and reads a walking POI's
+  drift as timing offsets (0.8 ms rms error against 0.22 ms of jitter);
+  ``VlpConfig.timing_model="envelope"`` gives 0.160 / 0.700 m there (all effects) and
+  0.254 / 1.117 m over the whole demo walk (seed 2: 0.259 / 1.078);
 - in the loop (``refrec replay`` with ``{"fused_vlp": "aided"}``, handheld filter with
   ``fix_knots`` and the heading update): the loop's fixes have p90 0.40 m (unaided VLP 1.24 m),
   but the fused horizontal p90 / yaw p90 on seeds 1, 2, 3 is 0.505 / 4.79, 0.623 / 3.46,

@@ -17,6 +17,9 @@ PNP_METHODS = ("sqpnp", "iterative", "ippe")
 LOSSES = ("linear", "soft_l1", "huber", "cauchy")
 
 
+TIMING_MODELS = ("window", "envelope")
+
+
 @dataclass(frozen=True)
 class VlpConfig:
     """Every knob of ``VlpEstimator`` / ``run_vlp``.
@@ -67,6 +70,20 @@ class VlpConfig:
       on a walk the previous window's points are ~0.2 s and 0.25 m old and pull the fit into
       the previous window's minimum, so the tracker switches it off
       (``tools.pipeline.tracker_vlp_config``).
+    - ``timing_model``: how the exposure-start offsets are estimated (``timing_correction``):
+      ``"window"`` (each new frame against the window's mean level and tones as it arrives, the
+      original behaviour) or ``"envelope"`` (at each estimate, every frame of the window
+      afresh from its nominal instant under a moving-window model, a polynomial level and
+      linearly varying tones: ``vlp.spectrum.envelope_timing_offsets``).  On a walking phone a
+      POI's level drifts by several LED amplitudes and its amplitudes by tens of percent per
+      window, so "window" reads the new frame's difference as a timing offset (paper-walk:
+      0.8 ms rms error against a 0.22 ms true jitter) and fits the window on wrong instants.
+    - ``timing_rounds``: Gauss-Newton steps of the "envelope" fit.
+    - ``timing_prior_s``: std of the zero-mean prior on each offset in the "envelope" fit (s;
+      None: none).  The moving window's model is not exact either (non-linear envelopes, the
+      frame-common LED fluctuation), and without the prior the fit reads that into the offsets
+      (paper-walk seed 1, 25 s: 0.30 ms rms offset error without, 0.20 ms with 0.3 ms, against
+      0.22 ms of true jitter and 0.8 ms for "window").
     """
 
     window_frames: int = 50
@@ -95,6 +112,9 @@ class VlpConfig:
     multipath_correction: bool = False
     model_error: bool = True
     floor_warm_start: bool = True
+    timing_model: str = "window"
+    timing_rounds: int = 3
+    timing_prior_s: float | None = 3e-4
 
     def __post_init__(self) -> None:
         if self.window_frames < 4:
@@ -139,5 +159,11 @@ class VlpConfig:
             raise ConfigError(f"noise_bins must be >= 1, got {self.noise_bins}")
         if self.joint_starts < 1 or self.floor_iterations < 1 or self.pnp_refine_iterations < 0:
             raise ConfigError("joint_starts, floor_iterations must be >= 1, pnp_refine_iterations >= 0")
+        if self.timing_model not in TIMING_MODELS:
+            raise ConfigError(f"timing_model must be one of {TIMING_MODELS}, got {self.timing_model!r}")
+        if self.timing_prior_s is not None and not self.timing_prior_s > 0:
+            raise ConfigError(f"timing_prior_s must be > 0 or None, got {self.timing_prior_s}")
+        if not 1 <= self.timing_rounds <= 20:
+            raise ConfigError(f"timing_rounds must be in [1, 20], got {self.timing_rounds}")
         if self.min_snr < 0:
             raise ConfigError(f"min_snr must be >= 0, got {self.min_snr}")

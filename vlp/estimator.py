@@ -40,7 +40,7 @@ from .pose import PoseFit, pnp_setup, project_body, solve_pnp, undistort_pixels
 from .ranging import LedModel, inflate_sigma, models_from_calibration, nominal_lambertian_model, uniform_model
 from .synthetic import pose_from_ypr_deg
 from .spectrum import (AmplitudeCorrection, SlidingDft, SlidingTimedDft, _timing_offset_one, amplitude_noise,
-                       amplitudes, corrected_window_spectrum, led_bins_checked, noise_bins_for,
+                       amplitudes, corrected_window_spectrum, led_bins_checked, envelope_timing_offsets, noise_bins_for,
                        window_end_indices, window_spectra)
 
 
@@ -338,7 +338,8 @@ class VlpEstimator:
                 self._t0_ns = int(t_ns)
             t_s = (int(t_ns) - self._t0_ns) * 1e-9
             delta = 0.0
-            if self._sdft.full:
+            envelope = self.config.timing_model == "envelope"
+            if self._sdft.full and not envelope:
                 # ``timing_offset`` of one frame, its per-call set-up done once (same steps)
                 B = self._sdft.spectrum_view()[:, : len(self._freqs)]
                 w = self._omega
@@ -348,15 +349,30 @@ class VlpEstimator:
                 delta = min(max(delta, -lim), lim)
             self.last_timing_offset_s = delta
             self._sdft.push(x, t_s + delta)
-            if self._sdft.count == N:  # first full window: correct all its instants at once
+            if self._sdft.count == N and not envelope:  # first full window: correct all its instants at once
                 xs, tau = self._sdft.window()
                 _, d = corrected_window_spectrum(xs, tau, self._freqs)
                 self._sdft.retime(tau + np.clip(d, -self.config.max_timing_offset_s, self.config.max_timing_offset_s))
+            if envelope and self._sdft.full and not (self._sdft.count - N) % self.config.hop:
+                self._retime_envelope()
         else:
             self._sdft.push(x)
         if not self._sdft.full or (self._sdft.count - self.config.window_frames) % self.config.hop:
             return None
         return self.estimate()
+
+    def _retime_envelope(self) -> None:
+        """``VlpConfig.timing_model`` "envelope": the window's offsets from its frames' nominal
+        instants (``vlp.spectrum.envelope_timing_offsets``), before the window is solved."""
+        N = self.config.window_frames
+        xs, _ = self._sdft.window()
+        k = self._sdft.count % N
+        t_nom = np.roll((self._t - self._t0_ns) * 1e-9, -k)  # the stamps, oldest first
+        d = envelope_timing_offsets(xs, t_nom, self._freqs, rounds=self.config.timing_rounds,
+                                    max_offset_s=self.config.max_timing_offset_s,
+                                    prior_sigma_s=self.config.timing_prior_s)
+        self.last_timing_offset_s = float(d[-1])
+        self._sdft.retime(t_nom + d)
 
     def spectrum(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(amplitudes (P, K), amplitude_sigma (P, K), phases (P, K)) of the current window."""

@@ -269,6 +269,65 @@ def _timing_offset_one(xm: np.ndarray, t: float, C: np.ndarray, w: np.ndarray, n
     return delta
 
 
+def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.ndarray, *, rounds: int = 3,
+                            poly_order: int = 2, max_offset_s: float = 0.002,
+                            prior_sigma_s: float | None = None) -> np.ndarray:
+    """(N,) exposure-start offsets [s] of one window's frames ``x`` (N, P) at nominal instants
+    ``t_s`` (N,) under a moving-window model (``VlpConfig.timing_model`` "envelope"): per POI a
+    polynomial level of order ``poly_order`` in time plus each tone with a LINEAR envelope,
+    x_n = sum_j c_j s_n^j + sum_k (a_k + a'_k s_n) cos(w_k tau_n) + (b_k + b'_k s_n) sin(w_k tau_n),
+    s = (tau - mean tau) / span, tau_n = t_n + delta_n.  ``rounds`` Gauss-Newton steps on the
+    N offsets (shared by all POIs) with the linear coefficients projected out (variable
+    projection, Golub and Pereyra 1973); the offsets' mean is removed (a common offset is a
+    phase) and they are clipped to +- ``max_offset_s``.  ``prior_sigma_s``: a zero-mean Gaussian
+    prior on each offset (MAP step, the residual variance of the fit as the data's variance:
+    where the model does not describe the window, the offsets stay near 0).
+
+    Why: a walking phone's POI slides ~1 m per window, its DC level drifts by several LED
+    amplitudes and its amplitudes change by tens of percent; the streaming estimate compares
+    each new frame, at the window's edge, with the window's mean level and mean tones, and
+    reads the difference as a timing offset (paper-walk: 0.8 ms rms against 0.22 ms true)."""
+    x = np.asarray(x, float)
+    t = np.asarray(t_s, float)
+    w = 2.0 * np.pi * np.asarray(frequencies_hz, float)
+    k = len(w)
+    delta = np.zeros(len(t))
+    for _ in range(max(int(rounds), 1)):
+        tau = t + delta
+        span = max(float(np.ptp(tau)), 1e-9)
+        s = (tau - tau.mean()) / span
+        ph = np.outer(tau, w)
+        c, sn = np.cos(ph), np.sin(ph)
+        A = np.concatenate([s[:, None] ** np.arange(poly_order + 1), c, sn, s[:, None] * c, s[:, None] * sn], axis=1)
+        coef, *_ = np.linalg.lstsq(A, x, rcond=None)
+        o = poly_order + 1
+        a, b, da, db = coef[o:o + k], coef[o + k:o + 2 * k], coef[o + 2 * k:o + 3 * k], coef[o + 3 * k:o + 4 * k]
+        res = x - A @ coef  # (N, P)
+        # d x_n / d tau_n of the tones (the envelopes' and the level's slopes are ~1/span, negligible
+        # against w_k and left out): sum_k w_k [-(a + a' s) sin + (b + b' s) cos]
+        wa, wb = w[:, None] * a, w[:, None] * b
+        wda, wdb = w[:, None] * da, w[:, None] * db
+        d = -(sn @ wa + (s[:, None] * sn) @ wda) + (c @ wb + (s[:, None] * c) @ wdb)  # (N, P)
+        # Gauss-Newton on the offsets with the coefficients projected out (variable projection):
+        # every POI shares the design A, so with H its hat matrix the normal matrix is
+        # (sum_p d_p d_p^T) o (I - H) (Hadamard) and the right side sum_p d_p o r_p.
+        Qa, _ = np.linalg.qr(A)
+        M = (d @ d.T) * (np.eye(len(t)) - Qa @ Qa.T)
+        rhs = np.sum(d * res, axis=1)
+        n = len(t)
+        if prior_sigma_s is None:
+            ridge = 1e-9 * float(np.trace(M)) / n + 1e-300
+            step = np.linalg.solve(M + ridge * np.eye(n) + (float(np.trace(M)) / n ** 2) * np.ones((n, n)), rhs)
+        else:  # MAP with delta ~ N(0, prior^2) and the residual variance the fit leaves (model error included)
+            var_r = float(np.sum(res * res)) / max(res.size - A.shape[1] * res.shape[1] - n, 1)
+            lam = var_r / prior_sigma_s ** 2
+            step = np.linalg.solve(M + lam * np.eye(n), rhs - lam * delta)
+        delta = delta + step
+        delta -= delta.mean()
+        delta = np.clip(delta, -max_offset_s, max_offset_s)
+    return delta
+
+
 def _design(t_s: np.ndarray, w: np.ndarray) -> np.ndarray:
     """(N, 1 + 2M) columns [1, cos(w t), sin(w t)] of the sinusoid fit."""
     wt = np.outer(np.asarray(t_s, float), w)
