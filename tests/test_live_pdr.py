@@ -33,6 +33,9 @@ from tools.live.tracker import TrackerConfig
 SQUARE = ((0.5, 0.5), (3.5, 0.5), (3.5, 3.5), (0.5, 3.5))
 LAP_AND_A_HALF = SQUARE + ((0.5, 0.5), (3.5, 0.5), (3.5, 3.5))
 T0 = 1_000_000_000
+# the live output of sessions 2-4 (the latest state, no walk-model switches), which these tests
+# were written for; the delayed output of the default is tests/test_live_delay.py's
+UNDELAYED = PdrLiveConfig(live_switches=(), output_delay_s=0.0)
 
 
 def walk(turns: str, seed: int = 3, regular_stamps: bool = True, first_fix_s: float = 3.5, route=SQUARE):
@@ -91,7 +94,7 @@ def compare(tracker, off):
 def test_live_pdr_reproduces_the_offline_filter():
     imu, gt, fixes = walk("smooth")
     off = run_pdr_fused(imu, fixes)
-    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig())
+    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
     t_out, p_out = feed(tracker, imu, fixes)
     st = tracker.stats()
     # Every step but those within final_lag_s (1.5 s, plus one 0.1 s detection hop) of the end
@@ -162,7 +165,7 @@ def test_live_pdr_survives_a_5_s_imu_cut():
     has its tilt again, and from there is the offline filter run on the IMU after the cut."""
     imu, gt, fixes = walk("smooth", route=LAP_AND_A_HALF)
     cut = (T0 + 6_000_000_000, T0 + 11_000_000_000)
-    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig())
+    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
     t_out, p_out = feed(tracker, imu, fixes, skip=cut)
     st = tracker.stats()
     assert st["imu_gaps"] == 1 and st["filter_inits"] == 2 and st["tracking"]
@@ -240,10 +243,11 @@ def test_motion_presets_pick_the_live_tracker(tmp_path):
 
 
 def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
-    """The handheld default: the fifth state (heading-offset rate) runs live and the committed
-    (K, 5) states are ``run_pdr_fused``'s with ``live_filter_config``'s switches, to rounding; the
-    switches not run live (stop model, split at fixes) are set off by name, in the stats and in
-    the session's configuration, not ignored."""
+    """The session-4 live filter (``UNDELAYED``): the fifth state (heading-offset rate) runs live
+    and the committed (K, 5) states are ``run_pdr_fused``'s with ``live_filter_config``'s
+    switches, to rounding; the switches not run live (stop model, split at fixes) are set off by
+    name, in the stats and in the session's configuration, not ignored.  The default since
+    session 5 runs both ported switches (only the AHRS yaw scale state is off live)."""
     from tools.live.pdr_tracker import live_filter_config
     from tools.live.session import SessionConfig
     from tools.pipeline import ReplayConfig
@@ -257,7 +261,7 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
     assert live_filter_config(live_cfg) == (live_cfg, ())
     imu, gt, fixes = walk("smooth")
     off = run_pdr_fused(imu, fixes, config=live_cfg)
-    tracker = PdrLiveTracker(None, None, vlp=False, pdr_filter_config=cfg)
+    tracker = PdrLiveTracker(None, None, vlp=False, pdr_filter_config=cfg, live=UNDELAYED)
     assert tracker.filter_config == live_cfg and tracker.requested_filter_config == cfg
     t_out, p_out = feed(tracker, imu, fixes)
     st = tracker.stats()
@@ -272,9 +276,15 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
     four = run_pdr_fused(imu, fixes, config=replace(live_cfg, heading_rate_walk_rad_s_per_sqrt_s=None))
     assert np.abs(four.step_state[:len(x_live), :2] - x_live[:, :2]).max() > 1e-4
     assert rmse_xy(t_out, p_out, gt) < 0.35
-    d = SessionConfig().to_dict()
+    d = SessionConfig(pdr_live=UNDELAYED).to_dict()
     assert d["pdr_filter_off_live"] == ["split_steps_at_fixes", "stop_model", "heading_scale_sigma"]
     assert d["pdr_filter"]["stop_model"] and not d["pdr_filter_live"]["stop_model"]
+    assert SessionConfig().to_dict() == d  # the default: the undelayed output, the walk model off live
+    from tools.live.pdr_tracker import LIVE_PORTED
+
+    d = SessionConfig(pdr_live=PdrLiveConfig(live_switches=LIVE_PORTED, output_delay_s=1.5)).to_dict()
+    assert d["pdr_filter_off_live"] == ["heading_scale_sigma"] and d["pdr_filter_live"]["stop_model"]
+    assert d["pdr_live"]["output_delay_s"] == 1.5 and d["pdr_filter_live"]["split_steps_at_fixes"]
 
 
 def test_live_pdr_splits_steps_at_fixes_as_offline():

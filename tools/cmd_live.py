@@ -58,6 +58,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="what propagates the fused filter: handheld = PDR steps (default), handheld-imu = "
                       "strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart (as `refrec replay --motion`)")
     run_.add_argument("--vlp-hop", type=int, default=5, help="frames between VLP solves (default 5)")
+    run_.add_argument("--output-delay", type=float, default=0.0, metavar="S",
+                      help="handheld: publish the pose of S seconds ago, interpolated like the offline replay "
+                      "(default 0: the newest pose; 1.5 with --live-walk-model is nearly the replay's accuracy, "
+                      "S seconds late)")
+    run_.add_argument("--live-walk-model", action="store_true",
+                      help="handheld: run the replay's split-at-fix and stop model live too (lags without "
+                      "--output-delay)")
     run_.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="thread",
                       help="thread: solve the newest window on a worker thread, never block (default); process: "
                       "in a worker process; sync: inline, exactly as the offline replay")
@@ -79,10 +86,14 @@ def _session_config(args):
     from tools.live.session import SessionConfig
     from tools.live.tracker import TrackerConfig
 
+    from tools.live.pdr_tracker import LIVE_PORTED
+
     base = SessionConfig()
+    pdr_live = replace(base.pdr_live, output_delay_s=args.output_delay,
+                       live_switches=LIVE_PORTED if args.live_walk_model else base.pdr_live.live_switches)
     # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
     return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode),
-                   camera=CameraConfig(timestamps=args.timestamps),
+                   camera=CameraConfig(timestamps=args.timestamps), pdr_live=pdr_live,
                    runner=replace(base.runner, keep_estimates=bool(args.tum)))
 
 

@@ -20,7 +20,9 @@ A fix describing an instant before H (a solve that took longer than ``max_fix_de
 half a window) is "late": it is applied at H, where offline would have applied it earlier
 (counted).
 
-Output, one ``Estimate`` ("fused") per IMU sample from the first fix on: with the head state
+Output (``PdrLiveConfig.output_delay_s`` D; default 0, the undelayed output of sessions 2-4,
+bit for bit; D > 0 is the opt-in delayed output below): with D = 0,
+one ``Estimate`` ("fused") per IMU sample from the first fix on: with the head state
 x = [p_x, p_y, dpsi, k] after its last step (instant t_s, length L, duration T),
 
     p_xy(t) = p_xy + min(f_max, (t - t_s) / T) k L u(psi(t) + dpsi)    (u of fusion.pdr_filter)
@@ -80,7 +82,28 @@ alone 0.376 / 0.574 (0.208 / 0.326), both 0.377 / 0.614, both with extrapolate_m
 0.301 / 0.498 (0.185 / 0.275, the offline default: x1.63 / x1.81).  With both on, the live error is along
 track while walking (mean -0.16 m at f_max 1: the head's last step is 0.37 s old at the median
 and 2.0 s at p90 while walking, so the head lags; offline interpolates to the next step) --
-hence off by default.
+hence off by default in session 4.
+
+Session 5: the DELAYED output (``output_delay_s`` D > 0, ``tools.live.pdr_output``): the pose
+published at IMU sample t describes t - D (``Estimate.t_ns`` = t - D, from the filter's start
+on), the knots (start, steps, accepted fixes with ``fix_knots``) of the committed and head
+states interpolated as ``PdrFilter._trajectory``, so it is the offline trajectory of the same
+filter at t - D once those knots are committed (tests/test_live_delay.py); after the newest knot
+the head rule above at t - D.  It is D LATE (pose latency = D + processing); the runner's
+"frame_to_fused" latency is still that of the filter state, "frame_to_output" when the delayed
+output reaches the fix's instant.  Emulated as above (out/s5-livedelay/emu.py, fixes of the
+session-4 soak walk, 150; both switches on; RMSE / p90 m against the offline default 0.163 /
+0.233): D 0 0.367 / 0.601, 0.3 0.252 / 0.424, 0.6 0.218 / 0.332, 1.0 0.196 / 0.271, 1.2 0.184 /
+0.256, 1.5 0.174 / 0.249, 2.0 0.170 / 0.249, 3.0 0.171 / 0.247 (the undelayed session-4 default,
+no switches: 0.316 / 0.465, x1.94 / x1.99); held out, paper-walk seeds 2 / 3 (offline default
+0.191 / 0.245 and 0.204 / 0.265; undelayed no switches 0.341 / 0.492 and 0.355 / 0.518): D 1.0
+0.271 / 0.364 and 0.264 / 0.378, 1.5 0.256 / 0.328 and 0.244 / 0.325, 2.0 0.252 / 0.324 and
+0.242 / 0.314.  The recommended opt-in is D = 1.5 s with both switches on (``live_switches`` =
+``LIVE_PORTED``; ``refrec live --output-delay 1.5 --live-walk-model``); it is not the default
+because a live pose 1.5 s late breaks the live latency target (frame to fused pose including
+its fix, p95 < 100 ms), so live keeps the low-latency output and states its accuracy gap.  At D >= 2 s the horizontal position is the offline one to 0.4 mm (soak walk,
+D 3); the remaining gap is the height: the median of the fixes so far, offline of the whole run
+(-37 mm mean on the soak walk).
 """
 from __future__ import annotations
 
@@ -93,9 +116,13 @@ import numpy as np
 
 from datasets.errors import ConfigError
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+from tools.live.pdr_output import AttitudeHistory, KnotHistory, interpolate_knots, quat_to_matrix
 from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
                                   apply_fix, apply_step, live_filter_config, rot_z, split_at_fix, start_state)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
+
+
+MAX_OUTPUT_DELAY_S = 5.0  # PdrLiveConfig.output_delay_s at most (the attitude at t - D is in the buffer)
 
 
 @dataclass(frozen=True)
@@ -111,9 +138,14 @@ class PdrLiveConfig:
     max_committed_steps: int = 100_000  # kept for committed_steps() (bounded memory)
     max_z_values: int = 1000  # accepted fix heights kept for the median
     extrapolate_max_steps: float = 0.25  # output: at most this fraction of a step past the head (0: hold)
+    # output delay D (s): the pose published at IMU sample t describes t - D, interpolated between
+    # the filter's knots as the offline output (tools.live.pdr_output); 0 (default): the latest
+    # state extrapolated (the output of sessions 2-4); 1.5 s the recommended opt-in (module docstring)
+    output_delay_s: float = 0.0
     detector_rate_hz: float | None = None  # step detector's sample rate (None: the buffer's median interval)
     # the ported switches of the filter configuration that run live (``LIVE_PORTED``; the others
-    # are set off, ``live_filter_config``)
+    # are set off, ``live_filter_config``); default none; ``LIVE_PORTED`` with the delayed output
+    # (with it they no longer lag)
     live_switches: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -121,6 +153,12 @@ class PdrLiveConfig:
             raise ConfigError("PdrLiveConfig needs buffer_s, final_lag_s, max_fix_delay_s and max_camera_silence_s > 0")
         if not 0 <= self.extrapolate_max_steps <= 3:
             raise ConfigError(f"PdrLiveConfig.extrapolate_max_steps must lie in [0, 3], got {self.extrapolate_max_steps}")
+        if not 0 <= self.output_delay_s <= MAX_OUTPUT_DELAY_S:
+            raise ConfigError(f"PdrLiveConfig.output_delay_s must lie in [0, {MAX_OUTPUT_DELAY_S:g}] s "
+                              f"(within the IMU buffer), got {self.output_delay_s!r}")
+        if not self.output_delay_s < self.buffer_s - self.final_lag_s:
+            raise ConfigError("PdrLiveConfig.output_delay_s must be shorter than buffer_s - final_lag_s "
+                              "(the attitude at t - D comes from the IMU buffer)")
         if min(self.update_every, self.max_pending_fixes, self.max_committed_steps, self.max_z_values) < 1:
             raise ConfigError("PdrLiveConfig counts must be >= 1")
         unknown = [name for name in self.live_switches if name not in LIVE_PORTED]
@@ -134,9 +172,9 @@ class PdrLiveConfig:
 # ``PdrFilterConfig`` switches the live tracker does not run: ``live_filter_config`` sets them
 # off and ``PdrLiveTracker.stats()["filter_off_live"]`` names the ones a configuration asked for
 # (never ignored silently).  ``smoother`` is not causal.  ``LIVE_PORTED`` are ported to the
-# checkpoint / head replay and run live when named in ``PdrLiveConfig.live_switches``.  ``fix_knots`` is an option of the offline output only (the
-# live output is the head state, fixes after the last step included, plus the extrapolated
-# fraction of a step: module docstring).  The heading-rate state
+# checkpoint / head replay and run live when named in ``PdrLiveConfig.live_switches``.  ``fix_knots`` shapes the delayed output
+# (``output_delay_s`` > 0: its knots, as offline); the undelayed output is the head state,
+# fixes after the last step included, plus the extrapolated fraction of a step (module docstring).  The heading-rate state
 # (``heading_rate_walk_rad_s_per_sqrt_s``) and the fix-bias states (``fix_bias_sigma_m``,
 # ``fix_heading_bias_sigma_rad``) always run live (``start_state``, ``predict_step``, ``apply_fix``);
 # the AHRS yaw scale state (``heading_scale_sigma``) does not (``LIVE_UNSUPPORTED``).
@@ -246,6 +284,14 @@ class PdrLiveTracker:
         self._unannounced: list[_FixEntry] = []
         self._head_z = float("nan")
         self._still_now = False
+        # delayed output (output_delay_s > 0, tools.live.pdr_output)
+        self._delay_ns = int(round(self.live.output_delay_s * 1e9))
+        self._knots = KnotHistory()
+        self._att = AttitudeHistory()
+        self._t0: int | None = None  # the filter's start (the first knot)
+        self._head_version = 0
+        self._knot_arrays: tuple | None = None
+        self._awaiting_output: deque[_FixEntry] = deque()  # fused, the output not yet at their instant
         self._dirty = False
         self._since_update = 0
         self._R_ahrs: np.ndarray | None = None
@@ -254,7 +300,8 @@ class PdrLiveTracker:
         self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0, "fixes_dropped": 0,
                        "fixes_late": 0, "fixes_accepted": 0, "fixes_gated": 0, "fixes_reanchored": 0,
                        "fixes_tilt_rejected": 0, "fixes_unsplit": 0,
-                       "steps_final": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0}
+                       "steps_final": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0,
+                       "output_interpolated": 0, "output_extrapolated": 0}
 
     def _new_still(self):
         if not self.filter_config.stop_model:
@@ -283,7 +330,9 @@ class PdrLiveTracker:
                "pdr_update_ms_p50": float(np.median(upd)) if len(upd) else None,
                "pdr_update_ms_max": float(upd.max()) if len(upd) else None,
                "late_fix_examples": list(self._late_examples), "filter_off_live": list(self.filter_off_live),
-               "filter_states": state_layout(self.filter_config).n}
+               "filter_states": state_layout(self.filter_config).n,
+               # the published pose describes t - output_delay_s (latency = the delay + processing)
+               "output_delay_s": self.live.output_delay_s}
         if self._feed is not None:
             out.update(self._feed.stats())
         return out
@@ -349,7 +398,7 @@ class PdrLiveTracker:
 
     def current(self) -> Estimate | None:
         if self._ck is not None and self._head is not None and self._prev_t is not None:
-            return self._estimate(self._prev_t)
+            return self._estimate(self._prev_t, count=False)
         fix = self._last_fix
         if fix is None:
             return None
@@ -379,7 +428,12 @@ class PdrLiveTracker:
         for e in self._unannounced:  # the pose just made includes them: latency ends here
             self.counts["fixes_fused"] += 1
             self._events.append(TrackerEvent("fix_fused", t_ns, e.fix, e.frame_t_ns))
+            if self._delay_ns:
+                self._awaiting_output.append(e)
         self._unannounced = []
+        while self._awaiting_output and self._awaiting_output[0].fix.t_ns <= t_ns - self._delay_ns:
+            e = self._awaiting_output.popleft()  # the delayed output reached the fix's instant
+            self._events.append(TrackerEvent("fix_output", t_ns, e.fix, e.frame_t_ns))
         return est
 
     # -- internals ---------------------------------------------------------------------------
@@ -397,6 +451,10 @@ class PdrLiveTracker:
         self._ck = self._head = self._setup = self._head_step = self._last_committed_step = None
         self._fixes, self._steps, self._provisional, self._unannounced, self._cache = [], [], [], [], []
         self._committed.clear()
+        self._knots.clear()
+        self._att.clear()
+        self._t0, self._knot_arrays = None, None
+        self._awaiting_output.clear()
         while self._waiting:
             self._drop(*self._waiting.popleft())
         self._z_committed.clear()
@@ -432,12 +490,17 @@ class PdrLiveTracker:
                 self._drop(first, frame_t)
                 return False
         self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body)
+        self._t0 = int(self._ck.t_ns)
+        if self._delay_ns:
+            self._knots.append(self._t0, self._ck.x, self._ck.P)
         self._z_committed.append(float(first.p_m[2]))
         self.counts["filter_inits"] += 1
         self.counts["fixes_fused"] += 1
         self.counts["fixes_accepted"] += 1
         self._events.append(TrackerEvent("filter_init", int(self._prev_t), first, frame_t))
         self._events.append(TrackerEvent("fix_fused", int(self._prev_t), first, frame_t))
+        if self._delay_ns:
+            self._awaiting_output.append(_FixEntry(int(first.t_ns), -1, first, frame_t, None))
         self._update()
         self._replay()
         return True
@@ -449,6 +512,9 @@ class PdrLiveTracker:
         steps = self._pdr.update()
         att = self._pdr.attitude()
         self._R_ahrs, self._q_ahrs = (None, None) if att is None else (att[1], att[2])
+        if self._delay_ns:
+            buf_att = self._pdr.buffer()[1]
+            self._att.set(buf_att.t_ns, buf_att.q_wxyz)
         yaw0 = self._setup.yaw0_rad
         rows = [_Step(int(t), int(s), float(L), float(h) + yaw0, bool(f))
                 for t, s, L, h, f in zip(steps.t_ns, steps.start_t_ns, steps.length_m, steps.heading_rad, steps.final)]
@@ -609,6 +675,7 @@ class PdrLiveTracker:
             elif done.outcome == "accepted":
                 z.append(float(done.item.fix.p_m[2]))
         self._head, self._head_step = state, last_step
+        self._head_version += 1
         self._head_z, self._dirty = float(np.median(z)), False
 
     def _commit(self, horizon_ns: int) -> None:
@@ -627,6 +694,8 @@ class PdrLiveTracker:
             while n and not (self._cache[n - 1].kind == STEP or self._cache[n - 1].item.unsplit):
                 n -= 1
         for done in self._cache[:n]:
+            if self._delay_ns and self._is_knot(done):
+                self._knots.append(done.item.t_ns, done.state.x, done.state.P)
             if done.kind == FIX:
                 self.counts[_OUTCOME_COUNT[done.outcome]] += 1
                 if done.outcome == "accepted":
@@ -634,6 +703,7 @@ class PdrLiveTracker:
             else:
                 self._committed.append((done.item.t_ns, done.state.x.copy()))
                 self._last_committed_step = done.item
+        self._head_version += 1
         state = self._cache[n - 1].state if n else self._ck
         self._ck = replace(state, t_ns=max(state.t_ns, int(horizon_ns)))
         done_fixes = {id(d.item) for d in self._cache[:n] if d.kind == FIX}
@@ -643,15 +713,64 @@ class PdrLiveTracker:
         self._steps = [st for st in self._steps if id(st) not in done_steps]
         self._prune_stop_history()
 
-    def _estimate(self, t_ns: int) -> Estimate:
+    def _estimate(self, t_ns: int, count: bool = True) -> Estimate | None:
+        """The output at the IMU sample ``t_ns``: without a delay the head state extrapolated
+        (``_head_estimate``); with ``output_delay_s`` D the knots interpolated at t - D
+        (``tools.live.pdr_output``; None while t - D is before the filter's start)."""
+        if not self._delay_ns:
+            return self._head_estimate(t_ns, self._R_ahrs, self._q_ahrs)
+        t_q = int(t_ns) - self._delay_ns
+        if self._t0 is None or t_q < self._t0:
+            return None
+        q_a = self._att.at(t_q)
+        if q_a is None:
+            q_a = self._q_ahrs
+        R_a = None if q_a is None else quat_to_matrix(q_a)
+        self._knots.prune(t_q)
+        got = interpolate_knots(t_q, self._t0, *self._knot_arrays_now())
+        if got is None:  # after every knot: the undelayed rule at t - D
+            self.counts["output_extrapolated"] += count
+            return self._head_estimate(t_q, R_a, q_a)
+        self.counts["output_interpolated"] += count
+        xy, dpsi, cov_xy = got
+        R = q = None
+        if q_a is not None:
+            yaw = dpsi + self._setup.yaw0_rad
+            R, q = rot_z(yaw) @ R_a, _qz_times(yaw, q_a)
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = cov_xy
+        cov[2, 2] = self.filter_config.fix_sigma_floor_m**2
+        return Estimate("fused", t_q, np.array([xy[0], xy[1], self._head_z]), R, cov, q)
+
+    def _is_knot(self, done: _Done) -> bool:
+        """A knot of the offline output (``PdrFilter._trajectory``): every step, and with
+        ``fix_knots`` every accepted (or re-anchoring) fix."""
+        return done.kind == STEP or (self.filter_config.fix_knots and done.outcome in ("accepted", "reanchor"))
+
+    def _knot_arrays_now(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_ns (K,), x (K, 3), P_xy (K, 2, 2)) of the committed knots and the head's, rebuilt
+        when either changed."""
+        key = (self._knots.version, self._head_version)
+        if self._knot_arrays is None or self._knot_arrays[0] != key:
+            rows = self._knots.items() + [(d.item.t_ns, d.state.x[:3], d.state.P[:2, :2])
+                                          for d in self._cache if self._is_knot(d)]
+            t = np.array([r[0] for r in rows], np.int64)
+            x = np.array([r[1] for r in rows]).reshape(len(rows), 3)
+            P = np.array([r[2] for r in rows]).reshape(len(rows), 2, 2)
+            self._knot_arrays = (key, t, x, P)
+        return self._knot_arrays[1:]
+
+    def _head_estimate(self, t_ns: int, R_ahrs: np.ndarray | None, q_ahrs: np.ndarray | None) -> Estimate:
+        """The head state at ``t_ns`` plus at most ``extrapolate_max_steps`` of the next step
+        along the AHRS heading (module docstring), with the AHRS attitude ``R_ahrs`` / ``q_ahrs``."""
         h = self._head
         x = h.x
         p = np.array([x[0], x[1], self._head_z])
         R = q = None
-        if self._R_ahrs is not None:
+        if R_ahrs is not None:
             yaw = x[2] + self._setup.yaw0_rad
-            R = rot_z(yaw) @ self._R_ahrs
-            q = _qz_times(yaw, self._q_ahrs)
+            R = rot_z(yaw) @ R_ahrs
+            q = _qz_times(yaw, q_ahrs)
         s = self._head_step
         if s is not None and R is not None and self.live.extrapolate_max_steps > 0:
             from pdr.heading import heading_from_attitude

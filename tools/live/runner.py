@@ -425,10 +425,13 @@ class LiveRunner:
                 fix = ev.payload.measurement
                 if fix is not None:
                     self._output(Estimate.from_fix(fix), latest=False)
-            elif ev.kind == "fix_fused" and ev.frame_t_ns is not None:
+            elif ev.kind in ("fix_fused", "fix_output") and ev.frame_t_ns is not None:
+                # fix_fused: the filter state includes the fix; fix_output: a delayed output
+                # (PdrLiveConfig.output_delay_s) reached the fix's instant (tools.live.pdr_output)
                 arrival = self._frame_arrivals.get(ev.frame_t_ns)
                 if arrival is not None:
-                    self.latency.add("frame_to_fused", (time.monotonic_ns() - arrival) * 1e-6)
+                    name = "frame_to_fused" if ev.kind == "fix_fused" else "frame_to_output"
+                    self.latency.add(name, (time.monotonic_ns() - arrival) * 1e-6)
             else:
                 self.pump.call("on_message", f"/live/{ev.kind}", int(ev.t_ns),
                                {"kind": ev.kind, "value": ev.payload if np.isscalar(ev.payload) else None})

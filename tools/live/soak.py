@@ -24,6 +24,13 @@ and prints: latency, memory (RSS at start/mid/end and its slope over the second 
 (RMSE and p90 of the position error, live vs offline, and their ratio; the target is ratio <=
 1.10), drop/late counts, and the load average (1 min) at start/mid/end beside them.
 
+Handheld's live output is ``PdrLiveConfig.output_delay_s`` D late (0 by default, the output of
+sessions 3-4; ``--output-delay 1.5 --live-switch split_steps_at_fixes --live-switch stop_model``
+the opt-in delayed output with the walk model): each pose is scored at the
+instant it describes, and the printout names D, the pose latency D + processing (IMU sample ->
+pose, ``imu_to_pose``) and "frame_to_output" (frame arrival -> the delayed output at the fix's
+instant) beside the filter-state latency below.
+
 Latency (the issue's "frame arrival -> fused pose"), per VLP fix: from the moment the camera
 thread received the frame that closed the fix's DFT window (``Frame.arrival_ns``, local
 monotonic clock, after MJPEG decoding) to the moment the tracking loop handed out the first
@@ -200,7 +207,8 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
     if pdr_live is not None:
         config = replace(config, pdr_live=pdr_live)
     figures["pdr_live"] = {"live_switches": list(config.pdr_live.live_switches),
-                           "extrapolate_max_steps": config.pdr_live.extrapolate_max_steps}
+                           "extrapolate_max_steps": config.pdr_live.extrapolate_max_steps,
+                           "output_delay_s": config.pdr_live.output_delay_s if motion == "handheld" else 0.0}
     out = OutputOptions(mcap=work / "live.mcap", status=False)
     with MemorySampler() as mem:
         report = sim_session(recording, duration_s=duration_s, config=config, out=out, room=the_room)
@@ -258,6 +266,8 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
 
 def format_figures(f: dict) -> str:
     lat = f.get("latency", {}).get("frame_to_fused", {})
+    lat_out = f.get("latency", {}).get("frame_to_output", {})
+    lat_pose = f.get("latency", {}).get("imu_to_pose", {})
     mem = f.get("memory", {})
     load = f.get("load_1min", {})
     pl = f.get("pdr_live", {})
@@ -265,11 +275,21 @@ def format_figures(f: dict) -> str:
              f"VLP hop {f['vlp_hop']} ({f['vlp_mode']}), room: {f.get('room')}",
              f"  live PDR tracker: ported switches on {pl.get('live_switches') or 'none'}, extrapolate_max_steps "
              f"{pl.get('extrapolate_max_steps')}; filter switches off live: {f.get('filter_off_live') or 'none'}",
+             (f"  output delay D = {pl['output_delay_s']:g} s: each published pose describes the instant D before its "
+              "publication (interpolated between the filter's knots as offline)" if pl.get("output_delay_s")
+              else "  output delay D = 0 s: each published pose is the latest state (extrapolated)"),
              f"  load average (1 min): start {load.get('start', 0):.1f}, mid-run {load.get('run_mid', 0):.1f}, "
              f"run max {load.get('run_max', 0):.1f}, end {load.get('end', 0):.1f} (2 cores)"]
     if lat:
-        lines.append(f"  latency frame arrival -> fused pose: p50 {lat['p50_ms']:.1f} ms, p95 {lat['p95_ms']:.1f} ms, "
-                     f"max {lat['max_ms']:.1f} ms over {lat['count']} fixes (target p95 < 100 ms)")
+        lines.append(f"  latency frame arrival -> fused state including its fix: p50 {lat['p50_ms']:.1f} ms, p95 "
+                     f"{lat['p95_ms']:.1f} ms, max {lat['max_ms']:.1f} ms over {lat['count']} fixes (target p95 < 100 ms)")
+    D = pl.get("output_delay_s") or 0.0
+    if D and lat_pose:
+        lines.append(f"  latency of the published pose (IMU sample -> pose) = D + processing: {D * 1e3:.0f} ms + p50 "
+                     f"{lat_pose['p50_ms']:.1f} / p95 {lat_pose['p95_ms']:.1f} ms")
+    if D and lat_out:
+        lines.append(f"  latency frame arrival -> the delayed output at the fix's instant: p50 {lat_out['p50_ms']:.0f} ms, "
+                     f"p95 {lat_out['p95_ms']:.0f} ms over {lat_out['count']} fixes")
     if "rss_start_mb" in mem:
         lines.append(f"  memory RSS: start {mem['rss_start_mb']:.0f} MB, mid {mem['rss_mid_mb']:.0f} MB, "
                      f"end {mem['rss_end_mb']:.0f} MB, slope over the 2nd half "
@@ -277,7 +297,9 @@ def format_figures(f: dict) -> str:
                      f"{mem.get('kept_trajectories_mb', 0):.1f} MB over the run)")
     live, off = f.get("live", {}), f.get("offline", {})
     if live.get("n"):
-        lines.append(f"  live fused: RMSE {live['rmse_m']:.3f} m, p90 {live['p90_m']:.3f} m ({live['n']} poses)")
+        late = f" (output {D:g} s late)" if D else ""
+        lines.append(f"  live fused{late}: RMSE {live['rmse_m']:.3f} m, p90 {live['p90_m']:.3f} m ({live['n']} poses, "
+                     "each at the instant it describes)")
     if off.get("n"):
         same = " and the live filter switches" if f.get("offline_default") else ""
         lines.append(f"  offline replay (same room, motion, VLP config, hop{same}): RMSE {off['rmse_m']:.3f} m, "
@@ -337,15 +359,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--uncalibrated", action="store_true", help="use the recording's uncalibrated room.yaml")
     parser.add_argument("--live-switch", action="append", default=[], metavar="NAME",
                         help="a ported filter switch to run live (tools.live.pdr_tracker.LIVE_PORTED; repeatable)")
+    parser.add_argument("--no-live-switches", action="store_true",
+                        help="run none of the ported filter switches live (the live filter of sessions 3-4)")
     parser.add_argument("--extrapolate-max-steps", type=float, help="PdrLiveConfig.extrapolate_max_steps")
+    parser.add_argument("--output-delay", type=float, metavar="S",
+                        help="PdrLiveConfig.output_delay_s (0: the latest state, the output of sessions 2-4)")
     args = parser.parse_args(argv)
     from tools.live.pdr_tracker import PdrLiveConfig
 
     pdr_live = None
-    if args.live_switch or args.extrapolate_max_steps is not None:
-        pdr_live = PdrLiveConfig(live_switches=tuple(args.live_switch))
+    if args.live_switch or args.no_live_switches or args.extrapolate_max_steps is not None or args.output_delay is not None:
+        pdr_live = PdrLiveConfig()
+        if args.live_switch or args.no_live_switches:
+            pdr_live = replace(pdr_live, live_switches=tuple(args.live_switch))
         if args.extrapolate_max_steps is not None:
             pdr_live = replace(pdr_live, extrapolate_max_steps=args.extrapolate_max_steps)
+        if args.output_delay is not None:
+            pdr_live = replace(pdr_live, output_delay_s=args.output_delay)
     soak(args.duration, scenario=args.scenario, vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
          recording=args.recording, out_dir=args.out_dir, offline=not args.no_offline, motion=args.motion,
          room=args.room, calibrated=not args.uncalibrated, pdr_live=pdr_live)

@@ -58,7 +58,9 @@ class Estimate:
 @dataclass(frozen=True)
 class TrackerEvent:
     """``kind``: "vlp" (payload VlpResult), "fix_fused" (payload PoseMeasurement, fused into
-    the filter), "filter_init", "imu_gap", "frame_gap" (payload: gap in ns), "fix_dropped".
+    the filter), "fix_output" (payload PoseMeasurement: a delayed output, ``PdrLiveConfig.
+    output_delay_s``, reached the fix's instant), "filter_init", "imu_gap", "frame_gap" (payload:
+    gap in ns), "fix_dropped".
     ``frame_t_ns`` is the frame whose arrival started the chain (for latency), when known."""
 
     kind: str
