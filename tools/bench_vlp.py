@@ -11,6 +11,8 @@ process may use), median and p95 over the frames once the window is full:
   refinement starts at the previous window's pose, SQPNP only when that does not converge; not
   the default: its fixes differ from a fresh solve by a fraction of sigma, ``vlp.pose``);
   ``pnp_warm_start_last_fix_dp_m`` is that difference on the last frame.
+- ``latency_envelope_*``: the same with ``timing_model="envelope"`` (every frame of the window
+  re-timed at each solve: the tracker's set-up for a walking phone, ``vlp.spectrum``).
 - ``latency_no_timing_correction_*``: the same with ``timing_correction=False`` (eq. 3 by the
   sliding DFT alone).
 - ``naive_latency_*``: the same stages (same warm starts) but the window's spectrum recomputed
@@ -155,6 +157,18 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         if i >= N:
             lat_plain.append(time.thread_time() - t0)
 
+    # the same with the window re-timed at each solve (timing_model="envelope", the tracker's
+    # set-up for walking phones: tools.pipeline.tracker_vlp_config)
+    est_env = VlpEstimator(room, camera, replace(config, timing_model="envelope"))
+    lat_env = []
+    for i in range(n_frames):
+        fr = frames[i % len(frames)]
+        t0 = time.thread_time()
+        res_env = est_env.push(stamp(i), fr)
+        if i >= N:
+            lat_env.append(time.thread_time() - t0)
+    ok_env = res_env is not None and res_env.accepted
+
     # naive: FFT of the whole window every frame, then the same estimation stages (and the same
     # POI means as ours: linearised through the tone curve, one gather)
     lut = linearisation_lut(8, camera.tone_curve) if config.linearize else None
@@ -266,6 +280,9 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         "latency_pnp_warm_start_median_ms": _median_ms(lat_warm),
         "latency_pnp_warm_start_p95_ms": _p95_ms(lat_warm),
         "pnp_warm_start_last_fix_dp_m": warm_dp,
+        "latency_envelope_median_ms": _median_ms(lat_env),
+        "latency_envelope_p95_ms": _p95_ms(lat_env),
+        "envelope_accepted": bool(ok_env),
         "latency_no_timing_correction_median_ms": _median_ms(lat_plain),
         "latency_no_timing_correction_p95_ms": _p95_ms(lat_plain),
         "naive_latency_median_ms": _median_ms(naive),

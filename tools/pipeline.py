@@ -59,10 +59,21 @@ def tracker_vlp_config():
     No floor-point warm start between windows (``VlpConfig.floor_warm_start``): on a walk the
     previous window's floor points pull the fit into that window's minimum.  Found by the
     session-3 loop work (``fused_vlp="loop"``, whose only effective difference was the missing
-    warm start); README "The same on other walks" has the figures."""
+    warm start); README "The same on other walks" has the figures.
+
+    Exposure timing re-estimated per solve under a moving-window model
+    (``timing_model="envelope"``, session 5): the per-frame estimate against the window's mean
+    level and tones reads a walking POI's drifting level and amplitudes as exposure offsets
+    (0.81 ms rms against 0.22 ms true jitter on paper-walk) and fits the window on wrong
+    instants; that, not wall light or the body's shadow, was the walking fixes' ~1 m tail
+    (out/s5-walkvlp/SUMMARY.md).  Fused horizontal p90 m / yaw p90 deg, the window model in
+    brackets: seeds 1, 2 (tune) 0.237 / 3.32 (0.213 / 2.79), 0.145 / 2.57 (0.209 / 2.72); held
+    out 3, 4, 5: 0.180 / 2.75 (0.235 / 5.16), 0.224 / 3.53 (0.357 / 9.77), 0.197 / 3.06 (0.427 /
+    3.25).  It costs about 1-2 ms per solve."""
     from vlp.config import VlpConfig
 
-    return VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TRACKER_VLP_HOP, floor_warm_start=False)
+    return VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TRACKER_VLP_HOP, floor_warm_start=False,
+                     timing_model="envelope")
 
 
 def _fusion_config_default():
