@@ -13,19 +13,10 @@ from datasets.records import PoseMeasurement
 from fusion.pdr_filter import (PdrFilter, PdrFilterConfig, PdrStep, initial_state, predict_step, state_layout,
                                step_jacobian, update_heading, update_position)
 
-S = 1_000_000_000
+from test_fusion_walk_stops import S, _Att, _first  # a level attitude, the first fix at 1 s
+
 BIAS = PdrFilterConfig(heading_rate_walk_rad_s_per_sqrt_s=1e-4, fix_bias_sigma_m=0.2, fix_bias_correlation_time_s=1.5,
                        fix_heading_bias_sigma_rad=0.06, fix_heading_bias_correlation_time_s=0.8)
-
-
-class _Att:
-    def __init__(self):
-        self.t_ns = np.array([0, 100 * S], dtype=np.int64)
-        self.q_wxyz = np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]])
-
-
-def _first():
-    return PoseMeasurement(S, S, np.array([0.0, 0.0, 1.0]), None, np.eye(3) * 0.01)
 
 
 def test_layout_and_gauss_markov_discretisation_are_exact() -> None:

@@ -136,37 +136,26 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
 
     # the same with the PnP refinement started at the previous window's pose (SQPNP skipped
     # when that converges: VlpEstimator(pnp_warm_start=True), a static receiver's option)
-    est_warm = VlpEstimator(room, camera, config, pnp_warm_start=True)
-    lat_warm = []
-    for i in range(n_frames):
-        fr = frames[i % len(frames)]
-        t0 = time.thread_time()
-        res_warm = est_warm.push(stamp(i), fr)
-        if i >= N:
-            lat_warm.append(time.thread_time() - t0)
+    def pushes(estimator):
+        """CPU time of each push once the window is full, and the last result."""
+        out, last = [], None
+        for i in range(n_frames):
+            t0 = time.thread_time()
+            last = estimator.push(stamp(i), frames[i % len(frames)])
+            if i >= N:
+                out.append(time.thread_time() - t0)
+        return out, last
+
+    lat_warm, res_warm = pushes(VlpEstimator(room, camera, config, pnp_warm_start=True))
     ok_warm = res_warm is not None and res_warm.accepted
     warm_dp = float(np.max(np.abs(res_warm.p_m - res.p_m))) if ok_warm and ok else float("nan")
 
     # the same without the frame-timing correction: the paper's eq. (3) by the sliding DFT alone
-    est_plain = VlpEstimator(room, camera, replace(config, timing_correction=False))
-    lat_plain = []
-    for i in range(n_frames):
-        fr = frames[i % len(frames)]
-        t0 = time.thread_time()
-        est_plain.push(stamp(i), fr)
-        if i >= N:
-            lat_plain.append(time.thread_time() - t0)
+    lat_plain, _ = pushes(VlpEstimator(room, camera, replace(config, timing_correction=False)))
 
     # the same with the window re-timed at each solve (timing_model="envelope", the tracker's
     # set-up for walking phones: tools.pipeline.tracker_vlp_config)
-    est_env = VlpEstimator(room, camera, replace(config, timing_model="envelope"))
-    lat_env = []
-    for i in range(n_frames):
-        fr = frames[i % len(frames)]
-        t0 = time.thread_time()
-        res_env = est_env.push(stamp(i), fr)
-        if i >= N:
-            lat_env.append(time.thread_time() - t0)
+    lat_env, res_env = pushes(VlpEstimator(room, camera, replace(config, timing_model="envelope")))
     ok_env = res_env is not None and res_env.accepted
 
     # naive: FFT of the whole window every frame, then the same estimation stages (and the same
