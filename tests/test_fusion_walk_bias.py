@@ -13,7 +13,7 @@ from datasets.records import PoseMeasurement
 from fusion.pdr_filter import (PdrFilter, PdrFilterConfig, PdrStep, initial_state, predict_step, state_layout,
                                step_jacobian, update_heading, update_position)
 
-from test_fusion_walk_stops import S, _Att, _first  # a level attitude, the first fix at 1 s
+from test_fusion_walk_stops import S, _Att, _first, in_order_and_late  # level attitude, first fix at 1 s
 
 BIAS = PdrFilterConfig(heading_rate_walk_rad_s_per_sqrt_s=1e-4, fix_bias_sigma_m=0.2, fix_bias_correlation_time_s=1.5,
                        fix_heading_bias_sigma_rad=0.06, fix_heading_bias_correlation_time_s=0.8)
@@ -108,14 +108,7 @@ def test_bias_filter_with_late_fixes_equals_the_in_order_run() -> None:
     fixes = [PoseMeasurement(int(S + (0.5 * k + 0.2) * S), int(S + (0.5 * k + 1.1) * S),
                              np.r_[common + rng.normal(0, 0.05, 2) + [0.0, 0.7 * k], 1.0], None, np.eye(3) * 0.01)
              for k in range(2, 38, 3)]
-    in_order = PdrFilter(_first(), _Att(), cfg)
-    events = sorted([(s.t_ns, 1, s) for s in steps] + [(f.t_ns, 0, f) for f in fixes], key=lambda e: (e[0], e[1]))
-    for _, kind, item in events:
-        in_order.update(item) if kind == 0 else in_order.predict(item)
-    late = PdrFilter(_first(), _Att(), cfg)
-    arrivals = sorted([(s.t_ns, 1, s) for s in steps] + [(f.arrival_t_ns, 0, f) for f in fixes], key=lambda e: (e[0], e[1]))
-    for _, kind, item in arrivals:
-        late.update(item) if kind == 0 else late.predict(item)
+    in_order, late = in_order_and_late(cfg, steps, fixes)
     np.testing.assert_array_equal(late.step_states()[1], in_order.step_states()[1])
     assert late.logs == in_order.logs and sum(log.accepted for log in late.logs) > 5
     assert np.abs(in_order.step_states()[1][:, 6:8]).max() > 1e-3

@@ -265,6 +265,20 @@ def test_run_pdr_fused_holds_through_a_detected_stop(monkeypatch) -> None:
     assert tr.p_m[inside, 1][0] == pytest.approx(y_stop, abs=1e-9)
 
 
+def in_order_and_late(cfg, steps, fixes):
+    """Two filters over the same steps and fixes: fixes fed at their own instants (in time
+    order) and fed at their arrival (rollback)."""
+    def run(fix_time):
+        f = PdrFilter(_first(), _Att(), cfg)
+        events = sorted([(s.t_ns, 1, s) for s in steps] + [(fix_time(x), 0, x) for x in fixes],
+                        key=lambda e: (e[0], e[1]))
+        for _, kind, item in events:
+            f.update(item) if kind == 0 else f.predict(item)
+        return f
+
+    return run(lambda x: x.t_ns), run(lambda x: x.arrival_t_ns)
+
+
 def test_split_filter_with_late_fixes_equals_the_in_order_run() -> None:
     """Fixes arriving 0.9 s (two steps) after the instant they describe, fed at arrival
     (rollback), give the states of the same fixes fed in time order, with the step split at
@@ -275,13 +289,6 @@ def test_split_filter_with_late_fixes_equals_the_in_order_run() -> None:
     fixes = [PoseMeasurement(int(S + (0.5 * k + 0.2) * S), int(S + (0.5 * k + 1.1) * S),
                              np.r_[rng.normal(0, 0.3, 2) + [0.0, 0.7 * k], 1.0], None, np.eye(3) * 0.01)
              for k in range(2, 38, 3)]
-    in_order = PdrFilter(_first(), _Att(), cfg)
-    events = sorted([(s.t_ns, 1, s) for s in steps] + [(f.t_ns, 0, f) for f in fixes], key=lambda e: (e[0], e[1]))
-    for _, kind, item in events:
-        in_order.update(item) if kind == 0 else in_order.predict(item)
-    late = PdrFilter(_first(), _Att(), cfg)
-    arrivals = sorted([(s.t_ns, 1, s) for s in steps] + [(f.arrival_t_ns, 0, f) for f in fixes], key=lambda e: (e[0], e[1]))
-    for _, kind, item in arrivals:
-        late.update(item) if kind == 0 else late.predict(item)
+    in_order, late = in_order_and_late(cfg, steps, fixes)
     np.testing.assert_array_equal(late.step_states()[1], in_order.step_states()[1])
     assert late.logs == in_order.logs and sum(log.accepted for log in late.logs) > 5
