@@ -89,3 +89,31 @@ def test_timing_model_config_is_checked_and_defaults_to_old_behaviour():
         VlpConfig(timing_model="bogus")
     with pytest.raises(ConfigError):
         VlpConfig(timing_rounds=0)
+
+
+def test_a_copy_solved_elsewhere_is_re_timed_like_the_offline_estimator():
+    """The live VLP stage pushes every frame into an estimator that never solves by itself and
+    solves a pickled copy (``tools.live.vlp_stage``): with "envelope" the copy's window must be
+    re-timed as the offline estimator's is (it once was not: live solved on nominal instants),
+    so the two give the same amplitudes and pose, bit for bit."""
+    import pickle
+
+    from vlp.estimator import VlpEstimator
+    from vlp.synthetic import paper_camera, paper_room
+
+    x, t, _, _ = _walking_window(np.random.default_rng(3), N=70, P=9)
+    cam = replace(paper_camera(exposure_s=None), line_time_s=0.0)
+    cfg = VlpConfig(poi_layout="paper3x3", hop=5, timing_model="envelope", exposure_correction=False)
+    offline = VlpEstimator(paper_room(), cam, cfg)
+    live = VlpEstimator(paper_room(), cam, replace(cfg, hop=10**6))
+    compared = 0
+    for n in range(70):
+        t_ns = int(1_000_000_000 + round(t[n] * 1e9))
+        r_off = offline.push_intensities(t_ns, x[n])
+        live.push_intensities(t_ns, x[n])
+        if r_off is not None and n >= 54:  # solved windows after the first (the first is solved inline live)
+            r_live = pickle.loads(pickle.dumps(live)).estimate()
+            np.testing.assert_array_equal(r_live.amplitudes, r_off.amplitudes)
+            np.testing.assert_array_equal(r_live.p_m, r_off.p_m)
+            compared += 1
+    assert compared == 4  # the windows ending at frames 54, 59, 64, 69

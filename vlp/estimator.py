@@ -284,6 +284,7 @@ class VlpEstimator:
             self._sdft = SlidingDft(config.window_frames, np.concatenate([self.led_bins, self.noise_bins]),
                                     len(self.layout))
         self._t0_ns: int | None = None
+        self._retimed = True  # False: the window awaits its "envelope" re-timing (``estimate``)
         self.last_timing_offset_s = 0.0
         self._t = np.zeros(config.window_frames, dtype=np.int64)
         self._lut: np.ndarray | None = None
@@ -353,8 +354,7 @@ class VlpEstimator:
                 xs, tau = self._sdft.window()
                 _, d = corrected_window_spectrum(xs, tau, self._freqs)
                 self._sdft.retime(tau + np.clip(d, -self.config.max_timing_offset_s, self.config.max_timing_offset_s))
-            if envelope and self._sdft.full and not (self._sdft.count - N) % self.config.hop:
-                self._retime_envelope()
+            self._retimed = not envelope  # "envelope": re-timed in ``estimate``, before the solve
         else:
             self._sdft.push(x)
         if not self._sdft.full or (self._sdft.count - self.config.window_frames) % self.config.hop:
@@ -382,6 +382,12 @@ class VlpEstimator:
         return amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction), np.angle(B[:, :k])
 
     def estimate(self) -> VlpResult:
+        if not self._retimed:
+            # the window re-timed here, not in ``push``, so that a copy solved elsewhere (the live
+            # VLP stage pickles the estimator and calls ``estimate`` on the copy) is re-timed too;
+            # ``retime`` re-sums the whole window, so the result does not depend on where it ran
+            self._retime_envelope()
+            self._retimed = True
         amp, sig, ph = self.spectrum()
         N = self.config.window_frames
         c = self._sdft.count

@@ -409,6 +409,16 @@ class SlidingTimedDft(_FrameWindow):
         self._count = 0
         self._resync = int(resync) if resync else 20 * self.n_window
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["_rows"], state["_ring"]  # views of _buf: pickle would copy them apart
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._rows = self._buf[:, : self._m]  # the views again (the live stage solves a pickled copy)
+        self._ring = self._buf[:, self._m:]
+
     def window(self) -> tuple[np.ndarray, np.ndarray]:
         """((N, P) intensities, (N,) instants) oldest first."""
         k = self._count % self.n_window
