@@ -381,13 +381,17 @@ class VlpEstimator:
         k = len(self.led_bins)
         return amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction), np.angle(B[:, :k])
 
-    def estimate(self) -> VlpResult:
+    def _ensure_retimed(self) -> None:
+        """The "envelope" re-timing of the current window, once, at the start of every
+        ``estimate`` (a subclass's too), not in ``push``: so a copy solved elsewhere (the live
+        VLP stage pickles the estimator and calls ``estimate`` on the copy) is re-timed as well;
+        ``retime`` re-sums the whole window, so the result does not depend on where it ran."""
         if not self._retimed:
-            # the window re-timed here, not in ``push``, so that a copy solved elsewhere (the live
-            # VLP stage pickles the estimator and calls ``estimate`` on the copy) is re-timed too;
-            # ``retime`` re-sums the whole window, so the result does not depend on where it ran
             self._retime_envelope()
             self._retimed = True
+
+    def estimate(self) -> VlpResult:
+        self._ensure_retimed()
         amp, sig, ph = self.spectrum()
         N = self.config.window_frames
         c = self._sdft.count

@@ -210,6 +210,7 @@ class GatedVlpEstimator(VlpEstimator):
         return floor_points_from_pose(self.camera, p, R, self.pixels_undist_px)[0]
 
     def estimate(self) -> VlpResult:
+        self._ensure_retimed()
         amp, sig, ph = self.spectrum()
         t_first, t_last = self._window_instants()
         centre, arrival = window_times_ns(t_first, t_last, self.camera, self._mean_row)
