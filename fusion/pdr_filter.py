@@ -655,24 +655,40 @@ class PdrFilter:
             knots_t = np.array([self.t0_ns], dtype=np.int64)
             knots = self.x[None]
             knots_P = None if all_P is None else self.P[None]
-        tt = (t_imu - knots_t[0]).astype(float)
-        kt = (knots_t - knots_t[0]).astype(float)
-        px = np.interp(tt, kt, knots[:, 0])
-        py = np.interp(tt, kt, knots[:, 1])
-        dpsi = np.interp(tt, kt, knots[:, 2])
-        p = np.column_stack([px, py, np.full(len(t_imu), self._z())])
+        xy, dpsi, cov_xy = interpolate_knots(t_imu, int(knots_t[0]), knots_t, knots, knots_P)
+        p = np.column_stack([xy, np.full(len(t_imu), self._z())])
         att = self.attitude
         idx = np.clip(np.searchsorted(att.t_ns, t_imu), 0, len(att.t_ns) - 1)
         R_ahrs = Rotation.from_quat(att.q_wxyz[idx][:, [1, 2, 3, 0]])
         R = Rotation.from_euler("z", dpsi[:, None]) * R_ahrs
         q_xyzw = R.as_quat()
         cov_p = None
-        if knots_P is not None:
+        if cov_xy is not None:
             cov_p = np.zeros((len(t_imu), 3, 3))
-            for a, b in ((0, 0), (0, 1), (1, 1)):
-                cov_p[:, a, b] = cov_p[:, b, a] = np.interp(tt, kt, knots_P[:, a, b])
+            cov_p[:, :2, :2] = cov_xy
             cov_p[:, 2, 2] = self._z_var()
         return Trajectory(name, t_imu, p, q_xyzw[:, [3, 0, 1, 2]], cov_p)
+
+
+def interpolate_knots(t_ns, t0_ns: int, knot_t_ns: np.ndarray, knot_x: np.ndarray,
+                      knot_P: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The output between knots (pure): (p_xy (M, 2), dpsi (M,), cov_xy (M, 2, 2) or None) at the
+    instants ``t_ns`` (M,), linear in time through the knots (``knot_t_ns`` increasing (K,),
+    ``knot_x`` (K, >= 3) states, ``knot_P`` (K, >= 2, >= 2) covariances whose horizontal blocks
+    are interpolated elementwise: a convex combination, so positive definite), clamped outside
+    them (``np.interp``).  Times are float nanoseconds relative to ``t0_ns``, so the offline
+    output (``PdrFilter._trajectory``) and the live delayed one (``tools.live.pdr_output``) give
+    the same numbers from the same knots."""
+    tt = (np.asarray(t_ns, dtype=np.int64) - t0_ns).astype(float)
+    kt = (np.asarray(knot_t_ns, dtype=np.int64) - t0_ns).astype(float)
+    xy = np.column_stack([np.interp(tt, kt, knot_x[:, 0]), np.interp(tt, kt, knot_x[:, 1])])
+    dpsi = np.interp(tt, kt, knot_x[:, 2])
+    cov = None
+    if knot_P is not None:
+        cov = np.empty((len(tt), 2, 2))
+        for a, b in ((0, 0), (0, 1), (1, 1)):
+            cov[:, a, b] = cov[:, b, a] = np.interp(tt, kt, knot_P[:, a, b])
+    return xy, dpsi, cov
 
 
 def pdr_steps_after(log, t_ns: int) -> list[PdrStep]:

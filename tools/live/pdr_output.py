@@ -32,6 +32,8 @@ from collections import deque
 
 import numpy as np
 
+from fusion.pdr_filter import interpolate_knots as _interpolate
+
 
 def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
     """R(q) of a unit quaternion (w, x, y, z), Sola (2017) eq. 115."""
@@ -43,21 +45,13 @@ def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
 
 def interpolate_knots(t_ns: int, t0_ns: int, knot_t_ns: np.ndarray, knot_x: np.ndarray,
                       knot_P: np.ndarray) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """(p_xy, dpsi, cov_xy) at ``t_ns`` between the knots (``knot_t_ns`` increasing, (K,);
-    ``knot_x`` (K, >= 3) states; ``knot_P`` (K, 2, 2) their horizontal covariance blocks), by
-    ``np.interp`` on float times relative to ``t0_ns`` as ``PdrFilter._trajectory`` (so the same
-    two neighbouring knots give the same floats); None after the last knot.  Before the first
-    knot: the first knot (np.interp clamps, as offline)."""
+    """(p_xy, dpsi, cov_xy) at one instant ``t_ns`` between the knots: the offline output's own
+    interpolation (``fusion.pdr_filter.interpolate_knots``, so the same knots give the same
+    floats); None after the last knot, the first knot before it (clamped, as offline)."""
     if not len(knot_t_ns) or t_ns > knot_t_ns[-1]:
         return None
-    tt = float(t_ns - t0_ns)
-    kt = (knot_t_ns - t0_ns).astype(float)
-    xy = np.array([np.interp(tt, kt, knot_x[:, 0]), np.interp(tt, kt, knot_x[:, 1])])
-    dpsi = float(np.interp(tt, kt, knot_x[:, 2]))
-    cov = np.empty((2, 2))
-    for a, b in ((0, 0), (0, 1), (1, 1)):
-        cov[a, b] = cov[b, a] = np.interp(tt, kt, knot_P[:, a, b])
-    return xy, dpsi, cov
+    xy, dpsi, cov = _interpolate([int(t_ns)], int(t0_ns), knot_t_ns, knot_x, knot_P)
+    return xy[0], float(dpsi[0]), cov[0]
 
 
 class KnotHistory:
