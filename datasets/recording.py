@@ -351,6 +351,17 @@ def _read_cam_csv(path: Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
     return np.array(t_list, dtype=np.int64), tuple(names), np.array(lines)
 
 
+def _file_names(folder: Path) -> set[str]:
+    """Names of the files in ``folder`` (symlinks followed), from one directory listing: the
+    check that every frame of data.csv exists then costs one scandir instead of a stat per
+    frame.  A name missing here is looked up once more by the caller."""
+    try:
+        with os.scandir(folder) as entries:
+            return {e.name for e in entries if e.is_file()}
+    except OSError:
+        return set()
+
+
 def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: np.ndarray, cam: CameraModel):
     """``load(i)`` of the frames: plain grayscale PNGs through ``datasets.png.decode_gray_png`` (identical
     pixels; on the simulator's 640x360 frames about 3x faster than OpenCV's decoder with
@@ -413,8 +424,9 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
         csv_path = cam_dir / "data.csv"
         t_ns, names, lines = _read_cam_csv(csv_path)
         folder = cam_dir / "data"
+        present = _file_names(folder)
         for name, line in zip(names, lines):
-            if not (folder / name).is_file():
+            if name not in present and not (folder / name).is_file():
                 raise RecordingError(csv_path, f"frame file cam0/data/{name} is missing", int(line))
         loader = _frame_loader(csv_path, folder, names, lines, camera)
         depth = None

@@ -23,7 +23,7 @@ class LineList(list):
     line: int
 
 
-class _LineLoader(yaml.SafeLoader):
+class _LineLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # libyaml when present: same nodes, 5x faster
     """SafeLoader whose mappings and sequences remember their lines (constructors below)."""
 
 
