@@ -71,6 +71,35 @@ Methods (``METHODS``), each a fixed configuration for this phone:
   that segment as long as surveyed (headings unchanged); ``oracle-scale`` multiplies the
   ``pendulum`` lengths of each trace by the single factor that minimises that trace's error.
 
+Session 6 (out/s6-pdrreal/SUMMARY.md), printed after the cross-check and not used by the headline:
+
+- ``waypoint_lag_s``: a constant lag between the waypoint tap and the sensor clock (every waypoint
+  time shifted later, (K, c) refitted on the tune half).  The tune half's choice, +0.6 s
+  (``WAYPOINT_LAG_S``), lowers the tune mean (3.19 vs 3.28 %) and raises the held-out mean (4.09
+  vs 3.97 %): not a property of the clock.  (The phone's rotation vector itself lags the gyro by
+  0-20 ms, so the 0.4 s heading delay is not a sensor latency either.)
+- The noise floor of the metric: the waypoints are taps on a floor plan, off the walked point by
+  a tap error.  ``pdr.waypoint_score.waypoint_noise_bounds`` bounds that error from the headline's segment residuals
+  (consecutive segments share a waypoint, so its error enters them with opposite signs: the
+  mean product of consecutive residuals is -2 sigma^2 when the PDR's own segment errors are
+  uncorrelated) and ``perfect_pdr_floor`` scores a perfect PDR track against waypoints carrying
+  such errors (seeded Monte-Carlo on the traces' own waypoint geometry).  Measured: sigma between
+  0.51 and 0.72 m per axis, so a perfect PDR would score a median of 1.9-2.6 %: the 3 % target
+  leaves 0.4-1.1 points for the PDR's own error.
+- Tried on the tune half and not kept (scripts out of tree): step lengths regressed on per-step
+  features (ridge, leave-one-walk-out CV: on the segment chords worse on the tune half; fitted on
+  the metric, per-step features get ~0 weight and walk-level ones -- the cadence / bounce /
+  vertical-acceleration "height proxies" -- win in CV on the tune half and lose held out), a
+  bounce power law (p = 0.45, the pendulum's 0.5), a step moving the walker only in its last
+  0.4-1 s (within 0.05 %), wider heading windows (worse).  Step counts per segment agree with
+  the chords on 69 of 72 segments (the three others are a start and a loop in F3); the traces
+  carry no game rotation vector to compare.
+
+The metric was checked against the issue's words: the mean waypoint error after the
+least-squares rigid (rotation + translation, Umeyama without scale) alignment over the
+surveyed distance, the median over the 15 traces (tests/test_pdr_real_eval.py,
+tests/test_pdr_real2_floor.py).
+
 Tune/test split: traces sorted by floor/name, even positions tune, odd positions test (8 / 7).
 
     python -m tools.real_pdr_eval [DATA_DIR]
@@ -82,6 +111,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from pdr.waypoint_score import (_positions_at, perfect_pdr_floor, rigid_align_2d, score_trace, segment_residuals,  # noqa: F401
+                                waypoint_noise_bounds)
 
 TRACE_GLOB = "site1/*/path_data_files/*.txt"
 METHODS = ("weinberg-loo", "pendulum-d0", "pendulum", "pendulum-rv", "pendulum-turn", "pendulum-turn-rv", "pendulum-turn-pca",
@@ -111,25 +143,14 @@ PCA_WINDOW_STEPS = 2
 MAG_TIME_CONSTANT_S = 10.0
 MAG_MAX_NORM_DEVIATION_UT = 100.0
 MAG_MAX_DIP_DEVIATION_DEG = 6.0
-
-
-def rigid_align_2d(source_xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares R (2x2, det +1), t with target ~ R source + t (Umeyama 1991, c = 1).
-
-    Umeyama eq. (34)-(36) without scale: Sigma = (1/n) sum (y - mu_y)(x - mu_x)^T = U D V^T,
-    S = diag(1, det(U) det(V)), R = U S V^T, t = mu_y - R mu_x (eq. 41 with c = 1).
-    """
-    x = np.asarray(source_xy, dtype=float)
-    y = np.asarray(target_xy, dtype=float)
-    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 2 or len(x) < 2:
-        raise ValueError("rigid_align_2d needs two (n >= 2, 2) arrays of the same shape")
-    mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
-    sigma = (y - mu_y).T @ (x - mu_x) / len(x)  # eq. (38)
-    U, _, Vt = np.linalg.svd(sigma)
-    S = np.diag([1.0, np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0])  # eq. (39)
-    R = U @ S @ Vt  # eq. (40)
-    t = mu_y - R @ mu_x  # eq. (42), c = 1
-    return R, t
+# Session 6 (out/s6-pdrreal/SUMMARY.md).  A constant lag between the waypoint tap and the sensor
+# clock: waypoint times shifted by -1.0, -0.6, -0.4, -0.2, 0, 0.2, 0.4, 0.6, 1.0 s with (K, c)
+# refitted on the tune half; the tune half's mean error_pct is lowest at +0.6 s (3.19 vs 3.28 %)
+# but the held-out mean rises (4.09 vs 3.97 %): printed by ``main``, not used by the headline.
+WAYPOINT_LAG_S = 0.6
+# Noise floor of the metric (``waypoint_noise_bounds``, ``perfect_pdr_floor``): repetitions and seed.
+NOISE_FLOOR_REPS = 200  # (also perfect_pdr_floor's default)
+NOISE_FLOOR_SEED = 0
 
 
 def trace_files(data_dir: str | Path) -> list[Path]:
@@ -142,39 +163,6 @@ def trace_files(data_dir: str | Path) -> list[Path]:
 def tune_indices(n: int) -> np.ndarray:
     """Positions (in ``trace_files`` order) of the tuning half: the even ones."""
     return np.arange(0, n, 2)
-
-
-def _positions_at(t_track_ns: np.ndarray, p_track: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.interp(t_ns, t_track_ns, p_track[:, i]) for i in range(2)])
-
-
-def score_trace(track_t_ns: np.ndarray, track_xy: np.ndarray, waypoints_t_ns: np.ndarray, waypoints_xy: np.ndarray) -> dict:
-    """Align a PDR track to the waypoints and return the error figures of the module docstring.
-
-    ``pdr_distance_m`` is the track's own length between the first and last waypoint times (a
-    walk is longer than the straight chords between waypoints); ``error_pct_of_pdr_distance``
-    divides by it instead.  The headline ``error_pct`` uses the surveyed chords (conservative).
-    """
-    p = _positions_at(track_t_ns, track_xy, waypoints_t_ns)
-    inside = (track_t_ns > waypoints_t_ns[0]) & (track_t_ns < waypoints_t_ns[-1])
-    path = np.vstack([p[:1], track_xy[inside], p[-1:]])
-    pdr_distance = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
-    R, t = rigid_align_2d(p, waypoints_xy)
-    err = np.linalg.norm(p @ R.T + t - waypoints_xy, axis=1)
-    distance = float(np.sum(np.linalg.norm(np.diff(waypoints_xy, axis=0), axis=1)))
-    return {
-        "distance_m": distance,
-        "n_waypoints": int(len(waypoints_xy)),
-        "mean_error_m": float(err.mean()),
-        "rms_error_m": float(np.sqrt(np.mean(err**2))),
-        "max_error_m": float(err.max()),
-        "final_error_m": float(err[-1]),
-        "error_pct": 100.0 * float(err.mean()) / distance,
-        "final_error_pct": 100.0 * float(err[-1]) / distance,
-        "pdr_distance_m": pdr_distance,
-        "error_pct_of_pdr_distance": 100.0 * float(err.mean()) / pdr_distance if pdr_distance > 0 else float("nan"),
-        "rotation_deg": float(np.degrees(np.arctan2(R[1, 0], R[0, 0]))),
-    }
 
 
 @dataclass(frozen=True)
@@ -201,11 +189,16 @@ class _Walk:
         inside = (self.run.steps.t_ns > self.wp_t[0]) & (self.run.steps.t_ns <= self.wp_t[-1])
         return float(np.sum(self.feature[inside]))
 
-    def score(self, lengths_m: np.ndarray) -> dict:
+    def track_xy(self, lengths_m: np.ndarray) -> np.ndarray:
+        """(K + 1, 2) PDR positions at ``run.trajectory.t_ns`` (origin, then one row per step)."""
         from pdr.tracker import step_displacements
 
-        track = np.vstack([np.zeros((1, 2)), np.cumsum(step_displacements(lengths_m, self.run.log.heading_rad), axis=0)])
-        figures = score_trace(self.run.trajectory.t_ns, track, self.wp_t, self.wp_xy)
+        return np.vstack([np.zeros((1, 2)), np.cumsum(step_displacements(lengths_m, self.run.log.heading_rad), axis=0)])
+
+    def score(self, lengths_m: np.ndarray, waypoint_lag_s: float = 0.0) -> dict:
+        """``score_trace`` of the track; ``waypoint_lag_s`` shifts every waypoint time (the tap) later by that much."""
+        wp_t = self.wp_t + int(round(waypoint_lag_s * 1e9))
+        figures = score_trace(self.run.trajectory.t_ns, self.track_xy(lengths_m), wp_t, self.wp_xy)
         figures["n_steps"] = int(len(self.run.steps))
         return figures
 
@@ -243,15 +236,18 @@ def turn_lengths(walk: _Walk, k: float, coef_s_per_rad: float, config) -> np.nda
                    config.length.min_length_m, config.length.max_length_m)
 
 
-def fit_turn_model(walks: list[_Walk], config, start: tuple[float, float] = TURN_START) -> tuple[float, float]:
+def fit_turn_model(walks: list[_Walk], config, start: tuple[float, float] = TURN_START,
+                   waypoint_lag_s: float = 0.0) -> tuple[float, float]:
     """(K, c) of ``turn_lengths`` minimising the mean error_pct over ``walks`` (pass the tune half only).
 
-    Nelder-Mead (scipy) from ``start``; c is kept >= 0 by optimising over |c|.
+    Nelder-Mead (scipy) from ``start``; c is kept >= 0 by optimising over |c|.  ``waypoint_lag_s``
+    as in ``_Walk.score``.
     """
     from scipy.optimize import minimize
 
     def cost(theta: np.ndarray) -> float:
-        return float(np.mean([w.score(turn_lengths(w, theta[0], abs(theta[1]), config))["error_pct"] for w in walks]))
+        return float(np.mean([w.score(turn_lengths(w, theta[0], abs(theta[1]), config), waypoint_lag_s)["error_pct"]
+                              for w in walks]))
 
     res = minimize(cost, np.asarray(start, dtype=float), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-4})
     return float(res.x[0]), float(abs(res.x[1]))
@@ -329,7 +325,7 @@ def _oracle_scale(walk: _Walk, lengths: np.ndarray) -> tuple[dict, float]:
 
 
 def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_METHOD, calibration: str | None = None,
-                                config=None, fit_half: str = "tune") -> dict:
+                                config=None, fit_half: str = "tune", waypoint_lag_s: float = 0.0) -> dict:
     """PDR-only waypoint error (% of distance walked) per trace and the medians over traces.
 
     ``data_dir``: ../shared/data or ../shared/data/indoor-location-competition-20.  ``method``:
@@ -340,6 +336,9 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_
     carry ``split`` ("tune" or "test") and ``weinberg_k`` (the K used, whatever the model).
     ``fit_half="test"`` fits the turn methods' (K, c) on the TEST half instead (a cross-check of
     the model's form in the other direction, printed by ``main``; the headline is ``"tune"``).
+    ``waypoint_lag_s``: every waypoint time shifted later by this much before scoring (and
+    fitting): a constant lag between the tap and the sensor clock (session 6; 0 = the source's
+    clock, the headline).
     """
     from datasets.importers.indoor_competition import read_indoor_competition
     from pdr.length import fit_k
@@ -366,11 +365,12 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_
     c = config.length
 
     out: dict = {"traces": {}, "k_per_trace": {}, "method": method, "calibration": calibration or method}
+    lengths_by_name: dict[str, np.ndarray] = {}
     if method in TURN_METHODS:
         if fit_half not in ("tune", "test"):
             raise ValueError(f"fit_half must be 'tune' or 'test', got {fit_half!r}")
         fit_on = tune if fit_half == "tune" else ~tune
-        k_turn, c_turn = fit_turn_model([w for w, t in zip(walks, fit_on) if t], config)
+        k_turn, c_turn = fit_turn_model([w for w, t in zip(walks, fit_on) if t], config, waypoint_lag_s=waypoint_lag_s)
         out["fit_half"] = fit_half
         out["rotation_coef_s_per_rad"] = c_turn
     for i, walk in enumerate(walks):
@@ -394,13 +394,15 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_
         if method == "oracle-scale":
             figures, scale = _oracle_scale(walk, lengths)
             extra["oracle_scale"] = scale
+            lengths = scale * lengths
         else:
-            figures = walk.score(lengths)
+            figures = walk.score(lengths, waypoint_lag_s)
         figures.update(extra)
         figures["weinberg_k"] = float(k)
         figures["split"] = "tune" if tune[i] else "test"
         out["traces"][walk.name] = figures
         out["k_per_trace"][walk.name] = float(k)
+        lengths_by_name[walk.name] = lengths
     f_all = list(out["traces"].values())
     pct = np.array([f["error_pct"] for f in f_all])
     out["median_error_pct"] = float(np.median(pct))
@@ -410,6 +412,10 @@ def evaluate_indoor_competition(data_dir: str | Path, *, method: str = HEADLINE_
     out["max_error_pct"] = float(np.max(pct))
     out["median_error_pct_of_pdr_distance"] = float(np.median([f["error_pct_of_pdr_distance"] for f in f_all]))
     out["median_final_error_pct"] = float(np.median([f["final_error_pct"] for f in f_all]))
+    out["waypoint_lag_s"] = float(waypoint_lag_s)
+    out["segment_residuals_m"] = {w.name: segment_residuals(w.run.trajectory.t_ns, w.track_xy(lengths_by_name[w.name]), w.wp_t, w.wp_xy)
+                                  for w in walks}
+    out["waypoints_xy"] = {w.name: w.wp_xy for w in walks}
     return out
 
 
@@ -464,6 +470,49 @@ def format_cross_check(fit_tune: dict, fit_test: dict, baseline: dict) -> str:
     return "\n".join(lines)
 
 
+def _halves(result: dict) -> tuple[np.ndarray, np.ndarray]:
+    pct = np.array([f["error_pct"] for f in result["traces"].values()])
+    split = np.array([f["split"] for f in result["traces"].values()])
+    return pct[split == "tune"], pct[split == "test"]
+
+
+def noise_floor(result: dict, seed: int = NOISE_FLOOR_SEED, reps: int = NOISE_FLOOR_REPS) -> dict:
+    """``waypoint_noise_bounds`` of a result's segment residuals and ``perfect_pdr_floor`` at both bounds."""
+    bounds = waypoint_noise_bounds(result["segment_residuals_m"].values())
+    tune = np.array([f["split"] == "tune" for f in result["traces"].values()])
+    rng = np.random.default_rng(seed)
+    wps = list(result["waypoints_xy"].values())
+    return {"bounds": bounds, "floor_lower": perfect_pdr_floor(wps, bounds["lower_m"], rng, reps, tune),
+            "floor_upper": perfect_pdr_floor(wps, bounds["upper_m"], rng, reps, tune)}
+
+
+def format_noise_floor(result: dict, floor: dict) -> str:
+    """What a perfect PDR would score on these waypoints (``noise_floor``)."""
+    b = floor["bounds"]
+    lines = [f"Noise floor of the metric ({result['method']}'s {b['n_segments']} segment residuals r_j = aligned PDR "
+             f"displacement - waypoint chord, {b['n_pairs']} consecutive pairs):",
+             f"  mean r_j.r_j+1 {b['mean_lag1_product_m2']:+.3f} m^2, mean |r_j|^2 {b['mean_square_m2']:.3f} m^2 -> waypoint error "
+             f"sigma between {b['lower_m']:.2f} m (iid waypoint errors, uncorrelated PDR segment errors) and "
+             f"{b['upper_m']:.2f} m (every residual on the waypoints), per axis"]
+    for key, label in (("floor_lower", "lower"), ("floor_upper", "upper")):
+        f = floor[key]
+        lines.append(f"  a perfect PDR with sigma {f['sigma_m']:.2f} m ({label}): median {f['all_median_pct']:.2f} % "
+                     f"(5-95 % {f['all_median_p5_pct']:.2f}-{f['all_median_p95_pct']:.2f}; tune half {f['tune_median_pct']:.2f} %, "
+                     f"test half {f['test_median_pct']:.2f} %), {NOISE_FLOOR_REPS} seeded draws")
+    return "\n".join(lines)
+
+
+def format_lag(lagged: dict, baseline: dict) -> str:
+    """The headline with the waypoint times shifted by ``WAYPOINT_LAG_S`` (the tune half's choice) beside the headline."""
+    lt, ls = _halves(lagged)
+    bt, bs = _halves(baseline)
+    return (f"Waypoint lag {lagged['waypoint_lag_s']:+.1f} s (the tune half's choice, (K, c) refitted: K "
+            f"{lagged['traces'][next(iter(lagged['traces']))]['weinberg_k']:.3f}, c {lagged['rotation_coef_s_per_rad']:.3f} s/rad): "
+            f"median {lagged['median_error_pct']:.2f} % (tune half {lagged['tune_median_error_pct']:.2f} %, test half "
+            f"{lagged['test_median_error_pct']:.2f} %); means tune {lt.mean():.2f} / test {ls.mean():.2f} % against "
+            f"{bt.mean():.2f} / {bs.mean():.2f} % without the lag: worse held out, not used")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     default = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -476,6 +525,10 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(format_cross_check(results[HEADLINE_METHOD], evaluate_indoor_competition(data_dir, method=HEADLINE_METHOD, fit_half="test"),
                              results["pendulum"]))
+    print()
+    print(format_lag(evaluate_indoor_competition(data_dir, method=HEADLINE_METHOD, waypoint_lag_s=WAYPOINT_LAG_S),
+                     results[HEADLINE_METHOD]))
+    print(format_noise_floor(results[HEADLINE_METHOD], noise_floor(results[HEADLINE_METHOD])))
     return 0
 
 
