@@ -29,115 +29,47 @@ dpsi <- dpsi + s x the AHRS heading turned), first-order Gauss-Markov fix-bias s
 fixes' heading (``fix_heading_bias_sigma_rad``) and position (``fix_bias_sigma_m``; z = p + b + w,
 as fusion.eskf's FixBiasConfig; exact discretisation b <- exp(-dt / tau) b + w), the first fix's
 bias in the start covariance (``initial_state``), and a per-user start scale ``initial_scale``.
+
+Session 6: ``position_fix_consider_heading`` (opt-in): position fixes leave the heading states
+as they are (a Schmidt-Kalman consider update, ``fusion.pdr_model.update_position(consider=)``);
+with the fix noise measured on the tune walks (position floor 0.05 m, bias 0.1 m / 1 s; heading
+floor 0.03 rad, bias 0.04 rad / 3 s) and a smaller process noise (length 2 %, step heading 0.02
+rad, scale walk 0.001) on top of the handheld default it gives a consistent covariance (NEES
+1.77 averaged over paper-walk seeds 1-5), not the default: worse on two of the three held-out
+walks (out/s6-fusedyaw/SUMMARY.md).
+
+The pieces (session 6): ``fusion.pdr_config`` (``PdrFilterConfig``), ``fusion.pdr_model`` (the state
+layout, transition, Jacobian, start state, updates, ``apply_fix``), ``fusion.pdr_start`` (the PDR
+run from the first fix), ``fusion.pdr_knots`` (the output between knots); this module keeps the
+stateful ``PdrFilter``, the offline driver ``run_pdr_fused`` and re-exports the public names.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from filterpy.stats import mahalanobis
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from datasets.errors import ConfigError
-from datasets.frames import euler_ypr_from_matrix, wrap_angle_rad
 from datasets.records import ImuData, PoseMeasurement, Trajectory
+from fusion.pdr_config import PdrFilterConfig
+from fusion.pdr_knots import interpolate_knots
+from fusion.pdr_model import (PdrStep, StateLayout, apply_fix, fix_heading_offset, heading_states, initial_state,
+                              predict_step, state_layout, step_jacobian, tilt_error_rad, update_heading,
+                              update_position)
+from fusion.pdr_start import first_consistent_fix, pdr_steps_after, start_pdr
+
+__all__ = ["Z_BOB_SIGMA_M", "PdrFilterConfig", "PdrFixLog", "PdrFusedResult", "PdrStep", "PdrPose", "PdrFilter",
+           "StateLayout", "state_layout", "heading_states", "initial_state", "predict_step", "step_jacobian",
+           "update_position", "update_heading", "fix_heading_offset", "apply_fix", "tilt_error_rad",
+           "interpolate_knots", "pdr_steps_after", "start_pdr", "first_consistent_fix", "run_pdr_fused"]
 
 
 # The handheld phone's height bob between steps that the output's constant height does not
 # follow (a walking phone moves a few cm up and down per step); enters the output's z variance.
 Z_BOB_SIGMA_M = 0.02
-
-
-@dataclass(frozen=True)
-class PdrFilterConfig:
-    sigma_length_rel: float = 0.10  # per-step length error, relative
-    sigma_heading_step_rad: float = 0.05  # per-step heading noise
-    heading_walk_rad_per_sqrt_s: float = 0.01  # random walk of dpsi
-    scale_walk_per_sqrt_step: float = 0.003  # random walk of k
-    initial_sigma_heading_rad: float = 0.35  # around the first fix's yaw (or 0 without attitude)
-    initial_sigma_heading_position_only_rad: float = 1.5
-    initial_sigma_scale: float = 0.15
-    # the step scale k at the first fix: 1.0 = the PDR's own length model; a per-user value (the k
-    # the filter learnt against VLP on an earlier walk of the same user and phone) is an explicit
-    # input (``--config {"pdr_filter": {"initial_scale": ...}}``), never the simulator's truth
-    initial_scale: float = 1.0
-    fix_sigma_floor_m: float = 0.3  # added in quadrature to every fix's own sigma
-    gate_probability: float = 0.999
-    max_consecutive_rejections: int = 5
-    # a fix whose attitude tilts more than this from the AHRS (gravity) tilt is dropped before
-    # the position gate (a VLP pose with a wrong pitch / roll has a wrong position too);
-    # None = off (the default, so ``run_pdr_fused`` keeps its figures)
-    max_tilt_error_rad: float | None = None
-    # fixes with an attitude also update dpsi through their heading, z = psi_fix - psi_AHRS(t)
-    # (``update_heading``), with this sigma floor added in quadrature; None = off (the default)
-    fix_heading_sigma_floor_rad: float | None = None
-    # the output trajectory also passes through the state after each accepted fix (a knot at
-    # the fix's instant), not only through the step states; False = steps only (the default)
-    fix_knots: bool = False
-    # stop-aware motion model (``stop_aware_steps``): while the accelerometer is still (std of
-    # |a| over ``stop_window_s`` below ``stop_accel_std_max_m_s2``, no gyro condition: a walker
-    # turns on the spot while standing) the position holds and steps detected there are dropped;
-    # the ramp down into a stop, where PDR detects no step, is a leg of ``stop_decel_gain`` x
-    # (the last step's PDR speed) x (the time from that step to the stop) along its heading,
-    # at most one step long; False = off (the default)
-    stop_model: bool = False
-    stop_accel_std_max_m_s2: float = 0.1
-    stop_window_s: float = 0.5
-    stop_min_duration_s: float = 0.3
-    stop_decel_gain: float = 0.6
-    # the first step after a stop: None = its PDR length, placed between the stop's end and the
-    # step; a gain g = min(L, g L / T (t - b)) with T the period of the step after it
-    stop_accel_gain: float | None = None
-    stop_step_period_min_s: float = 0.3  # a step's period (time since the step before) clamped to
-    stop_step_period_max_s: float = 1.0  # [min, max] for its speed
-    # fixes update the state at their own instant (the next step split there, ``_replay_from``)
-    # rather than the state of the step before them; False = the step before (the default)
-    split_steps_at_fixes: bool = False
-    # a fifth state, the rate of dpsi (rad/s: the AHRS's yaw drift from a gyro z bias), with this
-    # random walk (rad/s per sqrt(s)) and initial sigma; None = no rate state (the default)
-    heading_rate_walk_rad_s_per_sqrt_s: float | None = None
-    initial_sigma_heading_rate_rad_s: float = 0.005
-    # time-correlated fix errors as first-order Gauss-Markov bias states (as fusion.eskf's
-    # FixBiasConfig): VLP fixes come in clusters of correlated solves (the same LEDs, the same
-    # shadow, the same stop), so a filter that treats them as white counts one error many times.
-    # A position bias b_p (2 states, x/y): z_p = p + b_p + w; a heading bias b_h (1 state):
-    # z_psi = dpsi + b_h + w; b <- exp(-dt / tau) b + noise (stationary 1-sigma as given).
-    # None = no such state (the default)
-    fix_bias_sigma_m: float | None = None
-    fix_bias_correlation_time_s: float = 2.0
-    fix_heading_bias_sigma_rad: float | None = None
-    fix_heading_bias_correlation_time_s: float = 2.0
-    # a state for the AHRS's yaw scale error (the gyro's scale factor: the AHRS heading error grows
-    # by s x the heading turned), dpsi <- dpsi + s x (the AHRS heading turned, ``PdrFilter._turn``),
-    # with this initial sigma (a constant, no walk); None = no such state (the default)
-    heading_scale_sigma: float | None = None
-    # output smoothed (``fixed_lag_smooth``): each knot from the data up to smoother_lag_s later
-    # (None: the whole recording, Rauch-Tung-Striebel); False = the causal filter (the default)
-    smoother: bool = False
-    smoother_lag_s: float | None = None
-
-    def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad", "stop_accel_gain", "smoother_lag_s",
-                        "heading_rate_walk_rad_s_per_sqrt_s", "fix_bias_sigma_m",
-                        "fix_heading_bias_sigma_rad", "heading_scale_sigma") and value is None:
-                continue
-            if name in ("fix_knots", "stop_model", "split_steps_at_fixes", "smoother"):
-                continue
-            if name == "max_consecutive_rejections":
-                if value < 1:
-                    raise ConfigError("PdrFilterConfig.max_consecutive_rejections must be >= 1")
-            elif not value > 0 and name != "gate_probability":
-                raise ConfigError(f"PdrFilterConfig.{name} must be > 0, got {value!r}")
-        if not 0 < self.gate_probability < 1:
-            raise ConfigError("PdrFilterConfig.gate_probability must lie in (0, 1)")
-        if not self.stop_step_period_min_s <= self.stop_step_period_max_s:
-            raise ConfigError("PdrFilterConfig.stop_step_period_min_s must not exceed stop_step_period_max_s")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -161,168 +93,6 @@ class PdrFusedResult:
     @property
     def n_rejected(self) -> int:
         return sum(1 for log in self.logs if not log.accepted)
-
-
-def tilt_error_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Angle between the up directions R_a^T e_z and R_b^T e_z in the body frame (the tilt
-    part of the rotation error; blind to yaw)."""
-    ua, ub = np.asarray(R_a, float)[2], np.asarray(R_b, float)[2]
-    return float(np.arccos(np.clip(np.dot(ua, ub) / (np.linalg.norm(ua) * np.linalg.norm(ub)), -1.0, 1.0)))
-
-
-def _u(psi: float) -> np.ndarray:
-    return np.array([-np.sin(psi), np.cos(psi)])
-
-
-@dataclass(frozen=True)
-class StateLayout:
-    """Where the optional states sit in x = [p_x, p_y, dpsi, k, (rate), (s), (b_h), (b_px, b_py)]."""
-
-    n: int
-    rate: int | None = None  # the rate of dpsi (rad/s)
-    turn_scale: int | None = None  # the AHRS yaw scale error (dpsi per rad turned)
-    heading_bias: int | None = None  # the fixes' heading bias b_h (rad)
-    position_bias: int | None = None  # the first of the fixes' position bias b_p (m, x then y)
-
-
-def state_layout(config: PdrFilterConfig, n: int | None = None) -> StateLayout:
-    """The layout of ``config``'s state; ``n`` (a state's length) not matching it: the layout of
-    a state without bias states (a fifth entry is the rate), for callers that pass the state alone."""
-    i, rate, ts, hb, pb = 4, None, None, None, None
-    if config is not None and config.heading_rate_walk_rad_s_per_sqrt_s is not None:
-        rate, i = i, i + 1
-    if config is not None and config.heading_scale_sigma is not None:
-        ts, i = i, i + 1
-    if config is not None and config.fix_heading_bias_sigma_rad is not None:
-        hb, i = i, i + 1
-    if config is not None and config.fix_bias_sigma_m is not None:
-        pb, i = i, i + 2
-    if n is not None and n != i:
-        return StateLayout(n, 4 if n > 4 else None)
-    return StateLayout(i, rate, ts, hb, pb)
-
-
-def _gauss_markov(config: PdrFilterConfig, lay: StateLayout, dt_s: float) -> list[tuple[int, float, float]]:
-    """(index, phi, q) per bias state over dt_s: b <- phi b + w, phi = exp(-dt / tau), var(w) =
-    sigma^2 (1 - phi^2) (first-order Gauss-Markov, exact discretisation)."""
-    out = []
-    dt = max(float(dt_s), 0.0)
-    if lay.heading_bias is not None:
-        phi = float(np.exp(-dt / config.fix_heading_bias_correlation_time_s))
-        out.append((lay.heading_bias, phi, config.fix_heading_bias_sigma_rad**2 * (1.0 - phi**2)))
-    if lay.position_bias is not None:
-        phi = float(np.exp(-dt / config.fix_bias_correlation_time_s))
-        for j in (0, 1):
-            out.append((lay.position_bias + j, phi, config.fix_bias_sigma_m**2 * (1.0 - phi**2)))
-    return out
-
-
-def initial_state(first: PoseMeasurement, config: PdrFilterConfig, sigma_heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """The state at the first fix: its position, dpsi 0 (the AHRS yaw is set from that fix), k =
-    ``initial_scale``, rate 0; the bias states 0 with their stationary variance, and since the
-    first fix carries its biases, p = z0 - b_p - w and dpsi = -b_h - w: cov(p, b_p) = -sigma^2
-    (as fusion.eskf.initial_state) and cov(dpsi, b_h) = -sigma_h^2."""
-    lay = state_layout(config)
-    x = np.zeros(lay.n)
-    x[:2], x[3] = np.asarray(first.p_m, float)[:2], config.initial_scale
-    P = np.zeros((lay.n, lay.n))
-    P[:2, :2] = first.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
-    P[2, 2], P[3, 3] = sigma_heading_rad**2, config.initial_sigma_scale**2
-    if lay.rate is not None:
-        P[lay.rate, lay.rate] = config.initial_sigma_heading_rate_rad_s**2
-    if lay.turn_scale is not None:
-        P[lay.turn_scale, lay.turn_scale] = config.heading_scale_sigma**2
-    if lay.heading_bias is not None:
-        v = config.fix_heading_bias_sigma_rad**2
-        h = lay.heading_bias
-        P[h, h], P[2, 2] = v, max(P[2, 2], v)
-        P[2, h] = P[h, 2] = -v
-    if lay.position_bias is not None:
-        v = config.fix_bias_sigma_m**2
-        for j in (0, 1):
-            b = lay.position_bias + j
-            P[b, b] = v
-            P[j, j] += v
-            P[j, b] = P[b, j] = -v
-    return x, P
-
-
-def predict_step(x: np.ndarray, P: np.ndarray, length_m: float, heading_rad: float, dt_s: float,
-                 config: PdrFilterConfig, fraction: float = 1.0, turn_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """One step of the motion model (pure): returns the predicted (x, P).  ``fraction`` in
-    (0, 1]: only that part of the step (displacement f k L u, position and scale noise f times
-    a whole step's, so the parts of a step split at fixes add up to the whole step's noise);
-    ``turn_rad``: the AHRS heading turned over this (part of the) step, for the scale state."""
-    f = float(fraction)
-    psi = heading_rad + x[2]
-    u, n = _u(psi), np.array([-np.cos(psi), -np.sin(psi)])  # n = du/dpsi
-    step = x[3] * length_m
-    x_new = x.copy()
-    x_new[:2] = x[:2] + f * step * u
-    lay = state_layout(config, len(x))
-    F = step_jacobian(x, length_m, heading_rad, f, dt_s, config, turn_rad)
-    sigma_l = config.sigma_length_rel * step
-    Q = np.zeros((len(x), len(x)))
-    if lay.rate is not None:  # dpsi drifts at the rate x[rate] (random walk)
-        x_new[2] = x[2] + x[lay.rate] * max(dt_s, 0.0)
-        Q[lay.rate, lay.rate] = config.heading_rate_walk_rad_s_per_sqrt_s**2 * max(dt_s, 0.0)
-    if lay.turn_scale is not None:  # the AHRS yaw error grows with the heading turned
-        x_new[2] = x_new[2] + x[lay.turn_scale] * float(turn_rad)
-    for b, phi, q in _gauss_markov(config, lay, dt_s):  # fix biases decay (Gauss-Markov)
-        x_new[b] = phi * x[b]
-        Q[b, b] = q
-    Q[:2, :2] = f * (sigma_l**2 * np.outer(u, u) + (step * config.sigma_heading_step_rad) ** 2 * np.outer(n, n))
-    Q[2, 2] = config.heading_walk_rad_per_sqrt_s**2 * max(dt_s, 0.0)
-    Q[3, 3] = f * config.scale_walk_per_sqrt_step**2
-    P_new = F @ P @ F.T + Q
-    return x_new, 0.5 * (P_new + P_new.T)
-
-
-def step_jacobian(x: np.ndarray, length_m: float, heading_rad: float, fraction: float = 1.0,
-                  dt_s: float = 0.0, config: PdrFilterConfig | None = None, turn_rad: float = 0.0) -> np.ndarray:
-    """F = d(x after the step) / dx of ``predict_step`` (4 x 4, 5 x 5 with the rate state, more
-    with ``config``'s bias states: ``state_layout``)."""
-    psi = heading_rad + x[2]
-    F = np.eye(len(x))
-    lay = state_layout(config, len(x))
-    if lay.rate is not None:
-        F[2, lay.rate] = max(dt_s, 0.0)
-    if lay.turn_scale is not None:
-        F[2, lay.turn_scale] = float(turn_rad)
-    if config is not None:
-        for b, phi, _ in _gauss_markov(config, lay, dt_s):
-            F[b, b] = phi
-    F[:2, 2] = fraction * x[3] * length_m * np.array([-np.cos(psi), -np.sin(psi)])
-    F[:2, 3] = fraction * length_m * _u(psi)
-    return F
-
-
-def update_position(x: np.ndarray, P: np.ndarray, z_xy: np.ndarray, R: np.ndarray,
-                    threshold: float, bias_index: int | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """Gated position update (pure, Joseph form): (x, P, nis, accepted); ``bias_index``: the
-    fixes' position bias at x[i:i+2] (z = p + b_p + w)."""
-    H = np.zeros((2, len(x)))
-    H[:, :2] = np.eye(2)
-    if bias_index is not None:
-        H[:, bias_index:bias_index + 2] = np.eye(2)
-    y = z_xy - H @ x
-    S = H @ P @ H.T + R
-    nis = float(mahalanobis(y, np.zeros(2), S) ** 2)  # filterpy takes the covariance itself
-    if nis > threshold:
-        return x, P, nis, False
-    K = P @ H.T @ np.linalg.inv(S)
-    I_KH = np.eye(len(x)) - K @ H
-    P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
-    return x + K @ y, 0.5 * (P_new + P_new.T), nis, True
-
-
-@dataclass(frozen=True)
-class PdrStep:
-    """One detected step for ``PdrFilter.predict``: its instant, PDR length and heading."""
-
-    t_ns: int
-    length_m: float
-    heading_rad: float  # walking direction, (-sin, cos) convention of pdr.heading
 
 
 @dataclass(frozen=True)
@@ -670,118 +440,6 @@ class PdrFilter:
         return Trajectory(name, t_imu, p, q_xyzw[:, [3, 0, 1, 2]], cov_p)
 
 
-def interpolate_knots(t_ns, t0_ns: int, knot_t_ns: np.ndarray, knot_x: np.ndarray,
-                      knot_P: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """The output between knots (pure): (p_xy (M, 2), dpsi (M,), cov_xy (M, 2, 2) or None) at the
-    instants ``t_ns`` (M,), linear in time through the knots (``knot_t_ns`` increasing (K,),
-    ``knot_x`` (K, >= 3) states, ``knot_P`` (K, >= 2, >= 2) covariances whose horizontal blocks
-    are interpolated elementwise: a convex combination, so positive definite), clamped outside
-    them (``np.interp``).  Times are float nanoseconds relative to ``t0_ns``, so the offline
-    output (``PdrFilter._trajectory``) and the live delayed one (``tools.live.pdr_output``) give
-    the same numbers from the same knots."""
-    tt = (np.asarray(t_ns, dtype=np.int64) - t0_ns).astype(float)
-    kt = (np.asarray(knot_t_ns, dtype=np.int64) - t0_ns).astype(float)
-    xy = np.column_stack([np.interp(tt, kt, knot_x[:, 0]), np.interp(tt, kt, knot_x[:, 1])])
-    dpsi = np.interp(tt, kt, knot_x[:, 2])
-    cov = None
-    if knot_P is not None:
-        cov = np.empty((len(tt), 2, 2))
-        for a, b in ((0, 0), (0, 1), (1, 1)):
-            cov[:, a, b] = cov[:, b, a] = np.interp(tt, kt, knot_P[:, a, b])
-    return xy, dpsi, cov
-
-
-def pdr_steps_after(log, t_ns: int) -> list[PdrStep]:
-    """The steps of a ``pdr.tracker.StepLog`` strictly after ``t_ns`` as ``PdrStep``s."""
-    step_t = np.asarray(log.t_ns, dtype=np.int64)
-    keep = np.nonzero(step_t > int(t_ns))[0]
-    return [PdrStep(int(step_t[i]), float(log.length_m[i]), float(log.heading_rad[i])) for i in keep]
-
-
-def start_pdr(imu: ImuData, first: PoseMeasurement, pdr_config=None, *, first_run=None):
-    """``pdr.tracker.run_pdr`` started at the first fix: its position, and its heading AT THE
-    FIX'S INSTANT when it has an attitude (else 0 at the start).
-
-    ``run_pdr`` sets the yaw of the AHRS at the first IMU sample; the walker may have turned
-    before the first fix (a fix 7 s into a walk, after a lane's end: the heading was then
-    180 deg off).  The AHRS is equivariant under a rotation about world z (gyro integration
-    R_k+1 = R_k Exp(w dt) and the gravity feedback through R^T e_z both commute with it), so a
-    second run with the start yaw shifted by the heading error at the fix's instant is the run
-    started at that heading; without a turn the first run is kept as it is.  ``first_run``: that
-    first run, ``run_pdr(imu, first.p_m, yaw0, pdr_config)``, when the caller has it already (the
-    AHRS is then not integrated again)."""
-    from pdr.config import PdrConfig
-    from pdr.heading import heading_from_attitude
-    from pdr.tracker import run_pdr
-
-    has_attitude = first.R_world_from_body is not None
-    yaw0 = float(euler_ypr_from_matrix(first.R_world_from_body)[0]) if has_attitude else 0.0
-    pdr = run_pdr(imu, first.p_m, yaw0, pdr_config) if first_run is None else first_run
-    if not has_attitude or pdr.attitude is None or not len(pdr.attitude.t_ns):
-        return pdr
-    axis = (pdr_config or PdrConfig()).right_axis_body
-    att = pdr.attitude
-    i = int(np.clip(np.searchsorted(att.t_ns, int(first.t_ns)), 0, len(att.t_ns) - 1))
-    R_i = Rotation.from_quat(att.q_wxyz[i][[1, 2, 3, 0]]).as_matrix()
-    delta = float(wrap_angle_rad(heading_from_attitude(first.R_world_from_body, axis) - heading_from_attitude(R_i, axis)))
-    if abs(delta) <= np.radians(5.0):
-        return pdr
-    return run_pdr(imu, first.p_m, yaw0 + delta, pdr_config)
-
-
-def first_consistent_fix(imu: ImuData, fixes: Sequence[PoseMeasurement], max_tilt_error_rad: float,
-                         pdr_config=None, attitude=None) -> int:
-    """Index of the first fix whose tilt agrees with the AHRS (``tilt_error_rad``; fixes
-    without attitude agree); the last index when none does.  ``attitude``: the AHRS run to
-    compare with (default: ``pdr.tracker.run_pdr`` from yaw 0: the tilt does not depend on it)."""
-    if attitude is None:
-        from pdr.tracker import run_pdr
-
-        attitude = run_pdr(imu, np.zeros(3), 0.0, pdr_config).attitude
-    for i, f in enumerate(fixes):
-        if f.R_world_from_body is None:
-            return i
-        j = int(np.clip(np.searchsorted(attitude.t_ns, int(f.t_ns)), 0, len(attitude.t_ns) - 1))
-        R = Rotation.from_quat(attitude.q_wxyz[j][[1, 2, 3, 0]]).as_matrix()
-        if tilt_error_rad(f.R_world_from_body, R) <= max_tilt_error_rad:
-            return i
-    return len(fixes) - 1
-
-
-def update_heading(x: np.ndarray, P: np.ndarray, z_rad: float, r_rad2: float,
-                   threshold: float, bias_index: int | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """Gated scalar update of the heading offset dpsi = x[2] by a measured offset ``z_rad``
-    (wrapped innovation, Joseph form): (x, P, nis, accepted); ``bias_index``: the fixes'
-    heading bias at x[i] (z = dpsi + b_h + w)."""
-    h = np.zeros(len(x))
-    h[2] = 1.0
-    if bias_index is not None:
-        h[bias_index] = 1.0
-    y = float(wrap_angle_rad(z_rad - h @ x))
-    S = float(h @ P @ h + r_rad2)
-    nis = y * y / S
-    if nis > threshold:
-        return x, P, nis, False
-    K = P @ h / S
-    I_KH = np.eye(len(x)) - np.outer(K, h)
-    P_new = I_KH @ P @ I_KH.T + r_rad2 * np.outer(K, K)
-    return x + K * y, 0.5 * (P_new + P_new.T), nis, True
-
-
-def fix_heading_offset(fix: PoseMeasurement, R_ahrs: np.ndarray, right_axis_body=(1.0, 0.0, 0.0)) -> tuple[float, float]:
-    """(z, var): the fix's heading minus the AHRS heading (pdr.heading convention) and the
-    fix's variance of a rotation about world z (the body-frame attitude block of its (6, 6)
-    covariance along u = R^T e_z)."""
-    from pdr.heading import heading_from_attitude
-
-    R = np.asarray(fix.R_world_from_body, float)
-    z = float(wrap_angle_rad(heading_from_attitude(R, right_axis_body) - heading_from_attitude(R_ahrs, right_axis_body)))
-    u = R[2]  # world z in the body frame
-    C = np.asarray(fix.cov, float)
-    var = float(u @ C[3:6, 3:6] @ u) if C.shape == (6, 6) else 0.0
-    return z, var if np.isfinite(var) else 1e6
-
-
 def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=None,
                   config: PdrFilterConfig = PdrFilterConfig(), *, with_smoothed: bool = False,
                   pdr_run=None) -> PdrFusedResult:
@@ -817,49 +475,3 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
         filt.update(fixes[fi])
         fi += 1
     return filt.result(imu.t_ns, with_smoothed=with_smoothed)
-
-
-def apply_fix(x: np.ndarray, P: np.ndarray, rejections: int, fix: PoseMeasurement, R_ahrs: np.ndarray | None,
-              config: PdrFilterConfig, threshold: float, threshold_heading: float,
-              sigma_heading_rad: float) -> tuple[np.ndarray, np.ndarray, int, str, float]:
-    """One fix on the state (x, P) after ``rejections`` consecutive gated fixes: the optional tilt
-    test against the AHRS attitude ``R_ahrs`` (``tilt_error_rad``; a dropped fix is not a
-    rejection), the gated position update (``update_position``, the fix's covariance plus
-    ``fix_sigma_floor_m``), the optional heading update (``fix_heading_offset`` /
-    ``update_heading``) and, after ``max_consecutive_rejections``, re-anchoring at the fix with
-    the heading variance raised to ``sigma_heading_rad``.  ``R_ahrs`` None (or a position-only
-    fix) skips both optional parts.  Returns (x, P, rejections, decision, NIS) with decision
-    "accepted" | "gated" | "reanchor" | "tilt"."""
-    has_att = fix.R_world_from_body is not None and R_ahrs is not None
-    if (config.max_tilt_error_rad is not None and has_att
-            and tilt_error_rad(fix.R_world_from_body, R_ahrs) > config.max_tilt_error_rad):
-        return x, P, rejections, "tilt", float("nan")
-    lay = state_layout(config, len(x))
-    R = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
-    x_new, P_new, nis, ok = update_position(x, P, fix.p_m[:2], R, threshold, lay.position_bias)
-    if ok:
-        if config.fix_heading_sigma_floor_rad is not None and has_att:
-            z, var = fix_heading_offset(fix, R_ahrs)
-            x_new, P_new, _, _ = update_heading(x_new, P_new, z, var + config.fix_heading_sigma_floor_rad**2,
-                                                threshold_heading, lay.heading_bias)
-        return x_new, P_new, 0, "accepted", nis
-    if rejections + 1 >= config.max_consecutive_rejections:
-        x = x.copy()
-        x[:2] = fix.p_m[:2]
-        P = P.copy()
-        P[:2, :] = 0.0
-        P[:, :2] = 0.0
-        P[:2, :2] = R
-        P[2, 2] = max(P[2, 2], sigma_heading_rad**2)
-        if lay.position_bias is not None:  # anchored on a fix with an unknown bias (initial_state)
-            v = config.fix_bias_sigma_m**2
-            for j in (0, 1):
-                b = lay.position_bias + j
-                x[b] = 0.0
-                P[b, :] = 0.0
-                P[:, b] = 0.0
-                P[b, b] = v
-                P[j, j] += v
-                P[j, b] = P[b, j] = -v
-        return x, P, 0, "reanchor", nis
-    return x, P, rejections + 1, "gated", nis
