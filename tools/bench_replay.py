@@ -11,6 +11,9 @@ Figures (``refrec bench`` pins the process to one core first and says whether it
 - ``walk_s_per_wall_s``: seconds of walk per wall second, median of ``RUNS`` replays in one
   process after the imports (target >= 10); ``..._per_cpu_s`` the same over the process CPU
   time (on a shared machine other processes' time inflates the wall figure, not the CPU one);
+  ``walk_s_per_min_cpu_s`` over the least CPU time of the warm runs (``runs_cpu_s``: each run's;
+  a loaded machine inflates CPU time too, through the caches and memory it shares with the other
+  processes, and the least of several runs varies least between runs of the same code);
   ``first_run_...`` the first replay of the process; ``imports_s`` the one-off import time a
   fresh ``refrec replay`` pays before its first frame (not in the figures above).
 - the median run's breakdown in wall seconds: ``read_s`` (CSV and YAML), ``decode_s`` (PNG),
@@ -121,6 +124,8 @@ def bench() -> dict:
         "load_avg_1min": None if load_before is None else [round(load_before, 2), round(os.getloadavg()[0], 2)],
         "walk_s_per_wall_s": duration / median["wall_s"],
         "walk_s_per_cpu_s": duration / statistics.median(r["cpu_s"] for r in warm),
+        "walk_s_per_min_cpu_s": duration / min(r["cpu_s"] for r in warm),
+        "runs_cpu_s": [round(r["cpu_s"], 3) for r in warm],
         "runs_walk_s_per_wall_s": [round(duration / r["wall_s"], 3) for r in warm],
         "first_run_walk_s_per_wall_s": duration / first["wall_s"],
         "imports_s": imports_s,

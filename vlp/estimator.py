@@ -41,7 +41,7 @@ from .ranging import LedModel, inflate_sigma, models_from_calibration, nominal_l
 from .synthetic import pose_from_ypr_deg
 from .spectrum import (AmplitudeCorrection, SlidingDft, SlidingTimedDft, _timing_offset_one, amplitude_noise,
                        amplitudes, corrected_window_spectrum, led_bins_checked, envelope_timing_offsets, noise_bins_for,
-                       window_end_indices, window_spectra)
+                       oldest_first, window_end_indices, window_spectra)
 
 
 @dataclass(frozen=True)
@@ -367,7 +367,7 @@ class VlpEstimator:
         N = self.config.window_frames
         xs, _ = self._sdft.window()
         k = self._sdft.count % N
-        t_nom = np.roll((self._t - self._t0_ns) * 1e-9, -k)  # the stamps, oldest first
+        t_nom = oldest_first((self._t - self._t0_ns) * 1e-9, k)  # the stamps, oldest first
         d = envelope_timing_offsets(xs, t_nom, self._freqs, rounds=self.config.timing_rounds,
                                     max_offset_s=self.config.max_timing_offset_s,
                                     prior_sigma_s=self.config.timing_prior_s)

@@ -30,6 +30,33 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from datasets.errors import ConfigError
 
+try:  # numpy's LAPACK gufuncs behind linalg.lstsq / qr / solve (``envelope_timing_offsets``)
+    from numpy.linalg import _umath_linalg
+except ImportError:  # pragma: no cover - other numpy builds: the public functions
+    _umath_linalg = None
+
+
+def _lstsq(A: np.ndarray, b: np.ndarray, rcond: float) -> np.ndarray:
+    """``np.linalg.lstsq(A, b, rcond)[0]`` for finite 2-D float arrays, without the wrapper."""
+    if _umath_linalg is None:
+        return np.linalg.lstsq(A, b, rcond=rcond)[0]
+    return _umath_linalg.lstsq(A, b, rcond, signature="ddd->ddid")[0]
+
+
+def _q_reduced(A: np.ndarray) -> np.ndarray:
+    """``np.linalg.qr(A)[0]`` (reduced Q) for a finite 2-D float array, without the wrapper."""
+    if _umath_linalg is None:
+        return np.linalg.qr(A)[0]
+    a = A.copy()  # (factored in place)
+    return _umath_linalg.qr_reduced(a, _umath_linalg.qr_r_raw(a, signature="d->d"), signature="dd->d")
+
+
+def _solve1(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(M, b)`` for a finite square M and a vector b, without the wrapper."""
+    if _umath_linalg is None:
+        return np.linalg.solve(M, b)
+    return _umath_linalg.solve1(M, b, signature="dd->d")
+
 
 def aliased_frequency_hz(frequency_hz: np.ndarray | float, frame_rate_hz: float) -> np.ndarray:
     """f folded into [0, f_c / 2] by sampling at f_c."""
@@ -150,6 +177,12 @@ def phases(spectrum_leds: np.ndarray) -> np.ndarray:
     return np.angle(spectrum_leds)
 
 
+def oldest_first(ring: np.ndarray, k: int) -> np.ndarray:
+    """A ring buffer's rows from slot ``k`` (the oldest) on: ``np.roll(ring, -k, axis=0)``
+    without its per-call overhead (a new array either way)."""
+    return np.concatenate((ring[k:], ring[:k]))
+
+
 class _FrameWindow:
     """Fill state shared by the sliding spectra: ``n_window`` frames, ``_count`` pushed so far."""
 
@@ -187,8 +220,7 @@ class SlidingDft(_FrameWindow):
 
     def window(self) -> np.ndarray:
         """(N, P) intensities of the current window, oldest first."""
-        k = self._count % self.n_window
-        return np.roll(self._ring, -k, axis=0)
+        return oldest_first(self._ring, self._count % self.n_window)
 
     def push(self, x: np.ndarray) -> None:
         x = np.asarray(x, dtype=float)
@@ -286,45 +318,59 @@ def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.n
     Why: a walking phone's POI slides ~1 m per window, its DC level drifts by several LED
     amplitudes and its amplitudes change by tens of percent; the streaming estimate compares
     each new frame, at the window's edge, with the window's mean level and mean tones, and
-    reads the difference as a timing offset (paper-walk: 0.8 ms rms against 0.22 ms true)."""
+    reads the difference as a timing offset (paper-walk: 0.8 ms rms against 0.22 ms true).
+
+    Speed (issue 6; this runs at every solve of the tracker): numpy's LAPACK gufuncs behind
+    ``lstsq``, ``qr`` and ``solve`` are called without their wrappers' per-call checks (the
+    input is checked finite once), and the design, the tone derivative and the normal matrix are
+    the same operations on the same array layouts: the offsets are bit-identical to the plain
+    formulation's (tests/test_vlp_spectrum_envelope.py) at 0.71-0.78x its CPU time.  Bit for bit,
+    because rounding differences are not harmless here: a QR / Cholesky version, 0.3x the CPU and
+    offsets equal to 5e-14 s, moved the demo walk's VLP fixes by up to 3e-9 m (a POI's floor fit
+    can change basin on a rounding difference; session 6, issue 6)."""
     x = np.asarray(x, float)
     t = np.asarray(t_s, float)
     w = 2.0 * np.pi * np.asarray(frequencies_hz, float)
+    if not (np.isfinite(x).all() and np.isfinite(t).all()):
+        raise np.linalg.LinAlgError("envelope timing fit: non-finite POI intensities or instants")
     k = len(w)
-    delta = np.zeros(len(t))
+    n = len(t)
+    o = poly_order + 1
+    powers = np.arange(o)
+    rcond = np.finfo(float).eps * max(n, o + 4 * k)  # numpy lstsq's default cut-off
+    eye = np.eye(n)
+    delta = np.zeros(n)
     for _ in range(max(int(rounds), 1)):
         tau = t + delta
-        span = max(float(np.ptp(tau)), 1e-9)
-        s = (tau - tau.mean()) / span
-        ph = np.outer(tau, w)
+        span = max(float(tau.max() - tau.min()), 1e-9)  # (np.ptp)
+        s = (tau - np.add.reduce(tau) / n) / span  # (tau.mean())
+        ph = np.multiply(tau[:, None], w)  # (np.outer)
         c, sn = np.cos(ph), np.sin(ph)
-        A = np.concatenate([s[:, None] ** np.arange(poly_order + 1), c, sn, s[:, None] * c, s[:, None] * sn], axis=1)
-        coef, *_ = np.linalg.lstsq(A, x, rcond=None)
-        o = poly_order + 1
+        sc = s[:, None]
+        A = np.concatenate([sc ** powers, c, sn, sc * c, sc * sn], axis=1)
+        coef = _lstsq(A, x, rcond)  # = np.linalg.lstsq(A, x, rcond=None)[0]
         a, b, da, db = coef[o:o + k], coef[o + k:o + 2 * k], coef[o + 2 * k:o + 3 * k], coef[o + 3 * k:o + 4 * k]
         res = x - A @ coef  # (N, P)
         # d x_n / d tau_n of the tones (the envelopes' and the level's slopes are ~1/span, negligible
         # against w_k and left out): sum_k w_k [-(a + a' s) sin + (b + b' s) cos]
-        wa, wb = w[:, None] * a, w[:, None] * b
-        wda, wdb = w[:, None] * da, w[:, None] * db
-        d = -(sn @ wa + (s[:, None] * sn) @ wda) + (c @ wb + (s[:, None] * c) @ wdb)  # (N, P)
+        wc = w[:, None]
+        d = -(sn @ (wc * a) + (sc * sn) @ (wc * da)) + (c @ (wc * b) + (sc * c) @ (wc * db))  # (N, P)
         # Gauss-Newton on the offsets with the coefficients projected out (variable projection):
         # every POI shares the design A, so with H its hat matrix the normal matrix is
         # (sum_p d_p d_p^T) o (I - H) (Hadamard) and the right side sum_p d_p o r_p.
-        Qa, _ = np.linalg.qr(A)
-        M = (d @ d.T) * (np.eye(len(t)) - Qa @ Qa.T)
-        rhs = np.sum(d * res, axis=1)
-        n = len(t)
+        Qa = _q_reduced(A)
+        M = (d @ d.T) * (eye - Qa @ Qa.T)
+        rhs = np.add.reduce(d * res, axis=1)
         if prior_sigma_s is None:
             ridge = 1e-9 * float(np.trace(M)) / n + 1e-300
-            step = np.linalg.solve(M + ridge * np.eye(n) + (float(np.trace(M)) / n ** 2) * np.ones((n, n)), rhs)
+            step = _solve1(M + ridge * eye + (float(np.trace(M)) / n ** 2) * np.ones((n, n)), rhs)
         else:  # MAP with delta ~ N(0, prior^2) and the residual variance the fit leaves (model error included)
-            var_r = float(np.sum(res * res)) / max(res.size - A.shape[1] * res.shape[1] - n, 1)
+            var_r = float(np.add.reduce((res * res).ravel())) / max(res.size - A.shape[1] * res.shape[1] - n, 1)
             lam = var_r / prior_sigma_s ** 2
-            step = np.linalg.solve(M + lam * np.eye(n), rhs - lam * delta)
+            step = _solve1(M + lam * eye, rhs - lam * delta)
         delta = delta + step
-        delta -= delta.mean()
-        delta = np.clip(delta, -max_offset_s, max_offset_s)
+        delta -= np.add.reduce(delta) / n
+        delta = np.minimum(np.maximum(delta, -max_offset_s), max_offset_s)  # (np.clip)
     return delta
 
 
@@ -422,7 +468,7 @@ class SlidingTimedDft(_FrameWindow):
     def window(self) -> tuple[np.ndarray, np.ndarray]:
         """((N, P) intensities, (N,) instants) oldest first."""
         k = self._count % self.n_window
-        return np.roll(self._ring, -k, axis=0), np.roll(self._tau, -k)
+        return oldest_first(self._ring, k), oldest_first(self._tau, k)
 
     def mean(self) -> np.ndarray:
         n = max(min(self._count, self.n_window), 1)
@@ -453,7 +499,8 @@ class SlidingTimedDft(_FrameWindow):
     def retime(self, tau_s: np.ndarray) -> None:
         """Replace the instants of the frames in the window (oldest first) and re-sum."""
         k = self._count % self.n_window
-        self._tau = np.roll(np.asarray(tau_s, float), k)
+        tau = np.asarray(tau_s, float)
+        self._tau = oldest_first(tau, len(tau) - k)  # (slot order: the inverse rotation)
         self._rows[:] = _design(self._tau, self._w)
         self._G = self._rows.T @ self._buf
         self._B = None

@@ -243,7 +243,10 @@ class TimedObserver:
 
     def __getattr__(self, name: str) -> Any:
         attr = getattr(self.inner, name)
-        if not callable(attr) or not (name.startswith("on_") or name == "close"):
+        if not callable(attr):
+            return attr
+        if not (name.startswith("on_") or name == "close"):
+            self.__dict__[name] = attr  # (a method of the inner observer: looked up once)
             return attr
 
         def timed(*args: Any, **kwargs: Any) -> Any:
@@ -254,6 +257,7 @@ class TimedObserver:
                 self.seconds += time.perf_counter() - start
                 self.cpu_seconds += time.process_time() - cpu
 
+        self.__dict__[name] = timed  # built once per hook, not per call (a replay calls some per frame)
         return timed
 
 

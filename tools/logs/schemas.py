@@ -532,5 +532,36 @@ def schema(name: str) -> dict[str, Any]:
 def schema_bytes(name: str) -> bytes:
     """Registered schema data; Foxglove's in its files' layout (``JSON.stringify(s, null, 2)`` + newline)."""
     if name.startswith("foxglove."):
-        return (json.dumps(schema(name), indent=2, ensure_ascii=False) + "\n").encode("utf-8")
-    return json.dumps(schema(name), indent=2).encode("utf-8")
+        return _indented(schema(name), ascii_only=False) + b"\n"
+    return _indented(schema(name), ascii_only=True)
+
+
+def _indented(value: Any, *, ascii_only: bool) -> bytes:
+    """``json.dumps(value, indent=2, ensure_ascii=ascii_only)`` as UTF-8 bytes.  orjson's
+    ``OPT_INDENT_2`` writes the same bytes for these schemas (strings, ints, bools, lists and
+    dicts: tests/test_logs_schema_bytes.py) about 50x faster than the pure-Python indenting
+    encoder (2 ms for SceneUpdate's 50 kB, at every MCAP writer's start); non-ASCII output where
+    ``ensure_ascii`` would escape it, floats (spelled differently) or a value orjson refuses go
+    through ``json``."""
+    try:
+        import orjson
+    except ImportError:
+        orjson = None
+    if orjson is not None and not _has_float(value):
+        try:
+            out = orjson.dumps(value, option=orjson.OPT_INDENT_2)
+        except TypeError:  # (orjson.JSONEncodeError: e.g. a non-str key)
+            out = None
+        if out is not None and (out.isascii() or not ascii_only):
+            return out
+    return json.dumps(value, indent=2, ensure_ascii=ascii_only).encode("utf-8")
+
+
+def _has_float(value: Any) -> bool:
+    if isinstance(value, float):
+        return True
+    if isinstance(value, dict):
+        return any(_has_float(v) for v in value.values())
+    if isinstance(value, (list, tuple)):
+        return any(_has_float(v) for v in value)
+    return False
