@@ -72,7 +72,9 @@ def test_envelope_offsets_equal_the_plain_formulation(seed):
                dict(rounds=2, poly_order=1, prior_sigma_s=1e-4), dict(rounds=4, poly_order=3, prior_sigma_s=3e-4)):
         fast = envelope_timing_offsets(x, t, F_HZ, **kw)
         ref = reference_offsets(x, t, F_HZ, **kw)
-        assert np.array_equal(fast, ref), kw
+        # QR / Cholesky against the reference's SVD lstsq / LU: rounding apart (measured <= 5e-14 s
+        # on offsets of ~1e-4 s); a wrong sign or a missing term moves them by > 1e-6 s
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12, err_msg=str(kw))
         assert abs(float(fast.mean())) < 1e-15
     # and the offsets are the true jitter (minus its mean) to a fraction of it: a wrong step would not be
     d = envelope_timing_offsets(x, t, F_HZ, rounds=3, prior_sigma_s=3e-4)
@@ -83,10 +85,20 @@ def test_envelope_offsets_clip_and_reject_non_finite():
     x, t, _ = walking_window(7, jitter_s=3e-3)  # offsets beyond the clip
     d = envelope_timing_offsets(x, t, F_HZ, rounds=3, max_offset_s=5e-4, prior_sigma_s=None)
     assert np.max(np.abs(d)) <= 5e-4
-    assert np.array_equal(d, reference_offsets(x, t, F_HZ, rounds=3, max_offset_s=5e-4))
+    np.testing.assert_allclose(d, reference_offsets(x, t, F_HZ, rounds=3, max_offset_s=5e-4), rtol=0, atol=1e-12)
     x[3, 4] = np.nan
     with pytest.raises(np.linalg.LinAlgError):  # as numpy's lstsq did on a NaN window
         envelope_timing_offsets(x, t, F_HZ)
+
+
+def test_envelope_offsets_on_a_rank_deficient_design_follow_lstsq():
+    # two LEDs at one frequency: the design's tone columns repeat, R has a zero pivot and the
+    # fit falls back to lstsq's minimum-norm solution, as the reference formulation
+    x, t, _ = walking_window(3)
+    F = np.array([F_HZ[0], F_HZ[0], F_HZ[2], F_HZ[3]])
+    d = envelope_timing_offsets(x, t, F, rounds=3, prior_sigma_s=3e-4)
+    assert np.isfinite(d).all()
+    np.testing.assert_allclose(d, reference_offsets(x, t, F, rounds=3, prior_sigma_s=3e-4), rtol=0, atol=1e-12)
 
 
 def test_ring_rotation_equals_np_roll_and_retime_round_trips():

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy.linalg.lapack import dgeqrf as _dgeqrf, dorgqr as _dorgqr, dposv as _dposv, dtrtrs as _dtrtrs
 
 from datasets.errors import ConfigError
 
@@ -43,12 +44,18 @@ def _lstsq(A: np.ndarray, b: np.ndarray, rcond: float) -> np.ndarray:
     return _umath_linalg.lstsq(A, b, rcond, signature="ddd->ddid")[0]
 
 
-def _q_reduced(A: np.ndarray) -> np.ndarray:
-    """``np.linalg.qr(A)[0]`` (reduced Q) for a finite 2-D float array, without the wrapper."""
-    if _umath_linalg is None:
-        return np.linalg.qr(A)[0]
-    a = A.copy()  # (factored in place)
-    return _umath_linalg.qr_reduced(a, _umath_linalg.qr_r_raw(a, signature="d->d"), signature="dd->d")
+def _qr_q_r(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reduced QR of a finite tall 2-D float array through LAPACK (dgeqrf, dorgqr): (Q, R)."""
+    qr, tau, _, _ = _dgeqrf(A)
+    R = np.triu(qr[:A.shape[1]])
+    return _dorgqr(qr, tau, overwrite_a=1)[0], R
+
+
+def _spd_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """M^-1 b for a symmetric positive definite M by Cholesky (LAPACK dposv), ``_solve1`` (LU)
+    where the factorisation fails."""
+    _, x, info = _dposv(M, b[:, None])
+    return x[:, 0] if info == 0 else _solve1(M, b)
 
 
 def _solve1(M: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -320,14 +327,12 @@ def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.n
     each new frame, at the window's edge, with the window's mean level and mean tones, and
     reads the difference as a timing offset (paper-walk: 0.8 ms rms against 0.22 ms true).
 
-    Speed (issue 6; this runs at every solve of the tracker): numpy's LAPACK gufuncs behind
-    ``lstsq``, ``qr`` and ``solve`` are called without their wrappers' per-call checks (the
-    input is checked finite once), and the design, the tone derivative and the normal matrix are
-    the same operations on the same array layouts: the offsets are bit-identical to the plain
-    formulation's (tests/test_vlp_spectrum_envelope.py) at 0.71-0.78x its CPU time.  Bit for bit,
-    because rounding differences are not harmless here: a QR / Cholesky version, 0.3x the CPU and
-    offsets equal to 5e-14 s, moved the demo walk's VLP fixes by up to 3e-9 m (a POI's floor fit
-    can change basin on a rounding difference; session 6, issue 6)."""
+    Speed (issue 6; this runs at every solve of the tracker): the fit is a reduced QR of the
+    design (LAPACK dgeqrf / dorgqr, whose Q is also the hat matrix's) and the Gauss-Newton step a
+    Cholesky solve (dposv), about 0.65x the CPU of numpy's SVD lstsq, QR and LU solve; where R's
+    pivots say the design is (near) rank-deficient the coefficients come from lstsq with its
+    default cut-off, as before.  The offsets equal that formulation's to rounding (<= 5e-14 s,
+    tests/test_vlp_spectrum_envelope.py); the demo walk's VLP fixes moved by <= 3e-9 m (session 6)."""
     x = np.asarray(x, float)
     t = np.asarray(t_s, float)
     w = 2.0 * np.pi * np.asarray(frequencies_hz, float)
@@ -338,7 +343,7 @@ def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.n
     o = poly_order + 1
     powers = np.arange(o)
     rcond = np.finfo(float).eps * max(n, o + 4 * k)  # numpy lstsq's default cut-off
-    eye = np.eye(n)
+    diag = np.arange(n) * (n + 1)  # flat indices of an (n, n) matrix's diagonal
     delta = np.zeros(n)
     for _ in range(max(int(rounds), 1)):
         tau = t + delta
@@ -348,26 +353,39 @@ def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.n
         c, sn = np.cos(ph), np.sin(ph)
         sc = s[:, None]
         A = np.concatenate([sc ** powers, c, sn, sc * c, sc * sn], axis=1)
-        coef = _lstsq(A, x, rcond)  # = np.linalg.lstsq(A, x, rcond=None)[0]
+        Qa, R = _qr_q_r(A)
+        r_diag = np.abs(np.diagonal(R))
+        if r_diag.min() > rcond * r_diag.max():  # well conditioned: A = Q R, coef = R^-1 Q^T x
+            Qx = Qa.T @ x
+            coef = _dtrtrs(R, Qx)[0]
+            res = x - Qa @ Qx  # (N, P) = x - A coef
+        else:  # (near) rank-deficient: lstsq's cut-off decides, as np.linalg.lstsq(A, x, rcond=None)
+            coef = _lstsq(A, x, rcond)
+            res = x - A @ coef
         a, b, da, db = coef[o:o + k], coef[o + k:o + 2 * k], coef[o + 2 * k:o + 3 * k], coef[o + 3 * k:o + 4 * k]
-        res = x - A @ coef  # (N, P)
         # d x_n / d tau_n of the tones (the envelopes' and the level's slopes are ~1/span, negligible
         # against w_k and left out): sum_k w_k [-(a + a' s) sin + (b + b' s) cos]
         wc = w[:, None]
         d = -(sn @ (wc * a) + (sc * sn) @ (wc * da)) + (c @ (wc * b) + (sc * c) @ (wc * db))  # (N, P)
         # Gauss-Newton on the offsets with the coefficients projected out (variable projection):
-        # every POI shares the design A, so with H its hat matrix the normal matrix is
+        # every POI shares the design A, so with H = Q Q^T its hat matrix the normal matrix is
         # (sum_p d_p d_p^T) o (I - H) (Hadamard) and the right side sum_p d_p o r_p.
-        Qa = _q_reduced(A)
-        M = (d @ d.T) * (eye - Qa @ Qa.T)
+        G = d @ d.T
+        M = G * (Qa @ Qa.T)
+        np.negative(M, out=M)
+        M.flat[diag] += G.flat[diag]  # G o (I - H), in place
         rhs = np.add.reduce(d * res, axis=1)
         if prior_sigma_s is None:
-            ridge = 1e-9 * float(np.trace(M)) / n + 1e-300
-            step = _solve1(M + ridge * eye + (float(np.trace(M)) / n ** 2) * np.ones((n, n)), rhs)
+            trace = float(np.trace(M))
+            M += trace / n ** 2  # (+ trace / n^2 * ones: the offsets' mean, a phase, is fixed)
+            M.flat[diag] += 1e-9 * trace / n + 1e-300
+            b_rhs = rhs
         else:  # MAP with delta ~ N(0, prior^2) and the residual variance the fit leaves (model error included)
             var_r = float(np.add.reduce((res * res).ravel())) / max(res.size - A.shape[1] * res.shape[1] - n, 1)
             lam = var_r / prior_sigma_s ** 2
-            step = _solve1(M + lam * eye, rhs - lam * delta)
+            M.flat[diag] += lam
+            b_rhs = rhs - lam * delta
+        step = _spd_solve(M, b_rhs)
         delta = delta + step
         delta -= np.add.reduce(delta) / n
         delta = np.minimum(np.maximum(delta, -max_offset_s), max_offset_s)  # (np.clip)
