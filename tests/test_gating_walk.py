@@ -169,3 +169,31 @@ def test_walking_gate_precision_recall_with_a_filter_like_pose_error(walk_frames
                       contradict_log=0.1, contradict_snr=20.0)
     tp4, fp4, fn4 = _gate_scores(walk_frames, replace(tracker_gating(), materials=False, shadow=s4), predictor)
     assert tp4 / (tp4 + fn4) < 0.9 and tp4 < tp, (tp4, fp4, fn4)
+
+
+def test_shadow_refit_improves_the_floor_points_on_the_same_walk(walk_frames):
+    """``GatingConfig.shadow_refit``: the POIs a predicted shadow edge crosses inside the window
+    are refitted with the predicted visibility in the tone model (``vlp.shadow.refit_shadow_edges``)
+    instead of a constant level, whose step leaks into every LED bin.  Same frames, receiver and
+    prediction (5 cm / 2 deg off) as ``test_tracker_gate_on_the_same_walk``: median floor-point
+    error over the windows 0.338 m against 0.397 m without the refit (shadowed POIs 0.343 vs
+    0.392 m; ungated 0.443 / 0.545 m), measured on this tree.  The refit runs after the gate's
+    decisions, so the gated pairs are the same."""
+    from dataclasses import replace
+
+    from tools.pipeline import tracker_vlp_config
+    from vlp.gated import tracker_gating
+
+    cfg = replace(tracker_vlp_config(), hop=10, ranging="nominal")
+    gate = replace(tracker_gating(), materials=False)
+    off = _walk_run(walk_frames, cfg, replace(gate, shadow_refit=False))
+    on = _walk_run(walk_frames, cfg, replace(gate, shadow_refit=True))
+    assert len(on) == len(off) == 6
+    m_off = np.median([r["gated"][0] for r in off])
+    m_on = np.median([r["gated"][0] for r in on])
+    assert m_on <= 0.9 * m_off, (m_on, m_off)  # 0.85
+    s_off = np.median([r["gated"][3] for r in off])
+    s_on = np.median([r["gated"][3] for r in on])
+    assert s_on <= 0.92 * s_off, (s_on, s_off)  # 0.875
+    # the gate's decisions do not depend on the refit (same predicted pairs, same POIs)
+    assert sum(r["gated"][2] for r in on) == sum(r["gated"][2] for r in off)

@@ -43,8 +43,9 @@ from .config import VlpConfig
 from .estimator import VlpEstimator, VlpResult, estimate_from_amplitudes, trajectory_from_results, window_times_ns
 from .joint import floor_points_from_pose
 from .spectrum import amplitude_noise, amplitudes
-from .shadow import (BodyModel, DropTracker, GateLog, ShadowConfig, blocked_fraction, combine_reasons, confirm_predicted,
-                     pair_deviation, place_pois, ratio_outliers, residual_outliers, unit_gain_log_model)
+from .shadow import (BodyModel, DropTracker, GateLog, ShadowConfig, blocked_instants, combine_reasons, confirm_predicted,
+                     pair_deviation, place_pois, ratio_outliers, refit_shadow_edges, residual_outliers,
+                     unit_gain_log_model, visibility_profiles)
 
 Predictor = Callable[[int], "tuple[np.ndarray, np.ndarray] | None"]
 
@@ -69,6 +70,12 @@ class GatingConfig:
       prediction only: gate precision 0.50-0.56, fused_gated p90 0.93 m / 8.7 deg against
       0.97 m / 10.7 deg with every detector (docs/experiments.md).
     - ``materials``: classify each POI's floor and gate / down-weight (``vlp.materials``).
+    - ``shadow_refit``: after the gate's decisions, the POIs a predicted shadow edge crosses inside
+      the window get their tones refitted with the predicted visibility in the model
+      (``vlp.shadow.refit_shadow_edges``): the edge is a step of the POI's DC level whose leakage
+      (~1/q) corrupts every LED of the POI, not only the blocked pair.  Off by default
+      (``tools.experiments.shadow_walk.shadow_gating`` turns it on; figures there: better gated
+      VLP fixes on shadow-walk seeds 0-5, not a better fused track on the held-out seeds).
     - ``max_prediction_sigma_m`` / ``prediction_hold_s``: ``run_gated_fusion``'s
       ``FilterPredictor``.
 
@@ -88,6 +95,20 @@ class GatingConfig:
     shadow: ShadowConfig = field(default_factory=ShadowConfig)
     material: object | None = None  # vlp.materials.MaterialConfig (default when None)
     detrend_order: int = 0  # polynomial in time fitted with the tones (0 = the base spectrum)
+    # POIs a predicted shadow edge crosses inside the window: tones refitted with the predicted
+    # visibility in the model (``vlp.shadow.refit_shadow_edges``; ``tracker_gating`` turns it on)
+    shadow_refit: bool = False
+    # floor edges inside a window (a POI's albedo stepping between materials): a
+    # ``vlp.edges.EdgeConfig`` (corrected or dropped, ``GatedVlpEstimator.spectrum``), None = off
+    floor_edges: object | None = None
+    # (target RMS px, min POIs): a rejected two-stage pose is solved again without its worst POIs
+    # (``vlp.edges.robust_floor_pose``); None = off
+    robust_pnp: tuple[float, int] | None = None
+    # a pose is accepted only from at least this many POIs (None = any the fit accepts: 4) and with
+    # its height in this range (m, None = any): on materials-walk most of the gated loop's poses
+    # from 4-5 POIs were degenerate (height ~0 m, tilt 45-135 deg and yaw up to 180 deg off)
+    min_pose_pois: int | None = None
+    pose_height_m: tuple[float, float] | None = None
     max_prediction_sigma_m: float = 0.5  # run_gated_fusion: no prediction from a filter less sure
     prediction_hold_s: float = 0.0  # run_gated_fusion: ``FilterPredictor.hold_s``
     room_margin_m: float | None = 0.5  # run_gated_fusion: drop fixes this far outside the floor
@@ -161,6 +182,7 @@ class GatedVlpEstimator(VlpEstimator):
         self._drops = DropTracker(len(self.layout), K, gating.shadow)
         self._shape = float(np.mean(self.model.shape))
         self.last_log: GateLog | None = None
+        self.last_floor_steps = None  # vlp.edges.FloorSteps of the last window (floor_edges on)
         self.logs: list[GateLog] = []
         self.materials = None
         if gating.materials:
@@ -183,6 +205,9 @@ class GatedVlpEstimator(VlpEstimator):
         floor point slides ~1 m per window, its DC level drifts with the illumination and a
         ramp leaks into the low bins (a ramp's DFT falls as 1/q, so LED 0 at bin 1 suffers most);
         the polynomial absorbs the drift.  Otherwise the base class's sliding DFT."""
+        self.last_floor_steps = None
+        if self.gating.floor_edges is not None and self.config.timing_correction:
+            return self._edge_spectrum(self.gating.floor_edges)
         d = self.gating.detrend_order
         if d == 0 or not self.config.timing_correction:
             return super().spectrum()
@@ -197,6 +222,24 @@ class GatedVlpEstimator(VlpEstimator):
         coef, *_ = np.linalg.lstsq(A, xs, rcond=None)
         ab = coef[d + 1:].reshape(len(w), 2, -1)  # (M, [cos, sin], P)
         B = (0.5 * (ab[:, 0] - 1j * ab[:, 1])).T  # x ~ sum 2 Re(B e^{j w t})
+        k = len(self._freqs)
+        return (amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction),
+                np.angle(B[:, :k]))
+
+    def _edge_spectrum(self, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The spectrum with floor edges found per POI (``vlp.edges.fit_floor_steps``) and, in
+        mode "correct", divided out (``vlp.edges.step_corrected_tones``); ``last_floor_steps``
+        keeps them (mode "drop" gates those POIs in ``estimate``)."""
+        from .edges import fit_floor_steps, step_corrected_tones
+
+        xs, tau = self._sdft.window()
+        w = 2.0 * np.pi * np.concatenate([self._freqs, self._noise_freqs])
+        steps = fit_floor_steps(xs, tau, w, cfg)
+        self.last_floor_steps = steps
+        if cfg.mode == "correct":
+            B = step_corrected_tones(xs, tau, w, steps, cfg)
+        else:
+            B = step_corrected_tones(xs, tau, w, replace(steps, edge=np.zeros_like(steps.edge)), cfg)
         k = len(self._freqs)
         return (amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction),
                 np.angle(B[:, :k]))
@@ -218,18 +261,21 @@ class GatedVlpEstimator(VlpEstimator):
         S = g.shadow
         C, K = amp.shape
         poses = []
+        pose_t = []
         if self.predictor is not None:
             for t in np.linspace(t_first, t_last, S.window_samples):
                 pr = self.predictor(int(t))
                 if pr is not None:
                     poses.append(pr)
+                    pose_t.append(int(t))
             if len(poses) < S.min_window_samples:
                 poses = []  # the filter covers too little of the window (it just started or lost track)
         frac = None
         predicted = None
         log_pred = None
         if poses:
-            frac = blocked_fraction(poses, self._floor_points, self.led_positions_m, S.body)
+            inst = blocked_instants(poses, self._floor_points, self.led_positions_m, S.body)
+            frac = inst.astype(float).mean(axis=0)
             predicted = frac >= S.predict_fraction
             pc = self.predictor(int(centre))
             if pc is not None:
@@ -257,6 +303,9 @@ class GatedVlpEstimator(VlpEstimator):
             with np.errstate(invalid="ignore"):
                 drop = self._drops.update(amp, sig, excl2) & (dev_now < -S.drop_confirm_log)
         resid = residual_outliers(amp, sig, log_pred, S, excl2) if (g.residual and log_pred is not None) else None
+        edge = getattr(self, "last_floor_steps", None)
+        if edge is not None and g.floor_edges.mode == "drop":
+            mat_gate = edge.edge if mat_gate is None else (np.asarray(mat_gate, bool) | edge.edge)
         mat_pairs = None if mat_gate is None else np.repeat(np.asarray(mat_gate, bool)[:, None], K, axis=1)
         gated, reason = combine_reasons([("predicted_shadow", predicted if g.predict else None),
                                          ("material", mat_pairs), ("ratio", ratio), ("drop", drop),
@@ -269,9 +318,22 @@ class GatedVlpEstimator(VlpEstimator):
                              exclude_poi=np.sum(~gated, axis=1) < 3)
         else:
             sel = np.arange(min(g.n_select, C))
+        if poses and g.shadow_refit and self.config.timing_correction:
+            # after the gate's decisions (taken on the base spectrum, so they do not change): the
+            # refitted tone of a partly shadowed pair is its unshadowed amplitude
+            amp, sig, ph = self._shadow_refit(amp, sig, ph, pose_t, inst)
         a = np.where(gated, 0.0, amp)[sel]
         s = sig[sel] * (1.0 if mat_inflate is None else np.asarray(mat_inflate, float)[sel, None])
         res = self._solve(a, s, sel, ph[sel], centre, arrival, (t_first, t_last))
+        if g.robust_pnp is not None:
+            from .edges import robust_floor_pose
+
+            res = robust_floor_pose(res, self.camera, self.pixels_undist_px[sel], self.config,
+                                    target_rms_px=float(g.robust_pnp[0]), min_pois=int(g.robust_pnp[1]))
+        if res.accepted and res.p_m is not None and (
+                (g.min_pose_pois is not None and int(np.sum(res.poi_valid)) < g.min_pose_pois)
+                or (g.pose_height_m is not None and not g.pose_height_m[0] <= float(res.p_m[2]) <= g.pose_height_m[1])):
+            res = replace(res, accepted=False)
         if res.shape_fit is not None and np.isfinite(res.shape_fit):
             self._shape = float(res.shape_fit)
         log = GateLog(int(centre), gated[sel], reason[sel], sel, None if frac is None else frac[sel])
@@ -281,6 +343,24 @@ class GatedVlpEstimator(VlpEstimator):
         self.logs.append(log)
         return res
 
+
+    def _shadow_refit(self, amp, sig, ph, pose_t: list[int], inst: np.ndarray):
+        """(amp, sig, ph) with the POIs a predicted shadow edge crosses refitted
+        (``vlp.shadow.refit_shadow_edges``; the visibility from the J predicted instants ``inst``
+        at ``pose_t``, linear in time to the window's frame stamps)."""
+        N = self.config.window_frames
+        t_frames = np.roll(self._t, -(self._sdft.count % N))
+        xs, tau = self._sdft.window()
+        w = 2.0 * np.pi * np.concatenate([self._freqs, self._noise_freqs])
+        k = len(self._freqs)
+        B, poi = refit_shadow_edges(xs, tau, w, k, visibility_profiles(np.asarray(pose_t), inst, t_frames))
+        if not np.any(poi):
+            return amp, sig, ph
+        amp, sig, ph = amp.copy(), sig.copy(), ph.copy()
+        amp[poi] = amplitudes(B[poi, :k], self.correction)
+        sig[poi] = amplitude_noise(B[poi, k:], self.correction)
+        ph[poi] = np.angle(B[poi, :k])
+        return amp, sig, ph
 
     def _solve(self, amp: np.ndarray, amp_sigma: np.ndarray, sel: np.ndarray, phases_rad: np.ndarray,
                centre: int, arrival: int, frames_ns: tuple[int, int]) -> VlpResult:

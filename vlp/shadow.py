@@ -12,7 +12,11 @@ that POI.  Three kinds of evidence, each a pure function on arrays (P POIs, K LE
    5.1.2).  ``blocked_fraction`` does it at several instants of a DFT window (the window lasts
    N / rate = 1 s, in which a walker moves about 1 m).  ``confirm_predicted`` keeps a predicted
    pair whose amplitude plainly contradicts the prediction (within 0.25 in log of its POI's gain
-   at a high SNR): the body model and the predicted pose are guesses.
+   at a high SNR): the body model and the predicted pose are guesses.  ``refit_shadow_edges``
+   (with ``visibility_profiles`` from ``blocked_instants``) refits the tones of the POIs a
+   predicted shadow edge crosses inside the window: the edge steps the POI's DC level, and the
+   step's leakage corrupts every LED of that POI (the noise bins of such POIs read 1.6-2x the
+   others' on shadow-walk), which dropping the blocked pair alone does not undo.
 2. **Detect** the blocked pairs the model missed (other people, obstacles):
    - ``ratio_outliers``: per POI, the log amplitudes minus their gain-free model (or, without a
      pose, minus the same LED at the neighbouring POIs) are the same for every LED up to noise;
@@ -125,15 +129,83 @@ def predict_blocked(p_body_in_world: np.ndarray, R_world_from_body: np.ndarray, 
     return segments_blocked(p_floor_m, led_positions_m, c, body.radius_m + body.margin_m, body.height_m)
 
 
+def blocked_instants(poses: list[tuple[np.ndarray, np.ndarray]], floor_points_fn, led_positions_m: np.ndarray,
+                     body: BodyModel = BodyModel()) -> np.ndarray:
+    """(J, P, K) bool: the pairs shadowed at each of the J instants ``poses`` [(p, R), ...];
+    ``floor_points_fn(p, R) -> (P, 3)`` gives the POI floor points at a pose."""
+    return np.array([predict_blocked(p, R, floor_points_fn(p, R), led_positions_m, body) for p, R in poses])
+
+
 def blocked_fraction(poses: list[tuple[np.ndarray, np.ndarray]], floor_points_fn, led_positions_m: np.ndarray,
                      body: BodyModel = BodyModel()) -> np.ndarray:
-    """(P, K) fraction of the instants ``poses`` [(p, R), ...] at which each pair is shadowed;
-    ``floor_points_fn(p, R) -> (P, 3)`` gives the POI floor points at a pose."""
-    acc = None
-    for p, R in poses:
-        b = predict_blocked(p, R, floor_points_fn(p, R), led_positions_m, body).astype(float)
-        acc = b if acc is None else acc + b
-    return acc / max(len(poses), 1)
+    """(P, K) fraction of the instants ``poses`` [(p, R), ...] at which each pair is shadowed
+    (the mean of ``blocked_instants``)."""
+    if not poses:
+        return None
+    return blocked_instants(poses, floor_points_fn, led_positions_m, body).astype(float).mean(axis=0)
+
+
+def visibility_profiles(t_pose_ns: np.ndarray, blocked: np.ndarray, t_samples_ns: np.ndarray) -> np.ndarray:
+    """(N, P, K) predicted visibility of each pair at the window's N frame instants: 1 - blocked
+    (J, P, K) at the J pose instants ``t_pose_ns``, linear in time between them (a shadow edge is
+    placed to within half the instants' spacing), held beyond them."""
+    tp = np.asarray(t_pose_ns, float)
+    v = 1.0 - np.asarray(blocked, float).reshape(len(tp), -1)  # (J, P*K)
+    ts = np.asarray(t_samples_ns, float)
+    j = np.clip(np.searchsorted(tp, ts) - 1, 0, max(len(tp) - 2, 0))
+    if len(tp) == 1:
+        out = np.repeat(v, len(ts), axis=0)
+    else:
+        f = np.clip((ts - tp[j]) / np.maximum(tp[j + 1] - tp[j], 1e-9), 0.0, 1.0)[:, None]
+        out = (1.0 - f) * v[j] + f * v[j + 1]
+    return out.reshape((len(ts),) + np.asarray(blocked).shape[1:])
+
+
+def shadow_edges(vis: np.ndarray, lo: float = 0.02, min_swing: float = 0.5) -> np.ndarray:
+    """(P, K) bool: pairs whose predicted visibility (N, P, K) changes inside the window (a shadow
+    edge crosses the POI: mean in (lo, 1 - lo), swing >= ``min_swing``)."""
+    v = np.asarray(vis, float)
+    m = v.mean(axis=0)
+    return (m > lo) & (m < 1.0 - lo) & (np.ptp(v, axis=0) >= min_swing)
+
+
+def refit_shadow_edges(xs: np.ndarray, tau_s: np.ndarray, omegas: np.ndarray, n_led: int,
+                       vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tones of the POIs a predicted shadow edge crosses, fitted with the shadow in the model.
+
+    A POI's intensity is x(t) = c + sum_k v_k(t) (D_k + A_k cos(w_k t + phi_k)) + noise: the body
+    removes LED k's whole light, its DC share D_k as well as its tone, while v_k(t) = 0.  The
+    base spectrum fits a constant level, so the step of D_k at the edge (a step's spectrum falls
+    as 1/q) leaks into every LED's bin of the POI, LED 0 at bin 1 most; its noise bins rise
+    1.6-2x (shadow-walk seed 0, out/s6-shadow).  Per edge POI (``shadow_edges``) the least-
+    squares design is [1, v_k (edge LEDs) | v_k cos(w_k t), v_k sin(w_k t) (LEDs, v_k = 1 when
+    no edge) | cos, sin (noise bins)]; an LED blocked throughout the window gets no tone (B 0).
+    ``xs`` (N, P) the window's samples at instants ``tau_s`` (N,), ``omegas`` (M,) rad/s (the
+    ``n_led`` LEDs first), ``vis`` (N, P, K) from ``visibility_profiles``.  Returns (B (P, M)
+    complex with x ~ sum 2 Re(B e^{j w t}) as ``vlp.gated``'s detrended spectrum, NaN on the POIs
+    left alone; edge (P,) bool the refitted POIs)."""
+    xs = np.asarray(xs, float)
+    tau = np.asarray(tau_s, float)
+    w = np.asarray(omegas, float)
+    v = np.asarray(vis, float)
+    edges = shadow_edges(v)
+    poi = np.any(edges, axis=1)
+    B = np.full((xs.shape[1], len(w)), np.nan, complex)
+    cw, sw = np.cos(np.outer(tau, w)), np.sin(np.outer(tau, w))  # (N, M)
+    for i in np.nonzero(poi)[0]:
+        vi = v[:, i, :]
+        cols = [np.ones(len(tau))] + [vi[:, k] for k in np.nonzero(edges[i])[0]]
+        where = []
+        for j in range(len(w)):
+            if j < n_led and vi[:, j].max() < 0.02:
+                where.append(None)
+                continue
+            g = vi[:, j] if j < n_led and edges[i, j] else 1.0
+            where.append(len(cols))
+            cols += [g * cw[:, j], g * sw[:, j]]
+        coef, *_ = np.linalg.lstsq(np.column_stack(cols), xs[:, i], rcond=None)
+        B[i] = [0.0 if c is None else 0.5 * (coef[c] - 1j * coef[c + 1]) for c in where]
+    return B, poi
 
 
 def _log_amp(amp: np.ndarray) -> np.ndarray:

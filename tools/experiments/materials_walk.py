@@ -45,17 +45,42 @@ def per_material(rec, err) -> dict[str, float | None]:
     return {m: _p90(h[mats == m]) for m in sorted(set(mats))}
 
 
+def materials_gating(vlp_config):
+    """The gate of ``fused_gated`` on materials-walk: ``shadow_walk.default_gating`` (the tracker's
+    gate) plus, for the floor edges a walking window crosses (``vlp.edges``; session 6,
+    out/s6-materials/SUMMARY.md):
+
+    - ``robust_pnp`` (30 px, 8 POIs): a rejected pose is solved again without its worst POIs
+      (``vlp.edges.robust_floor_pose``): a POI whose floor changed albedo inside the window has
+      a floor point metres off (median 1.46 m against 0.32 m on the same walk without zones);
+    - ``min_pose_pois`` 6 and ``pose_height_m`` 0.5-2.0 m: most of the loop's poses from 4-5
+      POIs were degenerate (height ~0 m, tilt 45-135 deg, yaw up to 180 deg off: the vlp_gated
+      yaw p90 of 113-165 deg); the filter's tilt check dropped them already, so they only
+      spoiled ``vlp_gated``.
+    Seeds 0, 1 (tune), fused_gated horizontal p90 / worst material p90, m: 0.524 / 0.551 and
+    0.679 / 0.700 with the tracker's gate alone; 0.486 / 0.607 and 0.591 / 0.603 with this one;
+    vlp_gated yaw p90 165 / 74 deg -> 4.5 / 5.4 deg."""
+    from dataclasses import replace
+
+    from tools.experiments.shadow_walk import default_gating
+
+    return replace(default_gating(vlp_config), robust_pnp=(30.0, 8), min_pose_pois=6, pose_height_m=(0.5, 2.0))
+
+
 def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         ranging: str = "oracle_fixtures", room_path: str | Path | None = None,
         recordings: str | Path | None = None, n_seeds: int = 3, gating=None,
         receiver: str = "tracker") -> dict[str, Any]:
     """The experiment as a JSON-able dict.  ``quick``: one seed, the first 20 s.  ``room_path``
     / ``recordings`` / ``receiver``: as ``tools.experiments.shadow_walk.run`` (the materials room
-    has its own fixtures, seed 5252: a room calibrated on paper-calib does not fit it)."""
+    has its own fixtures, seed 5252: a room calibrated on paper-calib does not fit it).
+    ``gating``: the ``fused_gated`` gate (default ``materials_gating``)."""
     receiver_config(receiver)
     from datasets.recording import read_recording
     from tools.evaluation.metrics import estimator_errors, truth_from
 
+    if gating is None:
+        gating = materials_gating(receiver_config(receiver))
     seeds = [seed] if quick else [seed + i for i in range(n_seeds)]
     duration = 20.0 if quick else None
     out_path = Path(out_dir) if out_dir is not None else None
@@ -77,6 +102,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
         worst[name] = max(vals) if vals else None
     return {"experiment": "materials-walk", "scenario": "materials-walk", "seeds": seeds, "quick": quick,
             "ranging": per_seed[0]["ranging"], "receiver": receiver, "fused_filter": "pdr_filter",
+            "gating": gating.to_dict(),
             "summary_median_over_seeds": summary, "worst_material_p90_m": worst,
             "targets_met": {"fused_gated_no_material_worse_than_0.35_m":
                             None if worst["fused_gated"] is None else bool(worst["fused_gated"] <= 0.35)},

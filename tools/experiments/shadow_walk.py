@@ -14,7 +14,8 @@ that ``fused`` is the estimator ``refrec replay`` gives; or ``"paper"``, the pap
 - ``fused_gated``: ``vlp.gated.run_gated_fusion`` (VLP with body-shadow prediction from the
   filter, detection and material awareness, in one loop with the same PDR-propagated filter),
   and its own VLP fixes ``vlp_gated``; the gate is ``default_gating`` (``vlp.gated.tracker_gating``
-  over the receiver's POIs) unless ``gating`` is given.
+  over the receiver's POIs) unless ``gating`` is given (``shadow_gating`` adds the shadow-edge
+  refit).
 
 Scores (CONVENTIONS.md p90 of absolute errors, by time against the simulator's ground truth):
 horizontal position and yaw, overall and in the *shadowed* segment, the instants where the
@@ -71,6 +72,31 @@ def default_gating(vlp_config):
     from vlp.gated import tracker_gating
 
     return tracker_gating(vlp_config.poi_layout, layout_size(vlp_config.poi_layout))
+
+
+def shadow_gating(vlp_config):
+    """``default_gating`` with the shadow-edge refit (``GatingConfig.shadow_refit``,
+    ``vlp.shadow.refit_shadow_edges``: the POIs a predicted shadow edge crosses inside the window
+    get their tones fitted with the predicted visibility, since the edge's DC step leaks into
+    every LED bin of the POI); ``run(..., gating=shadow_gating(receiver_config()))``.  Not the
+    experiment's default: it makes the gated VLP fixes better on every seed measured (0-5) but
+    the fused track not on the held-out seeds (below, and seeds 4, 5).
+
+    Session 6 (out/s6-shadow/SUMMARY.md; the experiment's per-seed ``run_walk``, calibrated paper
+    room, the refit against the same gate without it, same tree): fused_gated horizontal p90 m /
+    yaw p90 deg, tune seeds 0, 1: 0.219 / 4.52 and 0.220 / 1.85 (without: 0.223 / 5.28, 0.237 /
+    3.19); held out 2, 3: 0.156 / 2.44 and 0.202 / 2.20 (0.143 / 2.25, 0.209 / 2.15: seed 2
+    worse); median over 0-3 0.211 / 2.32 (0.216 / 2.72); more held-out seeds 4, 5
+    (out/walks/paper-walk-4, -5): 0.240 / 4.49 and 0.193 / 2.38 (0.227 / 3.44, 0.194 / 2.47).
+    vlp_gated over the walk, seeds 0-5: 0.479 / 0.522 / 0.380 / 0.348 / 0.433 / 0.403 m (without:
+    0.528 / 0.577 / 0.502 / 0.419 / 0.506 / 0.521).  vlp_gated in the shadowed segment,
+    seeds 0-5: 0.620 / 0.425 / 0.435 / 0.336 / 0.417 / 0.393 m (without: 0.706 / 0.577 / 0.499 /
+    0.460 / 0.445 / 0.527; ungated vlp 0.770 / 1.251 / 0.510 / 0.710 / 0.762 / 0.728); the filter
+    took 118-121 gated fixes per seed 0-3 (100-103 without).  Gate precision / recall pooled over
+    0-3 0.959 / 0.943 (0.958 / 0.945 without: the refit runs after the gate's decisions)."""
+    from dataclasses import replace
+
+    return replace(default_gating(vlp_config), shadow_refit=True)
 
 
 def filter_config():
@@ -352,6 +378,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
     the simulated recordings are kept and reused (default: a temporary folder); ``receiver``:
     ``receiver_config``."""
     receiver_config(receiver)  # a wrong name fails before any simulation
+    gating = gating if gating is not None else default_gating(receiver_config(receiver))
     seeds = [seed] if quick else [seed + i for i in range(n_seeds)]
     duration = 14.0 if quick else None
     out_path = Path(out_dir) if out_dir is not None else None
@@ -371,7 +398,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
     }
     return {"experiment": "shadow-walk", "scenario": "paper-walk", "seeds": seeds, "quick": quick,
             "ranging": per_seed[0]["ranging"], "receiver": receiver, "vlp_hop": VLP_HOP, "fused_filter": "pdr_filter",
-            "gating": (gating or default_gating(receiver_config(receiver))).to_dict(), "filter": filter_config().to_dict(),
+            "gating": gating.to_dict(), "filter": filter_config().to_dict(),
             "summary_median_over_seeds": summary, "gate_vs_truth_pooled": pooled, "targets_met": targets,
             "per_seed": per_seed}
 
