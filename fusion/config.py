@@ -130,10 +130,15 @@ class FixBiasConfig:
     sigma_m: float = 0.15  # stationary 1-sigma of the bias per axis
     correlation_time_s: float = 10.0
     horizontal_only: bool = True
+    # None: time only.  Else the bias also decorrelates over this distance moved (m): decay
+    # rate 1 / correlation_time_s + speed / correlation_distance_m (``FixBiasModel``).
+    correlation_distance_m: float | None = None
 
     def __post_init__(self) -> None:
         _positive("fix_bias.sigma_m", self.sigma_m)
         _positive("fix_bias.correlation_time_s", self.correlation_time_s)
+        if self.correlation_distance_m is not None:
+            _positive("fix_bias.correlation_distance_m", self.correlation_distance_m)
 
 
 @dataclass(frozen=True)

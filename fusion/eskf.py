@@ -121,7 +121,7 @@ def fix_bias_model(config: FusionConfig) -> FixBiasModel | None:
     if not fb.enabled:
         return None
     return FixBiasModel(fb.sigma_m, fb.correlation_time_s, (0, 1) if fb.horizontal_only
-                        else (0, 1, 2))
+                        else (0, 1, 2), fb.correlation_distance_m)
 
 
 class Eskf:

@@ -103,27 +103,42 @@ class FixBiasModel:
     b_k+1 = phi b_k + w_k, phi = exp(-dt / tau), var(w_k) = sigma^2 (1 - phi^2).
     ``axes`` selects which world axes carry a bias; the others keep a negligible variance
     (1e-8 of it: the covariance stays invertible for the RTS smoother).
+
+    ``correlation_distance_m`` (L, optional) adds decorrelation with the distance moved: a VLP
+    fix's error is a function of where the receiver is (LED-model mismatch, reflections), so
+    it stays put at rest and changes as the receiver moves.  The decay rate becomes
+    1 / tau + s / L with s the horizontal speed, phi = exp(-dt (1 / tau + s / L)), and the
+    same stationary variance.  The speed is taken from the nominal state before the step and
+    treated as a known input (the Jacobian term d(phi b) / dv, of order |b| dt / L, is left
+    out).
     """
 
     sigma_m: float
     correlation_time_s: float
     axes: tuple[int, ...] = (0, 1)
+    correlation_distance_m: float | None = None
 
     def __post_init__(self) -> None:
         if not self.sigma_m > 0.0 or not self.correlation_time_s > 0.0:
             raise ConfigError("FixBiasModel needs sigma_m > 0 and correlation_time_s > 0, got "
                               f"{self.sigma_m!r}, {self.correlation_time_s!r}")
+        if self.correlation_distance_m is not None and not self.correlation_distance_m > 0.0:
+            raise ConfigError("FixBiasModel.correlation_distance_m must be > 0 or None, got "
+                              f"{self.correlation_distance_m!r}")
 
     def mask(self) -> np.ndarray:
         m = np.full(3, 1e-8)
         m[list(self.axes)] = 1.0
         return m
 
-    def decay(self, dt: float) -> float:
-        return math.exp(-dt / self.correlation_time_s)
+    def decay(self, dt: float, speed_m_s: float = 0.0) -> float:
+        if self.correlation_distance_m is None:
+            return math.exp(-dt / self.correlation_time_s)  # time only (bit-identical to before)
+        return math.exp(-dt * (1.0 / self.correlation_time_s
+                               + abs(speed_m_s) / self.correlation_distance_m))
 
-    def step_variance(self, dt: float) -> np.ndarray:
-        phi = self.decay(dt)
+    def step_variance(self, dt: float, speed_m_s: float = 0.0) -> np.ndarray:
+        phi = self.decay(dt, speed_m_s)
         return self.mask() * self.sigma_m**2 * (1.0 - phi * phi)
 
 
@@ -220,14 +235,16 @@ def _propagate_fix_bias(state: FilterState, F: np.ndarray, new_nominal: NominalS
                         fix_bias: FixBiasModel) -> tuple[FilterState, np.ndarray]:
     """The augmented step: F_aug = blockdiag(F, phi I), Q_aug = blockdiag(Q, q I)."""
     n = state.P.shape[0]
-    phi = fix_bias.decay(dt)
+    v = state.nominal.v_m_s
+    speed = math.hypot(float(v[0]), float(v[1])) if fix_bias.correlation_distance_m else 0.0
+    phi = fix_bias.decay(dt, speed)
     F_aug = np.eye(n)
     F_aug[:ERROR_DIM, :ERROR_DIM] = F
     F_aug[DBFIX.slice, DBFIX.slice] *= phi
     P = F_aug @ state.P @ F_aug.T
     P[:ERROR_DIM, :ERROR_DIM] += noise.impulse_matrix(dt)
     idx = np.arange(DBFIX.offset, DBFIX.offset + DBFIX.size)
-    P[idx, idx] += fix_bias.step_variance(dt)
+    P[idx, idx] += fix_bias.step_variance(dt, speed)
     nominal = NominalState(new_nominal.t_ns, new_nominal.p_m, new_nominal.v_m_s,
                            new_nominal.R_world_from_body, new_nominal.accel_bias_m_s2,
                            new_nominal.gyro_bias_rad_s, state.nominal.fix_bias_m * phi)

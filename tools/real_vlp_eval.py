@@ -1,6 +1,8 @@
 """Real VLP + IMU target (issue 4): fused vs VLP-only on the three ob-gins-vlp runs.
 
     .venv/bin/python -m tools.real_vlp_eval [DATA_DIR] [--from-first-fix] [--loo]
+                                            [--loo-grid time|distance|both]
+                                            [--bias-distance-m L] [--bias-time-s T]
                                             [--outliers N] [--seed S]
 
 DATA_DIR defaults to ../shared/data/ob-gins-vlp/1203.  For each run A/B/C: horizontal error
@@ -11,8 +13,11 @@ outlier fixes injected (seeded: how many the gate rejected, how far the trajecto
 fused run with a simulated 0.5 s fix latency handled by rollback vs. applied at arrival (the
 effect of the out-of-sequence handling), and the offline RTS smoother (estimator
 ``smoothed``).  The filter starts at the upstream run configuration's start position
-(``START_POSITIONS_SOURCE``, like the start yaw) unless ``--from-first-fix``.  ``--loo`` adds
-the leave-one-run-out selection of the fix-noise parameters (``leave_one_out``).
+(``START_POSITIONS_SOURCE``, like the start yaw) unless ``--from-first-fix``; the start yaw
+comes from the upstream configuration on both paths.  ``--loo`` adds the leave-one-run-out
+selection of the fix-noise parameters (``leave_one_out``) over ``LOO_GRID`` (time-only bias),
+``DISTANCE_LOO_GRID`` (bias that also decorrelates with the distance moved) or both.
+``--bias-distance-m`` / ``--bias-time-s`` run the whole evaluation with that bias model.
 """
 from __future__ import annotations
 
@@ -45,6 +50,10 @@ CART_BIAS_TIME_S = 20.0
 # Leave-one-run-out grid: (white sigma m, bias sigma m, bias correlation time s).
 LOO_GRID = tuple((w, sb, tau) for w in (0.07, 0.1, 0.15) for sb in (0.07, 0.1, 0.15)
                  for tau in (5.0, 10.0, 20.0))
+# The same with a bias that also decorrelates with the distance moved (``FixBiasConfig.
+# correlation_distance_m``): (white sigma m, bias sigma m, bias time s, bias distance m).
+DISTANCE_LOO_GRID = tuple((w, sb, tau, dist) for dist in (1.0, 2.0, 4.0) for w in (0.07, 0.1, 0.15)
+                          for sb in (0.07, 0.1, 0.15) for tau in (20.0, 60.0))
 
 
 def start_position(run: str) -> tuple[float, float, float]:
@@ -55,7 +64,8 @@ def start_position(run: str) -> tuple[float, float, float]:
 
 
 def cart_config(*, fix_sigma_m: float = CART_FIX_SIGMA_M, bias_sigma_m: float = CART_BIAS_SIGMA_M,
-                bias_time_s: float = CART_BIAS_TIME_S, start_position_m=None):
+                bias_time_s: float = CART_BIAS_TIME_S, bias_distance_m: float | None = None,
+                start_position_m=None):
     """FusionConfig for the cart runs.
 
     - heading along the source's +y at the start (upstream yaw 90 deg; room +x after the
@@ -84,6 +94,16 @@ def cart_config(*, fix_sigma_m: float = CART_FIX_SIGMA_M, bias_sigma_m: float = 
     three.  Started at the first fix (``--from-first-fix``) the target is NOT met: leave-one-out
     +4 / -20 / -8 %, shared point (0.07, 0.1, 5) -21 / -20 / -19 % (the fix error at the start,
     0.05-0.1 m, then stays in the position for the 20 s at rest).
+
+    The start yaw comes from the upstream configuration on both paths (it matches the first
+    motion in the ground truth within 0.3 deg; a start yaw taken from the first motion in the
+    fixes is 1-9 deg off: B 11-17 and C 1-7 points worse, A 1-2 better, out/s6-realvlp).
+    From the first fix the default point above gives -29 / -40 / -17 % (its values were
+    chosen by the known-start leave-one-out, so these are held-out figures too).
+    ``bias_distance_m`` (the bias also decorrelates with the distance moved: a VLP error is a
+    function of position, constant at rest) was tried for the first-fix start (2026-12-14):
+    leave-one-out over ``DISTANCE_LOO_GRID`` -3 / -21 / -18 %, over (0.1, 0.1, 20 s) with the
+    distance in {none, 1, 2, 4 m} -30 / -25 / -19 %; better on C, worse on B: not the default.
     """
     from datasets.importers.ob_gins_vlp import START_YAW_RAD
     from fusion.config import (FixBiasConfig, FusionConfig, InitConfig, NonHolonomicConfig,
@@ -107,7 +127,8 @@ def cart_config(*, fix_sigma_m: float = CART_FIX_SIGMA_M, bias_sigma_m: float = 
                                       gyro_max_rad_s=0.005, min_duration_s=1.0)),
         nonholonomic=NonHolonomicConfig(enabled=True, sigma_m_s=0.05, rate_hz=20.0),
         fix_bias=FixBiasConfig(enabled=True, sigma_m=bias_sigma_m,
-                               correlation_time_s=bias_time_s, horizontal_only=True),
+                               correlation_time_s=bias_time_s, horizontal_only=True,
+                               correlation_distance_m=bias_distance_m),
     )
 
 
@@ -191,14 +212,14 @@ def inject_outliers(fixes, n: int, rng: np.random.Generator, *, offset_m: float 
 
 def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
                  smoothed: bool = True, *, known_start: bool = True, n_outliers: int = 0,
-                 seed: int = 0, rec=None) -> dict:
+                 seed: int = 0, rec=None, fix_noise: dict | None = None) -> dict:
     """One run's figures (see ``evaluate_ob_gins_vlp``); ``config`` defaults to
-    ``run_config(run, known_start)``."""
+    ``run_config(run, known_start, **fix_noise)``."""
     from fusion.run import fixes_from_vlp, run_fused, run_vlp_only
     from fusion.smoother import run_smoothed
 
     rec = rec if rec is not None else load_run(data_dir, run)
-    config = config or run_config(run, known_start)
+    config = config or run_config(run, known_start, **(fix_noise or {}))
     fixes = fixes_from_vlp(rec.vlp, default_sigma_m=config.default_position_sigma_m)
     fused = run_fused(rec.imu, rec.imu_model, fixes, config)
     vlp = run_vlp_only(fixes)
@@ -211,6 +232,8 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
         "p90_reduction": 1.0 - _p(e_f)[1] / _p(e_v)[1],
         # the same over the samples where the cart moves (about 20 s of each run are at rest)
         "fused_moving_p90_m": _p(e_f[moving_mask(fused.trajectory.t_ns, gt.t_ns, gt.p_m)])[1],
+        # at rest (from the first fix: the start bias of the fixes, which the filter cannot see)
+        "fused_rest_p50_m": _p(e_f[~moving_mask(fused.trajectory.t_ns, gt.t_ns, gt.p_m)])[0],
         "vlp_moving_p90_m": _p(e_v[moving_mask(vlp.t_ns, gt.t_ns, gt.p_m)])[1],
         "n_fixes": len(fixes), "n_rejected": fused.n_rejected,
         "rejected_fix_errors_m": [],
@@ -254,14 +277,18 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
 
 def evaluate_ob_gins_vlp(data_dir: str | Path, config=None, delay_s: float = 0.5,
                          smoothed: bool = True, *, known_start: bool = True,
-                         n_outliers: int = 0, seed: int = 0) -> dict:
+                         n_outliers: int = 0, seed: int = 0,
+                         fix_noise: dict | None = None) -> dict:
     """Per run A/B/C: fused and VLP-only horizontal p50/p90 (m), rejected fixes, the offline
     RTS ``smoothed`` figures, the fused figures with a ``delay_s`` fix latency (rollback vs
     at_arrival) and, with ``n_outliers``, the same run with that many 2 m outlier fixes
-    injected (seeded): how many the gate rejected and how far the trajectory moved."""
+    injected (seeded): how many the gate rejected and how far the trajectory moved.
+    ``fix_noise`` (keywords of ``cart_config``: fix_sigma_m, bias_sigma_m, bias_time_s,
+    bias_distance_m) overrides the fix-noise model when ``config`` is None."""
     data_dir = Path(data_dir)
     return {run: evaluate_run(data_dir, run, config, delay_s, smoothed, known_start=known_start,
-                              n_outliers=n_outliers, seed=seed) for run in RUNS}
+                              n_outliers=n_outliers, seed=seed, fix_noise=fix_noise)
+            for run in RUNS}
 
 
 def grid_reductions(data_dir: str | Path, grid=LOO_GRID, *, known_start: bool = True,
@@ -276,9 +303,9 @@ def grid_reductions(data_dir: str | Path, grid=LOO_GRID, *, known_start: bool = 
         e_v = horizontal_errors(rec.vlp.t_ns, rec.vlp.p_m, gt.t_ns, gt.p_m)
         vlp_p90 = _p(e_v)[1]
         rows = []
-        for w, sb, tau in grid:
+        for w, sb, tau, *dist in grid:
             config = run_config(run, known_start, fix_sigma_m=w, bias_sigma_m=sb,
-                                bias_time_s=tau)
+                                bias_time_s=tau, bias_distance_m=dist[0] if dist else None)
             fixes = fixes_from_vlp(rec.vlp, default_sigma_m=w)
             res = run_fused(rec.imu, rec.imu_model, fixes, config)
             e = horizontal_errors(res.trajectory.t_ns, res.trajectory.p_m, gt.t_ns, gt.p_m)
@@ -324,20 +351,36 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loo", action="store_true",
                         help=f"also run the leave-one-run-out selection ({len(LOO_GRID)} grid "
                              "points x 3 runs, a few minutes)")
+    parser.add_argument("--loo-grid", choices=("time", "distance", "both"), default="time",
+                        help="grid of --loo: LOO_GRID (time-only bias, default), "
+                             f"DISTANCE_LOO_GRID ({len(DISTANCE_LOO_GRID)} points) or both")
+    parser.add_argument("--bias-distance-m", type=float, default=None,
+                        help="the fix bias also decorrelates over this distance moved (m)")
+    parser.add_argument("--bias-time-s", type=float, default=None,
+                        help=f"fix-bias correlation time (s, default {CART_BIAS_TIME_S:g})")
     parser.add_argument("--outliers", type=int, default=10,
                         help="2 m outlier fixes injected per run (seeded)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     known = not args.from_first_fix
+    fix_noise = {}
+    if args.bias_distance_m is not None:
+        fix_noise["bias_distance_m"] = args.bias_distance_m
+    if args.bias_time_s is not None:
+        fix_noise["bias_time_s"] = args.bias_time_s
     result = evaluate_ob_gins_vlp(args.data_dir, known_start=known, n_outliers=args.outliers,
-                                  seed=args.seed)
+                                  seed=args.seed, fix_noise=fix_noise)
     print(json.dumps(result, indent=2))
-    print(f"start: {'upstream start position' if known else 'first fix'}")
+    print(f"start: {'upstream start position' if known else 'first fix'} (start yaw: upstream "
+          "configuration); fix bias: time "
+          f"{fix_noise.get('bias_time_s', CART_BIAS_TIME_S):g} s, distance "
+          f"{fix_noise.get('bias_distance_m')} m")
     for run, r in result.items():
         line = (f"run {run}: VLP-only p90 {r['vlp_p90_m']:.3f} m, fused {r['fused_p90_m']:.3f} m "
                 f"({-100 * r['p90_reduction']:+.0f} %), smoothed {r['smoothed_p90_m']:.3f} m, "
                 f"moving only: VLP {r['vlp_moving_p90_m']:.3f} / fused {r['fused_moving_p90_m']:.3f} m, "
-                f"rejected real fixes {r['n_rejected']}")
+                f"rejected real fixes {r['n_rejected']}, fused at rest p50 "
+                f"{r['fused_rest_p50_m']:.3f} m")
         if "outliers_injected" in r:
             line += (f"; injected 2 m outliers rejected {r['outliers_rejected']}/"
                      f"{r['outliers_injected']}, trajectory moved <= {r['outliers_max_dp_m']:.1e} m")
@@ -350,8 +393,11 @@ def main(argv: list[str] | None = None) -> int:
         ok_o = all(r["outliers_rejected"] == r["outliers_injected"] for r in result.values())
         print("every injected outlier rejected by the gate:", "YES" if ok_o else "NO")
     if args.loo:
-        loo = leave_one_out(args.data_dir, known_start=known)
-        print("leave-one-run-out (fix sigma m, bias sigma m, bias time s chosen on the other two):")
+        grid = {"time": LOO_GRID, "distance": DISTANCE_LOO_GRID,
+                "both": LOO_GRID + DISTANCE_LOO_GRID}[args.loo_grid]
+        loo = leave_one_out(args.data_dir, grid, known_start=known)
+        print(f"leave-one-run-out over the {args.loo_grid} grid (fix sigma m, bias sigma m, bias "
+              "time s[, bias distance m] chosen on the other two):")
         for run in RUNS:
             r = loo[run]
             print(f"  run {run}: chosen {r['chosen']}, fused p90 {r['fused_p90_m']:.3f} m "
