@@ -77,7 +77,8 @@ def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
     args = parser.parse_args(["shadow-walk", "--json", str(out), "--room", "R.yaml", "--seeds", "2"])
     assert cmd_experiment_walks.run(args) == 0
     assert seen == {"name": "shadow-walk", "seed": 0, "quick": False, "out_dir": None, "room": "R.yaml",
-                    "ranging": "oracle_fixtures", "seeds": 2, "recordings": None, "receiver": "tracker"}
+                    "ranging": "oracle_fixtures", "seeds": 2, "recordings": None, "receiver": "tracker",
+                    "gate": "default"}
     back = json.loads(out.read_text())
     assert back["summary_median_over_seeds"]["fused_gated"]["horizontal_p90_m"] is None  # NaN -> null
     # `refrec experiment`'s own parser lacks the walk-only options: their defaults are used
@@ -135,3 +136,22 @@ def test_common_span_scores_only_the_instants_both_tracks_cover():
     empty = {"a": {}}
     shadow_walk.add_common_span(empty, {"a": errs["a"]}, ("a", "b"))
     assert empty == {"a": {}}  # one track missing: nothing added
+
+
+def test_gate_option_names_the_gate_of_the_gated_estimators():
+    from tools.experiments.materials_walk import materials_gating
+
+    cfg = shadow_walk.receiver_config("tracker")
+    assert cmd_experiment_walks.gating_for("default", "tracker") is None  # the experiment's own
+    tracker = cmd_experiment_walks.gating_for("tracker", "tracker")
+    refit = cmd_experiment_walks.gating_for("shadow-refit", "tracker")
+    materials = cmd_experiment_walks.gating_for("materials", "tracker")
+    assert tracker == shadow_walk.default_gating(cfg) and not tracker.shadow_refit
+    assert refit.shadow_refit and refit == shadow_walk.shadow_gating(cfg)
+    assert materials == materials_gating(cfg) and materials.robust_pnp == (30.0, 8) and materials.min_pose_pois == 6
+    with pytest.raises(ConfigError, match="unknown gate"):
+        cmd_experiment_walks.gating_for("none", "tracker")
+    parser = argparse.ArgumentParser()
+    cmd_experiment_walks.add_arguments(parser)
+    assert parser.parse_args(["shadow-walk", "--json", "x", "--gate", "shadow-refit"]).gate == "shadow-refit"
+    assert parser.parse_args(["materials-walk", "--json", "x"]).gate == "default"

@@ -1,6 +1,6 @@
 """`refrec experiment shadow-walk|materials-walk --json OUT [--seed N] [--quick] [--plots DIR]
 [--room ROOM.yaml] [--ranging oracle_fixtures|default] [--seeds N] [--recordings DIR]
-[--receiver tracker|paper]`: issue 5's
+[--receiver tracker|paper] [--gate default|tracker|shadow-refit|materials]`: issue 5's
 walking experiments (tools/experiments/shadow_walk.py, materials_walk.py); ``--plots`` writes the
 Fig. 19B/C heat maps.  ``python -m tools.cmd_experiment_walks`` takes every option;
 ``refrec experiment`` (tools/cmd_experiment.py) defines the same options and passes them here."""
@@ -9,6 +9,27 @@ from __future__ import annotations
 import argparse
 
 NAMES = ("shadow-walk", "materials-walk")
+GATES = ("default", "tracker", "shadow-refit", "materials")
+
+
+def gating_for(gate: str, receiver: str):
+    """The ``GatingConfig`` named by ``--gate`` for a receiver, or None for the experiment's own."""
+    if gate == "default":
+        return None
+    from tools.experiments.shadow_walk import default_gating, receiver_config, shadow_gating
+
+    vlp_config = receiver_config(receiver)
+    if gate == "tracker":
+        return default_gating(vlp_config)
+    if gate == "shadow-refit":
+        return shadow_gating(vlp_config)
+    if gate == "materials":
+        from tools.experiments.materials_walk import materials_gating
+
+        return materials_gating(vlp_config)
+    from datasets.errors import ConfigError
+
+    raise ConfigError(f"unknown gate {gate!r}; choose from {', '.join(GATES)}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,14 +54,18 @@ def add_walk_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--receiver", default="tracker", choices=("tracker", "paper"),
                         help="VLP receiver of every estimator: the tracker's (refrec replay: 15 spread POIs, "
                              "generalized Lambertian) or the paper's 3 x 3 grid")
+    parser.add_argument("--gate", default="default", choices=GATES,
+                        help="the gate of fused_gated / vlp_gated: the experiment's own (shadow-walk: tracker; "
+                             "materials-walk: materials), the tracker's, the tracker's with the shadow-edge refit, "
+                             "or the materials-walk gate (robust re-solve, pose checks)")
 
 
 def run_experiment(name: str, *, seed: int = 0, quick: bool = False, out_dir=None, room=None,
                    ranging: str = "oracle_fixtures", seeds: int = 3, recordings=None,
-                   receiver: str = "tracker") -> dict:
+                   receiver: str = "tracker", gate: str = "default") -> dict:
     """The library call behind the command."""
     kw = dict(seed=seed, quick=quick, out_dir=out_dir, ranging=ranging, room_path=room, n_seeds=seeds,
-              recordings=recordings, receiver=receiver)
+              recordings=recordings, receiver=receiver, gating=gating_for(gate, receiver))
     if name == "shadow-walk":
         from tools.experiments.shadow_walk import run as run_shadow
 
@@ -106,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_experiment(args.name, seed=args.seed, quick=args.quick, out_dir=args.plots,
                             room=getattr(args, "room", None), ranging=getattr(args, "ranging", "oracle_fixtures"),
                             seeds=seeds, recordings=getattr(args, "recordings", None),
-                            receiver=getattr(args, "receiver", "tracker"))
+                            receiver=getattr(args, "receiver", "tracker"), gate=getattr(args, "gate", "default"))
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n", encoding="utf-8")
