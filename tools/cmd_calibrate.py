@@ -11,6 +11,10 @@ learnt P-spline correction; the room file then says ``multipath_model: bounce`` 
 ``multipath_wall_albedo`` in each LED's ``calibration``, and the correction sits in the same
 ``*_multipath_log_coef`` keys (applied by the estimator when ``VlpConfig.multipath_correction``
 is on).
+``--saturation-mask`` (opt-in): leave out of each window's POI means the pixels that reach the
+top code in some frame of that window (``vlp.calibration.saturation_masked_means``: clipped
+pixels over-weight each POI's brightest LED).  ``--wall-albedo-prior MEAN,STD`` (with
+``--bounce``): a Gaussian prior on the wall albedo (``BounceFitConfig.albedo_prior``).
 """
 from __future__ import annotations
 
@@ -27,6 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the window (default 0.15 m; the library's 0.05 m leaves too few samples on a walk)")
     parser.add_argument("--bounce", action="store_true",
                         help="fit a one-bounce wall term (one wall albedo) instead of the learnt multipath correction")
+    parser.add_argument("--saturation-mask", action="store_true",
+                        help="leave out of each window's POI means the pixels that clip in some frame of the window")
+    parser.add_argument("--wall-albedo-prior", metavar="MEAN,STD",
+                        help="with --bounce: Gaussian prior on the wall albedo, e.g. 0.5,0.15")
 
 
 def load_config(path: str | None):
@@ -60,6 +68,17 @@ def load_config(path: str | None):
         raise ConfigError(f"{path}: {err}") from None
 
 
+def parse_prior(text: str) -> tuple[float, float]:
+    """"MEAN,STD" -> (mean, std) (ConfigError when not two numbers)."""
+    from datasets.errors import ConfigError
+
+    try:
+        mean, std = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--wall-albedo-prior: expected MEAN,STD, got {text!r}") from None
+    return mean, std
+
+
 def format_calibration(cal, room) -> str:
     lines = ["LED  freq_Hz  sech_C_rel  sech_sigma_1/m  lamb_P_rel  lamb_m"]
     for k, led in enumerate(room.leds):
@@ -74,20 +93,25 @@ def format_calibration(cal, room) -> str:
 def run(args: argparse.Namespace) -> int:
     import sys
 
+    from datasets.errors import ConfigError
     from datasets.recording import read_recording, read_room_yaml
     from vlp.calibration import calibrate_recording, write_calibrated_room
 
+    prior = getattr(args, "wall_albedo_prior", None)
+    if prior is not None and not getattr(args, "bounce", False):
+        raise ConfigError("--wall-albedo-prior needs --bounce")
+    prior = None if prior is None else parse_prior(prior)
     config = load_config(args.config)
     rec = read_recording(args.recording)
     warnings: list[str] = list(rec.warnings)
     room = read_room_yaml(args.room, warnings) if args.room else rec.room
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    kw = {}
+    kw = {"saturation_mask": bool(getattr(args, "saturation_mask", False))}
     if getattr(args, "bounce", False):
         from vlp.multipath import BounceFitConfig
 
-        kw["multipath"] = BounceFitConfig()
+        kw["multipath"] = BounceFitConfig(albedo_prior=prior)
     cal = calibrate_recording(rec, config, room=room, max_motion_m=args.max_motion_m, **kw)
     path = write_calibrated_room(args.out, room, cal)
     print(format_calibration(cal, room))

@@ -79,7 +79,7 @@ from .multipath import (BounceFitConfig, FloorCorrection, MultipathFitConfig, bo
 from .estimator import batch_amplitudes, window_setup
 from .spectrum import amplitude_noise, amplitudes, corrected_window_spectrum
 from .floorpoint import amplitude_weights
-from .intensity import linearisation_lut, poi_means
+from .intensity import linearisation_lut, patch_index, poi_means
 from .joint import floor_points_from_pose
 from .poi import layout_from_config
 from .pose import undistort_pixels
@@ -143,16 +143,21 @@ def _path_log_model(kind, d, scale_log, shape, h, offset):
 
 
 def _fit_law(amp, amp_sigma, d_m, height_m, kind, *, min_snr, loss, f_scale, offset, log_sigma_floor,
-             bounce=None, albedo_max=0.95):
+             bounce=None, albedo_max=0.95, albedo_prior=None, weight_amp=None):
     """``fit_led_parameters``' fit; ``bounce`` (S[, T], K): the unit-albedo bounce-to-direct ratio
     R_k of ``vlp.multipath`` at each sample's floor path, whose wall albedo rho (one per room,
-    rho = albedo_max / (1 + e^-z)) is then fitted with the law: offset + log(1 + rho R).
+    rho = albedo_max / (1 + e^-z)) is then fitted with the law: offset + log(1 + rho R);
+    ``albedo_prior`` (mean, std): one more residual (rho - mean) / std (``BounceFitConfig``).
+    ``weight_amp`` (S, K): the amplitudes the weights and the ``min_snr`` selection are computed
+    from (None: the measured ones; ``_fit_models_bounce`` passes the previous round's model
+    prediction, ``BounceFitConfig.model_weights``).
     Returns (scale_rel, shape, rms, rho or None)."""
     a = np.asarray(amp, float)
+    aw = a if weight_amp is None else np.asarray(weight_amp, float)
     s_amp = np.asarray(amp_sigma, float)
     if np.any(log_sigma_floor):
-        s_amp = np.sqrt(s_amp * s_amp + (log_sigma_floor * a) ** 2)
-    w = amplitude_weights(a, s_amp, min_snr)
+        s_amp = np.sqrt(s_amp * s_amp + (log_sigma_floor * aw) ** 2)
+    w = np.where(a > 0, amplitude_weights(aw, s_amp, min_snr), 0.0)
     y = np.log(np.maximum(a, _TINY))
     d = np.asarray(d_m, float)
     if d.ndim == 2:
@@ -183,7 +188,10 @@ def _fit_law(amp, amp_sigma, d_m, height_m, kind, *, min_snr, loss, f_scale, off
         scale_log, shape = unpack(x)
         e = y - _path_log_model(kind, d, scale_log, shape, h, offset_of(x))
         lg = (w2 * e).sum(1) / np.maximum(w2.sum(1), _TINY)
-        return (w * (e - lg[:, None])).ravel()
+        r = (w * (e - lg[:, None])).ravel()
+        if rb is not None and albedo_prior is not None:
+            r = np.append(r, (albedo_max / (1.0 + np.exp(-x[-1])) - albedo_prior[0]) / albedo_prior[1])
+        return r
 
     best = None
     scan = np.geomspace(0.1, 5.0, 15) if kind == "sech" else np.geomspace(0.3, 20.0, 15)
@@ -196,7 +204,8 @@ def _fit_law(amp, amp_sigma, d_m, height_m, kind, *, min_snr, loss, f_scale, off
                         xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
     scale_log, shape = unpack(sol.x)
     n_used = max(int(np.sum(w > 0)) - len(a) - (2 * K - 1) - (rb is not None), 1)
-    rms = float(np.sqrt(np.sum(sol.fun**2) / n_used))
+    res = sol.fun[:-1] if (rb is not None and albedo_prior is not None) else sol.fun
+    rms = float(np.sqrt(np.sum(res**2) / n_used))
     rho = None if rb is None else float(albedo_max / (1.0 + np.exp(-sol.x[-1])))
     return np.exp(scale_log), shape, rms, rho
 
@@ -357,6 +366,23 @@ def _residual_stats(kind, samples, scale, shape, h, offset, sigma_floor, min_snr
     return rms, sigma_all, sigma_still, _error_floor(res, rel, used, samples.motion_m), int(np.sum(np.any(still, axis=1)))
 
 
+def predicted_amplitudes(kind: str, samples: CalibrationSamples, scale: np.ndarray, shape: np.ndarray,
+                         h: np.ndarray, offset: np.ndarray | None, min_snr: float) -> np.ndarray:
+    """(S, K) the fitted law's amplitude of every sample and LED, each sample's gain being the
+    weighted mean log residual over its LEDs (weights from the measured amplitudes).
+
+    The weights of log A are A / s; computed from the measured A they grow with the noise's own
+    upward excursions (and the ``min_snr`` cut keeps a low-SNR sample only when its noise pushed
+    it up), so a weighted fit leans toward the weak, far amplitudes' positive errors.  Weights
+    from the model's prediction do not (iteratively reweighted least squares)."""
+    a, s = samples.amplitude, samples.amplitude_sigma
+    pred = _path_log_model(kind, samples.path_d_m, np.log(scale), shape, h, offset)
+    w2 = amplitude_weights(a, s, min_snr) ** 2
+    e = np.where(w2 > 0, np.log(np.maximum(a, _TINY)) - pred, 0.0)
+    gain = (w2 * e).sum(1) / np.maximum(w2.sum(1), _TINY)
+    return np.exp(pred + gain[:, None])
+
+
 def _fit_models_bounce(samples: CalibrationSamples, room: Room, config: BounceFitConfig, *, min_snr: float,
                        loss: str, rounds: int, still_m: float) -> LedCalibration:
     """``fit_models`` with the one-bounce wall term of ``vlp.multipath`` (one wall albedo rho for
@@ -374,14 +400,16 @@ def _fit_models_bounce(samples: CalibrationSamples, room: Room, config: BounceFi
     wall_h = float(config.wall_height_m or room.ceiling_height_m)
     bounds = np.asarray(room.floor_bounds_m, float)
     _, m, _ = fit_led_parameters(a, s, samples.path_d_m, h, "lambertian", min_snr=min_snr, loss=loss)
-    sigma_floor, rho, history = 0.0, 0.0, []
+    sigma_floor, rho, history, a_weight = 0.0, 0.0, [], None
     for _ in range(max(1, rounds)):
         bmap = bounce_map(led, m, bounds, wall_h, config.map_step_m, config.patch_m)
         pw, m, _, rho = _fit_law(a, s, samples.path_d_m, h, "lambertian", min_snr=min_snr, loss=loss, f_scale=3.0,
                                  offset=None, log_sigma_floor=sigma_floor, bounce=bmap(samples.path_xy_m),
-                                 albedo_max=config.albedo_max)
+                                 albedo_max=config.albedo_max, albedo_prior=config.albedo_prior, weight_amp=a_weight)
         offset = np.log1p(rho * bmap(samples.path_xy_m))
         _, _, _, sigma_floor, _ = _residual_stats("lambertian", samples, pw, m, h, offset, sigma_floor, min_snr, still_m)
+        if config.model_weights:
+            a_weight = predicted_amplitudes("lambertian", samples, pw, m, h, offset, min_snr)
         history.append(round(rho, 4))
     bmap = bounce_map(led, m, bounds, wall_h, config.map_step_m, config.patch_m)
     corr = bounce_correction(bmap, rho, bounds, config.spline_step_m)
@@ -401,7 +429,8 @@ def _fit_models_bounce(samples: CalibrationSamples, room: Room, config: BounceFi
         out[kind] = (scale, shape, rms, corr, s_still)
         info[kind] = {"rms": rms, "log_sigma_all": s_all, "log_sigma_still": s_still, "still_samples": n_still}
     info["bounce"] = {"wall_albedo": rho, "wall_height_m": wall_h, "albedo_per_round": history,
-                      "patch_m": config.patch_m, "spline_step_m": config.spline_step_m}
+                      "patch_m": config.patch_m, "spline_step_m": config.spline_step_m,
+                      "albedo_prior": None if config.albedo_prior is None else list(config.albedo_prior)}
     (c, sig, rs, cs, ss), (pw, m, rl, cl, sl) = out["sech"], out["lambertian"]
     return LedCalibration(c, sig, pw, m, rs, rl, int(len(a)), cs, cl, ss, sl, info)
 
@@ -459,7 +488,8 @@ def _interpolate_poses(gt, t_ns: np.ndarray) -> list[tuple[np.ndarray, np.ndarra
 
 
 def detrended_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: CameraModel,
-                         config: VlpConfig, hop: int, degree: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                         config: VlpConfig, hop: int, degree: int = 2, window_x: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``vlp.estimator.batch_amplitudes`` with a polynomial trend of ``degree`` in the fit.
 
     A walking window's POI sweeps floor of changing brightness: its DC level drifts, and a drift
@@ -468,7 +498,8 @@ def detrended_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: Ca
     sin(w t)] at the LED and noise frequencies (tau = time from the window's middle, scaled to
     +-1) on the timing-corrected instants of ``vlp.spectrum.corrected_window_spectrum``; the
     sinusoid coefficients give the amplitudes exactly as ``vlp.spectrum.amplitudes`` (eq. 4, 6
-    corrections included).  Same returns as ``batch_amplitudes``.
+    corrections included).  Same returns as ``batch_amplitudes``.  ``window_x`` (W, N, P): each
+    window's own POI series (``saturation_masked_means``) instead of the slices of ``x``.
     """
     N, f, q, qn, corr, ends = window_setup(room, camera, config, len(x), hop)
     t_s = (np.asarray(t_ns, np.int64) - int(t_ns[0])) * 1e-9
@@ -477,7 +508,8 @@ def detrended_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: Ca
     M = len(w)
     B = np.empty((len(ends), x.shape[1], M), complex)
     for i, e in enumerate(ends):
-        xs, ts = np.asarray(x[e - N + 1: e + 1], float), t_s[e - N + 1: e + 1]
+        xs = np.asarray(x[e - N + 1: e + 1] if window_x is None else window_x[i], float)
+        ts = t_s[e - N + 1: e + 1]
         if config.timing_correction:
             ts = ts + corrected_window_spectrum(xs, ts, f, fn)[1]
         tau = (ts - 0.5 * (ts[0] + ts[-1])) / max(0.5 * (ts[-1] - ts[0]), 1e-9)
@@ -489,16 +521,49 @@ def detrended_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: Ca
     return amplitudes(B[..., :k], corr), amplitude_noise(B[..., k:], corr), ends
 
 
+def saturation_masked_means(patches: np.ndarray, ends: np.ndarray, n_window: int, max_code: int,
+                            lut: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """((W, N, P) POI means of each window's frames over the pixels that stay below ``max_code`` in
+    every frame of that window, (W, P) fraction of pixels masked).
+
+    ``patches`` (T, P, S) integer codes of each POI's S pixels per frame; ``lut``: code ->
+    linear value (None: the codes).  A pixel that clips at the sensor's top code in some frame
+    is nonlinear over the whole window: the clip takes more off the bright LED's peaks than
+    their share, so the POI mean's spectrum over-weights the POI's brightest LED (measured on
+    the simulated paper-calib stops: +1..+2 % for LEDs under 1 m, -0.7..-1.1 % at 2-3 m;
+    ``tests/test_calibration_saturation.py``).  Masking such pixels for the whole window keeps
+    the mean linear in the light; it changes only the POI's gain, which the fits leave free.
+    A POI whose every pixel clips keeps the plain mean (masked fraction 1).
+    """
+    W = len(ends)
+    T, P, S = patches.shape
+    out = np.empty((W, n_window, P))
+    frac = np.empty((W, P))
+    for i, e in enumerate(np.asarray(ends, int)):
+        block = patches[e - n_window + 1: e + 1]  # (N, P, S)
+        keep = ~np.any(block >= max_code, axis=0)  # (P, S)
+        n_keep = keep.sum(axis=1)
+        vals = block.astype(float) if lut is None else lut[block]
+        full = vals.mean(axis=2)
+        part = (vals * keep[None]).sum(axis=2) / np.maximum(n_keep, 1)[None]
+        out[i] = np.where(n_keep[None] > 0, part, full)
+        frac[i] = 1.0 - n_keep / S
+    return out, frac
+
+
 def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *, room: Room | None = None,
                         hop: int | None = None, poi_layout: str | None = None,
-                        path_samples: int = 11, detrend_degree: int | None = 2) -> CalibrationSamples:
+                        path_samples: int = 11, detrend_degree: int | None = 2,
+                        saturation_mask: bool = False) -> CalibrationSamples:
     """Every (window, POI) sample of a walk with ground truth whose ray hits the floor inside the
     room's floor bounds throughout the window, with its floor path at ``path_samples`` instants (module docstring).
 
     Windows every ``hop`` frames (default N / 2); ``poi_layout`` overrides ``config.poi_layout``
     (the calibration may use more POIs than the tracker: more floor per window);
     ``detrend_degree``: polynomial trend fitted with the sinusoids (``detrended_amplitudes``;
-    None: the estimator's own ``batch_amplitudes``).
+    None: the estimator's own ``batch_amplitudes``); ``saturation_mask``: each window's POI means
+    over the pixels that never reach the top code in that window (``saturation_masked_means``;
+    with ``detrend_degree`` None the fit is then ``detrended_amplitudes`` of degree 0).
     """
     room = room if room is not None else recording.room
     cam, frames, gt = recording.camera, recording.frames, recording.groundtruth
@@ -513,12 +578,23 @@ def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *
     layout = layout_from_config(poi_layout or config.poi_layout, config.poi_size_px, cam.resolution)
     lut = None
     x = np.empty((len(frames), len(layout)))
+    patches, index, max_code = None, None, 255
     for i in range(len(frames)):
         fr = frames.load(i)
         if config.linearize and lut is None:
             lut = linearisation_lut(8 if fr.dtype == np.uint8 else 16, cam.tone_curve)
         x[i] = poi_means(fr, layout, lut if config.linearize else None)
-    if detrend_degree is None:
+        if saturation_mask:
+            if patches is None:
+                index = patch_index(layout, fr.shape[1])
+                patches = np.empty((len(frames),) + index.shape, fr.dtype)
+                max_code = int(np.iinfo(fr.dtype).max)
+            patches[i] = np.ravel(fr).take(index)
+    if saturation_mask:
+        ends = window_setup(room, cam, config, len(x), hop)[-1]
+        wx, _ = saturation_masked_means(patches, ends, N, max_code, lut if config.linearize else None)
+        amp, sig, ends = detrended_amplitudes(x, frames.t_ns, room, cam, config, hop, detrend_degree or 0, window_x=wx)
+    elif detrend_degree is None:
         amp, sig, ends = batch_amplitudes(x, frames.t_ns, room, cam, config, hop)
     else:
         amp, sig, ends = detrended_amplitudes(x, frames.t_ns, room, cam, config, hop, detrend_degree)
@@ -552,7 +628,8 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
                         room: Room | None = None, hop: int | None = None,
                         max_motion_m: float | None = None, loss: str = "soft_l1",
                         poi_layout: str | None = None, path_samples: int = 11, detrend_degree: int | None = 2,
-                        multipath: MultipathFitConfig | None = MultipathFitConfig()) -> LedCalibration:
+                        multipath: MultipathFitConfig | None = MultipathFitConfig(),
+                        saturation_mask: bool = False) -> LedCalibration:
     """``refrec calibrate``: per-LED parameters from a walk with ground truth.
 
     ``calibration_samples`` (motion-aware: every window is used) then ``fit_models``.
@@ -562,7 +639,8 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
     """
     room = room if room is not None else recording.room
     samples = calibration_samples(recording, config, room=room, hop=hop, poi_layout=poi_layout,
-                                  path_samples=path_samples, detrend_degree=detrend_degree)
+                                  path_samples=path_samples, detrend_degree=detrend_degree,
+                                  saturation_mask=saturation_mask)
     if max_motion_m is not None:
         samples = samples.subset(samples.motion_m < max_motion_m)
     return fit_models(samples, room, min_snr=config.min_snr, loss=loss, multipath=multipath)

@@ -294,6 +294,15 @@ class BounceFitConfig:
     - ``albedo_max``: upper bound of the fitted wall albedo;
     - ``max_motion_m``: fit only samples whose floor point moved less than this over the window
       (None: all).
+    - ``albedo_prior``: (mean, std) of a Gaussian prior on rho, an explicit input about the
+      room's walls (None: none; rho then only bounded by ``albedo_max``).  Added to the whitened
+      cost as ((rho - mean) / std)^2: rho and the orders m_k are partly degenerate on a walk
+      (a higher m_k steepens the direct falloff, a higher rho lifts the far floor back up), so
+      the data alone may fix rho only weakly (``tools.experiments.static6dof_rows``'s profile).
+    - ``model_weights``: after the first round, compute the weights of log A and the SNR cut
+      from the fitted model's amplitudes instead of the measured ones
+      (``vlp.calibration.predicted_amplitudes``: measured-amplitude weights favour the weak
+      samples' upward noise, which lifts the far floor and with it rho).
     """
 
     patch_m: float = 0.1
@@ -302,6 +311,8 @@ class BounceFitConfig:
     wall_height_m: float | None = None
     albedo_max: float = 0.95
     max_motion_m: float | None = None
+    albedo_prior: tuple[float, float] | None = None
+    model_weights: bool = False
 
     def __post_init__(self) -> None:
         for key in ("patch_m", "map_step_m", "spline_step_m"):
@@ -311,6 +322,10 @@ class BounceFitConfig:
             raise ConfigError(f"wall_height_m must be > 0, got {self.wall_height_m}")
         if not 0.0 < self.albedo_max < 1.0:
             raise ConfigError(f"albedo_max must be in (0, 1), got {self.albedo_max}")
+        if self.albedo_prior is not None:
+            mean, std = self.albedo_prior
+            if not (0.0 < mean < self.albedo_max and std > 0):
+                raise ConfigError(f"albedo_prior (mean, std) needs 0 < mean < albedo_max and std > 0, got {self.albedo_prior}")
 
 
 def wall_patches(floor_bounds_m: np.ndarray, height_m: float, patch_m: float
