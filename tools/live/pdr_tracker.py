@@ -31,19 +31,8 @@ x = [p_x, p_y, dpsi, k] after its last step (instant t_s, length L, duration T),
 
 i.e. the latest state plus the fraction of the next step walked since, along the current AHRS
 heading, at most ``extrapolate_max_steps`` (f_max, default 0.25) of a step (offline interpolates
-between step states instead, which needs the next step).  Why a fraction: the fixes after the
-last step already pull the head towards later instants (a fix at t_fix > t_s is compared with
-the state after step s), so the head sits partway into the next step; a full step overshoots,
-most at stops.  Measured by emulation (every IMU sample and fix fed in order at its
-arrival instant, same fixes as offline): RMSE live/offline on a synthetic square walk with stops
-x1.49 (f_max 1), x0.85 (0), x0.88 (0.5); smooth turns x1.12, x1.03, x0.83; the 20-s paper-walk
-with VLP fixes x1.085, x1.006, x0.997; the 120-s round trip (132 fixes, f_max 0.5) x0.94, all
-123 committed steps at the offline instants, states within 0.3 mm.  Session 3, against the
-handheld preset's offline output through the fix states (``fix_knots``) and with the fix
-heading update (out/live/sweep_extrapolate.py, RMSE / p90 ratios): the 120-s soak walk (seed
-0, 98 fixes) f_max 0 x1.064 / x1.055, 0.25 x1.014 / x0.990, 0.5 x1.085 / x1.039, 0.75 x1.229 /
-x1.195; a 50-s paper-walk of seed 1: 0 x1.186 / x1.180, 0.25 x1.124 / x1.089, 0.5 x1.191 /
-x1.212, 1 x1.532 / x1.698 -- hence 0.25 (chosen on these two walks; no held-out walk).
+between step states instead, which needs the next step). Why a fraction, and how the 0.25 was
+measured: docs/live.md.
 R_ahrs is the attitude of the newest sample integrated (the AHRS runs in chunks of
 ``update_every`` samples).  ``cov_p``: the head's xy covariance, z at the fix floor sigma.
 
@@ -74,36 +63,18 @@ heading-rate state runs live always.  Ported, on only when named in
   are ``stop_aware_steps`` of the PDR steps kept since the last stretch that ended 10 s before
   the checkpoint, final up to ``fusion.pdr_online_stops.final_horizon_ns``; the output holds
   (no extrapolation) while the newest ``stop_window_s`` of samples is still.
-The committed states equal ``run_pdr_fused``'s with the same switches (tests).  The OUTPUT with
-them is worse than without: emulated on the session-4 soak walk (out/s4-liveport/emu.py, the
-offline replay's 150 fixes fed at arrival + 20 ms), live RMSE / p90 m: none 0.324 / 0.478
-(offline same switches 0.306 / 0.476), split alone 0.490 / 0.788 (0.396 / 0.663), stop model
-alone 0.376 / 0.574 (0.208 / 0.326), both 0.377 / 0.614, both with extrapolate_max_steps 1.0
-0.301 / 0.498 (0.185 / 0.275, the offline default: x1.63 / x1.81).  With both on, the live error is along
-track while walking (mean -0.16 m at f_max 1: the head's last step is 0.37 s old at the median
-and 2.0 s at p90 while walking, so the head lags; offline interpolates to the next step) --
-hence off by default in session 4.
+The committed states equal ``run_pdr_fused``'s with the same switches (tests); the OUTPUT with
+them is worse than without, hence off by default (measurements: docs/live.md).
 
 Session 5: the DELAYED output (``output_delay_s`` D > 0, ``tools.live.pdr_output``): the pose
 published at IMU sample t describes t - D (``Estimate.t_ns`` = t - D, from the filter's start
 on), the knots (start, steps, accepted fixes with ``fix_knots``) of the committed and head
 states interpolated as ``PdrFilter._trajectory``, so it is the offline trajectory of the same
 filter at t - D once those knots are committed (tests/test_live_delay.py); after the newest knot
-the head rule above at t - D.  It is D LATE (pose latency = D + processing); the runner's
-"frame_to_fused" latency is still that of the filter state, "frame_to_output" when the delayed
-output reaches the fix's instant.  Emulated as above (out/s5-livedelay/emu.py, fixes of the
-session-4 soak walk, 150; both switches on; RMSE / p90 m against the offline default 0.163 /
-0.233): D 0 0.367 / 0.601, 0.3 0.252 / 0.424, 0.6 0.218 / 0.332, 1.0 0.196 / 0.271, 1.2 0.184 /
-0.256, 1.5 0.174 / 0.249, 2.0 0.170 / 0.249, 3.0 0.171 / 0.247 (the undelayed session-4 default,
-no switches: 0.316 / 0.465, x1.94 / x1.99); held out, paper-walk seeds 2 / 3 (offline default
-0.191 / 0.245 and 0.204 / 0.265; undelayed no switches 0.341 / 0.492 and 0.355 / 0.518): D 1.0
-0.271 / 0.364 and 0.264 / 0.378, 1.5 0.256 / 0.328 and 0.244 / 0.325, 2.0 0.252 / 0.324 and
-0.242 / 0.314.  The recommended opt-in is D = 1.5 s with both switches on (``live_switches`` =
-``LIVE_PORTED``; ``refrec live --output-delay 1.5 --live-walk-model``); it is not the default
-because a live pose 1.5 s late breaks the live latency target (frame to fused pose including
-its fix, p95 < 100 ms), so live keeps the low-latency output and states its accuracy gap.  At D >= 2 s the horizontal position is the offline one to 0.4 mm (soak walk,
-D 3); the remaining gap is the height: the median of the fixes so far, offline of the whole run
-(-37 mm mean on the soak walk).
+the head rule above at t - D.  It is D late; the recommended opt-in is D = 1.5 s with both switches
+on (``live_switches`` = ``LIVE_PORTED``; ``refrec live --output-delay 1.5 --live-walk-model``),
+not the default because a pose 1.5 s late breaks the live latency target (measurements and
+the choice of D: docs/live.md).
 """
 from __future__ import annotations
 
@@ -116,55 +87,11 @@ import numpy as np
 
 from datasets.errors import ConfigError
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+from tools.live.pdr_live_config import MAX_OUTPUT_DELAY_S, PdrLiveConfig  # noqa: F401 (re-exported)
 from tools.live.pdr_output import AttitudeHistory, KnotHistory, interpolate_knots, quat_to_matrix
 from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
                                   apply_fix, apply_step, live_filter_config, rot_z, split_at_fix, start_state)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
-
-
-MAX_OUTPUT_DELAY_S = 5.0  # PdrLiveConfig.output_delay_s at most (the attitude at t - D is in the buffer)
-
-
-@dataclass(frozen=True)
-class PdrLiveConfig:
-    """Knobs of the live PDR front end (``pdr.online.OnlinePdr``) and of the event replay."""
-
-    buffer_s: float = 8.0  # IMU kept for the step detector (5 s changed steps on paper-walk)
-    final_lag_s: float = 1.5  # a step is final this long after its peak
-    update_every: int = 20  # IMU samples between AHRS chunks / step detections (100 ms at 200 Hz)
-    max_fix_delay_s: float = 2.0  # fixes describing instants this long before the newest frame are late
-    max_camera_silence_s: float = 10.0  # then the IMU clock stands in for the frames' (module docstring)
-    max_pending_fixes: int = 256  # received fixes after the checkpoint (older ones are committed)
-    max_committed_steps: int = 100_000  # kept for committed_steps() (bounded memory)
-    max_z_values: int = 1000  # accepted fix heights kept for the median
-    extrapolate_max_steps: float = 0.25  # output: at most this fraction of a step past the head (0: hold)
-    # output delay D (s): the pose published at IMU sample t describes t - D, interpolated between
-    # the filter's knots as the offline output (tools.live.pdr_output); 0 (default): the latest
-    # state extrapolated (the output of sessions 2-4); 1.5 s the recommended opt-in (module docstring)
-    output_delay_s: float = 0.0
-    detector_rate_hz: float | None = None  # step detector's sample rate (None: the buffer's median interval)
-    # the ported switches of the filter configuration that run live (``LIVE_PORTED``; the others
-    # are set off, ``live_filter_config``); default none; ``LIVE_PORTED`` with the delayed output
-    # (with it they no longer lag)
-    live_switches: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        if not (self.buffer_s > 0 and self.final_lag_s > 0 and self.max_fix_delay_s > 0 and self.max_camera_silence_s > 0):
-            raise ConfigError("PdrLiveConfig needs buffer_s, final_lag_s, max_fix_delay_s and max_camera_silence_s > 0")
-        if not 0 <= self.extrapolate_max_steps <= 3:
-            raise ConfigError(f"PdrLiveConfig.extrapolate_max_steps must lie in [0, 3], got {self.extrapolate_max_steps}")
-        if not 0 <= self.output_delay_s <= MAX_OUTPUT_DELAY_S:
-            raise ConfigError(f"PdrLiveConfig.output_delay_s must lie in [0, {MAX_OUTPUT_DELAY_S:g}] s "
-                              f"(within the IMU buffer), got {self.output_delay_s!r}")
-        if not self.output_delay_s < self.buffer_s - self.final_lag_s:
-            raise ConfigError("PdrLiveConfig.output_delay_s must be shorter than buffer_s - final_lag_s "
-                              "(the attitude at t - D comes from the IMU buffer)")
-        if min(self.update_every, self.max_pending_fixes, self.max_committed_steps, self.max_z_values) < 1:
-            raise ConfigError("PdrLiveConfig counts must be >= 1")
-        unknown = [name for name in self.live_switches if name not in LIVE_PORTED]
-        if unknown:
-            raise ConfigError(f"PdrLiveConfig.live_switches: {', '.join(unknown)} not ported live "
-                              f"(ported: {', '.join(LIVE_PORTED)})")
 
 
 # ---- which parts of the offline filter run live (tools.live.pdr_state) ----------------------
