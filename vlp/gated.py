@@ -42,7 +42,7 @@ from datasets.records import CameraModel, Recording, Room, Trajectory
 from .config import VlpConfig
 from .estimator import VlpEstimator, VlpResult, estimate_from_amplitudes, trajectory_from_results, window_times_ns
 from .joint import floor_points_from_pose
-from .spectrum import amplitude_noise, amplitudes
+from .spectrum import amplitude_noise, amplitudes, oldest_first
 from .shadow import (BodyModel, DropTracker, GateLog, ShadowConfig, blocked_instants, combine_reasons, confirm_predicted,
                      pair_deviation, place_pois, ratio_outliers, refit_shadow_edges, residual_outliers,
                      unit_gain_log_model, visibility_profiles)
@@ -96,7 +96,8 @@ class GatingConfig:
     material: object | None = None  # vlp.materials.MaterialConfig (default when None)
     detrend_order: int = 0  # polynomial in time fitted with the tones (0 = the base spectrum)
     # POIs a predicted shadow edge crosses inside the window: tones refitted with the predicted
-    # visibility in the model (``vlp.shadow.refit_shadow_edges``; ``tracker_gating`` turns it on)
+    # visibility in the model (``vlp.shadow.refit_shadow_edges``; off by default,
+    # ``tools.experiments.shadow_walk.shadow_gating`` turns it on)
     shadow_refit: bool = False
     # floor edges inside a window (a POI's albedo stepping between materials): a
     # ``vlp.edges.EdgeConfig`` (corrected or dropped, ``GatedVlpEstimator.spectrum``), None = off
@@ -303,7 +304,7 @@ class GatedVlpEstimator(VlpEstimator):
             with np.errstate(invalid="ignore"):
                 drop = self._drops.update(amp, sig, excl2) & (dev_now < -S.drop_confirm_log)
         resid = residual_outliers(amp, sig, log_pred, S, excl2) if (g.residual and log_pred is not None) else None
-        edge = getattr(self, "last_floor_steps", None)
+        edge = self.last_floor_steps
         if edge is not None and g.floor_edges.mode == "drop":
             mat_gate = edge.edge if mat_gate is None else (np.asarray(mat_gate, bool) | edge.edge)
         mat_pairs = None if mat_gate is None else np.repeat(np.asarray(mat_gate, bool)[:, None], K, axis=1)
@@ -343,13 +344,12 @@ class GatedVlpEstimator(VlpEstimator):
         self.logs.append(log)
         return res
 
-
     def _shadow_refit(self, amp, sig, ph, pose_t: list[int], inst: np.ndarray):
         """(amp, sig, ph) with the POIs a predicted shadow edge crosses refitted
         (``vlp.shadow.refit_shadow_edges``; the visibility from the J predicted instants ``inst``
         at ``pose_t``, linear in time to the window's frame stamps)."""
         N = self.config.window_frames
-        t_frames = np.roll(self._t, -(self._sdft.count % N))
+        t_frames = oldest_first(self._t, self._sdft.count % N)
         xs, tau = self._sdft.window()
         w = 2.0 * np.pi * np.concatenate([self._freqs, self._noise_freqs])
         k = len(self._freqs)
