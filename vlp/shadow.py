@@ -137,9 +137,9 @@ def blocked_instants(poses: list[tuple[np.ndarray, np.ndarray]], floor_points_fn
 
 
 def blocked_fraction(poses: list[tuple[np.ndarray, np.ndarray]], floor_points_fn, led_positions_m: np.ndarray,
-                     body: BodyModel = BodyModel()) -> np.ndarray:
+                     body: BodyModel = BodyModel()) -> np.ndarray | None:
     """(P, K) fraction of the instants ``poses`` [(p, R), ...] at which each pair is shadowed
-    (the mean of ``blocked_instants``)."""
+    (the mean of ``blocked_instants``); None without poses."""
     if not poses:
         return None
     return blocked_instants(poses, floor_points_fn, led_positions_m, body).astype(float).mean(axis=0)
