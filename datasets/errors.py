@@ -32,3 +32,19 @@ class RecordingError(RefrecError):
 
 class ConfigError(RefrecError):
     """A configuration value (scenario, CLI flag, sensor.yaml value) is out of range."""
+
+
+def run_main(main, prog: str) -> int:
+    """The exit code of a command's ``main()`` (None counts as 0): a ``RefrecError`` becomes its
+    one line, ``PROG: error: ...``, on stderr and exit code 2 (never a traceback), Ctrl-C exit code
+    130.  ``refrec`` (tools/cli.py) and every ``python -m`` entry point run through it."""
+    import sys
+
+    try:
+        return int(main() or 0)
+    except RefrecError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130

@@ -114,4 +114,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from datasets.errors import run_main
+
+    raise SystemExit(run_main(main, "python -m tools.bench_fusion"))

@@ -47,16 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"refrec {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)
     args = parser.parse_args(argv[1:])
-    from datasets.errors import RefrecError
+    from datasets.errors import run_main
 
-    try:
-        return int(module.run(args) or 0)
-    except RefrecError as err:
-        print(f"refrec {name}: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"refrec {name}: interrupted", file=sys.stderr)
-        return 130
+    return run_main(lambda: module.run(args), f"refrec {name}")
 
 
 if __name__ == "__main__":

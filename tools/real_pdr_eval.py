@@ -533,4 +533,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from datasets.errors import run_main
+
+    raise SystemExit(run_main(main, "python -m tools.real_pdr_eval"))

@@ -78,4 +78,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from datasets.errors import run_main
+
+    raise SystemExit(run_main(main, "python -m datasets.sim.noise_profile"))
