@@ -2,6 +2,8 @@
 and the refinement against a plain numpy reference of the same weighted Gauss-Newton."""
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -98,6 +100,18 @@ def test_closed_form_2x2_inverse_and_spd_solve_with_fallback():
     A = rng.normal(size=(30, 2, 2))
     S = A @ np.transpose(A, (0, 2, 1)) + 0.1 * np.eye(2)
     np.testing.assert_allclose(_inv2(S), np.linalg.inv(S), rtol=1e-12)
+    # a floor point with an overflowing covariance (rank-1 ~1e300: det cancels to 0, or inf - inf)
+    # gets weight 0, the others their exact inverse, without a warning
+    bad = S.copy()
+    u = np.array([0.6, 0.8])
+    bad[3] = 1e300 * np.outer(u, u)
+    bad[7] = np.full((2, 2), np.inf)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        W = _inv2(bad)
+    assert np.all(W[3] == 0.0) and np.all(W[7] == 0.0)
+    keep = np.setdiff1d(np.arange(30), [3, 7])
+    np.testing.assert_allclose(W[keep], np.linalg.inv(S[keep]), rtol=1e-12)
     M = rng.normal(size=(6, 6))
     H = M @ M.T + np.eye(6)
     g = rng.normal(size=6)

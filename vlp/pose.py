@@ -194,9 +194,20 @@ _PNP_FLAGS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "iterative": cv2.SOLVEPNP_ITERATIVE, 
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:
-    """Closed-form inverse of (P, 2, 2) symmetric matrices: [[c, -b], [-b, a]] / (a c - b^2)."""
-    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 0, 1]
-    return S[:, ::-1, ::-1] * (_ADJ_SIGN / det[:, None, None])
+    """Closed-form inverse of (P, 2, 2) symmetric matrices: [[c, -b], [-b, a]] / (a c - b^2).
+
+    A row whose determinant is not a positive finite number (a floor point with an overflowing
+    covariance: J Sigma J^T ~ 1e300 cancels to det 0 or inf - inf) gets weight 0, which is what
+    a floor point of unbounded uncertainty carries, instead of inf / NaN weights (the soak's live
+    solver met one such window)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 0, 1]
+    ok = np.isfinite(det) & (det > 0.0)
+    if ok.all():
+        return S[:, ::-1, ::-1] * (_ADJ_SIGN / det[:, None, None])
+    out = np.zeros_like(S)
+    out[ok] = S[ok][:, ::-1, ::-1] * (_ADJ_SIGN / det[ok][:, None, None])
+    return out
 
 
 def _solve_spd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
