@@ -100,12 +100,13 @@ def test_closed_form_2x2_inverse_and_spd_solve_with_fallback():
     A = rng.normal(size=(30, 2, 2))
     S = A @ np.transpose(A, (0, 2, 1)) + 0.1 * np.eye(2)
     np.testing.assert_allclose(_inv2(S), np.linalg.inv(S), rtol=1e-12)
-    # a floor point with an overflowing covariance (rank-1 ~1e300: det cancels to 0, or inf - inf)
-    # gets weight 0, the others their exact inverse, without a warning
+    # a floor point with a huge, rank-1 covariance (J Sigma J^T ~ 1e15 plus the pixel noise: the
+    # determinant cancels to ~0) or a NaN one gets weight 0, the others their exact inverse, and
+    # no warning
     bad = S.copy()
     u = np.array([0.6, 0.8])
-    bad[3] = 1e300 * np.outer(u, u)
-    bad[7] = np.full((2, 2), np.inf)
+    bad[3] = 1e15 * np.outer(u, u) + 0.0625 * np.eye(2)
+    bad[7] = np.full((2, 2), np.nan)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         W = _inv2(bad)

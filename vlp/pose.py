@@ -194,15 +194,17 @@ _PNP_FLAGS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "iterative": cv2.SOLVEPNP_ITERATIVE, 
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:
-    """Closed-form inverse of (P, 2, 2) symmetric matrices: [[c, -b], [-b, a]] / (a c - b^2).
+    """Closed-form inverse of (P, 2, 2) symmetric positive definite matrices: [[c, -b], [-b, a]] /
+    (a c - b^2).
 
-    A row whose determinant is not a positive finite number (a floor point with an overflowing
-    covariance: J Sigma J^T ~ 1e300 cancels to det 0 or inf - inf) gets weight 0, which is what
-    a floor point of unbounded uncertainty carries, instead of inf / NaN weights (the soak's live
-    solver met one such window)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 0, 1]
-    ok = np.isfinite(det) & (det > 0.0)
+    A row whose determinant is not clearly positive against a c (a floor point with a huge,
+    near rank-1 covariance: J Sigma J^T ~ 1e15 cancels to det 0, or a non-finite one) gets weight
+    0 instead of inf / NaN weights (the soak's live solver met one such window in session 6).
+    That is conservative: the direction such a covariance does bound is dropped too (the
+    Woodbury form of ``weights`` would keep it; not done, the case is rare)."""
+    ac = S[:, 0, 0] * S[:, 1, 1]
+    det = ac - S[:, 0, 1] * S[:, 0, 1]
+    ok = det > 1e-12 * ac  # (False for NaN)
     if ok.all():
         return S[:, ::-1, ::-1] * (_ADJ_SIGN / det[:, None, None])
     out = np.zeros_like(S)
