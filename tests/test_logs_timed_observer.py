@@ -14,8 +14,9 @@ class _Busy:
 
     def on_poi_intensities(self, t_ns, means, layout):
         end = time.process_time() + 0.02  # 20 ms of CPU inside the hook
+        spins = 0
         while time.process_time() < end:
-            pass
+            spins += 1
         self.calls.append((t_ns, means, layout))
         return "done"
 
