@@ -35,7 +35,9 @@ def test_timed_observer_forwards_times_and_caches_the_wrappers():
     assert timed.on_poi_intensities is hook  # one wrapper, built at the first look-up
     hook(6, [2.0], {})
     assert inner.calls == [(5, [1.0], {"k": 1}), (6, [2.0], {})]
-    assert 0.035 <= timed.cpu_seconds < 1.0 and timed.seconds >= timed.cpu_seconds * 0.5
+    # the hooks burn 2 x 20 ms of this process's CPU (process_time); wall time only has to be
+    # counted: its relation to CPU time depends on the machine (seen: wall half the CPU time)
+    assert 0.035 <= timed.cpu_seconds < 1.0 and timed.seconds > 0.0
     spent = timed.cpu_seconds
     assert timed.wants_frame(4) and not timed.wants_frame(3)  # not a hook: not timed
     assert timed.cpu_seconds == spent
