@@ -24,7 +24,10 @@ process may use), median and p95 over the frames once the window is full:
   each frame; ``latency_ratio_ours_over_naive_timed`` = ours / that.
 - ``stage_<name>_median_ms``: our pipeline's per-frame CPU time in each stage (a separate pass
   with a clock around each stage function; ``stage_other`` is the rest of ``push``: the
-  estimator's own bookkeeping, result records).  ``pnp_refine`` is the part of ``pnp`` spent in
+  estimator's own bookkeeping, result records).  ``poi_means`` clocks
+  ``VlpEstimator._intensities`` (since session 8 the 3 x 3 gather no longer calls
+  ``vlp.intensity.poi_means``), ``amplitudes`` includes the phases (``window_amplitudes``).
+  ``pnp_refine`` is the part of ``pnp`` spent in
   the weighted Gauss-Newton refinement and covariance, ``pnp_init`` the part spent in
   ``cv2.solvePnPGeneric`` (SQPNP), the rest of ``pnp`` being the start check.
 - ``spectrum_*``: the spectrum stage alone on random POI means, sliding DFT vs per-frame FFT
@@ -95,10 +98,11 @@ def _stage_targets():
     import vlp.pose as P
     from vlp.spectrum import SlidingTimedDft
 
-    return [(E, "poi_means", "poi_means"), (E, "_timing_offset_one", "timing_offset"),
+    return [(E.VlpEstimator, "_intensities", "poi_means"), (E, "_timing_offset_one", "timing_offset"),
             (SlidingTimedDft, "push", "sliding_update"), (SlidingTimedDft, "mean", "sliding_update"),
             (SlidingTimedDft, "spectrum_view", "spectrum_solve"),
             (E, "amplitudes", "amplitudes"), (E, "amplitude_noise", "amplitudes"),
+            (E, "window_amplitudes", "amplitudes"),
             (E, "solve_floor_points", "floor_points"), (E, "fit_calibration_free", "floor_points"),
             (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine"), (cv2, "solvePnPGeneric", "pnp_init")]
 
@@ -106,7 +110,6 @@ def _stage_targets():
 def bench(n_frames: int = 400, seed: int = 0) -> dict:
     from vlp.config import VlpConfig
     from vlp.estimator import VlpEstimator, estimate_from_amplitudes
-    from vlp.intensity import linearisation_lut, patch_index, poi_means
     from vlp.spectrum import amplitude_noise, amplitudes, timed_dft, timing_offset
     from vlp.synthetic import paper_camera, paper_room, pose_from_ypr_deg, render_frames
 
@@ -159,9 +162,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     ok_env = res_env is not None and res_env.accepted
 
     # naive: FFT of the whole window every frame, then the same estimation stages (and the same
-    # POI means as ours: linearised through the tone curve, one gather)
-    lut = linearisation_lut(8, camera.tone_curve) if config.linearize else None
-    index = patch_index(est.layout, camera.width)
+    # POI means as ours: ``VlpEstimator._intensities``, linearised through the tone curve)
     ring = np.zeros((N, len(est.layout)))
     k = len(est.led_bins)
     bins = np.concatenate([est.led_bins, est.noise_bins]).astype(int)
@@ -180,7 +181,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         fr = frames[i % len(frames)]
         t0 = time.thread_time()
         ring = np.roll(ring, -1, axis=0)
-        ring[-1] = poi_means(fr, est.layout, lut, index)
+        ring[-1] = est._intensities(fr)
         if i >= N:
             ts = time.thread_time()
             B = np.fft.rfft(ring, axis=0).T[:, bins] / N
@@ -199,7 +200,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     for i in range(n_frames):
         fr = frames[i % len(frames)]
         t0 = time.thread_time()
-        xi = poi_means(fr, est.layout, lut, index)
+        xi = est._intensities(fr)
         tau = (stamp(i) - stamp(0)) * 1e-9
         if B is not None:
             d = float(timing_offset(xi[None], np.array([tau]), B[:, :k], f_led, ring.mean(axis=0))[0])

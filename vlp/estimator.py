@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -240,6 +241,54 @@ def batch_amplitudes(x: np.ndarray, t_ns: np.ndarray, room: Room, camera: Camera
     return amplitudes(B[..., :k], corr), amplitude_noise(B[..., k:], corr), ends
 
 
+def poi_grid_view(layout: PoiLayout, width: int, height: int) -> tuple[int, ...] | None:
+    """(v0, rows, row pitch, patch rows, u0, cols, col pitch, patch cols) when the POIs are a
+    regular grid in row-major order inside a ``width`` x ``height`` frame (the paper's 3 x 3,
+    ``spread:<nu>x<nv>`` when its rounded pitches are equal), else None.  ``grid_patches`` then
+    gathers the same (P, S*S) pixels as ``vlp.intensity.patch_index`` through one strided view
+    and one copy instead of a fancy-index take (the latency bench's 9 POIs: ~2x faster)."""
+    v0s, u0s = [r[0] for r in layout.rows], [c[0] for c in layout.cols]
+    hv = {r[1] - r[0] for r in layout.rows}
+    hu = {c[1] - c[0] for c in layout.cols}
+    if len(hv) != 1 or len(hu) != 1:
+        return None
+    sv, su = hv.pop(), hu.pop()
+    rs, cs = sorted(set(v0s)), sorted(set(u0s))
+
+    def pitch(starts, size):
+        steps = {b - a for a, b in zip(starts, starts[1:])}
+        return size if not steps else (steps.pop() if len(steps) == 1 else None)
+    pv, pu = pitch(rs, sv), pitch(cs, su)
+    if pv is None or pu is None or sv < 1 or su < 1:
+        return None
+    if [(v, u) for v in rs for u in cs] != list(zip(v0s, u0s)):
+        return None
+    if rs[0] < 0 or cs[0] < 0 or rs[-1] + sv > height or cs[-1] + su > width:
+        return None
+    return rs[0], len(rs), pv, sv, cs[0], len(cs), pu, su
+
+
+def grid_patches(frame: np.ndarray, grid: tuple[int, ...]) -> np.ndarray:
+    """(P, S*S) pixels of each POI of a ``poi_grid_view`` layout, POI by POI and row by row as
+    ``patch_index``; ``frame`` must be a C-contiguous 2-D array (its buffer is viewed)."""
+    v0, nv, pv, sv, u0, nu, pu, su = grid
+    w, b = frame.shape[1], frame.itemsize
+    view = np.ndarray((nv, nu, sv, su), frame.dtype, frame, (v0 * w + u0) * b, (pv * w * b, pu * b, w * b, b))
+    return np.ascontiguousarray(view).reshape(nv * nu, sv * su)
+
+
+def window_amplitudes(B: np.ndarray, k: int, correction: AmplitudeCorrection
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(amplitudes, amplitude_sigma, phases) (P, K) of a window's spectrum ``B`` (P, K + noise
+    bins): ``vlp.spectrum.amplitudes``, ``amplitude_noise`` and ``np.angle`` written out in one
+    call (the same operations, without three calls' overhead)."""
+    gain = correction.gain
+    BL = B[:, :k]
+    a = np.abs(B[:, k:])
+    noise = np.sqrt(2.0 * (np.add.reduce(a * a, axis=-1) / a.shape[-1]))[..., None] / gain
+    return 2.0 * np.abs(BL) / gain, noise, np.arctan2(BL.imag, BL.real)
+
+
 def window_times_ns(t_first_ns: int, t_last_ns: int, camera: CameraModel, mean_row: float) -> tuple[int, int]:
     """(centre, arrival) of a window of frames stamped at exposure start (module docstring)."""
     exp_ns = int(round((camera.exposure_s or 0.0) * 1e9))
@@ -292,6 +341,8 @@ class VlpEstimator:
         self._grid = None if self.calibration_free else make_floor_grid(self.model, room.floor_bounds_m)
         self._prev_xy: np.ndarray | None = None
         self._index = patch_index(self.layout, camera.width)
+        self._poi_grid = poi_grid_view(self.layout, camera.width, camera.height)
+        self._frame_shape = (camera.height, camera.width)
         self._up_in_body: np.ndarray | None = None
         self.last_poi_means: np.ndarray | None = None  # (P,) of the last frame pushed
         self._up_sigma_rad = 0.02
@@ -320,7 +371,14 @@ class VlpEstimator:
             if self._lut is None:
                 bits = 8 if frame.dtype == np.uint8 else 16
                 self._lut = linearisation_lut(bits, self.camera.tone_curve)
-            return poi_means(frame, self.layout, self._lut, self._index)
+            lut = self._lut
+            grid = self._poi_grid
+            if (grid is not None and frame.dtype == np.uint8 and frame.shape == self._frame_shape
+                    and frame.flags.c_contiguous and lut.shape == (256,) and lut.dtype == np.float64):
+                # ``poi_means`` with the same (P, S*S) pixels gathered by views: the same sums
+                px = grid_patches(frame, grid)
+                return np.add.reduce(cv2.LUT(px, lut), axis=1) / px.shape[1]
+            return poi_means(frame, self.layout, lut, self._index)
         return poi_means(frame, self.layout, index=self._index)
 
     def push(self, t_ns: int, frame: np.ndarray) -> VlpResult | None:
@@ -378,8 +436,7 @@ class VlpEstimator:
         """(amplitudes (P, K), amplitude_sigma (P, K), phases (P, K)) of the current window."""
         sd = self._sdft
         B = sd.spectrum_view() if hasattr(sd, "spectrum_view") else sd.spectrum()  # (read only here)
-        k = len(self.led_bins)
-        return amplitudes(B[:, :k], self.correction), amplitude_noise(B[:, k:], self.correction), np.angle(B[:, :k])
+        return window_amplitudes(B, len(self.led_bins), self.correction)
 
     def _ensure_retimed(self) -> None:
         """The "envelope" re-timing of the current window, once, at the start of every
@@ -406,7 +463,7 @@ class VlpEstimator:
                                        up_in_body=self._up_in_body, up_sigma_rad=self._up_sigma_rad,
                                        pnp_setup=self._pnp_setup,
                                        pnp_start=self._prev_pose if self.pnp_warm_start else None)
-        self._prev_xy = res.floor.xy_m if res.floor is not None and np.all(res.floor.valid) else None
+        self._prev_xy = res.floor.xy_m if res.floor is not None and res.floor.valid.all() else None
         if self.pnp_warm_start:
             ts = res.two_stage
             self._prev_pose = (ts.p_m, ts.R_world_from_body) if ts is not None and ts.accepted else None

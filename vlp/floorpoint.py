@@ -21,7 +21,11 @@ per-POI LM to 1e-9.  Since session 4 (the replay's 15 POIs x 3 grid starts): the
 three small products on centred log-amplitudes (``_grid_gain_cost``, not (P, G, K) arrays), the
 best starts come from repeated argmin, rows that have stopped leave the LM's working set, and the
 stacked 3 x 3 solves / inverses call numpy's LAPACK gufuncs without the wrapper (``_solve3``,
-``_inv3``); tests/test_vlp_fast_paths.py compares each to the formulas it replaces.
+``_inv3``); tests/test_vlp_fast_paths.py compares each to the formulas it replaces.  Session 8
+(the streaming warm start, one LM step per window on a static receiver): the warm-start test
+and the LM's first [J | r] share one geometry evaluation, the damping stays a scalar until a
+row's trial is rejected, an all-improved step is taken whole, and sums / all-tests call the
+ufunc reductions without ndarray's Python wrappers (the same values; tests/test_vlp_latency_*).
 
 ``fit_calibration_free`` is eq. (8): equal C' for all LEDs, one spread (sigma, or the Lambertian
 order m) shared by every LED and POI of the window, fitted together with every POI's floor point
@@ -75,14 +79,16 @@ class FloorFit:
 
     @property
     def points_m(self) -> np.ndarray:
-        """(P, 3) floor points p_poi_in_world with z = 0."""
-        return np.column_stack([self.xy_m, np.zeros(len(self.xy_m))])
+        """(P, 3) floor points p_poi_in_world with z = 0 (a new array per access)."""
+        out = np.zeros((len(self.xy_m), 3))
+        out[:, :2] = self.xy_m
+        return out
 
 
 def amplitude_weights(amplitude: np.ndarray, amplitude_sigma: np.ndarray, min_snr: float) -> np.ndarray:
     """A / s (inverse std of log A), zero where A < min_snr s or A <= 0."""
     a = np.asarray(amplitude, float)
-    s = np.maximum(np.asarray(amplitude_sigma, float), 1e-12 * np.max(np.abs(a)) + _TINY)
+    s = np.maximum(np.asarray(amplitude_sigma, float), 1e-12 * np.abs(a).max() + _TINY)
     w = a / s
     return np.where((a > 0) & (a >= min_snr * s), w, 0.0)
 
@@ -117,21 +123,29 @@ def _stacked(model: LedModel, y: np.ndarray, w: np.ndarray, theta: np.ndarray, l
     ``_lambertian_terms(model)`` (computed here when None).
     """
     xy = theta[:, :2]
-    M = np.empty(w.shape + (4,))
-    np.negative(w, out=M[..., 2])
     lt = lam_terms if lam_terms is not None else _lambertian_terms(model)
     if lt is not None:
         c, half_m3, h2 = lt
         diff = xy[:, None, :] - model.led_xy_m
-        q = np.square(diff).sum(axis=-1)
+        q = np.add.reduce(np.square(diff), axis=-1)
         q += h2
-        f = c - half_m3 * np.log(q)
-        np.multiply((w * (2.0 * half_m3) / q)[..., None], diff, out=M[..., :2])  # -w d f / d xy
-    else:
-        diff, d = _geometry(model, xy)
-        f = log_model_xy(model, xy, d)
-        np.multiply(-w[..., None], dlog_dxy(model, diff, d, xy), out=M[..., :2])
+        return _stacked_lambertian(y, w, theta[:, 2:3], diff, q, c - half_m3 * np.log(q), half_m3)
+    M = np.empty(w.shape + (4,))
+    np.negative(w, out=M[..., 2])
+    diff, d = _geometry(model, xy)
+    f = log_model_xy(model, xy, d)
+    np.multiply(-w[..., None], dlog_dxy(model, diff, d, xy), out=M[..., :2])
     np.multiply(w, (y - theta[:, 2:3]) - f, out=M[..., 3])
+    return M
+
+
+def _stacked_lambertian(y, w, log_gain_col, diff, q, f, half_m3) -> np.ndarray:
+    """``_stacked`` of the written-out Lambertian law from its geometry: ``diff`` = xy - xy_led
+    (P, K, 2), q = |diff|^2 + h^2, f = log A at unit gain (P, K), ``log_gain_col`` (P, 1)."""
+    M = np.empty(w.shape + (4,))
+    np.negative(w, out=M[..., 2])
+    np.multiply((w * (2.0 * half_m3) / q)[..., None], diff, out=M[..., :2])  # -w d f / d xy
+    np.multiply(w, (y - log_gain_col) - f, out=M[..., 3])
     return M
 
 
@@ -228,26 +242,40 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     a = np.asarray(amplitude, float)
     w = amplitude_weights(a, amplitude_sigma, min_snr)
     y = np.log(np.maximum(a, _TINY))
+    n_used = np.add.reduce(w > 0, axis=1)
     warm_ok = False
     if xy_init is not None:
         # the previous solution is kept when it already fits to within ~3 sigma per amplitude
         xy0 = np.asarray(xy_init, float).reshape(-1, 2)
         lt = _lambertian_terms(model)
         if lt is not None:  # the written-out law of ``_stacked``
-            f0 = lt[0] - lt[1] * np.log(np.square(xy0[:, None, :] - model.led_xy_m).sum(axis=-1) + lt[2])
+            diff0 = xy0[:, None, :] - model.led_xy_m
+            q0 = np.add.reduce(np.square(diff0), axis=-1)
+            q0 += lt[2]
+            f0 = lt[0] - lt[1] * np.log(q0)
         else:
             f0 = log_model_xy(model, xy0, _geometry(model, xy0)[1])
         # ``_best_gain_cost`` at one candidate per POI, on (P, K) arrays (the same sums)
         w2 = w * w
-        e = y - f0
         sw = np.maximum(np.add.reduce(w2, axis=1), _TINY)
-        lg0 = np.add.reduce(w2 * e, axis=1) / sw
-        e -= lg0[:, None]
-        c0 = np.add.reduce(w2 * (e * e), axis=1)
-        warm_ok = bool((c0 <= 9.0 * np.maximum(np.add.reduce(w > 0, axis=1), 1)).all())
+        lg0 = np.add.reduce(w2 * (y - f0), axis=1) / sw
+        M0 = N0 = None
+        if lt is not None:
+            # the LM's first [J | r] from the same geometry (= ``_stacked`` at (xy0, lg0), bit for
+            # bit), its r^T r the cost at the closed-form gain (the sum below to rounding)
+            M0 = _stacked_lambertian(y, w, lg0[:, None], diff0, q0, f0, lt[1])
+            N0 = np.matmul(M0.transpose(0, 2, 1), M0)
+            c0 = N0[:, 3, 3]
+        else:
+            e = y - f0
+            e -= lg0[:, None]
+            c0 = np.add.reduce(w2 * (e * e), axis=1)
+        warm_ok = bool(np.logical_and.reduce(c0 <= 9.0 * np.maximum(n_used, 1)))
     if warm_ok:
-        theta, r, J, cost, JtJ = _lm(model, y, w, np.column_stack([xy0, lg0]), iterations)
-        return _finish(model, a, w, theta, r, J, cost, JtJ=JtJ)
+        theta0 = np.empty((len(xy0), 3))
+        theta0[:, :2], theta0[:, 2] = xy0, lg0
+        theta, r, J, cost, JtJ = _lm(model, y, w, theta0, iterations, M=M0, N=N0)
+        return _finish(model, a, w, theta, r, J, cost, JtJ=JtJ, n_used=n_used)
     # The grid's best points can sit in the wrong basin (steep falloff near an LED, coarse grid):
     # refine the best few (and the warm start) together and keep the lowest cost per POI.
     P = len(a)
@@ -258,10 +286,10 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     S = len(starts)
     theta, r, J, cost, JtJ = _lm(model, np.tile(y, (S, 1)), np.tile(w, (S, 1)), np.concatenate(starts), iterations)
     pick = np.argmin(cost.reshape(S, P), axis=0) * P + np.arange(P)
-    return _finish(model, a, w, theta[pick], r[pick], J[pick], cost[pick], JtJ=JtJ[pick])
+    return _finish(model, a, w, theta[pick], r[pick], J[pick], cost[pick], JtJ=JtJ[pick], n_used=n_used)
 
 
-def _lm(model: LedModel, y, w, theta, iterations):
+def _lm(model: LedModel, y, w, theta, iterations, M=None, N=None):
     """Batched Levenberg-Marquardt over all POIs (rows of ``theta`` (P, 3) = x, y, log g).
 
     Per row: A = J^T J + (lam diag(J^T J) + 1e-12 (max diag + 1)) I, step = -A^-1 J^T r, kept
@@ -273,20 +301,26 @@ def _lm(model: LedModel, y, w, theta, iterations):
     A stopped row never changes again, so it leaves the working set (rows still iterating are
     gathered, the stopped ones written to the output as they stop): the same iterates per row
     as iterating all rows to the last one's stop (tests/test_vlp_fast_paths.py).
+
+    ``M``, ``N``: ``_stacked`` at ``theta`` and its product, when the caller has them already.
+    Session 8 (latency): lam stays the scalar 1e-3 through the first iteration (the warm
+    start's usual only one), and the trials are taken whole when every row improved (the same
+    values as the per-row updates).
     """
     lt = _lambertian_terms(model)
     n = len(theta)
     theta = np.array(theta, dtype=float)
-    M = _stacked(model, y, w, theta, lt)
-    N = np.matmul(M.transpose(0, 2, 1), M)  # (P, 4, 4) [[J^T J, J^T r], [r^T J, r^T r]]
+    if M is None or N is None:
+        M = _stacked(model, y, w, theta, lt)
+        N = np.matmul(M.transpose(0, 2, 1), M)  # (P, 4, 4) [[J^T J, J^T r], [r^T J, r^T r]]
     out = None  # (theta, M, N) of every row once some have stopped; ``rows``: the working rows
     rows = None
-    lam = np.full(n, 1e-3)
+    lam = None  # 1e-3 in every row until the first update
     for _ in range(iterations):
         Nf = N.reshape(-1, 16)
         diag = Nf[:, 0:11:5]  # J^T J diagonal (a view)
-        reg = lam[:, None] * diag
-        reg += 1e-12 * (diag.max(axis=1, keepdims=True) + 1.0)
+        reg = 1e-3 * diag if lam is None else lam[:, None] * diag
+        reg += 1e-12 * (np.maximum.reduce(diag, axis=1)[:, None] + 1.0)
         A = N[:, :3, :3].copy()
         A.reshape(-1, 9)[:, 0:9:4] += reg
         trial = theta - _solve3(A, N[:, :3, 3:])[..., 0]
@@ -295,12 +329,15 @@ def _lm(model: LedModel, y, w, theta, iterations):
         cost, cost2 = Nf[:, 15], N2[:, 3, 3]
         better = cost2 <= cost
         stop = np.abs(cost - cost2) <= 1e-3 + 1e-9 * cost
-        np.copyto(theta, trial, where=better[:, None])
-        np.copyto(M, M2, where=better[:, None, None])
-        np.copyto(N, N2, where=better[:, None, None])
-        if stop.all():
+        if np.logical_and.reduce(better):
+            theta, M, N = trial, M2, N2
+        else:
+            np.copyto(theta, trial, where=better[:, None])
+            np.copyto(M, M2, where=better[:, None, None])
+            np.copyto(N, N2, where=better[:, None, None])
+        if np.logical_and.reduce(stop):
             break
-        lam *= np.where(better, 0.2, 10.0)
+        lam = (1e-3 if lam is None else lam) * np.where(better, 0.2, 10.0)
         if stop.any():  # write the stopped rows out, keep iterating the others
             if out is None:
                 out, rows = (theta.copy(), M.copy(), N.copy()), np.arange(n)
@@ -339,17 +376,22 @@ def _inv3(A: np.ndarray) -> np.ndarray:
         return _GUFUNC_INV(A, signature="d->d")
 
 
-def _finish(model, a, w, theta, r, J, cost, shape_fit=None, shape_sigma=None, cov_xy=None, JtJ=None):
+def _finish(model, a, w, theta, r, J, cost, shape_fit=None, shape_sigma=None, cov_xy=None, JtJ=None,
+            n_used=None):
+    """The ``FloorFit``; ``n_used``: the used amplitudes per POI when the caller has counted them."""
     used = w > 0
-    valid = np.add.reduce(used, axis=1) >= 3
+    valid = (np.add.reduce(used, axis=1) if n_used is None else n_used) >= 3
     if cov_xy is None:
         if JtJ is None:
             JtJ = np.matmul(np.transpose(J, (0, 2, 1)), J)
         cov_xy = _inv3(JtJ)[:, :2, :2]  # NaN where singular: not valid, reported as inf
-    finite = np.isfinite(cov_xy.reshape(len(theta), -1)).all(axis=1)
-    if not finite.all():
-        cov_xy = np.where(np.isnan(cov_xy), np.inf, cov_xy)
-    valid &= finite & np.isfinite(theta).all(axis=1)
+    # every entry finite (the usual case): nothing to mark; else per POI
+    if not (np.logical_and.reduce(np.isfinite(cov_xy), axis=None)
+            and np.logical_and.reduce(np.isfinite(theta), axis=None)):
+        finite = np.isfinite(cov_xy.reshape(len(theta), -1)).all(axis=1)
+        if not finite.all():
+            cov_xy = np.where(np.isnan(cov_xy), np.inf, cov_xy)
+        valid &= finite & np.isfinite(theta).all(axis=1)
     residuals = np.where(used, r, np.nan)
     return FloorFit(theta[:, :2].copy(), theta[:, 2].copy(), cov_xy, residuals, valid, a,
                     model, cost, shape_fit, shape_sigma)

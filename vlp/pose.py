@@ -21,7 +21,10 @@ overhead, not arithmetic, is the cost, so each pose evaluation is one ``cv2.proj
 product (``_Projection``); the weighted normal equations, gradient and chi-square come from one
 7 x 7 product; the 6 x 6 solves and the covariance inverse are Cholesky (cv2) with a numpy
 fallback.  The iterations, step control and results are those of the plain formulas above
-(tests/test_vlp_pose_fast.py compares them to rounding).
+(tests/test_vlp_pose_fast.py compares them to rounding).  Session 8: the points are rotated
+about the body origin before ``cv2.projectPoints`` (``_Projection``: three numpy calls fewer per
+evaluation), the 2 x 2 pixel-noise term, the regularised normal matrix and the step's rotation
+are built with fewer calls (the same values; tests/test_vlp_latency_fastpaths.py).
 
 ``pnp_setup(camera)`` holds those constants for many solves (``VlpEstimator`` builds it once).
 
@@ -115,20 +118,23 @@ class _Projection:
     """The camera's constants of the hot loop, built once per ``solve_pnp`` / ``refine_pose``.
 
     Residuals and Jacobians come from one ``cv2.projectPoints`` call per pose (pinhole, no
-    distortion: the pixels are undistorted), on the points already rotated into the camera,
-    Y'_i = R_cw P_w,i with R_cw = R_cb R^T, and t = -R_cw p - c (c = R_cb t_bc), so
-    X_c = Exp(psi) Y' + t at psi = 0 and cv2 returns d r / d psi (a left perturbation of R_cw)
-    and d r / d t.  The body perturbation p + dp, R Exp(dtheta) (Sola 2017 eq. 169) moves them by
-    psi = -R_cb dtheta and t = -R_cw dp + [R_cw p]_x psi, so
+    distortion: the pixels are undistorted), on the points already rotated into the camera about
+    the body origin, Y''_i = R_cw (P_w,i - p) with R_cw = R_cb R^T, and t = -c (c = R_cb t_bc),
+    so X_c = Exp(psi) Y'' + t at psi = 0 and cv2 returns d r / d psi (a left perturbation of R_cw
+    about the body origin) and d r / d t.  The body perturbation p + dp, R Exp(dtheta) (Sola 2017
+    eq. 169) gives X_c = R_cb Exp(-dtheta) R^T (P_w - p - dp) - c = Exp(-R_cb dtheta) (Y'' - R_cw dp) - c,
+    i.e. psi = -R_cb dtheta and t = -c - R_cw dp, so
         d r / d[dp, dtheta] = [d r / d psi, d r / d t] T,
-        T = [[0, -R_cb], [-R_cw, -[R_cw p]_x R_cb]]   (6 x 6),
+        T = [[0, -R_cb], [-R_cw, 0]]   (6 x 6),
     and d r / d P_w = d r / d t R_cw = -d r / d dp (the floor point moves the other way).
+    (Until session 8 the points were rotated about the camera's world origin, t = -R_cw p - c,
+    which added a [R_cw p]_x R_cb block to T: the same Jacobian, three more numpy calls.)
     """
 
     K: np.ndarray  # (3, 3)
     R_cb: np.ndarray  # (3, 3) R_camera_from_body
     c_m: np.ndarray  # (3,) R_cb t_bc
-    neg_skew_R_cb: np.ndarray  # (3, 9): v -> vec(-[v]_x R_cb)
+    neg_skew_R_cb: np.ndarray  # (3, 9): v -> vec(-[v]_x R_cb) (unused since session 8, kept for pickles)
     T_template: np.ndarray  # (6, 6) the constant blocks of T
     neg_c_m: np.ndarray | None = None  # (3,) -c_m
     T_body_from_camera: np.ndarray | None = None  # (4, 4) of the camera it was built for
@@ -153,12 +159,10 @@ def _terms(pr: _Projection, p_m: np.ndarray, R_wb: np.ndarray, Pw: np.ndarray, u
     """Jr (2P, 7), rows (u_0, v_0, u_1, ...): [d r / d[dp, dtheta] | r] with the pixel
     residuals r = pi(X_c) - uv (``uv_flat`` (2P,) undistorted pixels); see ``_Projection``."""
     A = pr.R_cb @ R_wb.T  # R_cw
-    Ap = A @ p_m
     neg_c = pr.neg_c_m if pr.neg_c_m is not None else -pr.c_m
-    img, jac = cv2.projectPoints(Pw @ A.T, _ZERO3, neg_c - Ap, pr.K, None)  # t = -Ap - c
+    img, jac = cv2.projectPoints((Pw - p_m) @ A.T, _ZERO3, neg_c, pr.K, None)  # Y'' = R_cw (P_w - p), t = -c
     T = pr.T_template.copy()
     np.negative(A, out=T[3:, :3])
-    T[3:, 3:] = (Ap @ pr.neg_skew_R_cb).reshape(3, 3)
     Jr = np.empty((len(uv_flat), 7))
     np.matmul(jac[:, :6], T, out=Jr[:, :6])
     np.subtract(img.reshape(-1), uv_flat, out=Jr[:, 6])
@@ -177,6 +181,11 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula Exp(phi) (Sola 2017 eq. 77) on floats: I + a [phi]_x + b [phi]_x^2,
     [phi]_x^2 = phi phi^T - |phi|^2 I (hot loop; numpy and scipy are slower at 3 x 3)."""
     x, y, z = np.asarray(phi, dtype=float).ravel().tolist()
+    return _so3_exp_xyz(x, y, z)
+
+
+def _so3_exp_xyz(x: float, y: float, z: float) -> np.ndarray:
+    """``so3_exp`` of the rotation vector (x, y, z) given as Python floats."""
     t2 = x * x + y * y + z * z
     th = math.sqrt(t2)
     if th < 1e-8:
@@ -190,6 +199,7 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
 
 
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_EYE2, _EYE6 = np.eye(2), np.eye(6)
 _PNP_FLAGS = {"sqpnp": cv2.SOLVEPNP_SQPNP, "iterative": cv2.SOLVEPNP_ITERATIVE, "ippe": cv2.SOLVEPNP_IPPE}
 
 
@@ -205,7 +215,7 @@ def _inv2(S: np.ndarray) -> np.ndarray:
     ac = S[:, 0, 0] * S[:, 1, 1]
     det = ac - S[:, 0, 1] * S[:, 0, 1]
     ok = det > 1e-12 * ac  # (False for NaN)
-    if ok.all():
+    if np.logical_and.reduce(ok):
         return S[:, ::-1, ::-1] * (_ADJ_SIGN / det[:, None, None])
     out = np.zeros_like(S)
     out[ok] = S[ok][:, ::-1, ::-1] * (_ADJ_SIGN / det[ok][:, None, None])
@@ -215,7 +225,7 @@ def _inv2(S: np.ndarray) -> np.ndarray:
 def _solve_spd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
     """H x = g for the 6 x 6 normal matrix (Cholesky by cv2: numpy.linalg.solve's call overhead
     is most of its cost at this size); numpy when H is not finite / not positive definite."""
-    if math.isfinite(float(H.sum())):
+    if math.isfinite(float(np.add.reduce(H, axis=None))):
         ok, x = cv2.solve(H, g[:, None], flags=cv2.DECOMP_CHOLESKY)
         if ok:
             return x[:, 0]
@@ -224,7 +234,7 @@ def _solve_spd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
 
 def _inv_spd(H: np.ndarray) -> np.ndarray:
     """H^-1 as ``_solve_spd`` (raises numpy.linalg.LinAlgError when singular)."""
-    if math.isfinite(float(H.sum())):
+    if math.isfinite(float(np.add.reduce(H, axis=None))):
         ok, Hi = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)
         if ok:
             return Hi
@@ -259,6 +269,7 @@ def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_fl
     n = len(Pw)
     covF = None if floor_cov_xy is None else np.asarray(floor_cov_xy, float)
     s2 = float(pixel_sigma_px) ** 2
+    s2_eye = s2 * _EYE2
 
     def weights(Jr):
         # W_i = (J_F,i Sigma_F,i J_F,i^T + sigma_px^2 I)^-1 with J_F = d r / d floor xy = -d r / d dp_xy
@@ -266,8 +277,8 @@ def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_fl
             S = np.zeros((n, 2, 2))
         else:
             J_F = Jr[:, :2].reshape(n, 2, 2)  # the sign cancels in J_F Sigma J_F^T
-            S = J_F @ covF @ np.transpose(J_F, (0, 2, 1))
-        S.reshape(n, 4)[:, ::3] += s2  # the diagonal of each 2 x 2
+            S = J_F @ covF @ J_F.transpose(0, 2, 1)
+        S += s2_eye  # sigma_px^2 on the diagonal of each 2 x 2 (+ 0 elsewhere: the same values)
         return _inv2(S)
 
     def normal(Jr, W):  # (7, 7) [[H, g], [g^T, chi2]]
@@ -279,16 +290,16 @@ def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_fl
     N = normal(Jr, W)
     chi2 = float(N[6, 6])
     for _ in range(iterations):
-        H, g = N[:6, :6], N[:6, 6]
-        Hr = H.copy()
-        Hr.flat[::7] += 1e-9 * (float(H.trace()) / 6.0 + 1e-12)  # H + reg, reg = 1e-9 (tr H / 6 + 1e-12) I
+        H = N[:6, :6]
+        tr = float(np.add.reduce(N.reshape(49)[0:41:8]))  # = H.trace(), the same sum (N is (7, 7))
+        Hr = H + (1e-9 * (tr / 6.0 + 1e-12)) * _EYE6  # H + reg I, reg = 1e-9 (tr H / 6 + 1e-12)
         try:
-            step = -_solve_spd(Hr, g)
+            step = -_solve_spd(Hr, N[:6, 6])
         except np.linalg.LinAlgError:
             break
         tol = 1e-2 + 1e-6 * chi2  # chi-square units: further gains are noise
         for _halving in range(6):  # backtracking: large floor-point noise makes the problem curved
-            p2, R2 = p + step[:3], R @ so3_exp(step[3:])
+            p2, R2 = p + step[:3], R @ _so3_exp_xyz(*step[3:].tolist())
             Jr2 = _terms(pr, p2, R2, Pw, uv_flat)
             N2 = normal(Jr2, W)
             chi2_2 = float(N2[6, 6])
@@ -341,8 +352,8 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
     flag = _PNP_FLAGS[method]
     pr = setup if setup is not None else _Projection.of(camera)
     T_bc = pr.T_body_from_camera if pr.T_body_from_camera is not None else camera.T_body_from_camera
-    centre = np.zeros(3)  # centred object points: better conditioned
-    centre[:2] = np.add.reduce(Pw[:, :2], axis=0) / n
+    centre = np.add.reduce(Pw, axis=0) / n  # centred object points: better conditioned
+    centre[2] = 0.0  # (x, y only)
     Pc = Pw - centre
     img = np.ascontiguousarray(uv.reshape(-1, 1, 2))
     uv_flat = img.reshape(-1)
@@ -352,6 +363,7 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
         if fit is not None:
             return fit
     candidates = []
+    R_bc_T, t_bc = T_bc[:3, :3].T, T_bc[:3, 3]
     for f in (flag, cv2.SOLVEPNP_IPPE):  # IPPE (planar, both solutions) when the first one fails
         try:
             count, rvecs, tvecs, _ = cv2.solvePnPGeneric(Pc, img, pr.K, None, flags=f)
@@ -359,11 +371,11 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
             continue
         for rv, tv in zip(rvecs[:count], tvecs[:count]):
             R_cw = cv2.Rodrigues(rv)[0]
-            R_wc = R_cw.T
-            c_w = centre - R_wc @ tv.reshape(3)
+            c_w = centre - tv.reshape(3) @ R_cw  # centre - R_wc t
             if not c_w[2] > 0:
                 continue  # a mirror below the floor
-            p, R = body_from_camera_pose(R_wc, c_w, T_bc)
+            R = R_cw.T @ R_bc_T  # body_from_camera_pose: R_wb = R_wc R_bc^T, p = c_w - R_wb t_bc
+            p = c_w - R @ t_bc
             Jr = _terms(pr, p, R, Pw, uv_flat)
             rms0 = _rms(Jr[:, 6])
             if math.isfinite(rms0):
@@ -372,10 +384,10 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
             break
     if not candidates:
         return None
-    _, p0, R0, Jr0 = min(candidates, key=lambda c: c[0])
+    _, p0, R0, Jr0 = candidates[0] if len(candidates) == 1 else min(candidates, key=lambda c: c[0])
     p, R, cov, r = _refine(pr, p0, R0, Pw, uv_flat, Jr0, floor_cov_xy, pixel_sigma_px, refine_iterations)
     rms = _rms(r.reshape(-1))
-    ok = bool(math.isfinite(rms) and rms <= max_rms_px and np.isfinite(cov).all())
+    ok = bool(math.isfinite(rms) and rms <= max_rms_px and _all_finite(cov))
     return PoseFit(p, R, cov, rms, r, ok, n)
 
 
@@ -389,9 +401,14 @@ def _refine_from(pr, T_bc, p0, R0, Pw, uv_flat, floor_cov_xy, pixel_sigma_px, it
     p, R, cov, r = _refine(pr, p0, R0, Pw, uv_flat, Jr0, floor_cov_xy, pixel_sigma_px, iterations, status)
     rms = _rms(r.reshape(-1))
     camera_z = p[2] + R[2] @ T_bc[:3, 3]
-    if status[0] and camera_z > 0 and math.isfinite(rms) and rms <= max_rms_px and np.isfinite(cov).all():
+    if status[0] and camera_z > 0 and math.isfinite(rms) and rms <= max_rms_px and _all_finite(cov):
         return PoseFit(p, R, cov, rms, r, True, len(Pw))
     return None
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all() without ndarray.all's Python-level wrapper."""
+    return bool(np.logical_and.reduce(np.isfinite(a), axis=None))
 
 
 def _rms(r_flat: np.ndarray) -> float:
