@@ -48,6 +48,12 @@ class Attitude:
         """(N, 3, 3) rotation matrices."""
         return Rotation.from_quat(self.q_wxyz[:, [1, 2, 3, 0]]).as_matrix()
 
+    def at_sample(self, t_ns: np.ndarray) -> np.ndarray:
+        """R_world_from_body of the first sample at or after each ``t_ns`` (clamped to the
+        samples; no interpolation): what ``pdr.online.OnlinePdr.attitude_at`` returns live."""
+        i = np.clip(np.searchsorted(self.t_ns, np.asarray(t_ns, dtype=np.int64)), 0, len(self.t_ns) - 1)
+        return Rotation.from_quat(self.q_wxyz[i][..., [1, 2, 3, 0]]).as_matrix()
+
     def at(self, t_ns: np.ndarray) -> np.ndarray:
         """R_world_from_body at arbitrary times (spherical interpolation, clamped at the ends)."""
         from scipy.spatial.transform import Slerp

@@ -148,6 +148,11 @@ class OnlinePdr:
         return int(self._t[self._n - 1]) if self._n else None
 
     @property
+    def oldest_t_ns(self) -> int | None:
+        """The oldest sample held (where ``attitude_at`` clamps earlier instants)."""
+        return int(self._t[self._start]) if self._n else None
+
+    @property
     def ready(self) -> bool:
         """True once the initial tilt is known (``ahrs.init_window_s`` of samples)."""
         return self._n_att > 0 or self._try_init()

@@ -181,6 +181,33 @@ def _attitude_on(attitude: Attitude, t_ns: np.ndarray, start_yaw_rad: float,
     q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
     return Attitude(np.asarray(t_ns, dtype=np.int64), q)
 
+def _start_attitude(imu: ImuData, config: PdrConfig, start_yaw_rad: float) -> np.ndarray:
+    """The AHRS's start: the tilt of the mean specific force over ``ahrs.init_window_s``, its
+    heading turned to ``start_yaw_rad``."""
+    n_init = max(1, int(np.searchsorted(imu.t_ns, imu.t_ns[0] + int(config.ahrs.init_window_s * 1e9))))
+    R0 = tilt_from_accel(imu.accel_m_s2[:n_init].mean(axis=0))
+    psi0 = float(heading_from_attitude(R0, config.right_axis_body))
+    return Rotation.from_euler("z", start_yaw_rad - psi0).as_matrix() @ R0
+
+
+def _pdr_gyro(imu: ImuData, config: PdrConfig, standing: np.ndarray | None = None) -> np.ndarray:
+    """The gyro rates the PDR integrates: minus the standing bias with ``gyro_bias_from_standing``."""
+    if not config.gyro_bias_from_standing:
+        return imu.gyro_rad_s
+    standing = zero_velocity(imu, config.zupt) if standing is None else standing
+    return imu.gyro_rad_s - gyro_bias_from_standing(imu, standing, config.gyro_bias_min_standing_s,
+                                                    config.gyro_bias_max_rad_s)
+
+
+def ahrs_attitude(imu: ImuData, config: PdrConfig | None = None, start_yaw_rad: float = 0.0) -> Attitude:
+    """The attitude ``run_pdr`` integrates (same start tilt, gyro and AHRS), its heading started
+    at ``start_yaw_rad``: e.g. the gravity direction the replay gives the VLP
+    (``tools.pipeline.run_camera_vlp``) before any fix has fixed the heading."""
+    config = config or PdrConfig()
+    return run_ahrs(imu.t_ns, _pdr_gyro(imu, config), imu.accel_m_s2, config.ahrs,
+                    R0_world_from_body=_start_attitude(imu, config, start_yaw_rad))
+
+
 def run_pdr(
     imu: ImuData,
     start_p_m: np.ndarray,
@@ -215,16 +242,11 @@ def run_pdr(
     start[: len(p0)] = p0[:3]
     if len(imu) < 2:
         raise ValueError("run_pdr needs at least two IMU samples")
-    n_init = max(1, int(np.searchsorted(imu.t_ns, imu.t_ns[0] + int(config.ahrs.init_window_s * 1e9))))
-    R0 = tilt_from_accel(imu.accel_m_s2[:n_init].mean(axis=0))
-    psi0 = float(heading_from_attitude(R0, config.right_axis_body))
-    R0 = Rotation.from_euler("z", start_yaw_rad - psi0).as_matrix() @ R0
     standing = zero_velocity(imu, config.zupt)
-    gyro = imu.gyro_rad_s
-    if config.gyro_bias_from_standing:
-        gyro = gyro - gyro_bias_from_standing(imu, standing, config.gyro_bias_min_standing_s, config.gyro_bias_max_rad_s)
+    gyro = _pdr_gyro(imu, config, standing)
     if attitude is None:
-        attitude = run_ahrs(imu.t_ns, gyro, imu.accel_m_s2, config.ahrs, R0_world_from_body=R0)
+        attitude = run_ahrs(imu.t_ns, gyro, imu.accel_m_s2, config.ahrs,
+                            R0_world_from_body=_start_attitude(imu, config, start_yaw_rad))
     else:
         attitude = _attitude_on(attitude, imu.t_ns, start_yaw_rad, config.right_axis_body)
 

@@ -90,8 +90,9 @@ def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
 
 
 def test_receivers_are_the_tracker_vlp_and_the_paper_grid():
-    """``receiver="tracker"`` (default) is ``tools.pipeline.tracker_vlp_config`` at the walks' hop,
-    so the experiments' ``fused`` is the estimator ``refrec replay`` gives; ``"paper"`` the
+    """``receiver="tracker"`` (default) is the tracker's two-stage set-up
+    ``tools.pipeline.tracker_vlp_config("paper")`` at the walks' hop (the replay's default is
+    the joint fit since session 8; the gates act on the two-stage fit); ``"paper"`` the
     paper's receiver; the gate covers the receiver's POIs."""
     from dataclasses import replace
 
@@ -103,7 +104,8 @@ def test_receivers_are_the_tracker_vlp_and_the_paper_grid():
                 tuple(Led(i, np.array([x, y, 2.6]), f) for i, (x, y, f) in
                       enumerate([(1.0, 0.5, 101.0), (1.0, 3.0, 106.0), (3.2, 0.5, 113.0), (3.2, 3.0, 120.0)])))
     got, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None)
-    assert got is room and cfg == replace(tracker_vlp_config(), hop=shadow_walk.VLP_HOP)
+    assert got is room and cfg == replace(tracker_vlp_config("paper"), hop=shadow_walk.VLP_HOP)
+    assert cfg.method == "paper" and tracker_vlp_config().method == "joint"
     assert (cfg.poi_layout, cfg.model, cfg.floor_warm_start) == ("spread:5x3", "lambertian", False)
     _, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None, receiver="paper")
     assert cfg == VlpConfig(hop=shadow_walk.VLP_HOP)

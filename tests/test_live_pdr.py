@@ -230,7 +230,7 @@ def test_motion_presets_pick_the_live_tracker(tmp_path):
                 fc = tracker.fusion_config
                 assert not (fc.zero_velocity.enabled or fc.nonholonomic.enabled or fc.step_speed.enabled)
             else:
-                assert tracker.vlp_config == replace(tracker_vlp_config(), hop=5)
+                assert tracker.vlp_config == tracker_vlp_config()  # the replay's VLP, its hop (10) included
         finally:
             tracker.close()
     with pytest.raises(ConfigError, match="motion"):

@@ -61,7 +61,7 @@ def test_recording_over_websocket_survives_5_s_imu_and_camera_cuts(tmp_path):
     rec = static_recording(tmp_path / "still", duration_s=8.5, seed=4)  # t = 1.0 .. 9.5 s
     mcap, rrd = tmp_path / "live.mcap", tmp_path / "live.rrd"
     # Nominal Lambertian ranging: a few ms per solve (calibration-free takes ~0.3 s).
-    config = SessionConfig(tracker=TrackerConfig(vlp_mode="thread"),
+    config = SessionConfig(tracker=TrackerConfig(vlp_mode="thread", vlp_hop=5),  # the hole phase below is hop 5's
                            vlp=replace(VlpConfig(), ranging="nominal", model="lambertian"))
     player = PlayerConfig(speed=2.0, imu_cut_s=(1.5, 5.0), camera_cut_s=(1.5, 5.0))
     rep = sim_session(rec, imu_scheme="ws", config=config, player=player,

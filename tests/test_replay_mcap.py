@@ -16,7 +16,10 @@ def test_replay_from_mcap_equals_replay_from_folder_with_room_override(tmp_path:
     rec = read_recording(simulate("paper-walk", tmp_path / "walk", seed=4, duration_s=2.0))
     leds = tuple(replace(led, power=1.0, lambertian_m=1.0) for led in rec.room.leds)
     room = replace(rec.room, leds=leds)  # an override the folder does not carry
-    config = ReplayConfig(estimators=("vlp", "pdr"), vlp=replace(tracker_vlp_config(), ranging="nominal", hop=5))
+    # the nominal fixtures are not the simulated ones, so the joint fit's chi-square test would
+    # leave two fixes here: off, the replay's gravity feed is still exercised on every window
+    config = ReplayConfig(estimators=("vlp", "pdr"), vlp=replace(tracker_vlp_config(), ranging="nominal", hop=5,
+                                                                 joint_max_chi2_reduced=None))
     writer = McapRunWriter(tmp_path / "run.mcap")
     try:
         first = replay(rec, config, room=room, observer=writer)

@@ -20,7 +20,9 @@ from datasets.sim import simulate
 from tools.logs.mcap_io import McapRunWriter, McapWriterConfig, read_run, recording_from_run
 from tools.pipeline import ReplayConfig, replay, tracker_vlp_config
 
-CONFIG = ReplayConfig(estimators=("fused", "vlp", "pdr"), vlp=replace(tracker_vlp_config(), ranging="nominal"))
+# hop 5 (the counts below) and nominal fixtures, so the joint fit's chi-square test is off
+CONFIG = ReplayConfig(estimators=("fused", "vlp", "pdr"),
+                      vlp=replace(tracker_vlp_config(), ranging="nominal", hop=5, joint_max_chi2_reduced=None))
 
 
 @pytest.fixture(scope="module")

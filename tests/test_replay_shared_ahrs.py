@@ -20,7 +20,9 @@ from fusion.pdr_filter import run_pdr_fused
 from pdr.tracker import run_pdr
 from tools.pipeline import ReplayConfig, _first_fix_pdr, _pdr_start, replay, tracker_vlp_config
 
-CONFIG = ReplayConfig(estimators=("fused", "vlp", "pdr"), vlp=replace(tracker_vlp_config(), ranging="nominal"))
+# nominal fixtures (not the simulated ones): the joint fit's chi-square test is off, else too few fixes
+CONFIG = ReplayConfig(estimators=("fused", "vlp", "pdr"),
+                      vlp=replace(tracker_vlp_config(), ranging="nominal", joint_max_chi2_reduced=None))
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,10 @@ process may use), median and p95 over the frames once the window is full:
   ``pnp_warm_start_last_fix_dp_m`` is that difference on the last frame.
 - ``latency_envelope_*``: the same with ``timing_model="envelope"`` (every frame of the window
   re-timed at each solve: the tracker's set-up for a walking phone, ``vlp.spectrum``).
+- ``tracker_solve_*``: one solve of the replay's own set-up (``tools.pipeline.tracker_vlp_config``:
+  15 spread POIs, the joint fit with the gravity prior, re-timed windows), the CPU time of a
+  push that closes a window (every 5th frame); the per-frame figures above are the paper's
+  receiver, as issue 3's target names it.
 - ``latency_no_timing_correction_*``: the same with ``timing_correction=False`` (eq. 3 by the
   sliding DFT alone).
 - ``naive_latency_*``: the same stages (same warm starts) but the window's spectrum recomputed
@@ -161,6 +165,22 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     lat_env, res_env = pushes(VlpEstimator(room, camera, replace(config, timing_model="envelope")))
     ok_env = res_env is not None and res_env.accepted
 
+    # the replay's tracker set-up (tools.pipeline.tracker_vlp_config: 15 spread POIs, the joint
+    # fit with the gravity prior, a solve every 5th frame): CPU time of each solve (push of a
+    # frame that closes a window), the true up in the body frame as the AHRS would give it
+    from tools.pipeline import tracker_vlp_config
+
+    tcfg = replace(tracker_vlp_config(), ranging="nominal")
+    est_t = VlpEstimator(room, camera, tcfg)
+    solve_t, n_ok = [], 0
+    for i in range(n_frames):
+        est_t.set_gravity(R[2], tcfg.gravity_sigma_rad, 0.0)
+        t0 = time.thread_time()
+        r = est_t.push(stamp(i), frames[i % len(frames)])
+        if r is not None:
+            solve_t.append(time.thread_time() - t0)
+            n_ok += bool(r.accepted)
+
     # naive: FFT of the whole window every frame, then the same estimation stages (and the same
     # POI means as ours: ``VlpEstimator._intensities``, linearised through the tone curve)
     ring = np.zeros((N, len(est.layout)))
@@ -275,6 +295,11 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         "envelope_accepted": bool(ok_env),
         "latency_no_timing_correction_median_ms": _median_ms(lat_plain),
         "latency_no_timing_correction_p95_ms": _p95_ms(lat_plain),
+        "tracker_solve_median_ms": _median_ms(solve_t),
+        "tracker_solve_p95_ms": _p95_ms(solve_t),
+        "tracker_solves": len(solve_t),
+        "tracker_accepted_fraction": n_ok / max(1, len(solve_t)),
+        "tracker_method": tcfg.method,
         "naive_latency_median_ms": _median_ms(naive),
         "naive_latency_p95_ms": _p95_ms(naive),
         "latency_ratio_ours_over_naive": _median_ms(lat) / _median_ms(naive),

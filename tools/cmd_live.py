@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run_.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default="handheld",
                       help="what propagates the fused filter: handheld = PDR steps (default), handheld-imu = "
                       "strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart (as `refrec replay --motion`)")
-    run_.add_argument("--vlp-hop", type=int, default=5, help="frames between VLP solves (default 5)")
+    run_.add_argument("--vlp-hop", type=int, default=10, help="frames between VLP solves (default 10, the replay's)")
     run_.add_argument("--output-delay", type=float, default=0.0, metavar="S",
                       help="handheld: publish the pose of S seconds ago, interpolated like the offline replay "
                       "(default 0: the newest pose; 1.5 with --live-walk-model is nearly the replay's accuracy, "

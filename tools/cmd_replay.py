@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="what propagates the fused filter: handheld = PDR steps (default), "
                              "handheld-imu = strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart")
     parser.add_argument("--vlp-hop", type=int, default=None, metavar="N",
-                        help="frames between VLP solves (default 5 = 10 fixes/s at 50 fps; 1 = every frame)")
+                        help="frames between VLP solves (default 10 = 5 solves/s at 50 fps for the joint fit; 1 = every frame)")
     parser.add_argument("--config", metavar="FILE.json",
                         help="override parts of the configuration: a JSON object in the shape of the logged "
                              "configuration (ReplayConfig.to_dict), e.g. "

@@ -41,39 +41,65 @@ FUSED_MODELS = ("pdr", "strapdown")
 FUSED_VLP = ("unaided", "aided", "loop")  # what solves the `fused` filter's VLP windows (ReplayConfig.fused_vlp)
 
 
-TRACKER_VLP_HOP = 5  # frames between VLP solves in the tracker (10 fixes/s at 50 fps)
+TRACKER_VLP_HOP = 10  # frames between VLP solves of the tracker's joint fit (5 solves/s at 50 fps)
+TWO_STAGE_VLP_HOP = 5  # the same for its two-stage set-up (10 solves/s, sessions 4-7)
 
 
-def tracker_vlp_config():
+def tracker_vlp_config(method: str = "joint"):
     """The tracker's VLP: beyond the paper's Section 5.3 set-up, POIs spread over the whole
     image (longer PnP baselines) and the generalized Lambertian model, which the calibration
     fit supports better than the sech model on every simulated room (vlp.calibration,
     ``preferred_model``).  ``VlpConfig()`` itself keeps the paper's defaults.
 
-    Solve rate: one pose every ``TRACKER_VLP_HOP`` frames (``VlpConfig.hop``), not every frame.
-    The sliding DFT still takes every frame; consecutive 50-frame windows share 49 frames, so
-    per-frame solves are nearly copies of each other (the filter would count the same evidence
-    many times) and cost most of the replay's time.  README "Speed" gives the accuracy effect
-    on the demo walk; ``replace(tracker_vlp_config(), hop=1)`` restores a fix every frame.
+    ``method="joint"`` (default since session 8): the pose is fitted to all POI x LED
+    amplitudes at once (``vlp.joint``, started from the two-stage pose, one start) with the
+    IMU's gravity direction at the window's centre as a prior on the tilt (0.02 rad,
+    ``VlpConfig.gravity_sigma_rad``; the replay feeds its AHRS, ``run_camera_vlp``); accepted
+    when the fit's reduced chi-square is at most 2 and the phone turned less than 0.35 rad
+    (20 deg) over the window (AHRS).  Why: outside the LEDs' rectangle a POI's amplitude ratios
+    change slowly along the outward direction, so the two-stage floor fit of eq. (9) slides
+    along that valley (POIs 1-2.5 m off at the last two lanes of paper-walk, a static phone
+    there fails the same way) and the two-stage pose fails its reprojection check: paper-walk
+    gave no fix after 40 s of its 57.  The joint fit ties every POI to one pose.  Chosen on
+    seeds 1 and 2 (out/s8-lead; the chi-square and rotation limits from seed 1's fixes):
+    VLP-only p90 0.252 / 0.235 m against 0.683 / 0.500 for the two-stage, fused 0.144 / 1.77 deg
+    and 0.130 / 1.86 against 0.237 / 3.32 and 0.145 / 2.57; README "The same on other walks"
+    has all five seeds.  ``method="paper"``: the two-stage set-up (sessions 3-7), which the
+    gated experiments (shadow-walk, materials-walk, the aided loop) still use.
+
+    Solve rate: one pose every ``TRACKER_VLP_HOP`` = 10 frames for the joint fit
+    (``TWO_STAGE_VLP_HOP`` = 5 for the two-stage set-up), not every frame.  The sliding DFT still
+    takes every frame; consecutive 50-frame windows share 49 frames, so per-frame solves are
+    nearly copies of each other (the filter would count the same evidence many times) and cost
+    most of the replay's time.  The joint fit costs about 2 ms a solve more (``vlp.joint_fast``);
+    at 10 frames the replay costs what the two-stage one did at 5 (demo walk, CPU seconds under
+    ``taskset -c 1``: 4.57 against 4.67, 7.86 at 5 frames; out/s8-lead/cpu_split.py), which keeps
+    issue 6's replay speed, and on the tune seeds 1 / 2 fused p90 0.164 m / 1.42 deg and 0.135 /
+    1.96 against 0.145 / 1.77 and 0.130 / 1.86 at 5 frames.  ``replace(tracker_vlp_config(),
+    hop=1)`` solves every frame.
 
     No floor-point warm start between windows (``VlpConfig.floor_warm_start``): on a walk the
     previous window's floor points pull the fit into that window's minimum.  Found by the
     session-3 loop work (``fused_vlp="loop"``, whose only effective difference was the missing
-    warm start); README "The same on other walks" has the figures.
+    warm start).
 
     Exposure timing re-estimated per solve under a moving-window model
     (``timing_model="envelope"``, session 5): the per-frame estimate against the window's mean
     level and tones reads a walking POI's drifting level and amplitudes as exposure offsets
     (0.81 ms rms against 0.22 ms true jitter on paper-walk) and fits the window on wrong
-    instants; that, not wall light or the body's shadow, was the walking fixes' ~1 m tail
-    (out/s5-walkvlp/SUMMARY.md).  Fused horizontal p90 m / yaw p90 deg, the window model in
-    brackets: seeds 1, 2 (tune) 0.237 / 3.32 (0.213 / 2.79), 0.145 / 2.57 (0.209 / 2.72); held
-    out 3, 4, 5: 0.180 / 2.75 (0.235 / 5.16), 0.224 / 3.53 (0.357 / 9.77), 0.197 / 3.06 (0.427 /
-    3.25).  It costs about 1-2 ms per solve."""
+    instants (out/s5-walkvlp/SUMMARY.md).  It costs about 1-2 ms per solve."""
+    from dataclasses import replace
+
     from vlp.config import VlpConfig
 
-    return VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TRACKER_VLP_HOP, floor_warm_start=False,
-                     timing_model="envelope")
+    two_stage = VlpConfig(poi_layout="spread:5x3", model="lambertian", hop=TWO_STAGE_VLP_HOP, floor_warm_start=False,
+                          timing_model="envelope")
+    if method == "paper":
+        return two_stage
+    if method != "joint":
+        raise ConfigError(f"tracker_vlp_config: method must be 'joint' or 'paper', got {method!r}")
+    return replace(two_stage, method="joint", hop=TRACKER_VLP_HOP, joint_starts=1, gravity_sigma_rad=0.02,
+                   joint_max_chi2_reduced=2.0, max_window_rotation_rad=0.35)
 
 
 def _fusion_config_default():
@@ -365,7 +391,8 @@ def _vlp_estimator(room: Room, camera: Any, vlp_config: Any):
 
 
 def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any | None = None,
-                   progress: bool = False, stopwatch: Stopwatch | None = None) -> tuple[Trajectory, list[Any]]:
+                   progress: bool = False, stopwatch: Stopwatch | None = None,
+                   attitude: Any | None = None) -> tuple[Trajectory, list[Any]]:
     """``vlp.estimator.run_vlp`` with the logs fed: every decoded frame goes to
     ``observer.on_frame`` (the writers' previews and raw copies, so nothing is decoded twice),
     its POI means to ``observer.on_poi_intensities``, each result to ``on_vlp_result``.
@@ -378,6 +405,12 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
     (``accepts_rows``, a recording folder's PNGs): the POI means are the same numbers, bit for
     bit (``datasets.png``; a test compares the estimates), and ``on_frame`` is not called.
     ``stopwatch`` gets the ``decode`` and ``vlp`` seconds (observer time excluded).
+
+    ``attitude`` (``pdr.heading.Attitude``, any yaw reference; used when
+    ``vlp_config.gravity_sigma_rad`` is set): before each frame the estimator is told the
+    gravity direction at the centre of the window the frame closes and how far the phone turned
+    over it (``vlp.estimator.tilt_instants_ns``, ``window_tilt_inputs``; the attitude of the
+    first IMU sample at or after each instant, as the live tracker reads its online AHRS).
     """
     import time
 
@@ -399,8 +432,16 @@ def run_camera_vlp(rec: Recording, room: Room, vlp_config: Any, *, observer: Any
         layout = dict(frames.loader.poi_layout)
     poi_rows = _poi_rows(est) if logged is None and getattr(frames.loader, "accepts_rows", False) else None
     wants = None if observer is None else getattr(observer, "wants_frame", lambda t: True)
+    up = turned = None
+    if attitude is not None and vlp_config.gravity_sigma_rad is not None and len(attitude):
+        from vlp.estimator import tilt_instants_ns, window_tilt_inputs
+
+        instants = tilt_instants_ns(frames.t_ns, vlp_config.window_frames, rec.camera.rate_hz)
+        up, turned = window_tilt_inputs(*(attitude.at_sample(t) for t in instants))
     for i in indices:
         t_ns = int(frames.t_ns[i])
+        if up is not None:
+            est.set_gravity(up[i], vlp_config.gravity_sigma_rad, float(turned[i]))
         whole = poi_rows is None or (wants is not None and wants(t_ns))
         start, start_cpu = clock(), cpu_clock()
         if logged is not None:
@@ -549,9 +590,13 @@ def run_aided_fused(rec: Recording, config: ReplayConfig, poi_means: np.ndarray)
     from fusion.pdr_filter import PdrFusedResult
     from vlp.gated import GatingConfig, run_gated_fusion
 
+    from dataclasses import replace
+
     gating = GatingConfig(candidate_layout=str(config.vlp.poi_layout), n_select=max(4, poi_means.shape[1]),
                           predict=False, materials=False)
-    run = run_gated_fusion(rec, rec.room, config.vlp, config.pdr_filter, gating, pdr_config=config.pdr,
+    # the loop's estimators solve two-stage (and the aided fit): they are not told the gravity
+    vlp_config = replace(config.vlp, method="paper") if config.vlp.method == "joint" else config.vlp
+    run = run_gated_fusion(rec, rec.room, vlp_config, config.pdr_filter, gating, pdr_config=config.pdr,
                            aided=config.aided if config.fused_vlp == "aided" else None, poi_means=poi_means,
                            name="fused")
     if run.filter_result is None:
@@ -602,8 +647,14 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
         if room is None:
             raise RefrecError(f"{rec.path}: a recording with cam0 needs room.yaml")
         tap = _MeansTap(observer) if (config.fused_vlp != "unaided" and "fused" in config.estimators) else None
+        attitude = None
+        if config.vlp.gravity_sigma_rad is not None and rec.imu is not None and len(rec.imu) > 1:
+            from pdr.tracker import ahrs_attitude
+
+            with watch.time("ahrs"):
+                attitude = ahrs_attitude(rec.imu, config.pdr)
         vlp_traj, vlp_results = run_camera_vlp(rec, room, config.vlp, observer=tap or observer, progress=progress,
-                                               stopwatch=watch)
+                                               stopwatch=watch, attitude=attitude)
         fixes = [r.measurement for r in vlp_results if getattr(r, "measurement", None) is not None]
         source = "cam0"
     elif rec.vlp is not None:

@@ -84,6 +84,17 @@ class VlpConfig:
       frame-common LED fluctuation), and without the prior the fit reads that into the offsets
       (paper-walk seed 1, 25 s: 0.30 ms rms offset error without, 0.20 ms with 0.3 ms, against
       0.22 ms of true jitter and 0.8 ms for "window").
+    - ``gravity_sigma_rad``: std (rad) of the IMU's gravity direction as a prior on the joint
+      fit's tilt (``vlp.joint.fit_joint(up_in_body=)``); None: none.  The estimator does not
+      read the IMU itself: whoever feeds the frames calls ``VlpEstimator.set_gravity`` (the
+      replay from the AHRS, ``tools.pipeline.run_camera_vlp``; the live tracker from its
+      online AHRS).  Without a prior the joint fit of a walking phone trades tilt against
+      position (pitch / roll 5-95 % -54..+74 deg on paper-walk seed 1).
+    - ``joint_max_chi2_reduced``: a joint estimate whose whitened chi-square per degree of
+      freedom (``JointFit.chi2_reduced``) exceeds this is not accepted; None: no such test.
+    - ``max_window_rotation_rad``: an estimate is not accepted when the phone turned by more
+      than this over its window (told by ``set_gravity(window_rotation_rad=)``): every method
+      fits one pose to the whole window.  None: no such test.
     """
 
     window_frames: int = 50
@@ -115,6 +126,9 @@ class VlpConfig:
     timing_model: str = "window"
     timing_rounds: int = 3
     timing_prior_s: float | None = 3e-4
+    gravity_sigma_rad: float | None = None
+    joint_max_chi2_reduced: float | None = None
+    max_window_rotation_rad: float | None = None
 
     def __post_init__(self) -> None:
         if self.window_frames < 4:
@@ -165,5 +179,9 @@ class VlpConfig:
             raise ConfigError(f"timing_prior_s must be > 0 or None, got {self.timing_prior_s}")
         if not 1 <= self.timing_rounds <= 20:
             raise ConfigError(f"timing_rounds must be in [1, 20], got {self.timing_rounds}")
+        for name in ("gravity_sigma_rad", "joint_max_chi2_reduced", "max_window_rotation_rad"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ConfigError(f"{name} must be > 0 or None, got {value}")
         if self.min_snr < 0:
             raise ConfigError(f"min_snr must be >= 0, got {self.min_snr}")

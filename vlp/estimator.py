@@ -200,6 +200,8 @@ def estimate_from_amplitudes(amp: np.ndarray, amp_sigma: np.ndarray, pixels_px: 
         res = project_body(camera, jf.p_m, jf.R_world_from_body, floor.points_m[valid]) - uv[valid]
         rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
     ok = bool(jf.success and np.all(np.isfinite(jf.cov)))
+    if ok and config.joint_max_chi2_reduced is not None:
+        ok = jf.chi2_reduced is not None and jf.chi2_reduced <= config.joint_max_chi2_reduced
     return VlpResult(method="joint", floor_points_m=jf.floor_points_m, residuals=jf.residuals,
                      p_m=jf.p_m, R_world_from_body=jf.R_world_from_body, cov=jf.cov,
                      reprojection_rms_px=rms, accepted=ok, shape_fit=jf.shape_fit, joint=jf,
@@ -298,6 +300,29 @@ def window_times_ns(t_first_ns: int, t_last_ns: int, camera: CameraModel, mean_r
     return centre, arrival
 
 
+def tilt_instants_ns(t_frame_ns, window_frames: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(first, centre, end) instants of the window the frame at ``t_frame_ns`` closes, where the
+    IMU's attitude enters the VLP (``window_tilt_inputs``): the window's first frame, its
+    centre, and one frame period before the newest frame (an instant a live IMU stream has
+    already passed when the frame arrives, so the live tracker and the replay use the same
+    attitude samples).  Arrays (or scalars) of int64 ns."""
+    period = 1e9 / float(rate_hz)
+    t = np.asarray(t_frame_ns, dtype=np.int64)
+    return (t - int(round((window_frames - 1) * period)), t - int(round(0.5 * (window_frames - 1) * period)),
+            t - int(round(period)))
+
+
+def window_tilt_inputs(R_first: np.ndarray, R_centre: np.ndarray, R_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``VlpEstimator.set_gravity``'s inputs from the attitude (R_world_from_body, (..., 3, 3))
+    at ``tilt_instants_ns``: the world's up in the body frame at the centre (R^T e_z, the third
+    row of R) and the angle (rad) the body turned from the first instant to the end one.  Both
+    are independent of the attitude's yaw reference (an AHRS frame will do)."""
+    up = np.array(np.asarray(R_centre, float)[..., 2, :])
+    d = np.einsum("...ji,...jk->...ik", np.asarray(R_first, float), np.asarray(R_end, float))
+    cos = np.clip(0.5 * (np.trace(d, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    return up, np.arccos(cos)
+
+
 class VlpEstimator:
     """Streaming VLP: ``push(t_ns, frame)`` returns a ``VlpResult`` every ``hop`` frames once
     ``window_frames`` frames are in, else None."""
@@ -346,6 +371,7 @@ class VlpEstimator:
         self._up_in_body: np.ndarray | None = None
         self.last_poi_means: np.ndarray | None = None  # (P,) of the last frame pushed
         self._up_sigma_rad = 0.02
+        self._window_rotation_rad: float | None = None
         self._pnp_setup = pnp_setup(camera)  # the camera's constants of every PnP solve
         self.pnp_warm_start = bool(pnp_warm_start)
         self._prev_pose: tuple[np.ndarray, np.ndarray] | None = None  # last accepted two-stage pose
@@ -360,11 +386,16 @@ class VlpEstimator:
     def floor_warm_start_xy(self, xy_m: np.ndarray | None) -> None:
         self._prev_xy = None if xy_m is None else np.array(xy_m, dtype=float)
 
-    def set_gravity(self, up_in_body: np.ndarray | None, sigma_rad: float = 0.02) -> None:
+    def set_gravity(self, up_in_body: np.ndarray | None, sigma_rad: float = 0.02,
+                    window_rotation_rad: float | None = None) -> None:
         """Gravity prior for the next joint estimates (``vlp.joint.fit_joint``): the world's up
-        direction in the body frame (e.g. the low-passed accelerometer), or None to drop it."""
+        direction in the body frame (e.g. the low-passed accelerometer, or the AHRS at the
+        window's centre: ``window_tilt_inputs``), or None to drop it.  ``window_rotation_rad``:
+        how far the phone turned over the next window; its estimate is then not accepted above
+        ``VlpConfig.max_window_rotation_rad`` (None: unknown, no test)."""
         self._up_in_body = None if up_in_body is None else np.asarray(up_in_body, float).copy()
         self._up_sigma_rad = float(sigma_rad)
+        self._window_rotation_rad = None if window_rotation_rad is None else float(window_rotation_rad)
 
     def _intensities(self, frame: np.ndarray) -> np.ndarray:
         if self.config.linearize:
@@ -467,6 +498,9 @@ class VlpEstimator:
         if self.pnp_warm_start:
             ts = res.two_stage
             self._prev_pose = (ts.p_m, ts.R_world_from_body) if ts is not None and ts.accepted else None
+        lim = self.config.max_window_rotation_rad
+        if lim is not None and res.accepted and self._window_rotation_rad is not None and self._window_rotation_rad > lim:
+            res = replace(res, accepted=False)  # one pose cannot describe a window spanning a turn
         return res
 
 

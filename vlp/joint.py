@@ -11,6 +11,8 @@ with the per-LED attenuation from the calibration (sech eq. 5 or the generalised
 pose covariance with the gains marginalised).  scipy ``least_squares`` with a robust loss
 (``soft_l1`` by default) runs from several starts: the two-stage pose, its mirror (tilt negated:
 the floor-plane PnP ambiguity), a level pose and yaw-rotated copies; the lowest cost wins.
+Without common mode, free shape or ``cov_log_sigma_extra`` the same fit runs on ``vlp.joint_fast``
+(analytic Jacobian, scipy's trust-region rules; ~5x less CPU).
 
 ``free_shape=True`` adds one spread shared by all LEDs (the calibration-free variant, equal C').
 The covariance is 6 x 6 over [dp_world, dtheta_body] (attitude error local).
@@ -43,6 +45,7 @@ from datasets.errors import ConfigError
 from datasets.records import CameraModel
 
 from .floorpoint import amplitude_weights
+from .joint_fast import FAST_LOSSES, _Problem, solve_pose
 from .pose import camera_from_body_pose
 from .ranging import LedModel, log_model_xy
 
@@ -194,7 +197,7 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
               up_in_body: np.ndarray | None = None, up_sigma_rad: float = 0.02,
               common_mode_rel: np.ndarray | float | None = None,
               cov_log_sigma_extra: np.ndarray | float | None = None,
-              scale_cov_by_chi2: bool = False) -> JointFit | None:
+              scale_cov_by_chi2: bool = False, fast: bool = True) -> JointFit | None:
     """Fit (p, R[, shared spread]) to the (P, K) amplitudes from the given and derived starts.
 
     ``starts``: [(p_m, R_world_from_body), ...], e.g. the two-stage pose; for each of the first
@@ -219,6 +222,11 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
     under-states the scatter the fit sees, the covariance grows with it (the Birge ratio; e.g.
     Press et al., Numerical Recipes 3rd ed., 15.1, 15.6).  ``JointFit.chi2_reduced`` holds the
     ratio either way.
+
+    ``fast`` (default True): without common mode, free shape or ``cov_log_sigma_extra`` and with
+    one of scipy's string losses, solve with ``vlp.joint_fast`` (trust-region Gauss-Newton, analytic
+    Jacobian, scipy's trust-region rules and tolerances: the same minimum, covariance and fields
+    at ~1/5 of the CPU; scipy as well when it does not converge); False: scipy always.
     """
     a = np.asarray(amplitude, float)
     w = amplitude_weights(a, amplitude_sigma, min_snr)
@@ -236,10 +244,7 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
         starts = [(p0, _align_up(R0, up)) for p0, R0 in starts]
     all_starts = []
     for p0, R0 in starts:
-        yaw, pitch, roll = euler_ypr_from_matrix(R0)
-        derived = [(p0, R0), mirror_pose(p0, R0), (p0, matrix_from_euler_ypr(yaw, 0.0, 0.0))]
-        derived += [(p0, matrix_from_euler_ypr(yaw + q, pitch, roll)) for q in (np.pi, np.pi / 2, -np.pi / 2)]
-        all_starts += derived[:max(1, n_starts)]
+        all_starts += _derived_starts(p0, R0, max(1, n_starts))
 
     lo = np.array([-np.inf, -np.inf, 0.02, -np.inf, -np.inf, -np.inf] + ([-np.inf] if free_shape else []))
     hi = np.array([np.inf, np.inf, float(np.max(model.height_m)) - 0.02, np.inf, np.inf, np.inf]
@@ -256,40 +261,84 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
             return np.concatenate([r, (R[2] - up) / up_sigma_rad])  # R^T e_z = third row of R
         return fun
 
-    best = None
-    for p0, R0 in all_starts:
-        x0 = np.concatenate([p0, np.zeros(3), [np.log(s_init)] if free_shape else []])
-        x0 = np.clip(x0, lo + 1e-6, hi - 1e-6)
-        fun = make_fun(R0)
-        try:
-            sol = least_squares(fun, x0, loss=loss, f_scale=f_scale, x_scale="jac", bounds=(lo, hi),
-                                xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
-        except ValueError:
-            continue
-        if best is None or sol.cost < best[0].cost:
-            best = (sol, R0)
-    if best is None:
-        return None
-    sol, R0 = best
-    p, R = sol.x[:3], R0 @ so3_exp(sol.x[3:6])
-    m = model.with_shape(np.exp(sol.x[6])) if free_shape else model
-    # Covariance: re-linearise at the solution with the local attitude error (central differences).
-    x_star = np.concatenate([p, np.zeros(3), sol.x[6:]])
-    extra = None
-    if cov_log_sigma_extra is not None:
-        extra = _data_sensitivity(make_fun, R, x_star, y, w, cov_log_sigma_extra)
-    cov = _covariance(make_fun(R), x_star, a.size + n_prior + (0 if up is None else 3), extra)
-    r, lg, pts, hits, c, prior = _projected_residuals(m, y, w, camera, p, R, uv, inv_common_var=icv)
-    residuals = np.where(w > 0, r, np.nan)
     used = w > 0
     dof = int(used.sum()) - int(np.sum(used.any(axis=1))) - 6 - (1 if free_shape else 0)
+
+    def scipy_fit():
+        best = None
+        for p0, R0 in all_starts:
+            x0 = np.concatenate([p0, np.zeros(3), [np.log(s_init)] if free_shape else []])
+            x0 = np.clip(x0, lo + 1e-6, hi - 1e-6)
+            fun = make_fun(R0)
+            try:
+                sol = least_squares(fun, x0, loss=loss, f_scale=f_scale, x_scale="jac", bounds=(lo, hi),
+                                    xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
+            except ValueError:
+                continue
+            if best is None or sol.cost < best[0].cost:
+                best = (sol, R0)
+        if best is None:
+            return None
+        sol, R0 = best
+        p, R = sol.x[:3], R0 @ so3_exp(sol.x[3:6])
+        shape_x = float(np.exp(sol.x[6])) if free_shape else None
+        # Covariance: re-linearise at the solution with the local attitude error (central differences).
+        x_star = np.concatenate([p, np.zeros(3), sol.x[6:]])
+        extra = None
+        if cov_log_sigma_extra is not None:
+            extra = _data_sensitivity(make_fun, R, x_star, y, w, cov_log_sigma_extra)
+        cov = _covariance(make_fun(R), x_star, a.size + n_prior + (0 if up is None else 3), extra)
+        return p, R, float(sol.cost), bool(sol.success), shape_x, cov
+
+    if fast and icv is None and not free_shape and cov_log_sigma_extra is None and loss in FAST_LOSSES:
+        # Same problem, trust-region Gauss-Newton with the analytic Jacobian (vlp.joint_fast);
+        # where it does not converge within scipy's budget scipy runs too and the lower cost wins.
+        problem = _Problem(model, y, w, camera, uv, up, up_sigma_rad)
+        fbest = None
+        for p0, R0 in all_starts:
+            fs = solve_pose(problem, p0, R0, z_lo=float(lo[2]), z_hi=float(hi[2]), loss=loss, f_scale=f_scale)
+            if fs is not None and (fbest is None or fs.cost < fbest.cost):
+                fbest = fs
+        out = None
+        if fbest is not None:
+            out = (fbest.p_m, fbest.R_world_from_body, fbest.cost, fbest.converged, None, _cov_from_jac(fbest.jac))
+        if out is None or not out[3]:
+            ref = scipy_fit()
+            if ref is not None and (out is None or ref[2] < out[2]):
+                out = ref
+    else:
+        out = scipy_fit()
+    if out is None:
+        return None
+    p, R, cost, opt_ok, shape_x, cov = out
+    m = model.with_shape(shape_x) if free_shape else model
+    r, lg, pts, hits, c, prior = _projected_residuals(m, y, w, camera, p, R, uv, inv_common_var=icv)
+    residuals = np.where(w > 0, r, np.nan)
     chi2 = float(np.sum(r[used] ** 2) + (0.0 if prior is None else np.sum(prior ** 2)))
     chi2_red = chi2 / dof if dof > 0 else None
     if scale_cov_by_chi2 and chi2_red is not None:
         cov = cov * max(1.0, chi2_red)
-    return JointFit(p, R, cov, lg, pts, residuals, float(sol.cost),
-                    float(np.exp(sol.x[6])) if free_shape else None,
-                    bool(sol.success and np.all(hits)), len(all_starts), c, chi2_red)
+    return JointFit(p, R, cov, lg, pts, residuals, cost, shape_x, bool(opt_ok and np.all(hits)),
+                    len(all_starts), c, chi2_red)
+
+
+def _derived_starts(p0: np.ndarray, R0: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The first ``n`` of: the start, its mirror, the level pose, yaw + 180, + 90, - 90 deg."""
+    if n <= 1:
+        return [(p0, R0)]
+    yaw, pitch, roll = euler_ypr_from_matrix(R0)
+    derived = [(p0, R0), mirror_pose(p0, R0), (p0, matrix_from_euler_ypr(yaw, 0.0, 0.0))]
+    derived += [(p0, matrix_from_euler_ypr(yaw + q, pitch, roll)) for q in (np.pi, np.pi / 2, -np.pi / 2)]
+    return derived[:n]
+
+
+def _cov_from_jac(J: np.ndarray) -> np.ndarray:
+    """``_covariance``'s (J^T J)^-1 pose block from an analytic Jacobian (n_res, 6)."""
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), np.inf)
+    return 0.5 * (cov + cov.T)
 
 
 def _data_sensitivity(make_fun, R, x_star: np.ndarray, y: np.ndarray, w: np.ndarray, log_sigma_extra):

@@ -38,9 +38,11 @@ RECEIVERS = ("tracker", "paper")
 
 
 def receiver_config(receiver: str = "tracker"):
-    """The VLP receiver of every estimator (module docstring): ``"tracker"`` is
-    ``tools.pipeline.tracker_vlp_config()`` (its hop is ``VLP_HOP``), ``"paper"`` the paper's
-    ``VlpConfig()`` at ``VLP_HOP``."""
+    """The VLP receiver of every estimator (module docstring): ``"tracker"`` is the tracker's
+    two-stage set-up ``tools.pipeline.tracker_vlp_config("paper")`` (its hop is ``VLP_HOP``; the
+    pair gating and the materials' down-weighting act on the two-stage fit, and the gated
+    estimators feed no gravity; the replay's default joint receiver is not run here yet),
+    ``"paper"`` the paper's ``VlpConfig()`` at ``VLP_HOP``."""
     from dataclasses import replace
 
     from vlp.config import VlpConfig
@@ -48,7 +50,7 @@ def receiver_config(receiver: str = "tracker"):
     if receiver == "tracker":
         from tools.pipeline import tracker_vlp_config
 
-        return replace(tracker_vlp_config(), hop=VLP_HOP)
+        return replace(tracker_vlp_config("paper"), hop=VLP_HOP)
     if receiver == "paper":
         return VlpConfig(hop=VLP_HOP)
     from datasets.errors import ConfigError

@@ -9,6 +9,7 @@
   ``pdr_tracker``: ``PdrLiveTracker``, the PDR-propagated filter of the offline handheld replay
   on streams (``--motion handheld``, the default; steps from ``pdr.online``).
   ``vlp_stage``: where VLP solves run (the offline windows, hop phase and warm start kept).
+  ``gravity``: the AHRS's up vector and window turn for the joint VLP, as the replay feeds them.
 - ``runner``: bounded drop-oldest queues, the tracking loop, accounting (drops, late samples,
   per-stage latency), the status line, observers on their own thread.
 - ``outputs``: MCAP (``tools.logs.McapRunWriter``) and the live rerun stream.

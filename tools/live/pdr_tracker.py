@@ -47,6 +47,10 @@ sample, shifted by the heading error at the fix's instant when it exceeds 5 deg 
 buffer, and it starts again like that from the next fix after the hole.  Meanwhile the estimates
 are the VLP fixes themselves (runner).  Frame holes restart the VLP window (``VlpFeed``).
 
+Gravity prior (``VlpConfig.gravity_sigma_rad``, the tracker's joint VLP): before each frame the
+VLP gets the up vector and window rotation of ``OnlinePdr.attitude_at`` at the replay's
+instants (``tools.live.gravity``); None until the AHRS has its tilt.
+
 ``committed_steps()`` returns the checkpointed state after every step: the rows of
 ``run_pdr_fused``'s ``step_state`` for the same steps and fixes (tests/test_live_pdr.py).
 
@@ -66,6 +70,7 @@ import numpy as np
 
 from datasets.errors import ConfigError
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+from tools.live.gravity import GravityFeed
 from tools.live.pdr_live_config import MAX_OUTPUT_DELAY_S, PdrLiveConfig  # noqa: F401 (re-exported)
 from tools.live.pdr_output import AttitudeHistory, KnotHistory, interpolate_knots, quat_to_matrix
 from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
@@ -111,7 +116,7 @@ class PdrLiveTracker:
         self._pdr = self._new_pdr()
         self._still = self._new_still()
         self._raw: deque[LiveStep] = deque(maxlen=512)  # stop model: final PDR steps (room frame)
-        self._feed = None
+        self._feed = self._gravity = None
         if vlp:
             if room is None or camera is None:
                 raise ConfigError("PdrLiveTracker with VLP needs a room and a camera model")
@@ -120,6 +125,7 @@ class PdrLiveTracker:
 
             vcfg = replace(vlp_config or tracker_vlp_config(), hop=self.config.vlp_hop)
             self.vlp_config = vcfg
+            self._gravity = GravityFeed(vcfg, camera.rate_hz)  # the replay's set_gravity feed
             self._feed = VlpFeed(VlpStage(room, camera, vcfg, mode=self.config.vlp_mode, hop=self.config.vlp_hop),
                                  camera.rate_hz, self.config.max_frame_gap_periods)
         self._events: list[TrackerEvent] = []
@@ -196,6 +202,7 @@ class PdrLiveTracker:
                "output_delay_s": self.live.output_delay_s}
         if self._feed is not None:
             out.update(self._feed.stats())
+            out.update(self._gravity.stats())
         return out
 
     def close(self) -> None:
@@ -216,7 +223,8 @@ class PdrLiveTracker:
         self.counts["frames"] += 1
         self._last_frame_t = int(t_ns)
         if self._feed is not None:
-            gap = self._feed.push(int(t_ns), image)
+            gravity = self._gravity.inputs(self._pdr, int(t_ns))  # the online AHRS (tools.live.gravity)
+            gap = self._feed.push(int(t_ns), image, gravity)
             if gap is not None:
                 self.counts["frame_gaps"] += 1
                 self._events.append(TrackerEvent("frame_gap", int(t_ns), gap, int(t_ns)))

@@ -67,15 +67,16 @@ class SessionConfig:
             raise ConfigError(f"motion must be one of {', '.join(MOTIONS)}, got {self.motion!r}")
 
     def resolved(self) -> dict:
-        """The configurations the tracker runs: {"vlp", "fusion" (strapdown) or "pdr" and
-        "pdr_filter" (handheld)} as config objects."""
+        """The configurations the tracker runs: {"vlp", "pdr" (the AHRS whose gravity the VLP
+        gets; handheld: also the steps), "fusion" (strapdown) or "pdr_filter" (handheld)} as
+        config objects."""
         from tools.pipeline import ReplayConfig
 
         preset = ReplayConfig.preset(self.motion)
         vlp = self.vlp or preset.vlp
         if self.motion == "handheld":
             return {"vlp": vlp, "pdr": preset.pdr, "pdr_filter": preset.pdr_filter}
-        return {"vlp": vlp, "fusion": self.fusion or live_fusion_config(preset.fusion)}
+        return {"vlp": vlp, "fusion": self.fusion or live_fusion_config(preset.fusion), "pdr": preset.pdr}
 
     def to_dict(self) -> dict:
         """The configurations as dicts; handheld also "pdr_filter_live" (what the live tracker runs:
@@ -111,7 +112,7 @@ def make_tracker(room: Room, camera: CameraModel, imu_model: ImuModel, config: "
         return PdrLiveTracker(room, camera, imu_model, vlp_config=parts["vlp"], pdr_config=parts["pdr"],
                               pdr_filter_config=parts["pdr_filter"], config=config.tracker, live=config.pdr_live)
     return PipelineTracker(room, camera, imu_model, vlp_config=parts["vlp"], fusion_config=parts["fusion"],
-                           config=config.tracker)
+                           config=config.tracker, pdr_config=parts["pdr"])
 
 
 def _observers(out: OutputOptions, room: Room, camera: CameraModel, imu_model: ImuModel, config: dict):

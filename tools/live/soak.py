@@ -172,7 +172,7 @@ def soak_room(rec, scenario: str, room: str | Path | None, calibrated: bool, vlp
     return room_with_calibration(rec.room, cal), f"quick static-stop calibration ({info['seconds']} s)"
 
 
-def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int = 0, vlp_hop: int = 5,
+def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int = 0, vlp_hop: int = 10,
          vlp_mode: str = "thread", recording: str | Path | None = None, out_dir: str | Path | None = None,
          offline: bool = True, verbose: bool = True, motion: str = "handheld", room: str | Path | None = None,
          calibrated: bool = True, pdr_live=None) -> dict:
@@ -351,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="paper-walk")
     parser.add_argument("--recording", help="use this recording instead of simulating")
     parser.add_argument("--out-dir", help="keep the walk, live.mcap and soak.json here")
-    parser.add_argument("--vlp-hop", type=int, default=5)
+    parser.add_argument("--vlp-hop", type=int, default=10)
     parser.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="thread")
     parser.add_argument("--no-offline", action="store_true")
     parser.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default="handheld")

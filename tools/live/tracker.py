@@ -22,6 +22,12 @@ Stream holes (CONVENTIONS/RECORDING: gaps are data):
   IMU is back.  Meanwhile estimates are the VLP fixes themselves (``Estimate.name == "vlp"``).
 - frame hole longer than ``max_frame_gap_periods`` frame periods: the VLP window restarts (a
   DFT over a window with a hole would alias), the first fix comes ``window_frames`` later.
+
+Gravity prior (``VlpConfig.gravity_sigma_rad``, the tracker's joint VLP): the ESKF's attitude
+is not what the replay feeds (it starts at the first fix and is corrected by the fixes), so
+the tracker runs the replay's AHRS (``pdr.tracker.ahrs_attitude``: ``pdr.online.OnlinePdr``
+with ``pdr_config``, attitude only) on the IMU stream and feeds its gravity and window rotation
+to the VLP before each frame (``tools.live.gravity``; restarted after an IMU hole).
 """
 from __future__ import annotations
 
@@ -82,8 +88,9 @@ class LiveTracker(Protocol):
 class TrackerConfig:
     """Live-only knobs; the VLP and fusion configurations are the offline ones.
 
-    ``vlp_hop``: frames between VLP estimates (``VlpConfig.hop``; the offline replay's is 5 too,
-    ``tools.pipeline.TRACKER_VLP_HOP``).  What one estimate costs depends on the ranging, not on
+    ``vlp_hop``: frames between VLP estimates (``VlpConfig.hop``; the offline replay's is 10 too
+    since session 8, ``tools.pipeline.TRACKER_VLP_HOP``; the figures below were measured at 5 with
+    the two-stage fit, which the replay now runs only as ``tracker_vlp_config("paper")``).  What one estimate costs depends on the ranging, not on
     the process hop: with the replay's VLP configuration (15 spread POIs, Lambertian) on a
     calibrated room 11 ms p50 / 21 ms p95; on an uncalibrated room (calibration-free ranging:
     the eq. (8) fit with a free spread in every window) 290 ms p50 / 400 ms p95, and 53 / 96 ms
@@ -103,7 +110,7 @@ class TrackerConfig:
     ~10 ms; a solve (5-10 ms) holds the GIL only in part.
     """
 
-    vlp_hop: int = 5
+    vlp_hop: int = 10
     vlp_mode: str = "thread"  # "sync" | "thread" | "process" (tools.live.vlp_stage)
     max_imu_gap_s: float = 0.1
     max_frame_gap_periods: float = 2.5
@@ -130,7 +137,8 @@ class VlpFeed:
         self._max_gap_ns = max_frame_gap_periods * 1e9 / camera_rate_hz
         self._last_frame_t: int | None = None
 
-    def push(self, t_ns: int, image: np.ndarray) -> int | None:
+    def push(self, t_ns: int, image: np.ndarray, gravity: tuple | None = None) -> int | None:
+        """``gravity``: ``VlpStage.push``'s (``tools.live.gravity``)."""
         gap = None
         if self._last_frame_t is not None:
             d = t_ns - self._last_frame_t
@@ -138,7 +146,7 @@ class VlpFeed:
                 self.stage.restart()
                 gap = d
         self._last_frame_t = t_ns
-        self.stage.push(t_ns, image)
+        self.stage.push(t_ns, image, gravity)
         return gap
 
     def take(self) -> list:
@@ -168,7 +176,10 @@ class PipelineTracker:
     """VlpEstimator + Eskf on streams (module docstring)."""
 
     def __init__(self, room: Room, camera: CameraModel, imu_model: ImuModel, *, vlp_config: Any = None,
-                 fusion_config: Any = None, config: TrackerConfig | None = None):
+                 fusion_config: Any = None, config: TrackerConfig | None = None, pdr_config: Any = None):
+        """``pdr_config`` (``pdr.config.PdrConfig``, default its defaults = the replay presets'
+        ``ReplayConfig.pdr``): the AHRS whose gravity the VLP gets when ``vlp_config.
+        gravity_sigma_rad`` is set (module docstring)."""
         # Import everything now: a first import inside the stream (filterpy pulls scipy.stats,
         # seconds) would stall the tracking loop and overflow the queues.
         from fusion.config import FusionConfig
@@ -190,6 +201,11 @@ class PipelineTracker:
                               "configuration")
         self._feed = VlpFeed(VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode, hop=self.config.vlp_hop),
                              camera.rate_hz, self.config.max_frame_gap_periods)
+        from tools.live.gravity import GravityFeed
+
+        self._gravity = GravityFeed(self.vlp_config, camera.rate_hz)
+        self._pdr_config = pdr_config
+        self._ahrs = self._new_ahrs()
         self._gravity_ns = int(self.fusion_config.init.gravity_window_s * 1e9)
         self._init_slack_ns = int(2e9 / imu_model.rate_hz)  # two IMU periods
         self._eskf = None
@@ -209,7 +225,7 @@ class PipelineTracker:
     def stats(self) -> dict:
         return {**self.counts, "motion": "strapdown", "tracking": self._eskf is not None, "pending_fixes": len(self._pending),
                 "vlp_mode": self.config.vlp_mode, "vlp_hop": self.config.vlp_hop,
-                **self._feed.stats()}
+                **self._feed.stats(), **self._gravity.stats()}
 
     def close(self) -> None:
         self._feed.close()
@@ -237,7 +253,8 @@ class PipelineTracker:
 
     def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
         self.counts["frames"] += 1
-        gap = self._feed.push(int(t_ns), image)
+        gravity = None if self._ahrs is None else self._gravity.inputs(self._ahrs, int(t_ns))
+        gap = self._feed.push(int(t_ns), image, gravity)
         if gap is not None:
             self.counts["frame_gaps"] += 1
             self._events.append(TrackerEvent("frame_gap", int(t_ns), gap, int(t_ns)))
@@ -264,6 +281,9 @@ class PipelineTracker:
             self._events.append(TrackerEvent("imu_gap", t_ns, t_ns - self._prev[0]))
             self._eskf = None
             self._window.clear()
+            self._ahrs = self._new_ahrs()  # as the handheld tracker: a fresh tilt after the hole
+        if self._ahrs is not None and (self._ahrs.newest_t_ns is None or t_ns > self._ahrs.newest_t_ns):
+            self._ahrs.push(t_ns, gyro, accel)
         self._window.append((t_ns, gyro, accel))
         while self._window[0][0] < t_ns - self._gravity_ns:
             self._window.popleft()
@@ -284,6 +304,16 @@ class PipelineTracker:
         return self._estimate(state)
 
     # -- internals -----------------------------------------------------------------------------
+    def _new_ahrs(self):
+        """The replay's AHRS on the IMU stream (``pdr.online.OnlinePdr``, attitude only: its steps
+        are never asked for), when the VLP takes a gravity prior; else None."""
+        if not self._gravity.enabled:
+            return None
+        from pdr.config import PdrConfig
+        from pdr.online import OnlinePdr
+
+        return OnlinePdr(self._pdr_config or PdrConfig(), buffer_s=6.0)
+
     def _try_init(self, t_ns: int) -> Estimate | None:
         """``run_fused``'s start: the first IMU sample at or after the fix's arrival (and its
         instant), attitude from the mean specific force of the gravity window."""

@@ -70,7 +70,7 @@ def _warm_up() -> bool:
 
 
 class VlpStage:
-    """``push(t_ns, frame)``; ``take()`` -> [(VlpResult, t_ns of the frame that closed its window)]."""
+    """``push(t_ns, frame, gravity=None)``; ``take()`` -> [(VlpResult, t_ns of the frame that closed its window)]."""
 
     def __init__(self, room, camera, vlp_config, *, mode: str = "thread", hop: int = 5,
                  deadline_s: float = 86400.0):
@@ -128,17 +128,26 @@ class VlpStage:
             self._t_first = int(t_ns)
         return int(round((int(t_ns) - self._t_first) / self._period_ns))
 
-    def push(self, t_ns: int, frame: np.ndarray) -> None:
+    def push(self, t_ns: int, frame: np.ndarray, gravity: tuple | None = None) -> None:
         """Solve the windows the offline replay solves: those ending at frame index
         ``window_frames - 1 + k hop`` (``run_vlp``: every ``hop`` frames once the first window is
         full).  A new window (start, restart after a hole) starts at an index that is a multiple
         of ``hop`` (the frames before wait, counted in ``phase_wait``), so the phase survives
         holes; a window the busy worker cannot take is skipped, and the next solve is the next
-        window of that phase (``skipped_busy``), not the next frame."""
+        window of that phase (``skipped_busy``), not the next frame.
+
+        ``gravity``: ``(up_in_body, sigma_rad, window_rotation_rad)`` of the window this frame
+        closes, handed to ``VlpEstimator.set_gravity`` before the frame (as the replay's
+        ``run_camera_vlp`` does; ``tools.live.gravity``), or None: no prior, no rotation test.
+        A worker's snapshot is taken after the push, so it solves with its own window's values."""
         idx = self.frame_index(t_ns)
         if self._n == 0 and idx % self.hop:
             self.counts["phase_wait"] += 1
             return
+        if gravity is None:
+            self._est.set_gravity(None)
+        else:
+            self._est.set_gravity(*gravity)
         r = self._est.push(int(t_ns), frame)  # a result only when its first window fills (hop NEVER)
         self._n += 1
         if self._n < self.n_window:
