@@ -63,3 +63,30 @@ def test_joint_escapes_the_mirror_start_and_fits_the_spread_calibration_free():
     assert np.linalg.norm(fit.p_m - p) < 2e-3
     assert rotation_error_deg(R, fit.R_world_from_body) < 0.1
     assert fit.shape_fit == pytest.approx(0.55, rel=1e-3)
+
+
+def test_a_calibration_free_joint_fit_keeps_its_spread_a_model():
+    """Amplitudes no spread explains (every LED equally strong at every POI: the best sech spread
+    is 0, infinitely flat; and random orders of strength): the free spread of the
+    calibration-free fit stays within SHAPE_RANGE of its start instead of running to exp() = 0
+    or inf (which is no LedModel: a replay of an uncalibrated room stopped on that, session 8),
+    and a fit that can recover the true spread still does."""
+    from vlp.joint import SHAPE_RANGE
+
+    cam = paper_camera((640, 360))
+    p, R = pose_from_ypr_deg([1.0, 0.5, 1.15], 45.0, 12.0, 8.0)
+    uv = undistort_pixels(cam, layout_from_config("paper3x3", 32, cam.resolution).patch_centers_px)
+    rng = np.random.default_rng(7)
+    model = LedModel("sech", np.ones(4), np.full(4, 0.55), np.full(4, 2.6), LED_XY)
+    flat = np.outer(np.linspace(0.5, 1.5, 9), np.ones(4))
+    fit = fit_joint(model, flat, 0.01 * flat, cam, uv, [(p, R)], free_shape=True, shape_init=0.55)
+    assert fit is not None and fit.shape_fit == pytest.approx(0.55 / SHAPE_RANGE, rel=1e-6)  # at the bound
+    for trial in range(4):
+        a = rng.uniform(0.01, 1.0, size=(9, 4))
+        fit = fit_joint(model, a, 0.01 * a, cam, uv, [(p, R)], free_shape=True, shape_init=0.55)
+        assert fit is not None
+        assert 0.55 / SHAPE_RANGE * (1 - 1e-9) <= fit.shape_fit <= 0.55 * SHAPE_RANGE * (1 + 1e-9)
+    true = model.with_shape(3.0)  # within the range: recovered as before
+    a = amplitudes_at(true, cam, p, R, uv, np.linspace(0.7, 1.4, 9))
+    fit = fit_joint(model.with_shape(0.55), a, 1e-4 * a, cam, uv, [(p, R)], free_shape=True, shape_init=0.55)
+    assert fit.shape_fit == pytest.approx(3.0, rel=1e-3)

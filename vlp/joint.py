@@ -189,6 +189,9 @@ def mirror_pose(p_m: np.ndarray, R_world_from_body: np.ndarray) -> tuple[np.ndar
     return np.asarray(p_m, float).copy(), matrix_from_euler_ypr(yaw, -pitch, -roll)
 
 
+SHAPE_RANGE = 20.0  # a calibration-free joint fit keeps its shared spread within this factor of the start
+
+
 def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarray,
               camera: CameraModel, pixels_undist_px: np.ndarray,
               starts: list[tuple[np.ndarray, np.ndarray]], *, loss: str = "soft_l1",
@@ -246,9 +249,13 @@ def fit_joint(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarra
     for p0, R0 in starts:
         all_starts += _derived_starts(p0, R0, max(1, n_starts))
 
-    lo = np.array([-np.inf, -np.inf, 0.02, -np.inf, -np.inf, -np.inf] + ([-np.inf] if free_shape else []))
+    # the free shape (log) within a factor SHAPE_RANGE of its start: unbounded, a poor window's
+    # fit can run it to exp() = 0 or inf, which is no model (ConfigError in LedModel.with_shape)
+    log_s = np.log(s_init)
+    lo = np.array([-np.inf, -np.inf, 0.02, -np.inf, -np.inf, -np.inf]
+                  + ([log_s - np.log(SHAPE_RANGE)] if free_shape else []))
     hi = np.array([np.inf, np.inf, float(np.max(model.height_m)) - 0.02, np.inf, np.inf, np.inf]
-                  + ([np.inf] if free_shape else []))
+                  + ([log_s + np.log(SHAPE_RANGE)] if free_shape else []))
 
     def make_fun(R_ref, y=y):
         def fun(x):
