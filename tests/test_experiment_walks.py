@@ -26,7 +26,7 @@ def test_resolve_ranging_room_file_oracle_and_default(tmp_path):
     write_room_yaml(path, replace(room, ceiling_height_m=2.7))
     r, cfg, label = shadow_walk.resolve_ranging(room, "paper-walk", "oracle_fixtures", path)
     assert label == "room:room.yaml" and r.ceiling_height_m == 2.7 and cfg.ranging == "auto"
-    assert cfg.hop == shadow_walk.VLP_HOP
+    assert cfg.hop == shadow_walk.receiver_config().hop == 10
     r, cfg, label = shadow_walk.resolve_ranging(room, "paper-walk", "oracle_fixtures", None)
     fx = world.fixtures
     np.testing.assert_allclose([led.power for led in r.leds], fx.power_factor, rtol=0, atol=0)
@@ -90,22 +90,24 @@ def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):
 
 
 def test_receivers_are_the_tracker_vlp_and_the_paper_grid():
-    """``receiver="tracker"`` (default) is the tracker's two-stage set-up
-    ``tools.pipeline.tracker_vlp_config("paper")`` at the walks' hop (the replay's default is
-    the joint fit since session 8; the gates act on the two-stage fit); ``"paper"`` the
-    paper's receiver; the gate covers the receiver's POIs."""
+    """``receiver="tracker"`` (default) is the replay's VLP, ``tools.pipeline.tracker_vlp_config()``
+    (the joint fit with the AHRS's tilt at its own hop); ``"two-stage"`` its two-stage set-up at
+    the walks' hop (sessions 4-8); ``"paper"`` the paper's receiver; the gate covers the
+    receiver's POIs."""
     from dataclasses import replace
 
     from datasets.records import Led, Room
-    from tools.pipeline import tracker_vlp_config
+    from tools.pipeline import TRACKER_VLP_HOP, ReplayConfig, tracker_vlp_config
     from vlp.config import VlpConfig
 
     room = Room(2.6, np.array([[0.0, 0.0], [4.0, 4.0]]),
                 tuple(Led(i, np.array([x, y, 2.6]), f) for i, (x, y, f) in
                       enumerate([(1.0, 0.5, 101.0), (1.0, 3.0, 106.0), (3.2, 0.5, 113.0), (3.2, 3.0, 120.0)])))
     got, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None)
-    assert got is room and cfg == replace(tracker_vlp_config("paper"), hop=shadow_walk.VLP_HOP)
-    assert cfg.method == "paper" and tracker_vlp_config().method == "joint"
+    assert got is room and cfg == tracker_vlp_config() == ReplayConfig().vlp
+    assert cfg.method == "joint" and cfg.hop == TRACKER_VLP_HOP == 10 and cfg.gravity_sigma_rad == 0.02
+    _, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None, receiver="two-stage")
+    assert cfg == replace(tracker_vlp_config("paper"), hop=shadow_walk.VLP_HOP) and cfg.method == "paper"
     assert (cfg.poi_layout, cfg.model, cfg.floor_warm_start) == ("spread:5x3", "lambertian", False)
     _, cfg, _ = shadow_walk.resolve_ranging(room, "paper-walk", "default", None, receiver="paper")
     assert cfg == VlpConfig(hop=shadow_walk.VLP_HOP)

@@ -206,20 +206,23 @@ def test_replay_fused_vlp_aided_is_the_aided_loop(short_walk):
 
 
 def test_tracker_receiver_gate_off_is_the_replay_vlp(short_walk):
-    """With the tracker's VLP (``tools.pipeline.tracker_vlp_config``: 15 spread POIs, generalized
-    Lambertian, no floor warm start) and every gate off, the gated loop's VLP results are bit for
-    bit ``run_vlp``'s (what ``refrec replay`` solves), and every window logs all 15 POIs."""
+    """With the tracker's VLP (``tools.pipeline.tracker_vlp_config``: the joint fit with the AHRS's
+    tilt, 15 spread POIs, generalized Lambertian, no floor warm start) and every gate off, the
+    gated loop's VLP results are bit for bit ``run_camera_vlp``'s with the AHRS attitude (what
+    ``refrec replay`` solves: the same gravity prior and window-rotation limit), and every
+    window logs all 15 POIs.  Without the gravity feed the joint poses differ."""
+    from pdr.tracker import ahrs_attitude
     from tools.experiments.shadow_walk import room_with_fixtures
-    from tools.pipeline import tracker_vlp_config
+    from tools.pipeline import run_camera_vlp, tracker_vlp_config
     from vlp.estimator import run_vlp
     from vlp.gated import tracker_gating
 
     rec = short_walk
     room = room_with_fixtures(rec.room, "paper-walk")
-    cfg = replace(tracker_vlp_config(), hop=10, ranging="nominal")
+    cfg = replace(tracker_vlp_config(), hop=10, ranging="nominal", joint_max_chi2_reduced=None)
     off = replace(tracker_gating(), predict=False, materials=False)
     run = run_gated_fusion(rec, room, cfg, None, off)
-    _, plain = run_vlp(rec, room, cfg)
+    _, plain = run_camera_vlp(rec, room, cfg, attitude=ahrs_attitude(rec.imu))
     assert len(run.results) == len(plain) == 1 + (len(rec.frames) - 50) // 10
     assert sum(r.accepted for r in plain) >= 1
     for a, b in zip(run.results, plain):
@@ -227,5 +230,8 @@ def test_tracker_receiver_gate_off_is_the_replay_vlp(short_walk):
         np.testing.assert_array_equal(a.amplitudes, b.amplitudes)
         if b.p_m is not None:
             np.testing.assert_array_equal(a.p_m, b.p_m)
+    _, no_tilt = run_vlp(rec, room, cfg)
+    moved = [np.linalg.norm(a.p_m - b.p_m) for a, b in zip(plain, no_tilt) if a.p_m is not None and b.p_m is not None]
+    assert moved and max(moved) > 1e-3
     assert all(log.gated.shape == (15, 4) and not log.gated.any() and np.array_equal(log.poi_index, np.arange(15))
                for log in run.logs)

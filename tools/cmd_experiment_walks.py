@@ -1,6 +1,6 @@
 """`refrec experiment shadow-walk|materials-walk --json OUT [--seed N] [--quick] [--plots DIR]
 [--room ROOM.yaml] [--ranging oracle_fixtures|default] [--seeds N] [--recordings DIR]
-[--receiver tracker|paper] [--gate default|tracker|shadow-refit|materials|placement]`: issue 5's
+[--receiver tracker|two-stage|paper] [--gate default|tracker|shadow-refit|materials|placement]`: issue 5's
 walking experiments (tools/experiments/shadow_walk.py, materials_walk.py); ``--plots`` writes the
 Fig. 19B/C heat maps.  ``python -m tools.cmd_experiment_walks`` takes every option;
 ``refrec experiment`` (tools/cmd_experiment.py) defines the same options and passes them here."""
@@ -55,9 +55,10 @@ def add_walk_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds from --seed (without --quick)")
     parser.add_argument("--recordings", default=None, metavar="DIR",
                         help="keep the simulated recordings here and reuse them on the next run")
-    parser.add_argument("--receiver", default="tracker", choices=("tracker", "paper"),
-                        help="VLP receiver of every estimator: the tracker's (refrec replay: 15 spread POIs, "
-                             "generalized Lambertian) or the paper's 3 x 3 grid")
+    parser.add_argument("--receiver", default="tracker", choices=("tracker", "two-stage", "paper"),
+                        help="VLP receiver of every estimator: the replay's (15 spread POIs, generalized "
+                             "Lambertian, the joint fit with the AHRS's tilt), its two-stage set-up (sessions "
+                             "4-8), or the paper's 3 x 3 grid")
     parser.add_argument("--gate", default="default", choices=GATES,
                         help="the gate of fused_gated / vlp_gated: the experiment's own (shadow-walk: tracker; "
                              "materials-walk: materials), the tracker's, the tracker's with the shadow-edge refit, "

@@ -534,8 +534,10 @@ def run_aided_fused(rec: Recording, config: ReplayConfig, poi_means: np.ndarray)
 
     gating = GatingConfig(candidate_layout=str(config.vlp.poi_layout), n_select=max(4, poi_means.shape[1]),
                           predict=False, materials=False)
-    # the loop's estimators solve two-stage (and the aided fit): they are not told the gravity
-    vlp_config = replace(config.vlp, method="paper") if config.vlp.method == "joint" else config.vlp
+    # the loop's estimators solve two-stage (and the aided fit), as before session 9: without the
+    # gravity feed and the window-turn limit that run_gated_fusion applies for the joint fit
+    vlp_config = (replace(config.vlp, method="paper", gravity_sigma_rad=None, max_window_rotation_rad=None)
+                  if config.vlp.method == "joint" else config.vlp)
     run = run_gated_fusion(rec, rec.room, vlp_config, config.pdr_filter, gating, pdr_config=config.pdr,
                            aided=config.aided if config.fused_vlp == "aided" else None, poi_means=poi_means,
                            name="fused")

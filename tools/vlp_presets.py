@@ -28,7 +28,7 @@ def tracker_vlp_config(method: str = "joint"):
     VLP-only p90 0.252 / 0.235 m against 0.683 / 0.500 for the two-stage, fused 0.144 / 1.77 deg
     and 0.130 / 1.86 against 0.237 / 3.32 and 0.145 / 2.57; README "The same on other walks"
     has all five seeds.  ``method="paper"``: the two-stage set-up (sessions 3-7), which the
-    gated experiments (shadow-walk, materials-walk, the aided loop) still use.
+    aided loop still uses (shadow-walk and materials-walk as ``--receiver two-stage``).
 
     Solve rate: one pose every ``TRACKER_VLP_HOP`` = 10 frames for the joint fit
     (``TWO_STAGE_VLP_HOP`` = 5 for the two-stage set-up), not every frame.  The sliding DFT still

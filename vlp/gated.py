@@ -347,6 +347,10 @@ class GatedVlpEstimator(VlpEstimator):
 
             res = robust_floor_pose(res, self.camera, self.pixels_undist_px[sel], self.config,
                                     target_rms_px=float(g.robust_pnp[0]), min_pois=int(g.robust_pnp[1]))
+        lim = self.config.max_window_rotation_rad
+        if (lim is not None and res.accepted and self._window_rotation_rad is not None
+                and self._window_rotation_rad > lim):
+            res = replace(res, accepted=False)  # as VlpEstimator.estimate: the window spans a turn
         if res.accepted and res.p_m is not None and (
                 (g.min_pose_pois is not None and int(np.sum(res.poi_valid)) < g.min_pose_pois)
                 or (g.pose_height_m is not None and not g.pose_height_m[0] <= float(res.p_m[2]) <= g.pose_height_m[1])):
@@ -386,7 +390,7 @@ class GatedVlpEstimator(VlpEstimator):
         return estimate_from_amplitudes(amp, amp_sigma, self.pixels_undist_px[sel], self.room, self.camera,
                                         self.config, model=self.model, calibration_free=self.calibration_free,
                                         t_ns=centre, arrival_t_ns=arrival, phases_rad=phases_rad, undistorted=True,
-                                        grid=self._grid)
+                                        grid=self._grid, up_in_body=self._up_in_body, up_sigma_rad=self._up_sigma_rad)
 
 
 def fit_shape_at_points(model, amp: np.ndarray, amp_sigma: np.ndarray, p_floor_m: np.ndarray,
@@ -512,7 +516,13 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
     motion-aware fit once the filter runs (``vlp.aided.AidedVlpEstimator``; the gate's switches
     still apply).  ``poi_means`` (T, P): the frames' POI means for ``gating_config``'s
     candidate layout (e.g. logged), pushed instead of decoding the frames (no material
-    awareness then).  ``name``: the fused trajectory's name."""
+    awareness then).  ``name``: the fused trajectory's name.
+
+    With ``vlp_config.gravity_sigma_rad`` set (the joint receiver of
+    ``tools.vlp_presets.tracker_vlp_config()``) every window is told the AHRS's gravity direction
+    at its centre and the turn over it (``VlpEstimator.set_gravity``), as in ``refrec replay``:
+    the joint fit gets the tilt prior and the window-rotation limit applies.  Gated pairs enter
+    the joint fit with zero amplitude, i.e. below ``min_snr``: they carry no weight there either."""
     from fusion.pdr_filter import PdrFilter, PdrFilterConfig, first_consistent_fix, start_pdr
     from fusion.pdr_stops import filter_steps
 
@@ -539,6 +549,17 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         predictor = FilterPredictor(gating_config.max_prediction_sigma_m, room.floor_bounds_m,
                                     gating_config.prediction_hold_s)
         est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=predictor)
+    up = turned = None
+    if vlp_config.gravity_sigma_rad is not None and len(recording.frames):
+        # the AHRS's gravity at each window's centre and the turn over it, as the replay feeds
+        # its estimator (``tools.pipeline.run_camera_vlp``)
+        from pdr.tracker import ahrs_attitude
+
+        from .estimator import tilt_instants_ns, window_tilt_inputs
+
+        attitude = ahrs_attitude(imu, pdr_config)
+        instants = tilt_instants_ns(recording.frames.t_ns, vlp_config.window_frames, recording.camera.rate_hz)
+        up, turned = window_tilt_inputs(*(attitude.at_sample(t) for t in instants))
     cam = recording.camera
     exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
     read_ns = int(round(cam.height * cam.line_time_s * 1e9))
@@ -559,6 +580,8 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         while filt is not None and si < len(steps) and steps[si].t_ns <= arrival:
             filt.predict(steps[si])
             si += 1
+        if up is not None:
+            est.set_gravity(up[i], vlp_config.gravity_sigma_rad, float(turned[i]))
         r = (est.push(t_frame, recording.frames.load(i)) if poi_means is None
              else est.push_intensities(t_frame, poi_means[i]))
         if r is None:

@@ -2,10 +2,11 @@
 
 For each seed: simulate ``paper-walk`` (``quick``: the first 14 s, the first lane and its
 turn), then three estimators on the same recording, all with the same VLP receiver
-(``receiver``): ``"tracker"`` (default), ``tools.pipeline.tracker_vlp_config`` (15 POIs
-``spread:5x3``, generalized Lambertian model, no floor warm start, a solve every 5 frames), so
-that ``fused`` is the estimator ``refrec replay`` gives; or ``"paper"``, the paper's receiver
-(``VlpConfig()``: 3 x 3 POIs, sech model, floor warm start) at the same hop:
+(``receiver``): ``"tracker"`` (default), ``tools.pipeline.tracker_vlp_config()`` (15 POIs
+``spread:5x3``, generalized Lambertian model, the joint fit with the AHRS's tilt, a solve every
+10 frames), so that ``fused`` is the estimator ``refrec replay`` gives; ``"two-stage"``, its
+two-stage set-up (sessions 4-8) every 5 frames; or ``"paper"``, the paper's receiver
+(``VlpConfig()``: 3 x 3 POIs, sech model, floor warm start) every 5 frames:
 
 - ``vlp``: VLP-only, ``vlp.estimator.run_vlp`` (no gating);
 - ``fused``: the PDR-propagated filter ``fusion.pdr_filter.run_pdr_fused`` over those fixes
@@ -34,22 +35,26 @@ from typing import Any
 import numpy as np
 
 VLP_HOP = 5  # estimates every 5 frames (10 Hz) for every estimator: the filter needs no more
-RECEIVERS = ("tracker", "paper")
+RECEIVERS = ("tracker", "two-stage", "paper")
 
 
 def receiver_config(receiver: str = "tracker"):
-    """The VLP receiver of every estimator (module docstring): ``"tracker"`` is the tracker's
-    two-stage set-up ``tools.pipeline.tracker_vlp_config("paper")`` (its hop is ``VLP_HOP``; the
-    pair gating and the materials' down-weighting act on the two-stage fit, and the gated
-    estimators feed no gravity; the replay's default joint receiver is not run here yet),
+    """The VLP receiver of every estimator (module docstring): ``"tracker"`` is the replay's
+    default, ``tools.pipeline.tracker_vlp_config()`` (since session 9 here: the joint fit with
+    the AHRS's tilt at its own hop, ``TRACKER_VLP_HOP``; every estimator is fed the AHRS's
+    gravity as the replay does, ``run_walk``, ``vlp.gated.run_gated_fusion``, and the gated
+    pairs are left out of the joint fit); ``"two-stage"`` its two-stage set-up
+    ``tracker_vlp_config("paper")`` at ``VLP_HOP`` (this experiment's receiver in sessions 4-8);
     ``"paper"`` the paper's ``VlpConfig()`` at ``VLP_HOP``."""
     from dataclasses import replace
 
     from vlp.config import VlpConfig
 
-    if receiver == "tracker":
+    if receiver in ("tracker", "two-stage"):
         from tools.pipeline import tracker_vlp_config
 
+        if receiver == "tracker":
+            return tracker_vlp_config()
         return replace(tracker_vlp_config("paper"), hop=VLP_HOP)
     if receiver == "paper":
         return VlpConfig(hop=VLP_HOP)
@@ -297,7 +302,13 @@ def run_walk(scenario: str, seed: int, duration_s: float | None, work: Path, *, 
     room, vcfg, ranging = resolve_ranging(rec.room, scenario, ranging, room_path, receiver)
     gcfg = gating or default_gating(vcfg)
     t0 = time.perf_counter()
-    vlp_traj, results = run_vlp(rec, room=room, config=vcfg)
+    if vcfg.gravity_sigma_rad is not None:  # the joint receiver: fed the AHRS's tilt as in the replay
+        from pdr.tracker import ahrs_attitude
+        from tools.pipeline import run_camera_vlp
+
+        vlp_traj, results = run_camera_vlp(rec, room, vcfg, attitude=ahrs_attitude(rec.imu))
+    else:
+        vlp_traj, results = run_vlp(rec, room=room, config=vcfg)
     fixes = [r.measurement for r in results if r.measurement is not None
              and (gcfg.room_margin_m is None or plausible_fix(r.measurement, room, gcfg.room_margin_m))]
     fused_res = run_pdr_fused(rec.imu, fixes, None, filter_config()) if fixes else None
@@ -399,7 +410,7 @@ def run(seed: int = 0, quick: bool = False, out_dir: str | Path | None = None,
                                             else bool(2.0 * fg["segment_horizontal_p90_m"] <= fu["segment_horizontal_p90_m"])),
     }
     return {"experiment": "shadow-walk", "scenario": "paper-walk", "seeds": seeds, "quick": quick,
-            "ranging": per_seed[0]["ranging"], "receiver": receiver, "vlp_hop": VLP_HOP, "fused_filter": "pdr_filter",
+            "ranging": per_seed[0]["ranging"], "receiver": receiver, "vlp_hop": receiver_config(receiver).hop, "fused_filter": "pdr_filter",
             "gating": gating.to_dict(), "filter": filter_config().to_dict(),
             "summary_median_over_seeds": summary, "gate_vs_truth_pooled": pooled, "targets_met": targets,
             "per_seed": per_seed}
