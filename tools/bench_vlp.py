@@ -7,6 +7,10 @@ run on one core (``refrec bench`` pins the process; ``cpu_affinity`` says how ma
 process may use), median and p95 over the frames once the window is full:
 - ``latency_*``: ``VlpEstimator.push`` (POI means, frame-timing offset, sliding timed DFT,
   amplitudes, floor points, PnP, refinement, covariance) per frame: our default pipeline.
+- ``latency_compiled``: whether the floor-point and PnP-refinement kernels run compiled by numba
+  (optional; ``vlp.pose._jit_refine``, ``vlp.floorpoint._jit_warm``, both cached on disk and loaded
+  during the untimed first window); ``latency_numpy_*``: the same pipeline on the numpy path (the
+  kernels off, as without numba), ``numpy_last_fix_dp_m`` its last fix against ours (rounding).
 - ``latency_pnp_warm_start_*``: the same with ``VlpEstimator(pnp_warm_start=True)`` (the PnP
   refinement starts at the previous window's pose, SQPNP only when that does not converge; not
   the default: its fixes differ from a fresh solve by a fraction of sigma, ``vlp.pose``);
@@ -32,7 +36,7 @@ process may use), median and p95 over the frames once the window is full:
   ``VlpEstimator._intensities`` (since session 8 the 3 x 3 gather no longer calls
   ``vlp.intensity.poi_means``), ``amplitudes`` includes the phases (``window_amplitudes``).
   ``pnp_refine`` is the part of ``pnp`` spent in
-  the weighted Gauss-Newton refinement and covariance, ``pnp_init`` the part spent in
+  the weighted Gauss-Newton refinement and covariance (the compiled kernel when numba is there), ``pnp_init`` the part spent in
   ``cv2.solvePnPGeneric`` (SQPNP), the rest of ``pnp`` being the start check.
 - ``spectrum_*``: the spectrum stage alone on random POI means, sliding DFT vs per-frame FFT
   and their ratio; ``spectrum_timed_sliding_*``: the timing-corrected sliding fit (push +
@@ -108,7 +112,41 @@ def _stage_targets():
             (E, "amplitudes", "amplitudes"), (E, "amplitude_noise", "amplitudes"),
             (E, "window_amplitudes", "amplitudes"),
             (E, "solve_floor_points", "floor_points"), (E, "fit_calibration_free", "floor_points"),
-            (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine"), (cv2, "solvePnPGeneric", "pnp_init")]
+            (E, "solve_pnp", "pnp"), (P, "_refine", "pnp_refine"), (P, "_refine_cam", "pnp_refine"),
+            (cv2, "solvePnPGeneric", "pnp_init")]
+
+
+@contextmanager
+def _kernel_clock(acc: dict):
+    """Clock the compiled PnP refinement (``vlp.pose._jit_refine``'s kernel) as "pnp_refine"."""
+    import vlp.pose as P
+
+    build = P._jit_refine
+    kernel = build()
+    if kernel is None:
+        yield
+        return
+    timed = _timed(kernel, "pnp_refine", acc)
+    P._jit_refine = lambda: timed
+    try:
+        yield
+    finally:
+        P._jit_refine = build
+
+
+@contextmanager
+def _numpy_path():
+    """The numpy path of ``vlp.pose`` and ``vlp.floorpoint`` (their numba kernels off) for the
+    duration: the pipeline as without numba, for ``latency_numpy_*``."""
+    import vlp.floorpoint as F
+    import vlp.pose as P
+
+    saved = P._jit_refine, F._jit_warm
+    P._jit_refine, F._jit_warm = (lambda: None), (lambda: None)
+    try:
+        yield
+    finally:
+        P._jit_refine, F._jit_warm = saved
 
 
 def bench(n_frames: int = 400, seed: int = 0) -> dict:
@@ -140,6 +178,10 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
             lat.append(t1 - t0)
             wall.append(w1 - w0)
     ok = res is not None and res.accepted
+    from vlp.floorpoint import _jit_warm
+    from vlp.pose import _jit_refine
+
+    compiled = _jit_refine() is not None and _jit_warm() is not None
 
     # the same with the PnP refinement started at the previous window's pose (SQPNP skipped
     # when that converges: VlpEstimator(pnp_warm_start=True), a static receiver's option)
@@ -156,6 +198,11 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     lat_warm, res_warm = pushes(VlpEstimator(room, camera, config, pnp_warm_start=True))
     ok_warm = res_warm is not None and res_warm.accepted
     warm_dp = float(np.max(np.abs(res_warm.p_m - res.p_m))) if ok_warm and ok else float("nan")
+
+    # the same on the numpy path (the numba kernels of the floor points and PnP refinement off)
+    with _numpy_path():
+        lat_numpy, res_numpy = pushes(VlpEstimator(room, camera, config))
+    numpy_dp = float(np.max(np.abs(res_numpy.p_m - res.p_m))) if ok and res_numpy.accepted else float("nan")
 
     # the same without the frame-timing correction: the paper's eq. (3) by the sliding DFT alone
     lat_plain, _ = pushes(VlpEstimator(room, camera, replace(config, timing_correction=False)))
@@ -237,7 +284,7 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
     # per-stage CPU time of our pipeline (separate pass: the clocks cost a little)
     est_staged = VlpEstimator(room, camera, config)
     per_stage: dict[str, list[float]] = {s: [] for s in _TOP_STAGES + _SUB_STAGES + ("other",)}
-    with _stage_clock(_stage_targets()) as acc:
+    with _stage_clock(_stage_targets()) as acc, _kernel_clock(acc):
         for i in range(n_frames):
             acc.clear()
             t0 = time.thread_time()
@@ -287,6 +334,10 @@ def bench(n_frames: int = 400, seed: int = 0) -> dict:
         "latency_p95_ms": _p95_ms(lat),
         "latency_p90_ms": float(np.percentile(lat, 90) * 1e3),
         "latency_wall_median_ms": _median_ms(wall),
+        "latency_compiled": bool(compiled),
+        "latency_numpy_median_ms": _median_ms(lat_numpy),
+        "latency_numpy_p95_ms": _p95_ms(lat_numpy),
+        "numpy_last_fix_dp_m": numpy_dp,
         "latency_pnp_warm_start_median_ms": _median_ms(lat_warm),
         "latency_pnp_warm_start_p95_ms": _p95_ms(lat_warm),
         "pnp_warm_start_last_fix_dp_m": warm_dp,

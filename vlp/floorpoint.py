@@ -27,6 +27,12 @@ and the LM's first [J | r] share one geometry evaluation, the damping stays a sc
 row's trial is rejected, an all-improved step is taken whole, and sums / all-tests call the
 ufunc reductions without ndarray's Python wrappers (the same values; tests/test_vlp_latency_*).
 
+Session 9 (latency): with the optional ``numba`` installed, the warm path of the written-out
+Lambertian law runs as one compiled loop kernel (``_warm_kernel``, ``_jit_warm``: the weights,
+the warm-start test, the LM row by row and the covariance; the same operations, summed in
+another order); anything else (a rejected warm start, non-finite values, a singular system, other
+models) takes the numpy path as before; REFREC_JIT=0 turns it off (tests/test_vlp_latency_jit.py).
+
 ``fit_calibration_free`` is eq. (8): equal C' for all LEDs, one spread (sigma, or the Lambertian
 order m) shared by every LED and POI of the window, fitted together with every POI's floor point
 and gain (an outer scan of the spread, then a joint least-squares refinement).
@@ -34,7 +40,7 @@ and gain (an outer scan of the spread, then a joint least-squares refinement).
 from __future__ import annotations
 
 import contextlib
-
+import functools
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -43,6 +49,8 @@ from scipy.optimize import least_squares
 
 from .ranging import (LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy,
                       range_from_amplitude)
+from .floorpoint_kernel import _warm_kernel
+from .jit import compile_kernel
 
 _TINY = 1e-300
 try:  # the stacked LAPACK solvers behind numpy.linalg.solve / inv (no Python-level wrapper)
@@ -240,6 +248,12 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     (e.g. the previous window's solution) where that is better.
     """
     a = np.asarray(amplitude, float)
+    if xy_init is not None:
+        kernel = _jit_warm()
+        if kernel is not None:
+            fit = _solve_warm_jit(kernel, model, a, amplitude_sigma, min_snr, xy_init, iterations)
+            if fit is not None:
+                return fit
     w = amplitude_weights(a, amplitude_sigma, min_snr)
     y = np.log(np.maximum(a, _TINY))
     n_used = np.add.reduce(w > 0, axis=1)
@@ -287,6 +301,42 @@ def solve_floor_points(model: LedModel, amplitude: np.ndarray, amplitude_sigma: 
     theta, r, J, cost, JtJ = _lm(model, np.tile(y, (S, 1)), np.tile(w, (S, 1)), np.concatenate(starts), iterations)
     pick = np.argmin(cost.reshape(S, P), axis=0) * P + np.arange(P)
     return _finish(model, a, w, theta[pick], r[pick], J[pick], cost[pick], JtJ=JtJ[pick], n_used=n_used)
+
+
+def _vector(v, K: int) -> np.ndarray:
+    """``v`` as a writable C-contiguous float64 (K,) array (one compiled signature)."""
+    v = np.asarray(v, dtype=np.float64)
+    return v if v.shape == (K,) and v.flags.c_contiguous and v.flags.writeable else np.broadcast_to(v, (K,)).copy()
+
+
+@functools.lru_cache(maxsize=None)
+def _jit_warm():
+    """``_warm_kernel`` compiled by numba (optional, cached on disk like ``vlp.pose._jit_refine``),
+    or None without numba or with REFREC_JIT=0 (the numpy path: the same numbers)."""
+    return compile_kernel(_warm_kernel)
+
+
+def _solve_warm_jit(kernel, model, a, amplitude_sigma, min_snr, xy_init, iterations) -> FloorFit | None:
+    """The warm path by ``_warm_kernel`` when the model is the written-out Lambertian law and the
+    kernel accepts the case (else None: the numpy path decides from scratch)."""
+    lt = _lambertian_terms(model)
+    if lt is None or a.ndim != 2:
+        return None
+    P, K = a.shape
+    if P == 0 or K == 0:
+        return None
+    xy0 = np.ascontiguousarray(xy_init, dtype=np.float64)
+    sig = np.ascontiguousarray(amplitude_sigma, dtype=np.float64)
+    if xy0.shape != (P, 2) or sig.shape != (P, K):
+        return None
+    theta, cov, res, cost = np.empty((P, 3)), np.empty((P, 2, 2)), np.empty((P, K)), np.empty(P)
+    valid = np.empty(P, dtype=np.bool_)
+    c, half_m3, h2 = (_vector(v, K) for v in lt)
+    status = kernel(np.ascontiguousarray(a), sig, float(min_snr), xy0, np.ascontiguousarray(model.led_xy_m, np.float64),
+                    c, half_m3, h2, int(iterations), theta, cov, res, cost, valid)
+    if status != 0:
+        return None
+    return FloorFit(theta[:, :2].copy(), theta[:, 2].copy(), cov, res, valid, a, model, cost)
 
 
 def _lm(model: LedModel, y, w, theta, iterations, M=None, N=None):

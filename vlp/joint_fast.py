@@ -19,9 +19,16 @@ d r_ik = w_ik (d e_ik - sum_k w2_ik d e_ik / sum_k w2_ik) (the gain is re-solved
 the variable projection of Golub & Pereyra 1973).  Gravity residual (R^T e_z - up) / sigma:
 d / d dtheta = [R^T e_z]x / sigma (Sola 2017 eq. 77).  A ray that misses the floor has the
 constant residual penalty * w (zero derivative), as ``_projected_residuals``.
+
+Session 9 (replayspeed, issue 6): with the optional ``numba`` installed the whole loop of a
+Lambertian model runs compiled (``_solve_kernel``, 6 x 6 eigen-decomposition by Jacobi
+rotations, ``_jacobi_eigh``): about 0.1 against 2-3.7 ms a call on the replay's windows, the same
+solution to 6e-15 m (bench walk) / 3e-11 m (demo walk), the same iteration counts
+(tests/test_replayspeed_kernels.py).  ``solve_pose(jit=False)`` or REFREC_JIT=0: the numpy loop.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -29,7 +36,9 @@ import numpy as np
 
 from datasets.records import CameraModel
 
-from .ranging import LedModel, dlog_dxy, log_model_xy
+from .jit import compile_kernel
+from .joint_kernel import _solve_kernel
+from .ranging import LOG_2PI, LedModel, dlog_dxy, log_model_xy
 
 _TINY = 1e-300
 _EPS = float(np.finfo(float).eps)
@@ -187,13 +196,22 @@ def _tr_step(A: np.ndarray, g: np.ndarray, delta: float) -> np.ndarray:
 
 def solve_pose(problem: _Problem, p0: np.ndarray, R0: np.ndarray, *, z_lo: float, z_hi: float,
                loss: str = "soft_l1", f_scale: float = 3.0, max_nfev: int = 100,
-               xtol: float = 1e-10, ftol: float = 1e-10, gtol: float = 1e-10) -> FastSolution | None:
+               xtol: float = 1e-10, ftol: float = 1e-10, gtol: float = 1e-10,
+               jit: bool = True) -> FastSolution | None:
     """Trust-region Gauss-Newton from (p0, R0), z kept in [z_lo, z_hi] (a step is clipped to the
     bound; an active bound whose gradient points outward fixes z), following scipy's ``trf``:
     variables scaled by the Jacobian's column norms (kept at their running maximum, x_scale
     "jac"), first radius |x0 scaled| with x0 = [p0, 0] (scipy's x0), radius x 1/4 of the step
     below a gain ratio of 1/4 and x 2 above 3/4 on the boundary, a step accepted when the
-    cost falls, and scipy's ftol / xtol / gtol tests and nfev budget."""
+    cost falls, and scipy's ftol / xtol / gtol tests and nfev budget.
+
+    ``jit`` (default True): with numba installed (and REFREC_JIT not 0), a Lambertian model runs
+    the same loop compiled (``_solve_kernel``); False: the numpy loop always."""
+    kernel = _jit_solve() if jit else None
+    if kernel is not None:
+        out = _solve_jit(kernel, problem, p0, R0, z_lo, z_hi, loss, f_scale, max_nfev, xtol, ftol, gtol)
+        if out is not None:
+            return out or None
     C2 = float(f_scale) ** 2
     p = np.array(p0, float)
     p[2] = min(max(p[2], z_lo + 1e-6), z_hi - 1e-6)
@@ -268,3 +286,66 @@ def solve_pose(problem: _Problem, p0: np.ndarray, R0: np.ndarray, *, z_lo: float
             converged = True
             break
     return FastSolution(p, R, cost, converged, J, n_eval)
+
+
+# ---------------------------------------------------------------------------------------------
+# Session 9 (replayspeed): ``solve_pose`` as one loop kernel for numba.  The same residuals,
+# Jacobian, trust-region rules and tests as ``_Problem.residuals`` / ``_tr_step`` / the loop above,
+# written as scalar loops (the numpy path's ~30 array calls per evaluation are most of its cost);
+# equal to the numpy path up to the summation order (~1e-16 relative per step).  Lambertian
+# models only (with or without the multipath correction of ``vlp.multipath``); others, and
+# machines without numba or with REFREC_JIT=0, take the numpy path.
+_LOSS_CODES = {name: k for k, name in enumerate(FAST_LOSSES)}
+
+
+@functools.lru_cache(maxsize=None)
+def _jit_solve():
+    """``_solve_kernel`` compiled by numba (optional dependency, cached on disk as
+    ``vlp.pose._jit_refine``), or None without numba or with REFREC_JIT=0 (then ``solve_pose``
+    runs the numpy loop).  The scalar helpers are compiled with it (a copy of the kernel whose
+    globals name their compiled forms; the module's plain-Python functions stay as they are)."""
+    return compile_kernel(_solve_kernel, helpers=("_bspline_s", "_bspline_ds", "_rho1", "_js", "_exp_s",
+                                                  "_jacobi_eigh"), error_model="numpy")
+
+
+def _kernel_args(problem: _Problem):
+    """The kernel's per-window inputs (None for a model the kernel does not cover: sech)."""
+    model = problem.model
+    if model.kind != "lambertian":
+        return None
+    m, h = np.asarray(model.shape, float), np.asarray(model.height_m, float)
+    if problem.lam is not None:
+        c0, hm3, h2 = problem.lam
+    else:  # ``log_model``'s Lambertian law, the same expressions as ``LedModel.lambertian_terms``
+        c0 = np.log(model.scale) + np.log(m + 1.0) - LOG_2PI + (m + 1.0) * np.log(h)
+        hm3, h2 = 0.5 * (m + 3.0), h * h
+    K = problem.y.shape[1]
+    corr = model.correction
+    if corr is None:
+        coef, origin, step = np.zeros((K, 0, 0)), np.zeros(2), 1.0
+    else:
+        coef = np.ascontiguousarray(corr.log_coef, dtype=float)
+        origin, step = np.asarray(corr.origin_xy_m, float), float(corr.step_m)
+    f64 = lambda x: np.array(x, dtype=float, order="C")  # noqa: E731  (writeable copies: one signature)
+    up = np.zeros(0) if problem.up is None else f64(problem.up)
+    return (f64(problem.y), f64(problem.w), f64(problem.w2n), f64(problem.b), f64(problem.t_bc),
+            f64(problem.led_x), f64(problem.led_y), f64(np.broadcast_to(c0, (K,))), f64(np.broadcast_to(hm3, (K,))),
+            f64(np.broadcast_to(h2, (K,))), problem.lam is None, coef, origin, step, up, float(problem.up_sigma),
+            float(problem.penalty))
+
+
+def _solve_jit(kernel, problem: _Problem, p0, R0, z_lo, z_hi, loss, f_scale, max_nfev, xtol, ftol, gtol):
+    """``solve_pose`` through the compiled kernel (None where the kernel does not apply: the
+    caller runs the numpy loop instead)."""
+    args = problem.__dict__.get("_kernel_args", False)
+    if args is False:
+        args = problem._kernel_args = _kernel_args(problem)
+    if args is None:
+        return None
+    p_out, R_out, J_out = np.empty(3), np.empty((3, 3)), np.empty((problem.n_res, 6))
+    status, n_eval, cost = kernel(*args, np.array(p0, float), np.ascontiguousarray(R0, dtype=float),
+                                  float(z_lo), float(z_hi), _LOSS_CODES[loss], float(f_scale) ** 2, int(max_nfev),
+                                  float(xtol), float(ftol), float(gtol), p_out, R_out, J_out)
+    if status < 0:
+        return False
+    return FastSolution(p_out, R_out, float(cost), bool(status == 1), J_out, int(n_eval))

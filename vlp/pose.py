@@ -28,6 +28,15 @@ are built with fewer calls (the same values; tests/test_vlp_latency_fastpaths.py
 
 ``pnp_setup(camera)`` holds those constants for many solves (``VlpEstimator`` builds it once).
 
+Session 9 (latency): ``solve_pnp`` refines in cv2's own coordinates (``_refine_cam``: the map T
+between them is orthogonal, so the same steps, chi-square values and covariance in exact
+arithmetic, with fewer numpy calls per evaluation), and, when the optional ``numba`` is
+installed, as one compiled loop kernel (``_refine_kernel``, ``_jit_refine``: the projection and
+its Jacobian written out, 9 points x 6 parameters in plain loops; ~8 us against ~160 us per
+window).  Every unusual case (no single SQPNP solution, non-finite residuals, a failed Cholesky
+factorisation) goes back to the numpy path, which decides as before; REFREC_JIT=0 turns the
+kernel off.  tests/test_vlp_latency_jit.py compares the three forms.
+
 The reprojection check is ours: the unweighted RMS of the refined pixel residuals; a pose above
 ``max_rms_px`` is returned with ``accepted`` False.
 
@@ -40,6 +49,7 @@ default keeps SQPNP in every window.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -48,6 +58,9 @@ import numpy as np
 
 from datasets.frames import euler_ypr_from_matrix
 from datasets.records import CameraModel
+
+from .jit import compile_kernel
+from .pose_kernel import _refine_kernel
 
 
 @dataclass(frozen=True)
@@ -326,6 +339,96 @@ def _refine(pr: _Projection, p: np.ndarray, R: np.ndarray, Pw: np.ndarray, uv_fl
     return p, R, cov, Jr[:, 6].reshape(n, 2)
 
 
+def _eval_cam(pr: _Projection, A: np.ndarray, p: np.ndarray, Pw: np.ndarray, uv_flat: np.ndarray) -> np.ndarray:
+    """``cv2.projectPoints``' (2P, 15) Jacobian at the pose (R_cw = ``A``, body origin ``p``) with
+    its column 6 (d r / d fx, unused) overwritten by the residuals r = pi(X_c) - uv: columns
+    0:7 = G = [d r / d psi | d r / d t | r] in cv2's coordinates (``_Projection``)."""
+    neg_c = pr.neg_c_m if pr.neg_c_m is not None else -pr.c_m
+    img, jac = cv2.projectPoints((Pw - p) @ A.T, _ZERO3, neg_c, pr.K, None)
+    np.subtract(img.reshape(-1), uv_flat, out=jac[:, 6])
+    return jac
+
+
+def _refine_cam(pr: _Projection, A: np.ndarray, p: np.ndarray, Pw: np.ndarray, uv_flat: np.ndarray,
+                jac: np.ndarray, floor_cov_xy, pixel_sigma_px: float, iterations: int):
+    """``_refine`` (the same weighted Gauss-Newton, the same iterates in exact arithmetic) solved
+    in cv2's coordinates (session 9, latency): the pose as (R_cw = ``A``, p), ``jac`` =
+    ``_eval_cam`` at it.  Returns (p, R_world_from_body, cov over [dp_world, dtheta_body],
+    residuals (P, 2)).
+
+    Why it is the same: d r / d[dp, dtheta] = G' T with G' = [d r / d psi, d r / d t] and the
+    constant-structure T = [[0, -R_cb], [-R_cw, 0]] (``_Projection``), which is orthogonal
+    (T^T T = I).  So H = T^T H' T, g = T^T g', tr H = tr H', H + reg I = T^T (H' + reg I) T, and
+    the step is dx = T^T dx' with dx' = -(H' + reg I)^-1 g': dtheta = -R_cb^T dpsi,
+    dp = -R_cw^T dt.  The update p + dp, R Exp(dtheta) is R_cw Exp(dpsi) on the camera side
+    (R_cb Exp(-dtheta) R^T = Exp(-R_cb dtheta) R_cw, Sola 2017 eq. 169 and Exp(R v) = R Exp(v) R^T),
+    chi-square values and weights are invariant (J_F = d r / d P_w,xy = (d r / d t) R_cw[:, :2]),
+    and cov = H^-1 = T^T H'^-1 T.  Per evaluation this saves the 6 x 6 map of the Jacobian and
+    the (2P, 7) assembly (r is written into the Jacobian's unused column 6).
+    """
+    n = len(Pw)
+    covF = None if floor_cov_xy is None else np.asarray(floor_cov_xy, float)
+    s2_eye = (float(pixel_sigma_px) ** 2) * _EYE2
+
+    def weights(jac, A):
+        # W_i = (J_F,i Sigma_F,i J_F,i^T + sigma_px^2 I)^-1, J_F = d r / d P_w,xy = (d r / d t) R_cw[:, :2]
+        if covF is None:
+            S = np.zeros((n, 2, 2))
+        else:
+            J_F = (jac[:, 3:6] @ A[:, :2]).reshape(n, 2, 2)
+            S = J_F @ covF @ J_F.transpose(0, 2, 1)
+        S += s2_eye
+        return _inv2(S)
+
+    def normal(jac, W):  # (7, 7) [[H', g'], [g'^T, chi2]]
+        G = jac[:, :7]
+        return G.T @ (W @ G.reshape(n, 2, 7)).reshape(-1, 7)
+
+    W = weights(jac, A)
+    N = normal(jac, W)
+    chi2 = float(N[6, 6])
+    for _ in range(iterations):
+        tr = float(np.add.reduce(N.reshape(49)[0:41:8]))  # tr H' = tr H
+        Hr = N[:6, :6] + (1e-9 * (tr / 6.0 + 1e-12)) * _EYE6
+        try:
+            step = -_solve_spd(Hr, N[:6, 6])  # [dpsi, dt]
+        except np.linalg.LinAlgError:
+            break
+        tol = 1e-2 + 1e-6 * chi2
+        for _halving in range(6):
+            A2 = _so3_exp_xyz(*step[:3].tolist()) @ A  # R_cw Exp(dpsi) on the left: R Exp(dtheta)
+            p2 = p - step[3:] @ A  # p + dp, dp = -R_cw^T dt
+            jac2 = _eval_cam(pr, A2, p2, Pw, uv_flat)
+            N2 = normal(jac2, W)
+            chi2_2 = float(N2[6, 6])
+            if chi2_2 <= chi2:
+                break
+            step = 0.5 * step
+        if not chi2_2 <= chi2:
+            break
+        done = chi2 - chi2_2 <= tol
+        p, A, jac, N, chi2 = p2, A2, jac2, N2, chi2_2
+        if done:
+            break
+    H = normal(jac, weights(jac, A))[:6, :6]
+    T = pr.T_template.copy()
+    np.negative(A, out=T[3:, :3])
+    try:
+        cov = T.T @ _inv_spd(np.ascontiguousarray(H)) @ T
+    except np.linalg.LinAlgError:
+        cov = np.full((6, 6), np.inf)  # (as ``_refine``: not mapped by T, where inf x 0 is NaN)
+    cov = 0.5 * (cov + cov.T)
+    return p, A.T @ pr.R_cb, cov, jac[:, 6].reshape(n, 2)
+
+
+@functools.lru_cache(maxsize=None)
+def _jit_refine():
+    """``_refine_kernel`` compiled by numba (optional dependency; compiled once per machine and
+    cached on disk, loaded on first use), or None when numba is not installed or the environment
+    sets REFREC_JIT=0 (then ``solve_pnp`` uses the numpy ``_refine_cam``: the same numbers)."""
+    return compile_kernel(_refine_kernel)
+
+
 def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.ndarray, *,
               floor_cov_xy: np.ndarray | None = None, method: str = "sqpnp",
               pixel_sigma_px: float = 1.0, max_rms_px: float = 60.0,
@@ -362,8 +465,13 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
                            floor_cov_xy, pixel_sigma_px, refine_iterations, max_rms_px)
         if fit is not None:
             return fit
+    kernel = _jit_refine()
+    if kernel is not None and refine_iterations >= 0:
+        fit = _solve_jit(kernel, pr, flag, Pw, Pc, centre, img, uv_flat, floor_cov_xy, pixel_sigma_px,
+                         refine_iterations, max_rms_px)
+        if fit is not None:
+            return fit
     candidates = []
-    R_bc_T, t_bc = T_bc[:3, :3].T, T_bc[:3, 3]
     for f in (flag, cv2.SOLVEPNP_IPPE):  # IPPE (planar, both solutions) when the first one fails
         try:
             count, rvecs, tvecs, _ = cv2.solvePnPGeneric(Pc, img, pr.K, None, flags=f)
@@ -374,21 +482,50 @@ def solve_pnp(camera: CameraModel, floor_points_m: np.ndarray, pixels_px: np.nda
             c_w = centre - tv.reshape(3) @ R_cw  # centre - R_wc t
             if not c_w[2] > 0:
                 continue  # a mirror below the floor
-            R = R_cw.T @ R_bc_T  # body_from_camera_pose: R_wb = R_wc R_bc^T, p = c_w - R_wb t_bc
-            p = c_w - R @ t_bc
-            Jr = _terms(pr, p, R, Pw, uv_flat)
-            rms0 = _rms(Jr[:, 6])
+            p = c_w - pr.c_m @ R_cw  # the body origin: c_w - R_wb t_bc = c_w - R_cw^T c
+            jac = _eval_cam(pr, R_cw, p, Pw, uv_flat)
+            rms0 = _rms(jac[:, 6])
             if math.isfinite(rms0):
-                candidates.append((rms0, p, R, Jr))
+                candidates.append((rms0, p, R_cw, jac))
         if candidates:
             break
     if not candidates:
         return None
-    _, p0, R0, Jr0 = candidates[0] if len(candidates) == 1 else min(candidates, key=lambda c: c[0])
-    p, R, cov, r = _refine(pr, p0, R0, Pw, uv_flat, Jr0, floor_cov_xy, pixel_sigma_px, refine_iterations)
+    _, p0, A0, jac0 = candidates[0] if len(candidates) == 1 else min(candidates, key=lambda c: c[0])
+    p, R, cov, r = _refine_cam(pr, A0, p0, Pw, uv_flat, jac0, floor_cov_xy, pixel_sigma_px, refine_iterations)
     rms = _rms(r.reshape(-1))
     ok = bool(math.isfinite(rms) and rms <= max_rms_px and _all_finite(cov))
     return PoseFit(p, R, cov, rms, r, ok, n)
+
+
+def _solve_jit(kernel, pr, flag, Pw, Pc, centre, img, uv_flat, floor_cov_xy, pixel_sigma_px, iterations,
+               max_rms_px):
+    """``solve_pnp``'s usual case by the compiled refinement: one SQPNP solution, above the floor,
+    finite residuals, every Cholesky factorisation fine (else None: the numpy path decides, from
+    scratch, as before)."""
+    try:
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(Pc, img, pr.K, None, flags=flag)
+    except cv2.error:
+        return None
+    if count != 1:
+        return None
+    R_cw = cv2.Rodrigues(rvecs[0])[0]
+    c_w = centre - tvecs[0].reshape(3) @ R_cw
+    if not c_w[2] > 0:
+        return None
+    n = len(Pw)
+    covF = (np.zeros((0, 2, 2)) if floor_cov_xy is None
+            else np.ascontiguousarray(floor_cov_xy, dtype=np.float64).reshape(n, 2, 2))
+    K = pr.K
+    p, A, cov, r = np.empty(3), np.empty((3, 3)), np.empty((6, 6)), np.empty(2 * n)
+    status = kernel(Pw, uv_flat, covF, float(pixel_sigma_px) ** 2, float(K[0, 0]),
+                    float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), pr.R_cb, pr.c_m, R_cw, c_w - pr.c_m @ R_cw,
+                    int(iterations), p, A, cov, r)
+    if status != 0:
+        return None
+    rms = _rms(r)
+    ok = bool(math.isfinite(rms) and rms <= max_rms_px)  # (cov is finite: the kernel checked it)
+    return PoseFit(p, A.T @ pr.R_cb, cov, rms, r.reshape(n, 2), ok, n)
 
 
 def _refine_from(pr, T_bc, p0, R0, Pw, uv_flat, floor_cov_xy, pixel_sigma_px, iterations, max_rms_px):

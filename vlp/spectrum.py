@@ -22,6 +22,7 @@ before exposure and row averaging; the common factor eta |beta| of eq. (6) is le
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -30,6 +31,9 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.linalg.lapack import dgeqrf as _dgeqrf, dorgqr as _dorgqr, dposv as _dposv, dtrtrs as _dtrtrs
 
 from datasets.errors import ConfigError
+
+from .jit import compile_kernel
+from .spectrum_kernel import _envelope_kernel
 
 try:  # numpy's LAPACK gufuncs behind linalg.lstsq / qr / solve (``envelope_timing_offsets``)
     from numpy.linalg import _umath_linalg
@@ -310,7 +314,7 @@ def _timing_offset_one(xm: np.ndarray, t: float, C: np.ndarray, w: np.ndarray, n
 
 def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.ndarray, *, rounds: int = 3,
                             poly_order: int = 2, max_offset_s: float = 0.002,
-                            prior_sigma_s: float | None = None) -> np.ndarray:
+                            prior_sigma_s: float | None = None, jit: bool = True) -> np.ndarray:
     """(N,) exposure-start offsets [s] of one window's frames ``x`` (N, P) at nominal instants
     ``t_s`` (N,) under a moving-window model (``VlpConfig.timing_model`` "envelope"): per POI a
     polynomial level of order ``poly_order`` in time plus each tone with a LINEAR envelope,
@@ -332,7 +336,13 @@ def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.n
     Cholesky solve (dposv), about 0.65x the CPU of numpy's SVD lstsq, QR and LU solve; where R's
     pivots say the design is (near) rank-deficient the coefficients come from lstsq with its
     default cut-off, as before.  The offsets equal that formulation's to rounding (<= 5e-14 s,
-    tests/test_vlp_spectrum_envelope.py); the demo walk's VLP fixes moved by <= 3e-9 m (session 6)."""
+    tests/test_vlp_spectrum_envelope.py); the demo walk's VLP fixes moved by <= 3e-9 m (session 6).
+
+    ``jit`` (default True): with numba installed (REFREC_JIT not 0) the same rounds run as one
+    compiled kernel (``_envelope_kernel``: 0.26-0.30 against 0.39 ms a window on the bench walk;
+    the offsets equal to <= 1.1e-13 s on the bench and demo walks' windows, the demo's VLP fixes
+    to 1.3e-12 m, tests/test_replayspeed_kernels.py); False, or a window the kernel declines: the
+    numpy path."""
     x = np.asarray(x, float)
     t = np.asarray(t_s, float)
     w = 2.0 * np.pi * np.asarray(frequencies_hz, float)
@@ -343,6 +353,12 @@ def envelope_timing_offsets(x: np.ndarray, t_s: np.ndarray, frequencies_hz: np.n
     o = poly_order + 1
     powers = np.arange(o)
     rcond = np.finfo(float).eps * max(n, o + 4 * k)  # numpy lstsq's default cut-off
+    kernel = _jit_envelope() if jit and n >= o + 4 * k and (prior_sigma_s is None or prior_sigma_s > 0) else None
+    if kernel is not None:
+        status, delta = kernel(np.ascontiguousarray(x), np.ascontiguousarray(t), np.ascontiguousarray(w), int(rounds),
+                               o, float(max_offset_s), -1.0 if prior_sigma_s is None else float(prior_sigma_s), rcond)
+        if status > 0:
+            return delta
     diag = np.arange(n) * (n + 1)  # flat indices of an (n, n) matrix's diagonal
     delta = np.zeros(n)
     for _ in range(max(int(rounds), 1)):
@@ -536,3 +552,15 @@ class SlidingTimedDft(_FrameWindow):
             coef = _solve_spd(G[:, : self._m], G[:, self._m:])
             self._B = _coefficients_to_B(coef, self._n_freq)
         return self._B
+
+
+# Session 9 (replayspeed): ``envelope_timing_offsets`` as one compiled kernel (optional numba,
+# as ``vlp.joint_fast._jit_solve``): the same rounds, the QR (Householder), triangular and
+# Cholesky solves and products written as loops (no numba linalg / BLAS: their first use in a
+# process costs ~0.4 s); a window the kernel does not take (a (near) rank-deficient
+# design, a failed Cholesky pivot) returns status -1 and the numpy path above runs from the start.
+@functools.lru_cache(maxsize=None)
+def _jit_envelope():
+    """``_envelope_kernel`` compiled by numba (cached on disk), or None without numba or with
+    REFREC_JIT=0 (``envelope_timing_offsets`` then runs its numpy path)."""
+    return compile_kernel(_envelope_kernel, error_model="numpy")

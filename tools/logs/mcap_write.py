@@ -39,6 +39,17 @@ _HEAD_FIELDS = 2 + 4 + 8 + 8  # the Message record's fixed fields, counted in it
 _pack_head = _MESSAGE_HEAD.pack
 
 
+def _crc32_function():
+    """CRC-32 (the zlib / MCAP polynomial) from libdeflate when the ``deflate`` package is
+    installed (about 20x faster than zlib's on the 1 MB chunks: 0.02 against 0.35 ms per 1.5 MB
+    here), else ``zlib.crc32``; the same value either way."""
+    try:
+        from deflate import crc32
+    except ImportError:
+        return zlib.crc32
+    return crc32
+
+
 def message_record(channel_id: int, log_time: int, publish_time: int, data: bytes, sequence: int = 0) -> bytes:
     """One MCAP Message record (opcode 0x05), as ``mcap.records.Message.write`` lays it out."""
     return _pack_head(Opcode.MESSAGE, _HEAD_FIELDS + len(data), channel_id, sequence, log_time, publish_time) + data
@@ -72,6 +83,7 @@ class ChunkedMcapWriter:
         self.chunk_size = int(chunk_size)
         self.compression = compression
         self._compress = None
+        self._crc32 = _crc32_function()  # the chunk CRCs
         if compression == "zstd":
             import zstandard
 
@@ -213,11 +225,12 @@ class ChunkedMcapWriter:
         start = min(min(times) for times, _ in self._index.values() if times)
         end = max(max(times) for times, _ in self._index.values() if times)
         compressed = self._compress(data) if self._compress is not None else data
+        crc = self._crc32(data)
         # the Chunk record (mcap.records.Chunk.write's layout), its data not copied into a builder
         name = self.compression.encode("utf-8")
         head = struct.pack(f"<BQQQQI I{len(name)}sQ".replace(" ", ""), Opcode.CHUNK,
                            8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed), start, end, len(data),
-                           zlib.crc32(data), len(name), name, len(compressed))
+                           crc, len(name), name, len(compressed))
         chunk_offset = self._offset
         self._write(head)
         self._write(compressed)
