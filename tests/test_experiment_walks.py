@@ -47,9 +47,12 @@ def test_recordings_are_reused_and_named_by_seed_and_duration(tmp_path):
 
 
 def test_filter_config_of_the_walks_checks_tilt_and_heading():
+    from tools.pipeline import ReplayConfig
+
     cfg = shadow_walk.filter_config()
     assert cfg.max_tilt_error_rad == pytest.approx(math.radians(20.0))
-    assert cfg.fix_heading_sigma_floor_rad == 0.1
+    assert cfg == ReplayConfig().pdr_filter  # the replay's handheld filter (session 9's fix noise)
+    assert (cfg.fix_heading_sigma_floor_rad, cfg.fix_sigma_floor_m, cfg.fix_heading_bias_sigma_rad) == (0.05, 0.3, 0.03)
 
 
 def test_table_and_json_of_a_result(tmp_path, monkeypatch, capsys):

@@ -4,6 +4,8 @@ against the body-coordinate form it replaces, and the two loop kernels (``_refin
 source) against the numpy paths, including their fallbacks."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -212,3 +214,22 @@ def test_estimator_windows_equal_on_both_paths(monkeypatch):
         np.testing.assert_allclose(a.cov, b.cov, rtol=1e-8, atol=1e-16)
         np.testing.assert_allclose(a.floor_points_m, b.floor_points_m, rtol=0, atol=1e-10)
     assert np.abs(fast[-1].p_m - p).max() < 0.3  # (the paper receiver's error here: ~0.14 m)
+
+
+def test_warm_up_compiles_every_kernel_once_per_process():
+    """``vlp.jit.warm_up`` (called by the live VLP stage before its streams start) leaves every
+    kernel with a compiled signature when numba is there, and nothing when it is not; the
+    second call is the cached result."""
+    import importlib.util
+
+    from vlp import floorpoint, joint_fast, pose, spectrum
+    from vlp.jit import warm_up
+
+    got = warm_up()
+    assert set(got) == {"pnp_refine", "floor_warm", "joint_solve", "envelope_timing"}
+    has_numba = importlib.util.find_spec("numba") is not None and os.environ.get("REFREC_JIT", "1") != "0"
+    assert all(got.values()) if has_numba else not any(got.values())
+    if has_numba:
+        for get in (pose._jit_refine, floorpoint._jit_warm, joint_fast._jit_solve, spectrum._jit_envelope):
+            assert len(get().signatures) >= 1
+    assert warm_up() is got

@@ -56,7 +56,7 @@ HANDHELD_MAX_TILT_ERROR_DEG = 20.0
 HANDHELD_ANALYSED_NOISE = (("fix_sigma_floor_m", 0.05), ("fix_bias_sigma_m", 0.1), ("sigma_length_rel", 0.02),
                            ("scale_walk_per_sqrt_step", 0.001), ("sigma_heading_step_rad", 0.02),
                            ("fix_heading_sigma_floor_rad", 0.03), ("fix_heading_bias_sigma_rad", 0.04))
-HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD = 0.1
+HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD = 0.05  # session 9 (was 0.1): the joint VLP's fix headings
 HANDHELD_STOP_RAMP_GAIN = 0.6  # PdrFilterConfig.stop_decel_gain / stop_accel_gain (0.5: a linear ramp)
 
 
@@ -109,7 +109,16 @@ def _pdr_filter_default():
     rather than the filter's own P, whose 0.4 m fix floor over-covers about 7x: the estimates do
     not change (the same TUM files), the horizontal NEES goes from 0.66 / 0.25 / 0.39 / 0.58 / 0.41
     to 3.10 / 1.00 / 1.75 / 2.42 / 1.96 on seeds 1-5 (README "The same on other walks").  The
-    live tracker reports its own P (offline only, ``LIVE_UNSUPPORTED``)."""
+    live tracker reports its own P (offline only, ``LIVE_UNSUPPORTED``).
+
+    Session 9 (out/s9-lead/fsweep.py: a grid over the three fix-noise values on tune seeds 1, 2
+    with the joint VLP of session 8, whose fixes are 2-3x better than the two-stage fixes these
+    values were chosen for): the fix floor 0.4 -> 0.3 m, the fix-heading floor 0.1 -> 0.05 rad
+    and the fix-heading bias 0.06 -> 0.03 rad, the one of the 18 that was better on both tune
+    seeds in position and yaw with the lowest combined score (fused p90 m / yaw p90 deg, the
+    previous values in brackets): seeds 1, 2 0.161 / 1.27 (0.164 / 1.42), 0.130 / 1.86 (0.135 /
+    1.96); held out 3, 4, 5 0.152 / 2.14 (0.164 / 2.12), 0.149 / 1.96 (0.183 / 3.01), 0.185 /
+    2.00 (0.212 / 2.12)."""
     import math
 
     from fusion.pdr_filter import PdrFilterConfig
@@ -118,11 +127,11 @@ def _pdr_filter_default():
                            fix_heading_sigma_floor_rad=HANDHELD_FIX_HEADING_SIGMA_FLOOR_RAD,
                            stop_model=True, stop_decel_gain=HANDHELD_STOP_RAMP_GAIN,
                            stop_accel_gain=HANDHELD_STOP_RAMP_GAIN, split_steps_at_fixes=True,
-                           sigma_length_rel=0.05, scale_walk_per_sqrt_step=0.01, fix_sigma_floor_m=0.4,
+                           sigma_length_rel=0.05, scale_walk_per_sqrt_step=0.01, fix_sigma_floor_m=0.3,
                            heading_rate_walk_rad_s_per_sqrt_s=1e-4, initial_sigma_heading_rate_rad_s=0.005,
                            heading_walk_rad_per_sqrt_s=0.002,
                            fix_bias_sigma_m=0.2, fix_bias_correlation_time_s=1.0,
-                           fix_heading_bias_sigma_rad=0.06, fix_heading_bias_correlation_time_s=1.0,
+                           fix_heading_bias_sigma_rad=0.03, fix_heading_bias_correlation_time_s=1.0,
                            heading_scale_sigma=0.01, covariance_analysis=dict(HANDHELD_ANALYSED_NOISE))
 
 

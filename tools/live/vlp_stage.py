@@ -63,9 +63,12 @@ def carry_warm_start(estimator, warm) -> None:
 
 
 def _warm_up() -> bool:
-    """Import the VLP code in the worker process before the first window needs it."""
-    import vlp.estimator  # noqa: F401
+    """Import the VLP code and compile or load its optional numba kernels (``vlp.jit.warm_up``)
+    in the process that solves, before the first window needs them (a kernel's first compile
+    on a machine takes seconds; a live session must not spend them on its first windows)."""
+    from vlp.jit import warm_up
 
+    warm_up()
     return True
 
 
@@ -112,6 +115,8 @@ class VlpStage:
             # Start the process and its imports now and wait for them: spawning while the streams
             # run would starve them (seconds of imports on a busy machine).
             self._pool.submit(_warm_up).result(timeout=180.0)
+        else:
+            _warm_up()  # the kernels of this process (thread and sync modes)
 
     def restart(self) -> None:
         """A new window (after a frame hole); results in flight are still delivered (their warm
