@@ -235,3 +235,46 @@ def test_tracker_receiver_gate_off_is_the_replay_vlp(short_walk):
     assert moved and max(moved) > 1e-3
     assert all(log.gated.shape == (15, 4) and not log.gated.any() and np.array_equal(log.poi_index, np.arange(15))
                for log in run.logs)
+
+
+def test_gated_estimator_takes_the_gravity_prior_and_the_window_turn_limit():
+    """``GatedVlpEstimator`` passes ``set_gravity``'s prior to the joint fit (the pose equals the
+    plain estimator's, which has it) and rejects a window the AHRS says the phone turned more
+    than ``max_window_rotation_rad`` over, as ``VlpEstimator.estimate`` does; a static synthetic
+    phone (``vlp.synthetic``, the paper room, nominal Lambertian ranging)."""
+    from datasets.frames import rotation_error_deg
+    from vlp.config import VlpConfig
+    from vlp.estimator import VlpEstimator
+    from vlp.gated import GatedVlpEstimator, tracker_gating
+    from vlp.synthetic import paper_camera, paper_room, pose_from_ypr_deg, render_poi_series
+
+    room, camera = paper_room(), paper_camera()
+    p, R = pose_from_ypr_deg([1.6, 1.4, 1.2], 30.0, 10.0, -5.0)
+    cfg = VlpConfig(poi_layout="spread:5x3", model="lambertian", ranging="nominal", method="joint",
+                    gravity_sigma_rad=0.02, hop=10, joint_starts=1, floor_warm_start=False,
+                    max_window_rotation_rad=0.35)
+    gate = replace(tracker_gating(), predict=False, materials=False)
+    up = R.T @ np.array([0.0, 0.0, 1.0])
+
+    def solve(est, turned):
+        rng = np.random.default_rng(3)
+        t_ns, x = render_poi_series(room, camera, p, R, est.layout, cfg.window_frames, rng)
+        x = x * (1.0 + 0.002 * rng.standard_normal(x.shape))
+        est.set_gravity(up, 0.02, turned)
+        out = [est.push_intensities(int(t), row) for t, row in zip(t_ns, x)]
+        return out[-1]
+
+    gated = solve(GatedVlpEstimator(room, camera, cfg, gate), 0.1)
+    plain = solve(VlpEstimator(room, camera, cfg), 0.1)
+    assert gated.accepted and plain.accepted and gated.method == "joint"
+    np.testing.assert_allclose(gated.p_m, plain.p_m, atol=1e-9)
+    assert np.linalg.norm(gated.p_m - p) < 0.05 and rotation_error_deg(gated.R_world_from_body, R) < 1.0
+    no_prior = GatedVlpEstimator(room, camera, cfg, gate)
+    no_prior.set_gravity(None)
+    rng = np.random.default_rng(3)
+    t_ns, x = render_poi_series(room, camera, p, R, no_prior.layout, cfg.window_frames, rng)
+    x = x * (1.0 + 0.002 * rng.standard_normal(x.shape))
+    free = [no_prior.push_intensities(int(t), row) for t, row in zip(t_ns, x)][-1]
+    assert free.p_m is not None and np.linalg.norm(free.p_m - gated.p_m) > 1e-6  # the prior moved the fit
+    turned = solve(GatedVlpEstimator(room, camera, cfg, gate), 0.5)
+    assert turned.p_m is not None and not turned.accepted
