@@ -533,11 +533,14 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
     imu = recording.imu
     if len(imu.t_ns) < 2:
         raise GatedFusionError("run_gated_fusion needs at least two IMU samples")
-    ahrs = None  # the AHRS tilt for the first fix's check (its yaw does not matter)
-    if filter_config.max_tilt_error_rad is not None:
-        from pdr.tracker import run_pdr
+    # the AHRS (run_pdr's attitude, yaw started at 0): the first fix's tilt check and the joint
+    # fit's gravity feed (below)
+    gravity = vlp_config.gravity_sigma_rad is not None and len(recording.frames)
+    ahrs = None
+    if filter_config.max_tilt_error_rad is not None or gravity:
+        from pdr.tracker import ahrs_attitude
 
-        ahrs = run_pdr(imu, np.zeros(3), 0.0, pdr_config).attitude
+        ahrs = ahrs_attitude(imu, pdr_config)
     if poi_means is not None and gating_config.materials:
         raise ConfigError("run_gated_fusion: material awareness needs the frames, not poi_means")
     if aided is not None:
@@ -550,16 +553,13 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
                                     gating_config.prediction_hold_s)
         est = GatedVlpEstimator(room, recording.camera, vlp_config, gating_config, predictor=predictor)
     up = turned = None
-    if vlp_config.gravity_sigma_rad is not None and len(recording.frames):
+    if gravity:
         # the AHRS's gravity at each window's centre and the turn over it, as the replay feeds
         # its estimator (``tools.pipeline.run_camera_vlp``)
-        from pdr.tracker import ahrs_attitude
-
         from .estimator import tilt_instants_ns, window_tilt_inputs
 
-        attitude = ahrs_attitude(imu, pdr_config)
         instants = tilt_instants_ns(recording.frames.t_ns, vlp_config.window_frames, recording.camera.rate_hz)
-        up, turned = window_tilt_inputs(*(attitude.at_sample(t) for t in instants))
+        up, turned = window_tilt_inputs(*(ahrs.at_sample(t) for t in instants))
     cam = recording.camera
     exp_ns = int(round((cam.exposure_s or 0.0) * 1e9))
     read_ns = int(round(cam.height * cam.line_time_s * 1e9))
@@ -591,7 +591,7 @@ def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config:
         if m is None or (gating_config.room_margin_m is not None
                          and not plausible_fix(m, room, gating_config.room_margin_m)):
             continue
-        if filt is None and ahrs is not None and first_consistent_fix(
+        if filt is None and filter_config.max_tilt_error_rad is not None and first_consistent_fix(
                 imu, [m, m], filter_config.max_tilt_error_rad, pdr_config, ahrs) != 0:
             continue  # the filter starts at a fix whose tilt agrees with the AHRS
         fixes.append(m)

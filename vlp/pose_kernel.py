@@ -30,6 +30,14 @@ def _refine_kernel(Pw, uv, covF, s2, fx, fy, cx, cy, R_cb, c, A, p, iterations, 
     L = np.empty((6, 6)); x = np.empty(6); step = np.empty(6)
     A2 = np.empty((3, 3)); p2 = np.empty(3)
 
+    def product6(X, transpose_x, Y, out):  # out = X Y or X^T Y, (6, 6)
+        for i in range(6):
+            for j in range(6):
+                t = 0.0
+                for k in range(6):
+                    t += (X[k, i] if transpose_x else X[i, k]) * Y[k, j]
+                out[i, j] = t
+
     def evaluate(A, p, J, r):
         for i in range(n):
             d0 = Pw[i, 0] - p[0]; d1 = Pw[i, 1] - p[1]; d2 = Pw[i, 2] - p[2]
@@ -207,18 +215,8 @@ def _refine_kernel(Pw, uv, covF, s2, fx, fy, cx, cy, R_cb, c, A, p, iterations, 
             T[3 + i, k] = -A[i, k]
     TC = np.zeros((6, 6))
     cov = np.zeros((6, 6))
-    for i in range(6):
-        for j in range(6):
-            t = 0.0
-            for k in range(6):
-                t += T[k, i] * C[k, j]
-            TC[i, j] = t
-    for i in range(6):
-        for j in range(6):
-            t = 0.0
-            for k in range(6):
-                t += TC[i, k] * T[k, j]
-            cov[i, j] = t
+    product6(T, True, C, TC)
+    product6(TC, False, T, cov)
     for i in range(6):
         for j in range(6):
             out_cov[i, j] = 0.5 * (cov[i, j] + cov[j, i])

@@ -21,6 +21,16 @@ def _envelope_kernel(x, t, w, rounds, o, max_offset_s, prior_sigma_s, rcond):
     G, H, U, Lt = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.zeros((n, n))
     rhs, y, step = np.empty(n), np.empty(n), np.empty(n)
     CS = np.empty((n, 2 * k))  # cos, sin of the design
+
+    def reflect(j, XT):  # Householder reflector j (VT[j], scl[j]) applied to the rows j.. of XT
+        for col in range(j, m):
+            dot = 0.0
+            for i in range(j, n):
+                dot += VT[j, i] * XT[col, i]
+            dot *= scl[j]
+            for i in range(j, n):
+                XT[col, i] -= dot * VT[j, i]
+
     for _ in range(max(rounds, 1)):
         tau = t + delta
         span = max(tau.max() - tau.min(), 1e-9)
@@ -51,24 +61,12 @@ def _envelope_kernel(x, t, w, rounds, o, max_offset_s, prior_sigma_s, rcond):
             for i in range(j, n):
                 vv += VT[j, i] * VT[j, i]
             scl[j] = 2.0 / vv if vv > 0 else 0.0
-            for col in range(j, m):
-                dot = 0.0
-                for i in range(j, n):
-                    dot += VT[j, i] * RT[col, i]
-                dot *= scl[j]
-                for i in range(j, n):
-                    RT[col, i] -= dot * VT[j, i]
+            reflect(j, RT)
         for j in range(m):
             for i in range(n):
                 QT[j, i] = 1.0 if i == j else 0.0
         for j in range(m - 1, -1, -1):
-            for col in range(j, m):
-                dot = 0.0
-                for i in range(j, n):
-                    dot += VT[j, i] * QT[col, i]
-                dot *= scl[j]
-                for i in range(j, n):
-                    QT[col, i] -= dot * VT[j, i]
+            reflect(j, QT)
         rmax, rmin = 0.0, np.inf
         for j in range(m):
             rmax = max(rmax, abs(RT[j, j]))
