@@ -4,6 +4,7 @@
                                             [--loo-grid time|distance|both]
                                             [--bias-distance-m L] [--bias-time-s T]
                                             [--outliers N] [--seed S]
+                                            [--fix-time-shift S|estimate]
 
 DATA_DIR defaults to ../shared/data/ob-gins-vlp/1203.  For each run A/B/C: horizontal error
 p50/p90 of the causal fused trajectory (every IMU-rate estimate inside the ground-truth span,
@@ -18,6 +19,9 @@ comes from the upstream configuration on both paths.  ``--loo`` adds the leave-o
 selection of the fix-noise parameters (``leave_one_out``) over ``LOO_GRID`` (time-only bias),
 ``DISTANCE_LOO_GRID`` (bias that also decorrelates with the distance moved) or both.
 ``--bias-distance-m`` / ``--bias-time-s`` run the whole evaluation with that bias model.
+``--fix-time-shift`` moves the fixes in time before fusing (a clock offset: the files stamp the
+fixes in whole seconds), or estimates the offset per run from the innovations
+(``fusion.time_offset``; README "Results on real data").
 """
 from __future__ import annotations
 
@@ -212,17 +216,31 @@ def inject_outliers(fixes, n: int, rng: np.random.Generator, *, offset_m: float 
 
 def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
                  smoothed: bool = True, *, known_start: bool = True, n_outliers: int = 0,
-                 seed: int = 0, rec=None, fix_noise: dict | None = None) -> dict:
+                 seed: int = 0, rec=None, fix_noise: dict | None = None,
+                 fix_time_shift: float | str = 0.0) -> dict:
     """One run's figures (see ``evaluate_ob_gins_vlp``); ``config`` defaults to
-    ``run_config(run, known_start, **fix_noise)``."""
+    ``run_config(run, known_start, **fix_noise)``.
+
+    ``fix_time_shift``: seconds by which every fix is moved later before the fused, smoothed
+    and delayed runs (``fusion.time_offset.shift_fixes``), or "estimate" for the offset
+    ``fusion.time_offset.estimate_fix_time_offset`` finds from the run's own innovations (no
+    ground truth).  The VLP-only baseline keeps the file's stamps."""
     from fusion.run import fixes_from_vlp, run_fused, run_vlp_only
     from fusion.smoother import run_smoothed
+    from fusion.time_offset import estimate_fix_time_offset, shift_fixes
 
     rec = rec if rec is not None else load_run(data_dir, run)
     config = config or run_config(run, known_start, **(fix_noise or {}))
-    fixes = fixes_from_vlp(rec.vlp, default_sigma_m=config.default_position_sigma_m)
+    raw_fixes = fixes_from_vlp(rec.vlp, default_sigma_m=config.default_position_sigma_m)
+    estimate = None
+    if fix_time_shift == "estimate":
+        estimate = estimate_fix_time_offset(rec.imu, rec.imu_model, raw_fixes, config)
+        shift_s = estimate.offset_s
+    else:
+        shift_s = float(fix_time_shift)
+    fixes = shift_fixes(raw_fixes, shift_s) if shift_s else raw_fixes
     fused = run_fused(rec.imu, rec.imu_model, fixes, config)
-    vlp = run_vlp_only(fixes)
+    vlp = run_vlp_only(raw_fixes)
     gt = rec.waypoints
     e_f = horizontal_errors(fused.trajectory.t_ns, fused.trajectory.p_m, gt.t_ns, gt.p_m)
     e_v = horizontal_errors(vlp.t_ns, vlp.p_m, gt.t_ns, gt.p_m)
@@ -240,7 +258,11 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
         "n_estimates": len(fused.trajectory),
         "imu_rate_hz": float(1e9 / np.median(np.diff(fused.trajectory.t_ns))),
         "max_output_gap_s": float(np.max(np.diff(fused.trajectory.t_ns)) * 1e-9),
+        "fix_time_shift_s": shift_s,
     }
+    if estimate is not None:
+        out["fix_time_shift_cost"] = dict(zip((f"{g:+.2f}" for g in estimate.grid_s),
+                                              (round(c, 2) for c in estimate.cost)))
     for log in fused.logs:
         if not log.accepted:
             k = int(np.searchsorted(gt.t_ns, log.t_ns))
@@ -260,14 +282,16 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
         out["outliers_real_fixes_rejected"] = res.n_rejected - out["outliers_rejected"]
     if smoothed:
         sm_config = smoother_config(config)
-        sm_fixes = fixes_from_vlp(rec.vlp, default_sigma_m=sm_config.default_position_sigma_m)
+        sm_fixes = shift_fixes(fixes_from_vlp(rec.vlp,
+                                              default_sigma_m=sm_config.default_position_sigma_m),
+                               shift_s)
         sm, _ = run_smoothed(rec.imu, rec.imu_model, sm_fixes, sm_config)
         e_s = horizontal_errors(sm.t_ns, sm.p_m, gt.t_ns, gt.p_m)
         out["smoothed_p50_m"], out["smoothed_p90_m"] = _p(e_s)
         out["smoothed_p90_reduction"] = 1.0 - _p(e_s)[1] / _p(e_v)[1]
     if delay_s > 0:
-        late = fixes_from_vlp(rec.vlp, default_sigma_m=config.default_position_sigma_m,
-                              delay_s=delay_s)
+        late = shift_fixes(fixes_from_vlp(rec.vlp, default_sigma_m=config.default_position_sigma_m,
+                                          delay_s=delay_s), shift_s)
         for mode in ("rollback", "at_arrival"):
             res = run_fused(rec.imu, rec.imu_model, late, replace(config, oos_mode=mode))
             e = horizontal_errors(res.trajectory.t_ns, res.trajectory.p_m, gt.t_ns, gt.p_m)
@@ -278,16 +302,19 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
 def evaluate_ob_gins_vlp(data_dir: str | Path, config=None, delay_s: float = 0.5,
                          smoothed: bool = True, *, known_start: bool = True,
                          n_outliers: int = 0, seed: int = 0,
-                         fix_noise: dict | None = None) -> dict:
+                         fix_noise: dict | None = None,
+                         fix_time_shift: float | str = 0.0) -> dict:
     """Per run A/B/C: fused and VLP-only horizontal p50/p90 (m), rejected fixes, the offline
     RTS ``smoothed`` figures, the fused figures with a ``delay_s`` fix latency (rollback vs
     at_arrival) and, with ``n_outliers``, the same run with that many 2 m outlier fixes
     injected (seeded): how many the gate rejected and how far the trajectory moved.
     ``fix_noise`` (keywords of ``cart_config``: fix_sigma_m, bias_sigma_m, bias_time_s,
-    bias_distance_m) overrides the fix-noise model when ``config`` is None."""
+    bias_distance_m) overrides the fix-noise model when ``config`` is None;
+    ``fix_time_shift`` as in ``evaluate_run``."""
     data_dir = Path(data_dir)
     return {run: evaluate_run(data_dir, run, config, delay_s, smoothed, known_start=known_start,
-                              n_outliers=n_outliers, seed=seed, fix_noise=fix_noise)
+                              n_outliers=n_outliers, seed=seed, fix_noise=fix_noise,
+                              fix_time_shift=fix_time_shift)
             for run in RUNS}
 
 
@@ -339,6 +366,21 @@ def leave_one_out(data_dir: str | Path, grid=LOO_GRID, *, known_start: bool = Tr
     return out
 
 
+def _time_shift(text: str) -> float | str:
+    """--fix-time-shift: seconds, or "estimate"."""
+    import argparse
+
+    if text == "estimate":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"need seconds or 'estimate', got {text!r}") from None
+    if not abs(value) <= 5.0:
+        raise argparse.ArgumentTypeError(f"a fix time shift must lie within +-5 s, got {text!r}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
@@ -361,6 +403,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--outliers", type=int, default=10,
                         help="2 m outlier fixes injected per run (seeded)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fix-time-shift", type=_time_shift, default=0.0, metavar="S|estimate",
+                        help="move every fix S seconds later before fusing (the VLP-only "
+                             "baseline keeps the file's stamps), or 'estimate' the offset per "
+                             "run from the fused filter's innovations (fusion.time_offset)")
     args = parser.parse_args(argv)
     known = not args.from_first_fix
     fix_noise = {}
@@ -369,12 +415,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.bias_time_s is not None:
         fix_noise["bias_time_s"] = args.bias_time_s
     result = evaluate_ob_gins_vlp(args.data_dir, known_start=known, n_outliers=args.outliers,
-                                  seed=args.seed, fix_noise=fix_noise)
+                                  seed=args.seed, fix_noise=fix_noise,
+                                  fix_time_shift=args.fix_time_shift)
     print(json.dumps(result, indent=2))
     print(f"start: {'upstream start position' if known else 'first fix'} (start yaw: upstream "
           "configuration); fix bias: time "
           f"{fix_noise.get('bias_time_s', CART_BIAS_TIME_S):g} s, distance "
-          f"{fix_noise.get('bias_distance_m')} m")
+          f"{fix_noise.get('bias_distance_m')} m; fix time shift: "
+          + ", ".join(f"{run} {r['fix_time_shift_s']:+.2f} s" for run, r in result.items())
+          + (" (estimated from the innovations)" if args.fix_time_shift == "estimate" else ""))
     for run, r in result.items():
         line = (f"run {run}: VLP-only p90 {r['vlp_p90_m']:.3f} m, fused {r['fused_p90_m']:.3f} m "
                 f"({-100 * r['p90_reduction']:+.0f} %), smoothed {r['smoothed_p90_m']:.3f} m, "
