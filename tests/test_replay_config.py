@@ -40,3 +40,25 @@ def test_bad_override_files_name_file_and_line(tmp_path):
     with pytest.raises(ConfigError, match="unknown key"):
         ReplayConfig.from_dict(merge_config(ReplayConfig.preset("handheld").to_dict(),
                                             read_config_override(str(unknown))))
+
+
+def test_refused_keys_and_values_name_the_file(tmp_path):
+    """``apply_config_file`` (what `refrec replay` / `refrec sweep` do with --config): a key or
+    value the configuration refuses is one ConfigError that starts with the file's path."""
+    from tools.cmd_replay import apply_config_file
+
+    base = ReplayConfig.preset("handheld")
+    cases = {"unknown.json": ('{"fusion": {"nope": 1}}', "FusionConfig: unknown key"),
+             "range.json": ('{"fusion": {"gate_probability": 2.0}}', "gate_probability"),
+             "type.json": ('{"fusion": {"gate_probability": "high"}}', "wrong type or shape"),
+             "shape.json": ('{"estimators": 5}', "wrong type or shape")}
+    for name, (text, problem) in cases.items():
+        path = tmp_path / name
+        path.write_text(text, encoding="utf-8")
+        with pytest.raises(ConfigError) as info:
+            apply_config_file(base, str(path))
+        assert str(info.value).startswith(f"{path}: ")
+        assert problem in str(info.value)
+    good = tmp_path / "good.json"
+    good.write_text('{"vlp": {"hop": 4}}', encoding="utf-8")
+    assert apply_config_file(base, str(good)).vlp.hop == 4

@@ -81,6 +81,20 @@ def read_config_override(path: str) -> dict:
     return read_json_object(path, "configuration", "of configuration parts")
 
 
+def apply_config_file(config, path: str):
+    """``config`` (a ReplayConfig) with the ``--config`` file at ``path`` merged in; a key or
+    value the configuration refuses is one ConfigError naming the file."""
+    from datasets.errors import ConfigError
+
+    override = read_config_override(path)
+    try:
+        return type(config).from_dict(merge_config(config.to_dict(), override))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    except (TypeError, ValueError) as exc:  # a value of the wrong type or shape for its field
+        raise ConfigError(f"{path}: a value of the wrong type or shape ({exc})") from None
+
+
 def merge_config(base: dict, override: dict) -> dict:
     """``base`` with ``override``'s keys replacing its own, recursively into nested objects."""
     out = dict(base)
@@ -111,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         config = ReplayConfig.preset(args.motion or "handheld", names)
     if getattr(args, "config", None):
-        config = ReplayConfig.from_dict(merge_config(config.to_dict(), read_config_override(args.config)))
+        config = apply_config_file(config, args.config)
     if args.vlp_hop is not None:
         from dataclasses import replace
 

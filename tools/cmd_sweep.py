@@ -52,12 +52,12 @@ def base_config(motion: str | None, estimator: str, config_path: str | None):
     """The base ReplayConfig: `refrec replay`'s preset and ``--config`` merge, scoring ``estimator`` only."""
     from dataclasses import replace
 
-    from tools.cmd_replay import merge_config, read_config_override
+    from tools.cmd_replay import apply_config_file
     from tools.pipeline import ReplayConfig
 
     config = ReplayConfig.preset(motion or "handheld", (estimator,))
     if config_path:
-        config = ReplayConfig.from_dict(merge_config(config.to_dict(), read_config_override(config_path)))
+        config = apply_config_file(config, config_path)
     return replace(config, estimators=(estimator,))
 
 
