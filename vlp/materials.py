@@ -20,7 +20,8 @@ the paper's Figure 7: black mats, glossy wood and artificial grass break the ran
    and, kept for logging but not classified on (it depends on the motion, so a classifier fitted
    on still patches would not transfer), ``temporal``: the std of the frame-to-frame change of
    the patch's texture pattern (patch / its mean), large where the canopy's parallax changes the
-   image with every step.
+   image with every step.  The tracker computes these per-frame measures for all POIs of a
+   frame at once (``vlp.material_batch``, the same numbers bit for bit as patch by patch).
    A Gaussian-mixture class model per material (``fit_classifier``, EM; ``default_classifier``:
    4 Gaussians per material fitted on ``tools.experiments.materials_walk.simulated_patches``)
    gives the most likely material, or ``"unknown"`` when the best material's nearest component
@@ -48,12 +49,14 @@ from scipy.ndimage import gaussian_filter
 from datasets.errors import ConfigError
 from datasets.records import MATERIALS, CameraModel, Room
 
+# the per-frame patch maths, for all POIs of a frame at once (``detrend_plane`` is kept importable from here)
+from .material_batch import (N_MEASURES, TENSOR_SIGMA_PX, detrend_plane, frame_patch_measures_batch,  # noqa: F401
+                             normalised_patches, stack_patches, texture_change_std)
 from .material_constants import DEFAULT_COMPONENTS, DEFAULT_LABELS
 from .poi import PoiLayout
 
 FEATURES = ("log_albedo", "log_contrast", "log_contrast_binned", "hot", "coherence")
 UNKNOWN = "unknown"
-TENSOR_SIGMA_PX = 1.25  # Gaussian of the structure tensor's gradients
 # ``summed_coherence``'s denominator is at least this fraction of the trace: where the noise
 # estimate explains (nearly) all of it (a flat patch), the ratio would blow up (0.05: a flat
 # 4 %-noise patch read 1.04); held-out matte wood 0.900 -> 0.917 pooled with 0.25 over 0.05
@@ -138,9 +141,6 @@ def room_illumination_params(room: Room) -> tuple[np.ndarray | None, np.ndarray 
     return (np.array([float(led.power) for led in room.leds]), np.array([float(led.lambertian_m) for led in room.leds]))
 
 
-N_MEASURES = 8  # per frame and POI: ``frame_patch_measures``
-
-
 def frame_patch_stats(patch: np.ndarray, bin_px: int = 4) -> tuple[float, float, float, float]:
     """(contrast, noise-free binned contrast, hot-spot index, coherence) of one frame's linear
     patch (h, w): the first four of ``frame_patch_measures``."""
@@ -184,57 +184,20 @@ def frame_patch_measures(patch: np.ndarray, bin_px: int = 4, sigma_px: float = T
     """(8,) of one frame's linear patch (h, w): contrast, noise-free binned contrast, hot-spot
     index, coherence, then the structure tensor for ``summed_coherence``: jxx - jyy, 2 jxy,
     jxx + jyy (sums over the patch) and n s2 (pixel count times the sensor-noise variance in
-    DN^2, from the raw and 2 x 2-binned contrasts as below).
+    DN^2, from the raw and 2 x 2-binned contrasts); NaN when the patch's mean is not positive.
 
-    Coherence: (l1 - l2) / (l1 + l2) of the structure tensor summed over the patch smoothed by a
-    1.25 px Gaussian (Bigun and Granlund 1987): sensor noise and mat fibres are isotropic (about 0), wood grain
-    and planks are oriented (toward 1)."""
+    Contrasts on the patch after a least-squares plane is removed (``detrend_plane``: the
+    irradiance's fall across the footprint), the binned one on n x n bins (``bin_px``) with
+    the white sensor noise's share removed; the hot-spot index before it.  Coherence:
+    (l1 - l2) / (l1 + l2) of the structure tensor summed over the patch smoothed by a
+    1.25 px Gaussian (Bigun and Granlund 1987): sensor noise and mat fibres are isotropic
+    (about 0), wood grain and planks are oriented (toward 1).  The maths is
+    ``vlp.material_batch.frame_patch_measures_batch`` with one patch (the tracker's call,
+    for all POIs of a frame at once; the same numbers bit for bit)."""
     x = np.asarray(patch, float)
-    m = float(x.mean())
-    if not m > 0:
-        return np.full(N_MEASURES, np.nan)
-    b = _bin(x, bin_px)
-    med = float(np.median(b))
-    hot = (float(b.max()) - med) / med if med > 0 else np.nan
-    # the irradiance falls across the patch's ~0.1 m footprint (a few % per patch, oriented
-    # along the LED's direction): a least-squares plane in (u, v) is removed before the
-    # texture and orientation measures, so they see the floor and not the lighting
-    x = detrend_plane(x)
-    b = _bin(x, bin_px)
-    b2 = _bin(x, 2)
-    # white sensor noise of relative variance s2 adds s2 / n^2 after n x n binning; texture
-    # smooth over 2 px does not change: s2 = (c1^2 - c2^2) 4 / 3, texture = c_n^2 - s2 / n^2
-    c1, c2, cn = float(x.std()) / m, float(b2.std()) / m, float(b.std()) / m
-    s2 = max(c1 * c1 - c2 * c2, 0.0) * 4.0 / 3.0
-    tex = np.sqrt(max(cn * cn - s2 / bin_px**2, 1e-8))
-    # orientation at full resolution after a Gaussian of 1.25 px: it keeps wood grain (a period
-    # of ~8 px at hand-held distances) and averages the sensor noise down; on the held-out
-    # simulated patches it separates gray mat from matte wood by d' = 2.3 (the 2 x 2-binned
-    # gradients of the first version: 1.2)
-    g = gaussian_filter(x, sigma_px, mode="reflect")
-    gx = 0.5 * (g[1:-1, 2:] - g[1:-1, :-2])  # central differences: no pixel shared by gx, gy
-    gy = 0.5 * (g[2:, 1:-1] - g[:-2, 1:-1])
-    jxx, jyy, jxy = float(np.sum(gx * gx)), float(np.sum(gy * gy)), float(np.sum(gx * gy))
-    tr = jxx + jyy
-    coh = float(np.sqrt((jxx - jyy) ** 2 + 4 * jxy * jxy) / tr) if tr > 0 else 0.0
-    return np.array([c1, tex, hot, coh, jxx - jyy, 2.0 * jxy, tr, gx.size * s2 * m * m])
-
-
-def detrend_plane(x: np.ndarray) -> np.ndarray:
-    """``x`` minus its least-squares plane a + b u + c v, plus its mean (closed form: the
-    centred coordinates are orthogonal on a full grid)."""
-    x = np.asarray(x, float)
-    h, w = x.shape
-    v = np.arange(h, dtype=float)[:, None] - (h - 1) / 2.0
-    u = np.arange(w, dtype=float)[None, :] - (w - 1) / 2.0
-    bu = float(np.sum(x * u)) / (h * float(np.sum(u * u))) if w > 1 else 0.0
-    bv = float(np.sum(x * v)) / (w * float(np.sum(v * v))) if h > 1 else 0.0
-    return x - bu * u - bv * v
-
-
-def _bin(x: np.ndarray, n: int) -> np.ndarray:
-    h, w = (x.shape[0] // n) * n, (x.shape[1] // n) * n
-    return x[:h, :w].reshape(h // n, n, w // n, n).mean(axis=(1, 3))
+    if x.ndim != 2:
+        raise ValueError(f"frame_patch_measures needs one (h, w) patch, got shape {x.shape}")
+    return frame_patch_measures_batch(x[None], bin_px, sigma_px)[0]
 
 
 def patch_features(dc: np.ndarray, illumination: np.ndarray, kappa: float, frame_stats: np.ndarray) -> np.ndarray:
@@ -468,22 +431,31 @@ class MaterialTracker:
         self._power, self._lambertian_m = room_illumination_params(room)
         self._temporal = np.full((self._n, len(layout)), np.nan)
         self._dc = np.zeros((self._n, len(layout)))
-        self._prev: list[np.ndarray] | None = None
+        self._prev: np.ndarray | list[np.ndarray] | None = None  # last frame's normalised patches
         self._count = 0
         self.last: MaterialAssessment | None = None
 
     def push(self, frame: np.ndarray, poi_means: np.ndarray) -> None:
+        """One frame: every candidate POI's ``frame_patch_measures`` and the std of its texture
+        pattern's change since the previous frame (``vlp.material_batch``: all POIs at once
+        when the layout's patches have one size, as ``vlp.poi.make_layout`` gives; else patch
+        by patch, with the same numbers), and the POIs' means ``poi_means`` (P,)."""
         slot = self._count % self._n
         img = np.asarray(frame)
-        cur = []
-        for i, ((v0, v1), (u0, u1)) in enumerate(zip(self.layout.rows, self.layout.cols)):
-            patch = img[v0:v1, u0:u1].astype(float)
-            self._stats[slot, i] = frame_patch_measures(patch, self.config.bin_px)
-            m = patch.mean()
-            norm = patch / m if m > 0 else np.zeros_like(patch)
-            cur.append(norm)
+        stack = stack_patches(img, self.layout.rows, self.layout.cols)
+        if stack is not None:
+            self._stats[slot] = frame_patch_measures_batch(stack, self.config.bin_px)
+            cur = normalised_patches(stack)
             if self._prev is not None:
-                self._temporal[slot, i] = float(np.std(norm - self._prev[i]))
+                self._temporal[slot] = texture_change_std(cur, self._prev)
+        else:
+            cur = []
+            for i, ((v0, v1), (u0, u1)) in enumerate(zip(self.layout.rows, self.layout.cols)):
+                patch = img[v0:v1, u0:u1].astype(float)[None]
+                self._stats[slot, i] = frame_patch_measures_batch(patch, self.config.bin_px)[0]
+                cur.append(normalised_patches(patch)[0])
+                if self._prev is not None:
+                    self._temporal[slot, i] = texture_change_std(cur[i][None], self._prev[i][None])[0]
         self._prev = cur
         self._dc[slot] = poi_means
         self._count += 1

@@ -87,7 +87,8 @@ def placement_gating(vlp_config, placement=None):
     (+0.3 m) 0.566 / 0.735, 0.413 / 0.539 | 0.629 / 0.631, 0.523 / 0.697.  The loop still gets
     5-15 accepted fixes per seed.  CPU about 2x the run's (52-68 s against 28-29 s per seed),
     mostly ``vlp.materials.MaterialTracker.push`` over 45 patches (~60 % of a profiled run; the
-    placement itself ~8 %)."""
+    placement itself ~8 %), until session 11 batched its patch statistics
+    (``vlp.material_batch``): on 20 s of materials-walk ``push`` took 2.3 s against 11.7 s."""
     from dataclasses import replace
 
     from vlp.placement import PlacementConfig
