@@ -76,6 +76,9 @@ def run_demo(out: Path, *, seed: int = 0, walk_duration_s: float | None = None,
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tools.blas import limit_blas_threads
+
+    limit_blas_threads()  # before run_demo imports numpy (tools/blas.py)
     parser = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/demo", help="work folder (replaced)")
     parser.add_argument("--seed", type=int, default=0)
