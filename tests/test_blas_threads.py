@@ -12,10 +12,12 @@ def test_sets_unset_variables_and_keeps_the_users(monkeypatch):
     monkeypatch.setenv("MKL_NUM_THREADS", "3")
     import os
 
+    import numpy  # noqa: F401 (loaded: the setting comes too late for its BLAS here)
+
     reaches = limit_blas_threads()
     assert os.environ["OPENBLAS_NUM_THREADS"] == "1"
     assert os.environ["MKL_NUM_THREADS"] == "3"
-    assert reaches is False  # numpy is loaded in the test process: too late for its BLAS here
+    assert reaches is False
     assert set(BLAS_THREAD_VARIABLES) == {"OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"}
 
 
