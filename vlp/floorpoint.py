@@ -45,7 +45,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 
 from .ranging import (LedModel, dlog_dd_over_d, dlog_dshape, dlog_dxy, log_model, log_model_xy,
                       range_from_amplitude)
@@ -454,7 +454,7 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
 
     ``model`` supplies the kind, LED geometry and (ignored) parameters; its ``scale`` is set to 1.
     The spread is scanned over ``scan`` (default: a log grid around ``shape_init``), the best
-    value refined jointly with all POIs by scipy ``least_squares``.
+    value refined jointly with all POIs by MINPACK's Levenberg-Marquardt (scipy ``leastsq``).
     """
     a = np.asarray(amplitude, float)
     w = amplitude_weights(a, amplitude_sigma, min_snr)
@@ -497,9 +497,17 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
         Jm[..., -1] = -w * dlog_dshape(m, d) * s  # chain rule through log s
         return Jm.reshape(n_poi * K, -1)
 
-    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
-    xy, lg, s = unpack(sol.x)
-    J = sol.jac
+    # MINPACK's lmder through ``leastsq``, the algorithm of ``least_squares(method="lm")``
+    # (scipy >= 1.16: the same automatic scaling).  ``least_squares``' own LM path returned
+    # different last bits for the same function, Jacobian and start depending on what freed
+    # memory had held (session 11, README "Known limits"); ``leastsq`` returns the same bits.
+    # (full_output: at the evaluation limit it returns its last point, as least_squares did,
+    # without a warning)
+    x_opt = leastsq(fun, x0, Dfun=jac, full_output=True, xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                    maxfev=200)[0]
+    xy, lg, s = unpack(x_opt)
+    J = jac(x_opt)
+    r_opt = fun(x_opt)
     try:
         cov = np.linalg.pinv(J.T @ J)
     except np.linalg.LinAlgError:
@@ -507,6 +515,6 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
     cov_xy = np.stack([cov[2 * i: 2 * i + 2, 2 * i: 2 * i + 2] for i in range(n_poi)])
     m = base.with_shape(s)
     theta = np.column_stack([xy, lg])
-    r = sol.fun.reshape(n_poi, K)
+    r = r_opt.reshape(n_poi, K)
     return _finish(m, a, w, theta, r, None, np.sum(r * r, axis=1), float(s),
                    float(s * np.sqrt(max(cov[-1, -1], 0.0))), cov_xy)
