@@ -29,6 +29,7 @@ from datasets.errors import ConfigError
 from datasets.records import ImuData, ImuModel, PoseMeasurement
 
 from .config import FusionConfig
+from .run import run_fused
 
 DEFAULT_GRID_S = tuple(float(x) for x in np.round(np.arange(-0.6, 0.6001, 0.05), 3))
 
@@ -67,8 +68,6 @@ def estimate_fix_time_offset(imu: ImuData, imu_model: ImuModel,
 
     Ties go to the offset nearest zero.  Every grid point is one fused run over the recording.
     """
-    from .run import run_fused
-
     grid = tuple(float(g) for g in grid_s)
     if not grid or not all(np.isfinite(grid)):
         raise ConfigError(f"time-offset grid must be finite seconds, got {grid_s!r}")
