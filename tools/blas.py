@@ -1,4 +1,4 @@
-"""One BLAS thread per process for the command line, the demo and the tests.
+"""One BLAS thread per process for the command line, the demo, the tests and the soak.
 
 The tracker's linear algebra is small (a 60 x 46 ``pinv``, 15- to 18-state Kalman updates, LM
 steps of a few dozen parameters).  OpenBLAS splits even such calls over every core, and on a
@@ -7,11 +7,12 @@ gated replay one such ``pinv`` took 45 ms with the default threads against 0.7 m
 and the whole replay of paper-walk (20 s, the materials gate) took 29.3 s of wall time and
 50.5 s of CPU against 25.6 s and 25.2 s (README "Speed").
 
-``limit_blas_threads`` sets the thread-count variables the BLAS libraries read when they are
-loaded, so it acts only if it runs before numpy is imported (the ``refrec`` entry point, the
-demo and the tests' conftest call it first).  A value the user has set is kept, so
-``OPENBLAS_NUM_THREADS=2 refrec ...`` still chooses otherwise.  Child processes (``refrec
-live``'s VLP process) inherit it.
+``limit_blas_threads`` sets the thread-count variables that BLAS libraries read when they are
+loaded (so libraries loaded later, and child processes such as ``refrec live``'s VLP process,
+get one thread) and limits the BLAS libraries already loaded through threadpoolctl (a notebook
+that imported numpy first, the ``python -m tools...`` scripts).  A value the user has set in
+``OPENBLAS_NUM_THREADS`` / ``MKL_NUM_THREADS`` is kept, and then nothing is limited at run
+time, so ``OPENBLAS_NUM_THREADS=2 refrec ...`` still chooses otherwise.
 """
 from __future__ import annotations
 
@@ -21,9 +22,19 @@ import sys
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def limit_blas_threads(threads: int = 1) -> bool:
-    """Set every variable of ``BLAS_THREAD_VARIABLES`` that is unset to ``threads``; False when
-    numpy was already imported (then the setting cannot reach its BLAS in this process)."""
+def limit_blas_threads(threads: int = 1) -> int | None:
+    """Set every unset variable of ``BLAS_THREAD_VARIABLES`` to ``threads``; when numpy is
+    already loaded and the user set none of them, limit its loaded BLAS libraries to
+    ``threads`` (threadpoolctl).  Returns the thread count the loaded BLAS now uses (None when
+    numpy is not loaded yet: it will read the variables when it loads)."""
+    user_set = any(name in os.environ for name in BLAS_THREAD_VARIABLES)
     for name in BLAS_THREAD_VARIABLES:
         os.environ.setdefault(name, str(int(threads)))
-    return "numpy" not in sys.modules
+    if "numpy" not in sys.modules:
+        return None
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    if not user_set:
+        threadpool_limits(limits=int(threads), user_api="blas")
+    counts = [int(i["num_threads"]) for i in threadpool_info() if i.get("user_api") == "blas"]
+    return max(counts) if counts else None

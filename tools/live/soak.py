@@ -346,6 +346,9 @@ def _ms(v) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tools.blas import limit_blas_threads
+
+    limit_blas_threads()  # as `refrec live` runs (tools/blas.py)
     parser = argparse.ArgumentParser(prog="python -m tools.live.soak", description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=120.0)
     parser.add_argument("--scenario", default="paper-walk")
