@@ -238,7 +238,7 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
         shift_s = estimate.offset_s
     else:
         shift_s = float(fix_time_shift)
-    fixes = shift_fixes(raw_fixes, shift_s) if shift_s else raw_fixes
+    fixes = shift_fixes(raw_fixes, shift_s)
     fused = run_fused(rec.imu, rec.imu_model, fixes, config)
     vlp = run_vlp_only(raw_fixes)
     gt = rec.waypoints
