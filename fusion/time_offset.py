@@ -79,3 +79,75 @@ def estimate_fix_time_offset(imu: ImuData, imu_model: ImuModel,
         counts.append(n)
     best = min(range(len(grid)), key=lambda k: (costs[k], abs(grid[k])))
     return TimeOffsetEstimate(grid[best], grid, tuple(costs), counts[best])
+
+
+# -- the clock of a position track against the IMU, from headings ---------------------------------
+
+HEADING_GRID_S = tuple(float(x) for x in np.round(np.arange(-1.5, 1.5001, 0.02), 3))
+
+
+@dataclass(frozen=True)
+class HeadingClock:
+    """``offset_s``: a track row stamped t describes t + offset_s on the IMU clock; ``rms_deg``
+    the heading residual there, ``cost_deg`` per grid point, ``n_chords`` the chords used."""
+
+    offset_s: float
+    rms_deg: float
+    grid_s: tuple[float, ...]
+    cost_deg: tuple[float, ...]
+    n_chords: int
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * np.asarray(a, dtype=float)))
+
+
+def heading_time_offset(t_ns: np.ndarray, yaw_rate_rad_s: np.ndarray, track_t_ns: np.ndarray,
+                        track_xy_m: np.ndarray, *, grid_s: Sequence[float] = HEADING_GRID_S,
+                        min_chord_m: float = 0.05) -> HeadingClock:
+    """The time offset of a position track (e.g. a ground truth at 1 Hz) against the IMU clock,
+    from where its turns happen: no position error of any estimator enters.
+
+    The chord between consecutive track rows i, i+1 points along the mean heading of the
+    interval; on the IMU clock that is the integrated yaw rate averaged over
+    [t_i + d, t_i+1 + d] plus a constant (the heading at the IMU's start) and a linear drift
+    (a constant yaw-rate bias).  For each candidate offset d the wrapped residuals of the chords
+    longer than ``min_chord_m`` get that constant and slope by least squares around their
+    circular mean; the offset with the lowest rms residual wins.  For a vehicle whose body z
+    is vertical (a cart) ``yaw_rate_rad_s`` is the gyro's z; otherwise the rate about the
+    vertical.  The chord heading equals the interval's mean heading to second order in the
+    turn over the interval, so the estimate is biased only where the track turns fast
+    compared with its row rate.
+    """
+    t = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])) * 1e-9
+    w = np.asarray(yaw_rate_rad_s, dtype=float)
+    tt = (np.asarray(track_t_ns, dtype=np.int64) - int(t_ns[0])) * 1e-9
+    p = np.asarray(track_xy_m, dtype=float)[:, :2]
+    if len(t) < 2 or len(t) != len(w) or len(tt) != len(p) or len(tt) < 3:
+        raise ConfigError("heading_time_offset needs >= 2 IMU samples with one rate each and "
+                          ">= 3 track rows with one position each")
+    grid = np.asarray(tuple(grid_s), dtype=float)
+    if grid.size == 0 or not np.all(np.isfinite(grid)):
+        raise ConfigError(f"heading_time_offset: the grid must be finite and non-empty, got {tuple(grid_s)}")
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t))])
+    yaw_area = np.concatenate([[0.0], np.cumsum(0.5 * (yaw[1:] + yaw[:-1]) * np.diff(t))])
+    dp = np.diff(p, axis=0)
+    use = np.hypot(dp[:, 0], dp[:, 1]) > float(min_chord_m)
+    if use.sum() < 3:
+        raise ConfigError(f"heading_time_offset: only {int(use.sum())} track chords longer than "
+                          f"{min_chord_m} m; the track must move")
+    chord = np.arctan2(dp[use, 1], dp[use, 0])
+    a0, b0 = tt[:-1][use], tt[1:][use]
+    mid = 0.5 * (a0 + b0)
+    design = np.column_stack([np.ones_like(mid), mid - mid.mean()])
+    cost = []
+    for d in grid:
+        a, b = a0 + d, b0 + d
+        mean_yaw = (np.interp(b, t, yaw_area) - np.interp(a, t, yaw_area)) / (b - a)
+        r = _wrap(chord - mean_yaw)
+        r = _wrap(r - np.angle(np.mean(np.exp(1j * r))))  # around the circular mean
+        coef, *_ = np.linalg.lstsq(design, r, rcond=None)
+        cost.append(float(np.degrees(np.sqrt(np.mean(_wrap(r - design @ coef) ** 2)))))
+    i = int(np.argmin(cost))
+    return HeadingClock(offset_s=float(grid[i]), rms_deg=cost[i], grid_s=tuple(float(g) for g in grid),
+                        cost_deg=tuple(cost), n_chords=int(use.sum()))

@@ -97,3 +97,69 @@ def test_time_shift_argument():
     for bad in ("soon", "nan", "9"):
         with pytest.raises(argparse.ArgumentTypeError):
             _time_shift(bad)
+
+
+# -- heading_time_offset: a position track's clock against the IMU, from its turns -------------
+
+def _rounded_rectangle_track(offset_s: float, bias_rad_s: float, rng: np.random.Generator):
+    """A cart going round a 4 x 2 m rounded rectangle at 0.4 m/s (radius 0.5 m corners):
+    200 Hz yaw rate (+ bias + noise) and 1 Hz positions stamped ``offset_s`` before the instant
+    they describe (row stamped t = position at t + offset_s)."""
+    speed, r = 0.4, 0.5
+    legs = [(4.0, 0.0), (np.pi / 2 * r, np.pi / 2), (2.0, 0.0), (np.pi / 2 * r, np.pi / 2)] * 2
+    t_knots, yaw_knots = [0.0], [0.0]
+    for length, turn in legs:
+        t_knots.append(t_knots[-1] + length / speed)
+        yaw_knots.append(yaw_knots[-1] + turn)
+    t_imu = np.arange(0.0, t_knots[-1], 1 / 200)
+    yaw = np.interp(t_imu, t_knots, yaw_knots)
+    yaw = np.convolve(yaw, np.ones(40) / 40, mode="same")  # 0.2 s smoothing of the turn onsets
+    xy = np.cumsum(np.column_stack([np.cos(yaw), np.sin(yaw)]) * speed / 200, axis=0)
+    rate = np.gradient(yaw, t_imu) + bias_rad_s + rng.normal(0, 2e-3, len(t_imu))
+    t_rows = np.arange(1.0, t_imu[-1] - 2.0, 1.0)
+    track = np.column_stack([np.interp(t_rows + offset_s, t_imu, xy[:, k]) for k in (0, 1)])
+    track += rng.normal(0, 0.002, track.shape)  # a millimetre-grade truth
+    return (t_imu * 1e9).astype(np.int64), rate, (t_rows * 1e9).astype(np.int64), track
+
+
+@pytest.mark.parametrize("offset_s", [-0.5, 0.0, 0.3])
+def test_heading_clock_recovers_a_track_offset(offset_s):
+    from fusion.time_offset import heading_time_offset
+
+    t, rate, tt, track = _rounded_rectangle_track(offset_s, bias_rad_s=0.004,
+                                                  rng=np.random.default_rng(7))
+    clock = heading_time_offset(t, rate, tt, track)
+    assert abs(clock.offset_s - offset_s) <= 0.041
+    assert clock.rms_deg < 1.5
+    # half a second off the truth the residual is several times larger
+    far = clock.grid_s.index(round(clock.offset_s + 0.5, 3))
+    assert clock.cost_deg[far] > 3 * clock.rms_deg
+
+
+def test_heading_clock_refuses_a_track_that_does_not_move():
+    from fusion.time_offset import heading_time_offset
+
+    t = np.arange(0, 10_000_000_000, 5_000_000, dtype=np.int64)
+    tt = np.arange(0, 10_000_000_000, 1_000_000_000, dtype=np.int64)
+    with pytest.raises(ConfigError, match="must move"):
+        heading_time_offset(t, np.zeros(len(t)), tt, np.zeros((len(tt), 2)))
+    with pytest.raises(ConfigError, match="grid"):
+        heading_time_offset(t, np.zeros(len(t)), tt, np.zeros((len(tt), 2)), grid_s=())
+
+
+def test_real_truth_rows_are_on_the_imu_clock():
+    """The ob-gins-vlp truth rows, stamped in whole seconds like the fixes, describe their
+    stamps on the IMU clock within 0.04 s (so the real-data errors are measured against the
+    right instants; README "Results on real data")."""
+    if not RUN_DIR.is_dir():
+        pytest.skip(f"../shared/data not present: {RUN_DIR} is missing")
+    from fusion.time_offset import heading_time_offset
+    from tools.real_vlp_eval import load_run
+
+    got = {}
+    for run in "ABC":
+        rec = load_run(RUN_DIR, run)
+        clock = heading_time_offset(rec.imu.t_ns, rec.imu.gyro_rad_s[:, 2], rec.waypoints.t_ns,
+                                    rec.waypoints.p_m)
+        got[run] = (clock.offset_s, round(clock.rms_deg, 2))
+    assert got == {"A": (0.04, 0.53), "B": (0.0, 0.56), "C": (0.02, 0.34)}

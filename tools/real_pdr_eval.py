@@ -565,6 +565,9 @@ def format_hde(hde: dict, baseline: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tools.blas import limit_blas_threads
+
+    limit_blas_threads()  # numpy is loaded: threadpoolctl limits its BLAS (tools/blas.py)
     argv = sys.argv[1:] if argv is None else argv
     default = Path(__file__).resolve().parents[1].parent / "shared" / "data"
     data_dir = Path(argv[0]) if argv else default

@@ -227,7 +227,7 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
     ground truth).  The VLP-only baseline keeps the file's stamps."""
     from fusion.run import fixes_from_vlp, run_fused, run_vlp_only
     from fusion.smoother import run_smoothed
-    from fusion.time_offset import estimate_fix_time_offset, shift_fixes
+    from fusion.time_offset import estimate_fix_time_offset, heading_time_offset, shift_fixes
 
     rec = rec if rec is not None else load_run(data_dir, run)
     config = config or run_config(run, known_start, **(fix_noise or {}))
@@ -260,6 +260,10 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
         "max_output_gap_s": float(np.max(np.diff(fused.trajectory.t_ns)) * 1e-9),
         "fix_time_shift_s": shift_s,
     }
+    # The yardstick: where the truth's turns fall on the IMU clock (its rows are stamped in
+    # whole seconds as the fixes are; fusion.time_offset.heading_time_offset, headings only).
+    clock = heading_time_offset(rec.imu.t_ns, rec.imu.gyro_rad_s[:, 2], gt.t_ns, gt.p_m)
+    out["truth_clock_offset_s"], out["truth_clock_rms_deg"] = clock.offset_s, round(clock.rms_deg, 2)
     if estimate is not None:
         out["fix_time_shift_cost"] = dict(zip((f"{g:+.2f}" for g in estimate.grid_s),
                                               (round(c, 2) for c in estimate.cost)))
@@ -383,6 +387,9 @@ def _time_shift(text: str) -> float | str:
 
 def main(argv: list[str] | None = None) -> int:
     import argparse
+    from tools.blas import limit_blas_threads
+
+    limit_blas_threads()  # numpy is loaded: threadpoolctl limits its BLAS (tools/blas.py)
 
     parser = argparse.ArgumentParser(prog="python -m tools.real_vlp_eval",
                                      description=__doc__.split("\n\n")[0])
@@ -434,6 +441,9 @@ def main(argv: list[str] | None = None) -> int:
             line += (f"; injected 2 m outliers rejected {r['outliers_rejected']}/"
                      f"{r['outliers_injected']}, trajectory moved <= {r['outliers_max_dp_m']:.1e} m")
         print(line)
+    print("the truth's clock against the IMU's, from where its turns fall (heading fit): "
+          + ", ".join(f"{run} {r['truth_clock_offset_s']:+.2f} s (rms {r['truth_clock_rms_deg']:.2f} deg)"
+                      for run, r in result.items()))
     ok = all(r["fused_p90_m"] <= 0.75 * r["vlp_p90_m"] for r in result.values())
     print("target (fused p90 <= 0.75 * VLP-only p90 on every run):", "MET" if ok else "NOT MET")
     ok_s = all(r["smoothed_p90_m"] <= 0.75 * r["vlp_p90_m"] for r in result.values())
