@@ -118,6 +118,11 @@ def heading_time_offset(t_ns: np.ndarray, yaw_rate_rad_s: np.ndarray, track_t_ns
     vertical.  The chord heading equals the interval's mean heading to second order in the
     turn over the interval, so the estimate is biased only where the track turns fast
     compared with its row rate.
+
+    It assumes the body heads where it moves (a wheeled vehicle).  A handheld phone sways in
+    yaw and sideways at half the step frequency a quarter period apart, which reads as a clock
+    offset of about a quarter of that period (+0.24 to +0.34 s on the simulator's walks, whose
+    truth is on the IMU's clock): use ``rate_time_offset`` where the truth has an attitude.
     """
     t = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])) * 1e-9
     w = np.asarray(yaw_rate_rad_s, dtype=float)
@@ -148,6 +153,53 @@ def heading_time_offset(t_ns: np.ndarray, yaw_rate_rad_s: np.ndarray, track_t_ns
         r = _wrap(r - np.angle(np.mean(np.exp(1j * r))))  # around the circular mean
         coef, *_ = np.linalg.lstsq(design, r, rcond=None)
         cost.append(float(np.degrees(np.sqrt(np.mean(_wrap(r - design @ coef) ** 2)))))
+    i = int(np.argmin(cost))
+    return HeadingClock(offset_s=float(grid[i]), rms_deg=cost[i], grid_s=tuple(float(g) for g in grid),
+                        cost_deg=tuple(cost), n_chords=int(use.sum()))
+
+
+def rate_time_offset(t_ns: np.ndarray, gyro_rad_s: np.ndarray, truth_t_ns: np.ndarray,
+                     truth_q_wxyz: np.ndarray, *, grid_s: Sequence[float] = HEADING_GRID_S,
+                     min_rate_rad_s: float = 0.0) -> HeadingClock:
+    """The time offset of a truth with attitude (motion capture, the simulator's ground truth)
+    against the IMU clock, from its angular rate: any motion, no estimator.
+
+    Between consecutive truth rows i, i+1 the body-frame mean rate is Log(R_i^T R_i+1) / dt
+    (exact for a rotation about a fixed axis over the interval); on the IMU's clock it is the
+    gyro averaged over [t_i + d, t_i+1 + d] plus a constant bias.  The offset d with the lowest
+    rms residual (bias removed per axis) wins; ``rms_deg`` is then in deg/s.  The same
+    quantity Kalibr and OpenVINS align camera and IMU clocks with (Furgale et al. 2013).
+    """
+    from scipy.spatial.transform import Rotation
+
+    t = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])) * 1e-9
+    w = np.asarray(gyro_rad_s, dtype=float)
+    tt = (np.asarray(truth_t_ns, dtype=np.int64) - int(t_ns[0])) * 1e-9
+    q = np.asarray(truth_q_wxyz, dtype=float)
+    if len(t) < 2 or w.shape != (len(t), 3) or q.shape != (len(tt), 4) or len(tt) < 3:
+        raise ConfigError("rate_time_offset needs >= 2 IMU samples with 3 rates each and >= 3 "
+                          "truth rows with a quaternion each")
+    grid = np.asarray(tuple(grid_s), dtype=float)
+    if grid.size == 0 or not np.all(np.isfinite(grid)):
+        raise ConfigError(f"rate_time_offset: the grid must be finite and non-empty, got {tuple(grid_s)}")
+    R = Rotation.from_quat(q[:, [1, 2, 3, 0]])
+    dt = np.diff(tt)
+    ok = dt > 0
+    rate_truth = (R[:-1].inv() * R[1:]).as_rotvec()[ok] / dt[ok, None]
+    a0, b0 = tt[:-1][ok], tt[1:][ok]
+    use = np.linalg.norm(rate_truth, axis=1) >= float(min_rate_rad_s)
+    if use.sum() < 3:
+        raise ConfigError("rate_time_offset: fewer than 3 truth intervals turn; the truth must rotate")
+    rate_truth, a0, b0 = rate_truth[use], a0[use], b0[use]
+    area = np.vstack([np.zeros(3), np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t)[:, None], axis=0)])
+    cost = []
+    for d in grid:
+        a, b = a0 + d, b0 + d
+        mean_gyro = np.column_stack([(np.interp(b, t, area[:, k]) - np.interp(a, t, area[:, k]))
+                                     for k in range(3)]) / (b - a)[:, None]
+        r = rate_truth - mean_gyro
+        r -= r.mean(axis=0)
+        cost.append(float(np.degrees(np.sqrt(np.mean(np.sum(r * r, axis=1))))))
     i = int(np.argmin(cost))
     return HeadingClock(offset_s=float(grid[i]), rms_deg=cost[i], grid_s=tuple(float(g) for g in grid),
                         cost_deg=tuple(cost), n_chords=int(use.sum()))

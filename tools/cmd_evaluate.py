@@ -5,7 +5,9 @@ RUN is one of
     not an estimator), or a report directory (its ``tum/`` sub-folder is used);
   * ``RUN.mcap`` written by ``refrec replay`` (read with ``tools.logs.mcap_io.read_run``).
 The truth is ``--recording REC`` (ground truth, else waypoints; its room for the plots); without
-it, the run's own truth (``groundtruth.tum`` or the MCAP's) is used.  Without ``--report`` the
+it, the run's own truth (``groundtruth.tum`` or the MCAP's) is used.  With ``--recording`` the
+truth's clock is checked against the IMU's (``tools.evaluation.clock``: metrics.json
+``truth_clock``, a warning when the truth clearly looks 0.1 s or more off).  Without ``--report`` the
 summary table is printed; with it DIR gets metrics.json, the PNGs, report.html and tum/.
 An estimator that cannot be scored (no estimate inside the truth's span, ...) is left out with a
 warning; the command fails only when none can be scored.
@@ -106,6 +108,12 @@ def evaluate_path(run: str | Path, recording: str | Path | None = None, estimato
             raise RefrecError(f"{run}: no estimator {', '.join(missing)} (have {', '.join(sorted(trajectories))})")
         trajectories = {e: trajectories[e] for e in estimators}
     evaluation = evaluate_run_detailed(truth, trajectories, room, name or rec_name, skip_unscorable=True)
+    if recording is not None:
+        from tools.evaluation.clock import truth_clock
+
+        clock = truth_clock(truth)
+        if clock is not None:  # optional key: the truth's clock against the IMU's
+            evaluation.metrics["truth_clock"] = clock
     for est, reason in evaluation.skipped.items():
         print(f"refrec evaluate: warning: {est} not scored: {reason}", file=sys.stderr)
     scored = {k: v for k, v in trajectories.items() if k in evaluation.metrics["estimators"]}
@@ -126,6 +134,16 @@ def run(args: argparse.Namespace) -> int:
         nees_text = "" if nees is None else (f", horizontal NEES mean {nees['mean']:.2f} (2 if the covariance "
                                              f"is right), {100 * nees['inside_95']:.0f} % inside the 95 % bounds")
         print(f"{est}: APE rmse {entry['ape_rmse_m']:.4f} m, RPE {rpe_text} m/m{nees_text}")
+    clock = metrics.get("truth_clock")
+    if clock is not None:
+        from tools.evaluation.clock import clock_warning
+
+        print(f"truth clock ({clock['method']}): the truth's rows describe their stamps "
+              f"{clock['offset_s']:+.2f} s on the IMU's clock ({clock['cost']:.2f} {clock['unit']} "
+              f"over {clock['n_intervals']} intervals; {clock['cost_at_zero']:.2f} at 0 s)")
+        warning = clock_warning(clock)
+        if warning:
+            print(f"refrec evaluate: warning: {warning}", file=sys.stderr)
     if args.report:
         from tools.evaluation.report import write_evaluation
 
