@@ -172,6 +172,22 @@ def smoother_config(config):
                    init=replace(config.init, initial_position_m=None, sigma_p_m=None))
 
 
+def _moving_fix_error(vlp, gt, min_step_m: float = 0.02, outlier_m: float = 1.0) -> dict:
+    """Mean and std (x, y) of fix - truth at the truth rows where the cart moved more than
+    ``min_step_m`` since the previous row, fixes more than ``outlier_m`` off left out (the files
+    stamp fixes and truth at the same instants; otherwise the truth is interpolated)."""
+    gx = np.interp(vlp.t_ns.astype(float), gt.t_ns.astype(float), gt.p_m[:, 0])
+    gy = np.interp(vlp.t_ns.astype(float), gt.t_ns.astype(float), gt.p_m[:, 1])
+    e = vlp.p_m[:, :2] - np.column_stack([gx, gy])
+    g = np.column_stack([gx, gy])
+    moving = np.r_[False, np.hypot(*np.diff(g, axis=0).T) > min_step_m]
+    use = moving & (np.hypot(e[:, 0], e[:, 1]) < outlier_m)
+    if use.sum() < 2:
+        return {}
+    return {"vlp_moving_mean_error_m": [round(float(v), 4) for v in e[use].mean(axis=0)],
+            "vlp_moving_std_error_m": [round(float(v), 4) for v in e[use].std(axis=0)]}
+
+
 def _p(e: np.ndarray) -> tuple[float, float]:
     return float(np.percentile(e, 50)), float(np.percentile(e, 90))
 
@@ -253,6 +269,8 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
         # at rest (from the first fix: the start bias of the fixes, which the filter cannot see)
         "fused_rest_p50_m": _p(e_f[~moving_mask(fused.trajectory.t_ns, gt.t_ns, gt.p_m)])[0],
         "vlp_moving_p90_m": _p(e_v[moving_mask(vlp.t_ns, gt.t_ns, gt.p_m)])[1],
+        # the fixes' error while moving: its mean is what no filter started at a fix can see
+        **_moving_fix_error(rec.vlp, gt),
         "n_fixes": len(fixes), "n_rejected": fused.n_rejected,
         "rejected_fix_errors_m": [],
         "n_estimates": len(fused.trajectory),
@@ -441,6 +459,10 @@ def main(argv: list[str] | None = None) -> int:
             line += (f"; injected 2 m outliers rejected {r['outliers_rejected']}/"
                      f"{r['outliers_injected']}, trajectory moved <= {r['outliers_max_dp_m']:.1e} m")
         print(line)
+    print("the fixes' error while moving, mean (x, y) against its std: " + ", ".join(
+        f"{run} ({r['vlp_moving_mean_error_m'][0]:+.3f}, {r['vlp_moving_mean_error_m'][1]:+.3f}) m against "
+        f"({r['vlp_moving_std_error_m'][0]:.3f}, {r['vlp_moving_std_error_m'][1]:.3f})"
+        for run, r in result.items() if "vlp_moving_mean_error_m" in r))
     print("the truth's clock against the IMU's, from where its turns fall (heading fit): "
           + ", ".join(f"{run} {r['truth_clock_offset_s']:+.2f} s (rms {r['truth_clock_rms_deg']:.2f} deg)"
                       for run, r in result.items()))
