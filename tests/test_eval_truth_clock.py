@@ -79,3 +79,6 @@ def test_evaluate_writes_and_warns(walk, tmp_path, capsys):
         assert abs(doc["truth_clock"]["offset_s"] - offset_s) <= 0.011
         assert f"{offset_s:+.2f} s on the IMU's clock" in out.out
         assert ("looks +0.30 s off the IMU's clock" in out.err) is warned
+        page = (report / "report.html").read_text()
+        assert f"their stamps {offset_s:+.2f} s on the IMU" in page
+        assert ("Warning: the truth" in page) is warned

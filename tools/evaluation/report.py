@@ -99,6 +99,16 @@ def report_html(metrics: Mapping[str, Any], plots: Mapping[str, str], title: str
             notes.append(f"{html.escape(est)}: the truth travels less than the RPE segment, so RPE is omitted.")
     for est, reason in (skipped or {}).items():
         notes.append(f"{html.escape(est)}: not scored ({html.escape(reason)}).")
+    clock = metrics.get("truth_clock")
+    if clock is not None:
+        from tools.evaluation.clock import clock_warning
+
+        warning = clock_warning(clock)
+        notes.append(html.escape(
+            f"Truth clock ({clock['method']}, tools/evaluation/clock.py): the truth's rows describe "
+            f"their stamps {clock['offset_s']:+.2f} s on the IMU's clock ({clock['cost']:.2f} "
+            f"{clock['unit']} over {clock['n_intervals']} intervals, {clock['cost_at_zero']:.2f} at 0 s)."
+            + (f" Warning: {warning}." if warning else "")))
     if notes:
         parts.append("".join(f'<p class="note">{n}</p>' for n in notes))
     for key in ("trajectories", "error_cdf", "attitude_time"):
