@@ -18,7 +18,7 @@ from datasets.recording import read_recording
 from datasets.sim import simulate
 from fusion.pdr_filter import run_pdr_fused
 from pdr.tracker import run_pdr
-from tools.pipeline import ReplayConfig, _first_fix_pdr, _pdr_start, replay, tracker_vlp_config
+from tools.pipeline import ReplayConfig, _first_fix_pdr, _pdr_start, held_to_imu_end, replay, tracker_vlp_config
 
 # nominal fixtures (not the simulated ones): the joint fit's chi-square test is off, else too few fixes
 CONFIG = ReplayConfig(estimators=("fused", "vlp", "pdr"),
@@ -51,7 +51,7 @@ def test_replay_estimates_equal_the_unshared_path(replayed):
     fused, pdr = _old_path(rec, fixes)
     assert fused.logs[0].t_ns == fixes[0].t_ns  # the earliest fix started the filter: the shared run did
     _equal(result.trajectories["fused"], fused.trajectory)
-    _equal(result.trajectories["pdr"], pdr.trajectory)
+    _equal(result.trajectories["pdr"], held_to_imu_end(pdr, rec.imu.t_ns))
     assert [(log.t_ns, log.nis, log.accepted, log.reason) for log in result.fused.logs] == \
         [(log.t_ns, log.nis, log.accepted, log.reason) for log in fused.logs]
 

@@ -1,4 +1,4 @@
-"""`refrec evaluate RUN [--recording REC] [--report DIR]`: score estimator trajectories.
+"""`refrec evaluate RUN [--recording REC] [--report DIR] [--align none|se2]`: score estimator trajectories.
 
 RUN is one of
   * a directory of TUM files ``NAME.tum`` (one per estimator; ``groundtruth.tum`` is the truth,
@@ -28,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--estimators", help="comma-separated subset of estimators to score")
     parser.add_argument("--name", help="recording name in metrics.json (default: the recording folder's name)")
     parser.add_argument("--cell", type=float, default=0.25, help="heat-map cell size in metres (default 0.25)")
+    parser.add_argument("--align", choices=("none", "se2"), default="none",
+                        help="move each estimator by the 2-D rigid transform (rotation about z + "
+                             "horizontal translation) that best fits it to the truth before scoring "
+                             "(se2: e.g. PDR-only from an unknown start heading); default none")
 
 
 @dataclass(frozen=True)
@@ -85,10 +89,11 @@ def load_run(run: str | Path) -> LoadedRun:
 
 
 def evaluate_path(run: str | Path, recording: str | Path | None = None, estimators: list[str] | None = None,
-                  name: str | None = None):
-    """Library entry: (RunEvaluation, trajectories, room) for a run and an optional recording."""
+                  name: str | None = None, align: str = "none"):
+    """Library entry: (RunEvaluation, trajectories, room) for a run and an optional recording;
+    ``align`` as ``tools.evaluation.metrics.EvalConfig.align``."""
     from datasets.errors import RefrecError
-    from tools.evaluation.metrics import evaluate_run_detailed
+    from tools.evaluation.metrics import EvalConfig, evaluate_run_detailed
 
     loaded = load_run(run)
     room = loaded.room
@@ -107,7 +112,8 @@ def evaluate_path(run: str | Path, recording: str | Path | None = None, estimato
         if missing:
             raise RefrecError(f"{run}: no estimator {', '.join(missing)} (have {', '.join(sorted(trajectories))})")
         trajectories = {e: trajectories[e] for e in estimators}
-    evaluation = evaluate_run_detailed(truth, trajectories, room, name or rec_name, skip_unscorable=True)
+    evaluation = evaluate_run_detailed(truth, trajectories, room, name or rec_name, EvalConfig(align=align),
+                                       skip_unscorable=True)
     if recording is not None:
         from tools.evaluation.clock import truth_clock
 
@@ -124,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.evaluation.compare import compare_runs, format_table
 
     estimators = [e.strip() for e in args.estimators.split(",") if e.strip()] if args.estimators else None
-    evaluation, trajectories, room = evaluate_path(args.run, args.recording, estimators, args.name)
+    evaluation, trajectories, room = evaluate_path(args.run, args.recording, estimators, args.name, args.align)
     metrics = evaluation.metrics
     print(format_table(compare_runs({metrics["recording"]: metrics})), end="")
     for est, entry in metrics["estimators"].items():
@@ -133,7 +139,12 @@ def run(args: argparse.Namespace) -> int:
         nees = entry.get("nees_horizontal")
         nees_text = "" if nees is None else (f", horizontal NEES mean {nees['mean']:.2f} (2 if the covariance "
                                              f"is right), {100 * nees['inside_95']:.0f} % inside the 95 % bounds")
-        print(f"{est}: APE rmse {entry['ape_rmse_m']:.4f} m, RPE {rpe_text} m/m{nees_text}")
+        pct = entry.get("horizontal_error_pct_of_distance")
+        pct_text = "" if pct is None else f", mean horizontal error {pct:.2f} % of the distance"
+        al = entry.get("alignment")
+        al_text = "" if al is None else (f" (aligned: rotated {al['yaw_deg']:+.2f} deg, moved "
+                                         f"({al['translation_m'][0]:+.3f}, {al['translation_m'][1]:+.3f}) m)")
+        print(f"{est}: APE rmse {entry['ape_rmse_m']:.4f} m, RPE {rpe_text} m/m{pct_text}{nees_text}{al_text}")
     clock = metrics.get("truth_clock")
     if clock is not None:
         from tools.evaluation.clock import clock_warning

@@ -261,6 +261,24 @@ def _pdr_start(rec: Recording, fixes: list[PoseMeasurement], notes: list[str]) -
     return np.zeros(3), 0.0
 
 
+def held_to_imu_end(pdr_result: Any, imu_t_ns: np.ndarray) -> Trajectory:
+    """The `pdr` estimator's track: ``run_pdr``'s (the start at the first IMU sample, then one row
+    per step) with a last row at the last IMU sample when that is after the last step, position
+    held and the AHRS attitude there.  A step-based track's position after its last step is that
+    step's (the walker stands), so a waypoint tapped after the last step is scored too
+    (`refrec evaluate` scores only inside an estimate's time span)."""
+    traj = pdr_result.trajectory
+    t_end = int(imu_t_ns[-1])
+    if len(traj) == 0 or t_end <= int(traj.t_ns[-1]):
+        return traj
+    q = None
+    if traj.q_wxyz is not None:
+        q = np.vstack([traj.q_wxyz, np.asarray(pdr_result.attitude.q_wxyz, float)[-1:]])
+    return Trajectory(traj.name, np.append(np.asarray(traj.t_ns, np.int64), t_end),
+                      np.vstack([traj.p_m, traj.p_m[-1:]]), q,
+                      None if traj.cov_p is None else np.concatenate([traj.cov_p, traj.cov_p[-1:]]))
+
+
 def _first_fix_pdr(rec: Recording, fixes: list[PoseMeasurement], config: ReplayConfig) -> Any | None:
     """``run_pdr`` from the first fix (``_pdr_start``: the `pdr` estimator's own run), shared with
     the `fused` filter (``run_pdr_fused(pdr_run=...)``: its tilt check and start run), so the AHRS
@@ -510,7 +528,7 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             start_p, start_yaw = _pdr_start(rec, fixes, notes)
             # the `fused` filter's start run when it made one: the same call (``_first_fix_pdr``)
             pdr_result = pdr_first if pdr_first is not None else run_pdr(rec.imu, start_p, start_yaw, config.pdr)
-        trajectories["pdr"] = pdr_result.trajectory
+        trajectories["pdr"] = held_to_imu_end(pdr_result, rec.imu.t_ns)
         if observer is not None:
             observer.on_pdr_result(pdr_result)
     if observer is not None:

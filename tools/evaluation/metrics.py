@@ -19,8 +19,23 @@ degrees, and the total angle |Log(R_true^T R_est)| in degrees.
 Statistics of the absolute errors: p50 and p90 (numpy's default linear percentile,
 CONVENTIONS.md "Percentiles"), rmse = sqrt(mean(e^2)), max.
 
-APE RMSE: sqrt(mean |p_est - p_true|^2) over the scored pairs, no alignment (the room frame is
-absolute) -- what ``evo_ape tum GT EST --pose_relation trans_part`` prints as rmse (no ``-a``).
+APE RMSE: sqrt(mean |p_est - p_true|^2) over the scored pairs, no alignment by default (the room
+frame is absolute) -- what ``evo_ape tum GT EST --pose_relation trans_part`` prints as rmse (no
+``-a``).
+
+Alignment (``EvalConfig.align``, `refrec evaluate --align`): ``"none"`` (default) or ``"se2"``:
+each estimator is first moved by the 2-D rigid transform (a rotation about z and a horizontal
+translation; Umeyama 1991 without scale, ``pdr.waypoint_score.rigid_align_2d``) that fits its
+scored horizontal positions to the truth's in least squares, then scored again.  For a track
+whose frame is not the room's: PDR-only from an unknown start heading, a phone walk against a
+floor plan (issue 4's "after a 2-D rigid alignment").  The whole trajectory is moved (positions,
+attitudes, covariances); the entry's ``alignment`` key gives the transform.
+
+Distance-normalised error (optional key ``horizontal_error_pct_of_distance``, with an alignment
+only, so the default document keeps issue 6's shape): 100 x the mean horizontal error over the
+scored pairs / the truth's path length over them (the sum of the chords between successive
+scored truth positions; for waypoints the surveyed distance, issue 4's PDR figure).  Omitted
+when the truth does not move.
 
 RPE in metres per metre travelled: let s_k be the true path length up to scored pair k (sum of
 |p_true_{m+1} - p_true_m| over the scored pairs in time order).  For every k let j(k) be the
@@ -69,6 +84,7 @@ from datasets.records import GroundTruth, Recording, Trajectory, Waypoints
 POSITION_KEYS = ("x", "y", "z", "horizontal", "3d")
 ATTITUDE_KEYS = ("yaw", "pitch", "roll", "total")
 STAT_KEYS = ("p50", "p90", "rmse", "max")
+ALIGNMENTS = ("none", "se2")
 
 
 PREFERRED_ORDER = ("fused", "vlp", "pdr")  # estimators in reports: these first, then alphabetical
@@ -94,8 +110,11 @@ class EvalConfig:
 
     gap_factor: float = 2.0
     rpe_delta_m: float = 1.0
+    align: str = "none"  # "none" or "se2" (module docstring, "Alignment")
 
     def __post_init__(self) -> None:
+        if self.align not in ALIGNMENTS:
+            raise ConfigError(f"align must be one of {', '.join(ALIGNMENTS)}, got {self.align!r}")
         if not np.isfinite(self.gap_factor) or self.gap_factor <= 1.0:
             raise ConfigError(f"gap_factor must be > 1, got {self.gap_factor}")
         if not np.isfinite(self.rpe_delta_m) or self.rpe_delta_m <= 0.0:
@@ -148,6 +167,7 @@ class EstimatorErrors:
     err_p_m: np.ndarray  # (M, 3) signed estimate - truth, NaN in z where truth z is unknown
     err_ypr_deg: np.ndarray | None  # (M, 3) wrapped yaw, pitch, roll errors
     err_total_deg: np.ndarray | None  # (M,)
+    alignment: dict | None = None  # {"method", "yaw_deg", "translation_m"} when aligned
 
     @property
     def horizontal_m(self) -> np.ndarray:
@@ -164,6 +184,7 @@ class RunEvaluation:
     errors: dict[str, EstimatorErrors]
     truth: Truth
     skipped: dict[str, str] = field(default_factory=dict)  # estimator -> why it was not scored
+    aligned: dict[str, Trajectory] = field(default_factory=dict)  # the moved trajectories (align != "none")
 
 
 # --------------------------------------------------------------------------------------------
@@ -338,7 +359,39 @@ def associate(truth: Truth, traj: Trajectory) -> Association:
     return Association(t_q, p_true, p_est[keep], R_true, R_est, cov)
 
 
-def estimator_errors(truth: Truth, traj: Trajectory) -> EstimatorErrors:
+def transform_trajectory(traj: Trajectory, R_xy: np.ndarray, t_xy: np.ndarray) -> Trajectory:
+    """``traj`` moved by the horizontal rigid transform p -> R p + t (R 2 x 2 rotation about z):
+    positions, attitudes (R_world_from_body -> Rz R_world_from_body) and covariances."""
+    from dataclasses import replace
+
+    Rz = np.eye(3)
+    Rz[:2, :2] = np.asarray(R_xy, dtype=float)
+    p = np.asarray(traj.p_m, dtype=float) @ Rz.T
+    p[:, :2] += np.asarray(t_xy, dtype=float)
+    q = None
+    if traj.q_wxyz is not None:
+        rot = Rotation.from_matrix(Rz) * _rotations(traj.q_wxyz)
+        q = rot.as_quat()[:, [3, 0, 1, 2]]
+    cov = None if traj.cov_p is None else Rz @ np.asarray(traj.cov_p, dtype=float) @ Rz.T
+    return replace(traj, p_m=p, q_wxyz=q, cov_p=cov)
+
+
+def align_se2(truth: Truth, traj: Trajectory) -> tuple[Trajectory, dict]:
+    """(``traj`` moved by the 2-D rigid transform that best fits its scored horizontal positions
+    to the truth's, the transform as {"method", "yaw_deg", "translation_m"})."""
+    from pdr.waypoint_score import rigid_align_2d
+
+    assoc = associate(truth, traj)
+    if len(assoc.t_ns) < 2:
+        raise EvaluationError(f"estimator {traj.name!r}: needs two scored pairs to align, has {len(assoc.t_ns)}")
+    R, t = rigid_align_2d(assoc.p_est_m[:, :2], assoc.p_true_m[:, :2])
+    info = {"method": "se2", "yaw_deg": float(np.degrees(np.arctan2(R[1, 0], R[0, 0]))),
+            "translation_m": [float(t[0]), float(t[1])]}
+    return transform_trajectory(traj, R, t), info
+
+
+def estimator_errors(truth: Truth, traj: Trajectory, alignment: dict | None = None) -> EstimatorErrors:
+    """Per-pair errors of ``traj`` (already moved when ``alignment`` names the transform)."""
     assoc = associate(truth, traj)
     if len(assoc.t_ns) == 0:
         span = f"[{truth.t_ns[0] / 1e9:.3f}, {truth.t_ns[-1] / 1e9:.3f}] s"
@@ -347,7 +400,7 @@ def estimator_errors(truth: Truth, traj: Trajectory) -> EstimatorErrors:
     ypr = total = None
     if assoc.R_true is not None:
         ypr, total = attitude_errors_deg(assoc.R_true, assoc.R_est)
-    return EstimatorErrors(traj.name, assoc, err, ypr, total)
+    return EstimatorErrors(traj.name, assoc, err, ypr, total, alignment)
 
 
 def estimator_metrics(errors: EstimatorErrors, t_est_ns: np.ndarray, truth: Truth, cfg: EvalConfig) -> dict[str, Any]:
@@ -384,10 +437,25 @@ def estimator_metrics(errors: EstimatorErrors, t_est_ns: np.ndarray, truth: Trut
         rpe = rpe_m_per_m(errors.assoc.p_true_m[:, :2], errors.assoc.p_est_m[:, :2], cfg.rpe_delta_m)
     if rpe is not None:
         out["rpe_m_per_m"] = rpe
+    pct = error_pct_of_distance(errors) if errors.alignment is not None else None
+    if pct is not None:  # with an alignment only: the default document keeps issue 6's shape
+        out["horizontal_error_pct_of_distance"] = pct
     nees = horizontal_nees(errors)
     if nees is not None:
         out["nees_horizontal"] = nees
+    if errors.alignment is not None:
+        out["alignment"] = dict(errors.alignment)
     return out
+
+
+def error_pct_of_distance(errors: EstimatorErrors) -> float | None:
+    """100 x mean horizontal error / the truth's horizontal path length over the scored pairs
+    (module docstring); None when the truth does not move."""
+    p = errors.assoc.p_true_m[:, :2]
+    distance = float(np.sum(np.hypot(*np.diff(p, axis=0).T))) if len(p) > 1 else 0.0
+    if distance <= 0.0:
+        return None
+    return 100.0 * float(np.mean(errors.horizontal_m)) / distance
 
 
 def horizontal_nees(errors: EstimatorErrors, probability: float = 0.95) -> dict[str, float] | None:
@@ -438,10 +506,15 @@ def evaluate_run_detailed(recording_truth: Any, trajectories: Mapping[str, Traje
     errors: dict[str, EstimatorErrors] = {}
     entries: dict[str, Any] = {}
     skipped: dict[str, str] = {}
+    aligned: dict[str, Trajectory] = {}
     for name in estimator_order(trajectories):
         traj = trajectories[name]
         try:
-            err = estimator_errors(truth, traj)
+            info = None
+            if cfg.align == "se2":
+                traj, info = align_se2(truth, traj)
+                aligned[name] = traj
+            err = estimator_errors(truth, traj, info)
             entry = estimator_metrics(err, np.asarray(traj.t_ns, dtype=np.int64), truth, cfg)
         except EvaluationError as exc:
             if not skip_unscorable:
@@ -453,7 +526,7 @@ def evaluate_run_detailed(recording_truth: Any, trajectories: Mapping[str, Traje
         raise EvaluationError("no estimator could be scored: " + "; ".join(skipped.values()))
     metrics = {"recording": str(recording_name), "estimators": entries}
     check_finite(metrics)
-    return RunEvaluation(metrics, errors, truth, skipped)
+    return RunEvaluation(metrics, errors, truth, skipped, {k: v for k, v in aligned.items() if k in errors})
 
 
 def evaluate_run(recording_truth: Any, trajectories: Mapping[str, Trajectory], room: Any = None,

@@ -233,7 +233,9 @@ def write_evaluation(out_dir: str | Path, evaluation, trajectories: Mapping[str,
     written["tum/groundtruth"] = write_truth_tum(tum_dir / TRUTH_TUM, evaluation.truth)
     for name in sorted(trajectories):
         written[f"tum/{name}"] = write_tum(tum_dir / f"{safe_stem(name)}.tum", trajectories[name])
-    plots = write_plots(out, evaluation.truth, trajectories, evaluation.errors, room, cell_m)
+    # the plots draw what was scored: an aligned estimator where it was moved (tum/ keeps the run's own)
+    drawn = {name: evaluation.aligned.get(name, traj) for name, traj in trajectories.items()}
+    plots = write_plots(out, evaluation.truth, drawn, evaluation.errors, room, cell_m)
     written.update({f"plot/{k}": v for k, v in plots.items()})
     written["report"] = write_report(evaluation.metrics, plots, out, skipped=evaluation.skipped)
     return written
