@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,3 +128,29 @@ def test_replay_pdr_track_holds_its_last_step_to_the_imu_end():
     assert held_to_imu_end(run, t) is run.trajectory  # the IMU ends at the last step: unchanged
     wp = Waypoints(np.array([0, 4 * NS], dtype=np.int64), np.array([[0.0, 0, np.nan], [1.5, 0, np.nan]]))
     assert evaluate_run_detailed(wp, {"pdr": held}).metrics["estimators"]["pdr"]["count"] == 2
+
+
+TRACE = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "indoor-location-competition-20"
+         / "site1" / "F4" / "path_data_files" / "5ddb653f9191710006b575a7.txt")
+
+
+def test_real_phone_walk_through_the_cli(tmp_path, capsys):
+    """README "The same walks through the CLI", one trace: import, replay pdr, evaluate --align se2."""
+    if not TRACE.is_file():
+        pytest.skip(f"../shared/data not present: {TRACE} is missing")
+    from tools.cli import main
+
+    walk, pendulum = tmp_path / "walk", tmp_path / "pendulum.json"
+    pendulum.write_text('{"pdr": {"length": {"model": "inverted-pendulum", "pendulum_k": 0.994, '
+                        '"leg_length_m": 0.9}, "heading_delay_s": 0.4}}')
+    assert main(["import", "indoor-competition", str(TRACE), "--out", str(walk)]) == 0
+    got = {}
+    for name, extra in (("default", []), ("pendulum", ["--config", str(pendulum)])):
+        run, report = tmp_path / f"run_{name}", tmp_path / f"report_{name}"
+        assert main(["replay", str(walk), "--estimators", "pdr", "--tum-dir", str(run)] + extra) == 0
+        assert main(["evaluate", str(run), "--recording", str(walk), "--align", "se2", "--report", str(report)]) == 0
+        entry = json.loads((report / "metrics.json").read_text())["estimators"]["pdr"]
+        assert entry["count"] == 7  # 8 waypoints, the first tapped before the IMU's first sample
+        got[name] = round(entry["horizontal_error_pct_of_distance"], 2)
+    capsys.readouterr()
+    assert got == {"default": 3.73, "pendulum": 2.40}
