@@ -154,3 +154,19 @@ def test_real_phone_walk_through_the_cli(tmp_path, capsys):
         got[name] = round(entry["horizontal_error_pct_of_distance"], 2)
     capsys.readouterr()
     assert got == {"default": 3.73, "pendulum": 2.40}
+
+
+def test_sweep_metric_is_evaluates_aligned_percentage():
+    """`refrec sweep --metric se2_error_pct_of_distance` scores what `refrec evaluate --align se2`
+    reports as horizontal_error_pct_of_distance."""
+    from tools.evaluation.metrics import truth_from
+    from tools.sweep import score_trajectory
+
+    gt = _truth()
+    est = _moved(gt, 25.0, (3.0, 1.0))
+    start = est.p_m[0]
+    long = Trajectory("pdr", est.t_ns, start + 1.03 * (est.p_m - start), est.q_wxyz)
+    entry = evaluate_run_detailed(gt, {"pdr": long}, config=EvalConfig(align="se2")).metrics["estimators"]["pdr"]
+    got = score_trajectory(truth_from(gt), long, "se2_error_pct_of_distance")
+    assert got == pytest.approx(entry["horizontal_error_pct_of_distance"], rel=1e-12)
+    assert got > 0.5  # the 3 % scale error is not aligned away

@@ -8,9 +8,11 @@ fastest).  Every point is built and validated (``ReplayConfig.from_dict`` over
 
 Each (configuration, recording) pair is one ``tools.pipeline.replay`` with only the scored
 estimator, scored against the recording's truth (ground truth, else waypoints0) by
-``tools.evaluation.metrics``: the metric is the p50 / p90 / RMSE of the horizontal error or the
-p90 of the absolute yaw error, the same numbers ``refrec evaluate`` reports
-(``position_m.horizontal`` and ``attitude_deg.yaw``).  A replay or a score that raises a
+``tools.evaluation.metrics``: the metric is the p50 / p90 / RMSE of the horizontal error, the
+p90 of the absolute yaw error, or the mean horizontal error after a 2-D rigid alignment as a
+percentage of the truth's distance, the same numbers ``refrec evaluate`` reports
+(``position_m.horizontal``, ``attitude_deg.yaw``, and with ``--align se2``
+``horizontal_error_pct_of_distance``: PDR-only on phone walks against surveyed waypoints).  A replay or a score that raises a
 RefrecError is a failure of that pair (its message kept), not of the sweep.
 
 Choice: the grid point with the lowest mean metric over the tune recordings; a point that
@@ -41,6 +43,9 @@ METRICS = {
     "horizontal_p50_m": ("horizontal", "p50", "m"),
     "horizontal_rmse_m": ("horizontal", "rmse", "m"),
     "yaw_p90_deg": ("yaw", "p90", "deg"),
+    # mean horizontal error after the 2-D rigid alignment, % of the truth's distance (`refrec
+    # evaluate --align se2`'s horizontal_error_pct_of_distance: issue 4's phone-walk figure)
+    "se2_error_pct_of_distance": ("se2_pct", "mean", "%"),
 }
 
 
@@ -128,9 +133,16 @@ def describe_point(point: Mapping[str, Any]) -> str:
 def score_trajectory(truth: Any, traj: Any, metric: str) -> float:
     """``metric`` (a METRICS name) of ``traj`` against ``truth`` (tools.evaluation.metrics.Truth):
     the statistic of ``error_stats`` over the scored pairs, as ``refrec evaluate`` computes it."""
-    from tools.evaluation.metrics import EvaluationError, error_stats, estimator_errors
+    from tools.evaluation.metrics import (EvaluationError, align_se2, error_pct_of_distance, error_stats,
+                                          estimator_errors)
 
     quantity, stat, _ = METRICS[metric]
+    if quantity == "se2_pct":
+        moved, info = align_se2(truth, traj)
+        pct = error_pct_of_distance(estimator_errors(truth, moved, info))
+        if pct is None:
+            raise EvaluationError(f"the truth does not move while {traj.name!r} is scored: no distance for {metric}")
+        return pct
     err = estimator_errors(truth, traj)
     if quantity == "horizontal":
         values = err.horizontal_m
