@@ -58,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="what propagates the fused filter: handheld = PDR steps (default), handheld-imu = "
                       "strapdown ESKF, cart = ESKF for the OB_GINS_VLP cart (as `refrec replay --motion`)")
     run_.add_argument("--vlp-hop", type=int, default=10, help="frames between VLP solves (default 10, the replay's)")
+    run_.add_argument("--max-imu-bridge", type=float, default=1.0, metavar="S",
+                      help="bridge IMU holes up to S seconds (the filter is kept, its covariance grows; "
+                      "docs/live.md \"IMU holes\"); longer holes reset the filter (default 1, 0: never bridge)")
     run_.add_argument("--output-delay", type=float, default=0.0, metavar="S",
                       help="handheld: publish the pose of S seconds ago, interpolated like the offline replay "
                       "(default 0: the newest pose; 1.5 with --live-walk-model is nearly the replay's accuracy, "
@@ -92,7 +95,8 @@ def _session_config(args):
     pdr_live = replace(base.pdr_live, output_delay_s=args.output_delay,
                        live_switches=LIVE_PORTED if args.live_walk_model else base.pdr_live.live_switches)
     # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
-    return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode),
+    return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
+                                                               max_imu_bridge_s=args.max_imu_bridge),
                    camera=CameraConfig(timestamps=args.timestamps), pdr_live=pdr_live,
                    runner=replace(base.runner, keep_estimates=bool(args.tum)))
 

@@ -15,6 +15,7 @@ from datasets.records import PoseMeasurement
 from tools.live.pdr_state import PdrState
 
 FIX, STEP = 0, 1  # at equal instants a fix goes first (run_pdr_fused: fixes with t_fix <= t_step)
+HOLE = 2  # a bridged IMU hole (``tools.live.pdr_state.apply_hole``), at the last sample before it
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,20 @@ class FixEntry:
     unsplit: bool = False  # committed before its step was final (``max_pending_fixes``): not split
 
 
+@dataclass(frozen=True)
+class HoleEntry:
+    """A bridged IMU hole: ``t_ns`` the last sample before it (or the checkpoint, if later),
+    ``hole_ns`` its length (the interval between the samples around it), the walk predicted over
+    it and the turn-rate bound of its inflation (``tools.live.pdr_state.apply_hole``)."""
+
+    t_ns: int
+    hole_ns: int
+    length_m: float = 0.0  # the walk predicted over it (``apply_hole``; 0: standing)
+    heading_rad: float = 0.0  # its heading, room frame (the last step's)
+    turn_bound_rad_s: float = 0.0  # the inflation's w (``tools.live.pdr_state.hole_turn_bound_rad_s``)
+    unsplit: bool = True  # (``split_steps``: never split; ``_commit``: never holds a commit back)
+
+
 def qz_times(angle: float, q_wxyz: np.ndarray) -> np.ndarray:
     """q_z(angle) (x) q: a rotation about world z composed with q (Hamilton product, Sola (2017)
     eq. 12, with q_z = (cos a/2, 0, 0, sin a/2)): the quaternion of Rz(angle) R(q), without
@@ -60,12 +75,14 @@ def qz_times(angle: float, q_wxyz: np.ndarray) -> np.ndarray:
     return np.array([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w])
 
 
-def events_in_order(fixes, steps) -> list[tuple[int, int, Any]]:
-    """(t_ns, kind, item) of the pending fixes (``FixEntry``) and the final and provisional steps
-    (``LiveStep``), in the order ``run_pdr_fused`` applies them (a fix at or before a step's
-    instant goes first; fixes at one instant in arrival order)."""
+def events_in_order(fixes, steps, holes=()) -> list[tuple[int, int, Any]]:
+    """(t_ns, kind, item) of the pending fixes (``FixEntry``), the final and provisional steps
+    (``LiveStep``) and the bridged holes (``HoleEntry``), in the order ``run_pdr_fused`` applies
+    them (a fix at or before a step's instant goes first; fixes at one instant in arrival order;
+    a hole after the fixes and the step at its instant)."""
     events = [(e.t_ns, FIX, e) for e in fixes]
     events += [(st.t_ns, STEP, st) for st in steps]
+    events += [(h.t_ns, HOLE, h) for h in holes]
     events.sort(key=lambda ev: (ev[0], ev[1], ev[2].seq if ev[1] == FIX else 0))
     return events
 
@@ -87,6 +104,8 @@ def same_event(done: DoneEvent, kind: int, item: Any, split_by: LiveStep | None)
     the same next step (``same_step``; split off: None); steps: ``same_step``."""
     if done.kind != kind:
         return False
+    if kind == HOLE:
+        return done.item is item
     if kind == FIX:
         return done.item is item and same_step(done.split_by, split_by)
     return same_step(done.item, item)
@@ -120,3 +139,18 @@ def split_steps(events: list[tuple[int, int, Any]], last_committed: LiveStep | N
         elif not item.unsplit:
             out[j] = nxt
     return out
+
+
+def walk_over_hole(steps, t0_ns: int, hole_ns: int, max_step_interval_s: float) -> tuple[float, float]:
+    """(length, room heading) of the walk predicted over a bridged IMU hole of ``hole_ns`` after
+    the sample ``t0_ns`` (``tools.live.pdr_state.apply_hole``): the newest of ``steps``
+    (``LiveStep``) with a peak at or before ``t0_ns`` at its speed, length x hole / its period,
+    along its heading; (0, 0) when there is none within ``max_step_interval_s`` (the walker stood)."""
+    before = [st for st in steps if st.t_ns <= t0_ns]
+    if not before:
+        return 0.0, 0.0
+    last = max(before, key=lambda st: st.t_ns)
+    period = last.t_ns - last.start_t_ns
+    if t0_ns - last.t_ns > max_step_interval_s * 1e9 or period <= 0:
+        return 0.0, 0.0
+    return float(last.length_m) * hole_ns / period, float(last.heading_rad)

@@ -43,9 +43,16 @@ pure function there to call).
 Start and IMU holes: the filter starts at the newest fix received once the AHRS has its tilt
 (``run_pdr_fused``'s start: x = [fix xy, 0, 1], the fix yaw as the heading at the AHRS's first
 sample, shifted by the heading error at the fix's instant when it exceeds 5 deg as in
-``fusion.pdr_filter.start_pdr``); an IMU hole longer than ``TrackerConfig.max_imu_gap_s`` drops the filter and the IMU
-buffer, and it starts again like that from the next fix after the hole.  Meanwhile the estimates
-are the VLP fixes themselves (runner).  Frame holes restart the VLP window (``VlpFeed``).
+``fusion.pdr_filter.start_pdr``).  An IMU hole (two samples more than ``TrackerConfig.max_imu_gap_s``
+apart) of at most ``TrackerConfig.max_imu_bridge_s`` (default 1 s) is BRIDGED (``_bridge``,
+docs/live.md "IMU holes"): the filter is kept; the detector's buffer gets samples over the hole
+(specific force linear between the samples around it, gyro linear too -- the rate held, as the
+offline AHRS's one long step -- or zero with ``imu_bridge_gyro="zero"``); a peak inside the hole
+is not a step; a HOLE event at the sample before it predicts the walk over it (the last step's
+speed) and inflates the covariance (``tools.live.pdr_state.apply_hole``).  A longer hole drops the
+filter and the IMU buffer, and it starts again like that from the next fix after the hole.
+Meanwhile the estimates are the VLP fixes themselves (runner).  Frame holes restart the VLP
+window (``VlpFeed``).
 
 Gravity prior (``VlpConfig.gravity_sigma_rad``, the tracker's joint VLP): before each frame the
 VLP gets the up vector and window rotation of ``OnlinePdr.attitude_at`` at the replay's
@@ -74,9 +81,10 @@ from tools.live.gravity import GravityFeed
 from tools.live.pdr_live_config import MAX_OUTPUT_DELAY_S, PdrLiveConfig  # noqa: F401 (re-exported)
 from tools.live.pdr_output import AttitudeHistory, KnotHistory, interpolate_knots, quat_to_matrix
 from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
-                                  apply_fix, apply_step, live_filter_config, rot_z, split_at_fix, start_state)
-from tools.live.pdr_events import (FIX, STEP, OUTCOME_COUNT, DoneEvent, FixEntry, LiveStep, events_in_order,
-                                   qz_times, same_event, split_steps)
+                                  apply_fix, apply_hole, apply_step, hole_fill, hole_turn_bound_rad_s,
+                                  live_filter_config, rot_z, split_at_fix, start_state)
+from tools.live.pdr_events import (FIX, HOLE, STEP, OUTCOME_COUNT, DoneEvent, FixEntry, HoleEntry, LiveStep,
+                                   events_in_order, qz_times, same_event, split_steps, walk_over_hole)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
 
 
@@ -130,6 +138,10 @@ class PdrLiveTracker:
                                  camera.rate_hz, self.config.max_frame_gap_periods)
         self._events: list[TrackerEvent] = []
         self._prev_t: int | None = None
+        self._prev_sample: tuple[np.ndarray, np.ndarray] | None = None  # (gyro, accel) at _prev_t
+        self._dt_ns: deque[int] = deque(maxlen=64)  # recent sample intervals (a bridged hole's fill rate)
+        self._holes: list[HoleEntry] = []  # bridged holes after the checkpoint
+        self._hole_spans: deque[tuple[int, int]] = deque(maxlen=64)  # (last sample before, first after)
         self._restart_t: int | None = None  # first IMU sample after the last hole (None: start-up)
         self._waiting: deque[tuple[PoseMeasurement, int | None]] = deque()  # fixes before the start
         self._last_fix: PoseMeasurement | None = None
@@ -167,7 +179,8 @@ class PdrLiveTracker:
         self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0, "fixes_dropped": 0,
                        "fixes_late": 0, "fixes_accepted": 0, "fixes_gated": 0, "fixes_reanchored": 0,
                        "fixes_tilt_rejected": 0, "fixes_unsplit": 0,
-                       "steps_final": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0,
+                       "steps_final": 0, "imu_gaps": 0, "imu_bridged": 0, "imu_fill_samples": 0,
+                       "steps_in_holes": 0, "frame_gaps": 0, "filter_inits": 0,
                        "output_interpolated": 0, "output_extrapolated": 0}
 
     def _new_still(self):
@@ -277,13 +290,19 @@ class PdrLiveTracker:
         t_ns = int(t_ns)
         self.counts["imu"] += 1
         self.poll()
-        if self._prev_t is not None and t_ns - self._prev_t > self.config.max_imu_gap_s * 1e9:
+        hole = None if self._prev_t is None else t_ns - self._prev_t
+        if hole is not None and hole > self.config.max_imu_gap_s * 1e9 and self.config.bridges(hole):
+            self._bridge(t_ns, np.asarray(gyro_rad_s, dtype=float), np.asarray(accel_m_s2, dtype=float))
+        elif hole is not None and hole > self.config.max_imu_gap_s * 1e9:
             self.counts["imu_gaps"] += 1
-            self._events.append(TrackerEvent("imu_gap", t_ns, t_ns - self._prev_t))
+            self._events.append(TrackerEvent("imu_gap", t_ns, hole))
             self._reset(t_ns)
-        elif self._prev_t is not None and t_ns <= self._prev_t:
+        elif hole is not None and hole <= 0:
             return None  # out of order or repeated: the buffer needs increasing time
+        elif hole is not None:
+            self._dt_ns.append(hole)
         self._prev_t = t_ns
+        self._prev_sample = (np.asarray(gyro_rad_s, dtype=float), np.asarray(accel_m_s2, dtype=float))
         self._pdr.push(t_ns, gyro_rad_s, accel_m_s2)
         self._since_update += 1
         if self._ck is None:
@@ -310,6 +329,47 @@ class PdrLiveTracker:
         self.counts["fixes_dropped"] += 1
         self._events.append(TrackerEvent("fix_dropped", int(fix.t_ns), fix, frame_t_ns))
 
+    def _bridge(self, t_ns: int, gyro: np.ndarray, accel: np.ndarray) -> None:
+        """An IMU hole of at most ``max_imu_bridge_s`` before the sample ``t_ns`` (docs/live.md "IMU
+        holes"): the filter is kept.  The step detector's buffer gets samples at the recent rate
+        (``detector_rate_hz``, else the median of the last 64 intervals) over the hole -- specific
+        force linear between the samples around it (monotone: no peak of its own, but the
+        low-pass can put one inside), gyro linear too (``imu_bridge_gyro`` "interpolate": the
+        rate held, as the offline AHRS's one trapezoid step over the hole) or zero (the AHRS holds
+        its attitude) -- so the detector's filters and the AHRS chunks stay on an even grid;
+        steps with a peak inside the hole are dropped (``_update``: none is invented), and a HOLE
+        event at the sample before it (replayed in order with the fixes and steps) predicts the
+        walk over it and inflates the covariance (``apply_hole``)."""
+        t0, (g0, a0) = int(self._prev_t), self._prev_sample
+        hole = t_ns - t0
+        self.counts["imu_bridged"] += 1
+        self._events.append(TrackerEvent("imu_bridge", t_ns, hole))
+        rate_hz = self.live.detector_rate_hz
+        dt = int(round(1e9 / rate_hz)) if rate_hz else (int(np.median(self._dt_ns)) if self._dt_ns else hole)
+        fill = hole_fill(t0, g0, a0, t_ns, gyro, accel, dt, self.config.imu_bridge_gyro)
+        for t, g, a in fill:
+            self._pdr.push(t, g, a)
+        self.counts["imu_fill_samples"] += len(fill)
+        self._hole_spans.append((t0, t_ns))
+        if self._ck is not None:
+            length, heading = self._walk_over(t0, hole)
+            self._holes.append(HoleEntry(max(t0, int(self._ck.t_ns)), hole, length, heading,
+                                         hole_turn_bound_rad_s(self.config.imu_bridge_gyro)))
+            self._dirty = True
+
+    def _walk_over(self, t0: int, hole_ns: int) -> tuple[float, float]:
+        """``pdr_events.walk_over_hole`` of the steps detected so far; (0, 0) while the stop
+        model finds the phone still."""
+        if self._still_now:
+            return 0.0, 0.0
+        steps = self._steps + self._provisional + list(self._raw)
+        if self._last_committed_step is not None:
+            steps.append(self._last_committed_step)
+        return walk_over_hole(steps, t0, hole_ns, self.pdr_config.steps.max_step_interval_s)
+
+    def _in_hole(self, t_ns: int) -> bool:
+        return any(a < t_ns < b for a, b in self._hole_spans)
+
     def _reset(self, t_ns: int) -> None:
         """Drop the filter and the IMU buffer (an IMU hole): start again from the next fix."""
         self._pdr = self._new_pdr()
@@ -319,6 +379,8 @@ class PdrLiveTracker:
             self._drop(e.fix, e.frame_t_ns)
         self._ck = self._head = self._setup = self._head_step = self._last_committed_step = None
         self._fixes, self._steps, self._provisional, self._unannounced, self._cache = [], [], [], [], []
+        self._holes = []
+        self._hole_spans.clear()
         self._committed.clear()
         self._knots.clear()
         self._att.clear()
@@ -387,6 +449,10 @@ class PdrLiveTracker:
         yaw0 = self._setup.yaw0_rad
         rows = [LiveStep(int(t), int(s), float(L), float(h) + yaw0, bool(f))
                 for t, s, L, h, f in zip(steps.t_ns, steps.start_t_ns, steps.length_m, steps.heading_rad, steps.final)]
+        if self._hole_spans:  # a peak inside a bridged hole is the fill's, not a step (_bridge)
+            kept = [r for r in rows if not self._in_hole(r.t_ns)]
+            self.counts["steps_in_holes"] += sum(r.final for r in rows) - sum(r.final for r in kept)
+            rows = kept
         horizon = self._pdr.final_horizon_t_ns()
         if self._still is not None:
             horizon = self._stop_aware(rows, horizon)
@@ -465,7 +531,7 @@ class PdrLiveTracker:
         return max(self._last_result_t if self._last_result_t is not None else -(2**62), ref - delay)
 
     def _events_after_checkpoint(self) -> list[tuple[int, int, Any]]:
-        return events_in_order(self._fixes, self._steps + self._provisional)
+        return events_in_order(self._fixes, self._steps + self._provisional, self._holes)
 
     def _replay(self) -> None:
         """The head: the checkpoint + the events after it, re-applied from the first one that
@@ -481,6 +547,9 @@ class PdrLiveTracker:
             if kind == FIX:
                 state = split_at_fix(state, item.t_ns, nxt, self._setup)
                 state, outcome, _ = apply_fix(state, item.fix, self._setup, item.R_ahrs)
+            elif kind == HOLE:
+                state, outcome = apply_hole(state, item.t_ns, item.hole_ns * 1e-9, self._setup, item.length_m,
+                                            item.heading_rad, item.turn_bound_rad_s), None
             else:
                 state, outcome = apply_step(state, item.t_ns, item.length_m, item.heading_rad, self._setup), None
             cache.append(DoneEvent(kind, item, state, outcome, nxt))
@@ -517,7 +586,7 @@ class PdrLiveTracker:
                 self.counts[OUTCOME_COUNT[done.outcome]] += 1
                 if done.outcome == "accepted":
                     self._z_committed.append(float(done.item.fix.p_m[2]))
-            else:
+            elif done.kind == STEP:
                 self._committed.append((done.item.t_ns, done.state.x.copy()))
                 self._last_committed_step = done.item
         self._head_version += 1
@@ -525,9 +594,14 @@ class PdrLiveTracker:
         self._ck = replace(state, t_ns=max(state.t_ns, int(horizon_ns)))
         done_fixes = {id(d.item) for d in self._cache[:n] if d.kind == FIX}
         done_steps = {id(d.item) for d in self._cache[:n] if d.kind == STEP}
+        done_holes = {id(d.item) for d in self._cache[:n] if d.kind == HOLE}
         del self._cache[:n]
         self._fixes = [e for e in self._fixes if id(e) not in done_fixes]
         self._steps = [st for st in self._steps if id(st) not in done_steps]
+        self._holes = [h for h in self._holes if id(h) not in done_holes]
+        lo = self._pdr.oldest_t_ns
+        while self._hole_spans and lo is not None and self._hole_spans[0][1] < lo:
+            self._hole_spans.popleft()  # out of the detector's buffer
         self._prune_stop_history()
 
     def _estimate(self, t_ns: int, count: bool = True) -> Estimate | None:

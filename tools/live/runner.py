@@ -432,6 +432,9 @@ class LiveRunner:
                 if arrival is not None:
                     name = "frame_to_fused" if ev.kind == "fix_fused" else "frame_to_output"
                     self.latency.add(name, (time.monotonic_ns() - arrival) * 1e-6)
+            elif ev.kind in ("imu_gap", "imu_bridge"):  # one topic; bridged: the filter was kept
+                self.pump.call("on_message", "/live/imu_gap", int(ev.t_ns),
+                               {"kind": "imu_gap", "value": ev.payload, "bridged": ev.kind == "imu_bridge"})
             else:
                 self.pump.call("on_message", f"/live/{ev.kind}", int(ev.t_ns),
                                {"kind": ev.kind, "value": ev.payload if np.isscalar(ev.payload) else None})

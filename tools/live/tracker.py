@@ -17,7 +17,13 @@ whatever the moment it is handed in).  Start-up is ``run_fused``'s too: the firs
 the accelerometer mean over ``init.gravity_window_s`` give ``fusion.eskf.initial_state``.
 
 Stream holes (CONVENTIONS/RECORDING: gaps are data):
-- IMU hole longer than ``max_imu_gap_s``: nothing is propagated across it; the filter is
+- IMU hole (two samples more than ``max_imu_gap_s`` apart) of at most ``max_imu_bridge_s``:
+  bridged (counted ``imu_bridged``, event "imu_bridge"): the filter is kept and its next step
+  spans the hole with the sample after it (``imu_input`` "mean": the mean of the two around it),
+  its process noise over the real dt -- what ``fusion.run.run_fused`` does with any hole, so
+  live and replay agree; the AHRS of the gravity prior integrates the hole in one step, as
+  ``pdr.tracker.ahrs_attitude`` does.
+- longer IMU hole: nothing is propagated across it; the filter is
   dropped and re-initialised like at start-up (newest fix + fresh gravity window) once the
   IMU is back.  Meanwhile estimates are the VLP fixes themselves (``Estimate.name == "vlp"``).
 - frame hole longer than ``max_frame_gap_periods`` frame periods: the VLP window restarts (a
@@ -42,6 +48,8 @@ from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
 
 
 VLP_MODES = ("sync", "thread", "process")
+IMU_BRIDGE_GYRO = ("zero", "interpolate")
+MAX_IMU_BRIDGE_S = 5.0  # TrackerConfig.max_imu_bridge_s at most (a bridged hole is filled in the PDR buffer)
 
 
 @dataclass(frozen=True)
@@ -65,7 +73,8 @@ class Estimate:
 class TrackerEvent:
     """``kind``: "vlp" (payload VlpResult), "fix_fused" (payload PoseMeasurement, fused into
     the filter), "fix_output" (payload PoseMeasurement: a delayed output, ``PdrLiveConfig.
-    output_delay_s``, reached the fix's instant), "filter_init", "imu_gap", "frame_gap" (payload:
+    output_delay_s``, reached the fix's instant), "filter_init", "imu_gap" (a hole that reset the
+    filter), "imu_bridge" (a hole bridged, ``TrackerConfig.max_imu_bridge_s``), "frame_gap" (payload:
     gap in ns), "fix_dropped".
     ``frame_t_ns`` is the frame whose arrival started the chain (for latency), when known."""
 
@@ -113,6 +122,15 @@ class TrackerConfig:
     vlp_hop: int = 10
     vlp_mode: str = "thread"  # "sync" | "thread" | "process" (tools.live.vlp_stage)
     max_imu_gap_s: float = 0.1
+    # IMU holes longer than max_imu_gap_s but at most this long are bridged (the filter is kept,
+    # docs/live.md "IMU holes"); longer ones reset the filter.  0 (or <= max_imu_gap_s): never bridge.
+    max_imu_bridge_s: float = 1.0
+    # handheld: the gyro of the samples filled into the step detector's buffer over a bridged hole:
+    # "interpolate" (default: linear between the samples around it, i.e. the rate held, as the
+    # offline AHRS's one long trapezoid step; on real walks its turn error over a 0.3 s / 0.8 s
+    # hole is p90 3.7 / 17.6 deg against 13.0 / 35.6 deg for "zero", out/s12/imuholes/
+    # hole_turn_real.py) or "zero" (the AHRS holds its attitude)
+    imu_bridge_gyro: str = "interpolate"
     max_frame_gap_periods: float = 2.5
     max_pending_fixes: int = 64  # fixes waiting for the IMU; older ones are dropped (counted)
 
@@ -125,6 +143,15 @@ class TrackerConfig:
             raise ConfigError("TrackerConfig needs max_imu_gap_s > 0 and max_frame_gap_periods > 1")
         if self.max_pending_fixes < 1:
             raise ConfigError(f"max_pending_fixes must be >= 1, got {self.max_pending_fixes}")
+        if not (np.isfinite(self.max_imu_bridge_s) and 0 <= self.max_imu_bridge_s <= MAX_IMU_BRIDGE_S):
+            raise ConfigError(f"max_imu_bridge_s must lie in [0, {MAX_IMU_BRIDGE_S:g}] s, got {self.max_imu_bridge_s!r}")
+        if self.imu_bridge_gyro not in IMU_BRIDGE_GYRO:
+            raise ConfigError(f"imu_bridge_gyro must be one of {IMU_BRIDGE_GYRO}, got {self.imu_bridge_gyro!r}")
+
+    def bridges(self, hole_ns: int) -> bool:
+        """Is an IMU hole of ``hole_ns`` (the interval between two samples) bridged?  (Only holes,
+        i.e. longer than ``max_imu_gap_s``, are asked about.)"""
+        return hole_ns <= self.max_imu_bridge_s * 1e9
 
 
 class VlpFeed:
@@ -215,7 +242,7 @@ class PipelineTracker:
         self._last_fix: PoseMeasurement | None = None
         self._events: list[TrackerEvent] = []
         self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0,
-                       "fixes_dropped": 0, "imu_gaps": 0, "frame_gaps": 0, "filter_inits": 0}
+                       "fixes_dropped": 0, "imu_gaps": 0, "imu_bridged": 0, "frame_gaps": 0, "filter_inits": 0}
 
     # -- protocol ------------------------------------------------------------------------------
     def drain_events(self) -> list[TrackerEvent]:
@@ -275,10 +302,15 @@ class PipelineTracker:
         accel = np.asarray(accel_m_s2, dtype=float)
         self.counts["imu"] += 1
         self.poll()
-        if self._prev is not None and t_ns - self._prev[0] > self.config.max_imu_gap_s * 1e9:
+        hole = None if self._prev is None else t_ns - self._prev[0]
+        if hole is not None and hole > self.config.max_imu_gap_s * 1e9 and self.config.bridges(hole):
+            # Bridge it (module docstring): the ESKF's next step spans the hole, as offline.
+            self.counts["imu_bridged"] += 1
+            self._events.append(TrackerEvent("imu_bridge", t_ns, hole))
+        elif hole is not None and hole > self.config.max_imu_gap_s * 1e9:
             # Propagate nothing across the hole: drop the filter, start again when the IMU is back.
             self.counts["imu_gaps"] += 1
-            self._events.append(TrackerEvent("imu_gap", t_ns, t_ns - self._prev[0]))
+            self._events.append(TrackerEvent("imu_gap", t_ns, hole))
             self._eskf = None
             self._window.clear()
             self._ahrs = self._new_ahrs()  # as the handheld tracker: a fresh tilt after the hole
