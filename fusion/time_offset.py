@@ -87,24 +87,38 @@ HEADING_GRID_S = tuple(float(x) for x in np.round(np.arange(-1.5, 1.5001, 0.02),
 
 
 @dataclass(frozen=True)
-class HeadingClock:
-    """``offset_s``: a track row stamped t describes t + offset_s on the IMU clock; ``rms_deg``
-    the heading residual there, ``cost_deg`` per grid point, ``n_chords`` the chords used."""
+class ClockFit:
+    """A truth's clock against the IMU's: a row stamped t describes t + ``offset_s`` on the IMU
+    clock.  ``rms`` is the residual there (deg for ``heading_time_offset``, deg/s for
+    ``rate_time_offset``), ``cost`` the same per grid point, ``n_intervals`` the intervals used."""
 
     offset_s: float
-    rms_deg: float
+    rms: float
     grid_s: tuple[float, ...]
-    cost_deg: tuple[float, ...]
-    n_chords: int
+    cost: tuple[float, ...]
+    n_intervals: int
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
     return np.angle(np.exp(1j * np.asarray(a, dtype=float)))
 
 
+def _checked_grid(grid_s: Sequence[float], who: str) -> np.ndarray:
+    grid = np.asarray(tuple(grid_s), dtype=float)
+    if grid.size == 0 or not np.all(np.isfinite(grid)):
+        raise ConfigError(f"{who}: the grid must be finite and non-empty, got {tuple(grid_s)}")
+    return grid
+
+
+def _best(grid: np.ndarray, cost: list[float], n: int) -> ClockFit:
+    i = int(np.argmin(cost))
+    return ClockFit(offset_s=float(grid[i]), rms=cost[i], grid_s=tuple(float(g) for g in grid),
+                    cost=tuple(cost), n_intervals=int(n))
+
+
 def heading_time_offset(t_ns: np.ndarray, yaw_rate_rad_s: np.ndarray, track_t_ns: np.ndarray,
                         track_xy_m: np.ndarray, *, grid_s: Sequence[float] = HEADING_GRID_S,
-                        min_chord_m: float = 0.05) -> HeadingClock:
+                        min_chord_m: float = 0.05) -> ClockFit:
     """The time offset of a position track (e.g. a ground truth at 1 Hz) against the IMU clock,
     from where its turns happen: no position error of any estimator enters.
 
@@ -131,9 +145,7 @@ def heading_time_offset(t_ns: np.ndarray, yaw_rate_rad_s: np.ndarray, track_t_ns
     if len(t) < 2 or len(t) != len(w) or len(tt) != len(p) or len(tt) < 3:
         raise ConfigError("heading_time_offset needs >= 2 IMU samples with one rate each and "
                           ">= 3 track rows with one position each")
-    grid = np.asarray(tuple(grid_s), dtype=float)
-    if grid.size == 0 or not np.all(np.isfinite(grid)):
-        raise ConfigError(f"heading_time_offset: the grid must be finite and non-empty, got {tuple(grid_s)}")
+    grid = _checked_grid(grid_s, "heading_time_offset")
     yaw = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t))])
     yaw_area = np.concatenate([[0.0], np.cumsum(0.5 * (yaw[1:] + yaw[:-1]) * np.diff(t))])
     dp = np.diff(p, axis=0)
@@ -153,21 +165,19 @@ def heading_time_offset(t_ns: np.ndarray, yaw_rate_rad_s: np.ndarray, track_t_ns
         r = _wrap(r - np.angle(np.mean(np.exp(1j * r))))  # around the circular mean
         coef, *_ = np.linalg.lstsq(design, r, rcond=None)
         cost.append(float(np.degrees(np.sqrt(np.mean(_wrap(r - design @ coef) ** 2)))))
-    i = int(np.argmin(cost))
-    return HeadingClock(offset_s=float(grid[i]), rms_deg=cost[i], grid_s=tuple(float(g) for g in grid),
-                        cost_deg=tuple(cost), n_chords=int(use.sum()))
+    return _best(grid, cost, use.sum())
 
 
 def rate_time_offset(t_ns: np.ndarray, gyro_rad_s: np.ndarray, truth_t_ns: np.ndarray,
                      truth_q_wxyz: np.ndarray, *, grid_s: Sequence[float] = HEADING_GRID_S,
-                     min_rate_rad_s: float = 0.0) -> HeadingClock:
+                     min_rate_rad_s: float = 0.0) -> ClockFit:
     """The time offset of a truth with attitude (motion capture, the simulator's ground truth)
     against the IMU clock, from its angular rate: any motion, no estimator.
 
     Between consecutive truth rows i, i+1 the body-frame mean rate is Log(R_i^T R_i+1) / dt
     (exact for a rotation about a fixed axis over the interval); on the IMU's clock it is the
     gyro averaged over [t_i + d, t_i+1 + d] plus a constant bias.  The offset d with the lowest
-    rms residual (bias removed per axis) wins; ``rms_deg`` is then in deg/s.  The same
+    rms residual (bias removed per axis) wins; ``rms`` is then in deg/s.  The same
     quantity Kalibr and OpenVINS align camera and IMU clocks with (Furgale et al. 2013).
     """
     from scipy.spatial.transform import Rotation
@@ -179,9 +189,7 @@ def rate_time_offset(t_ns: np.ndarray, gyro_rad_s: np.ndarray, truth_t_ns: np.nd
     if len(t) < 2 or w.shape != (len(t), 3) or q.shape != (len(tt), 4) or len(tt) < 3:
         raise ConfigError("rate_time_offset needs >= 2 IMU samples with 3 rates each and >= 3 "
                           "truth rows with a quaternion each")
-    grid = np.asarray(tuple(grid_s), dtype=float)
-    if grid.size == 0 or not np.all(np.isfinite(grid)):
-        raise ConfigError(f"rate_time_offset: the grid must be finite and non-empty, got {tuple(grid_s)}")
+    grid = _checked_grid(grid_s, "rate_time_offset")
     R = Rotation.from_quat(q[:, [1, 2, 3, 0]])
     dt = np.diff(tt)
     ok = dt > 0
@@ -200,6 +208,4 @@ def rate_time_offset(t_ns: np.ndarray, gyro_rad_s: np.ndarray, truth_t_ns: np.nd
         r = rate_truth - mean_gyro
         r -= r.mean(axis=0)
         cost.append(float(np.degrees(np.sqrt(np.mean(np.sum(r * r, axis=1))))))
-    i = int(np.argmin(cost))
-    return HeadingClock(offset_s=float(grid[i]), rms_deg=cost[i], grid_s=tuple(float(g) for g in grid),
-                        cost_deg=tuple(cost), n_chords=int(use.sum()))
+    return _best(grid, cost, use.sum())

@@ -130,10 +130,10 @@ def test_heading_clock_recovers_a_track_offset(offset_s):
                                                   rng=np.random.default_rng(7))
     clock = heading_time_offset(t, rate, tt, track)
     assert abs(clock.offset_s - offset_s) <= 0.041
-    assert clock.rms_deg < 1.5
+    assert clock.rms < 1.5
     # half a second off the truth the residual is several times larger
     far = clock.grid_s.index(round(clock.offset_s + 0.5, 3))
-    assert clock.cost_deg[far] > 3 * clock.rms_deg
+    assert clock.cost[far] > 3 * clock.rms
 
 
 def test_heading_clock_refuses_a_track_that_does_not_move():
@@ -161,5 +161,5 @@ def test_real_truth_rows_are_on_the_imu_clock():
         rec = load_run(RUN_DIR, run)
         clock = heading_time_offset(rec.imu.t_ns, rec.imu.gyro_rad_s[:, 2], rec.waypoints.t_ns,
                                     rec.waypoints.p_m)
-        got[run] = (clock.offset_s, round(clock.rms_deg, 2))
+        got[run] = (clock.offset_s, round(clock.rms, 2))
     assert got == {"A": (0.04, 0.53), "B": (0.0, 0.56), "C": (0.02, 0.34)}

@@ -281,7 +281,7 @@ def evaluate_run(data_dir: Path, run: str, config=None, delay_s: float = 0.5,
     # The yardstick: where the truth's turns fall on the IMU clock (its rows are stamped in
     # whole seconds as the fixes are; fusion.time_offset.heading_time_offset, headings only).
     clock = heading_time_offset(rec.imu.t_ns, rec.imu.gyro_rad_s[:, 2], gt.t_ns, gt.p_m)
-    out["truth_clock_offset_s"], out["truth_clock_rms_deg"] = clock.offset_s, round(clock.rms_deg, 2)
+    out["truth_clock_offset_s"], out["truth_clock_rms_deg"] = clock.offset_s, round(clock.rms, 2)
     if estimate is not None:
         out["fix_time_shift_cost"] = dict(zip((f"{g:+.2f}" for g in estimate.grid_s),
                                               (round(c, 2) for c in estimate.cost)))

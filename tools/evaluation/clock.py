@@ -74,12 +74,12 @@ def truth_clock(recording: Any) -> dict | None:
             clock = heading_time_offset(imu.t_ns, vertical_rate, truth.t_ns[rows], truth.p_m[rows])
     except ConfigError:  # the truth neither moves nor turns: no clock to read
         return None
-    if method == "heading" and clock.n_chords < MIN_CHORDS:
+    if method == "heading" and clock.n_intervals < MIN_CHORDS:
         return None
     zero = int(np.argmin(np.abs(np.asarray(clock.grid_s))))
-    return {"offset_s": clock.offset_s, "cost": round(clock.rms_deg, 3),
-            "cost_at_zero": round(clock.cost_deg[zero], 3),
-            "unit": "deg/s rms" if method == "rate" else "deg rms", "n_intervals": clock.n_chords,
+    return {"offset_s": clock.offset_s, "cost": round(clock.rms, 3),
+            "cost_at_zero": round(clock.cost[zero], 3),
+            "unit": "deg/s rms" if method == "rate" else "deg rms", "n_intervals": clock.n_intervals,
             "method": method, "source": source}
 
 
