@@ -10,8 +10,9 @@ can remove.  ``truth_clock`` reads the offset from the truth and the IMU alone (
 - a position-only truth (``waypoints``, e.g. the ob-gins-vlp cart's): where its turns fall
   against the gyro's yaw rate about the vertical (``fusion.time_offset.heading_time_offset``, the
   gyro rotated by the replay's AHRS, ``pdr.tracker.ahrs_attitude``).  That assumes the body
-  heads where it moves (a cart); a handheld phone's sway fakes about +0.3 s (measured on the
-  simulator), so it is only reported with at least ``MIN_CHORDS`` chords.
+  heads where it moves (a cart): for a handheld phone the sway fakes about +0.3 s (measured on
+  the simulator), and its warning says what it assumes.  It needs at least ``MIN_CHORDS``
+  chords: sparse waypoints (a surveyor's taps) give no clock.
 
 The warning needs the offset to be ``WARN_OFFSET_S`` or more AND the cost at zero offset to be
 ``CLEAR_RATIO`` times the best one (a flat cost curve is no evidence).
