@@ -9,8 +9,14 @@ import numpy as np
 from datasets.errors import RecordingError
 
 
-def read_text(path: Path, encoding: str = "utf-8") -> str:
-    """The text of an input file, or one RecordingError: missing file, or not UTF-8 text."""
+INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1
+
+
+def read_text(path: Path, encoding: str = "utf-8-sig") -> str:
+    """The text of an input file, or one RecordingError: missing file, or not UTF-8 text.
+
+    The default ``utf-8-sig`` reads UTF-8 and drops a leading byte-order mark (spreadsheet
+    tools on Windows write one; it is not part of the first line's text)."""
     if not path.is_file():
         raise RecordingError(path, "missing file")
     try:
@@ -82,10 +88,7 @@ def _table_by_lines(path: Path, raw_lines: list[str], columns: tuple[str, ...], 
             raise RecordingError(path, f"missing column '{columns[len(cells)]}' ({len(cells)} of {n_required} values)", index)
         if len(cells) > n_allowed:
             raise RecordingError(path, f"{len(cells)} values, expected {n_required}", index)
-        try:
-            t = int(cells[0])
-        except ValueError:
-            raise RecordingError(path, f"timestamp {cells[0]!r} is not an integer number of nanoseconds", index) from None
+        t = parse_timestamp_ns(path, cells[0], index)
         if t_list:
             if t < t_list[-1]:
                 raise RecordingError(path, f"timestamp goes backwards ({t} after {t_list[-1]})", index)
@@ -116,6 +119,17 @@ def _table_by_lines(path: Path, raw_lines: list[str], columns: tuple[str, ...], 
         raise RecordingError(path, "missing '#' header line", 1)
     values = np.array(rows, dtype=float).reshape(len(rows), n_allowed - 1)
     return Table(path, np.array(t_list, dtype=np.int64), values, np.array(line_numbers, dtype=np.int64))
+
+
+def parse_timestamp_ns(path: Path, cell: str, line: int) -> int:
+    """An integer nanosecond timestamp cell (int64), or one RecordingError naming the line."""
+    try:
+        t = int(cell)
+    except ValueError:
+        raise RecordingError(path, f"timestamp {cell!r} is not an integer number of nanoseconds", line) from None
+    if not INT64_MIN <= t <= INT64_MAX:
+        raise RecordingError(path, f"timestamp {cell!r} does not fit in 64 bits (int64 nanoseconds)", line)
+    return t
 
 
 def _plain_table(path: Path, raw_lines: list[str], n_required: int, n_allowed: int) -> Table | None:

@@ -102,6 +102,47 @@ def read_frame_file(path: str | os.PathLike, work: dict) -> memoryview | None:
     return memoryview(buf)[:size]
 
 
+def png_size(data) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk (the first chunk, bytes 16..24), or None when
+    ``data`` does not start like a PNG."""
+    view = memoryview(data).cast("B")
+    if len(view) < 24 or view[:8] != _PNG_SIGNATURE or view[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(view[16:20], "big"), int.from_bytes(view[20:24], "big")
+
+
+def png_problem(data, crc32) -> str | None:
+    """What is structurally wrong with a file that starts like a PNG: a chunk that runs past
+    the end of the file (a truncated file), a chunk whose CRC does not match (a corrupt byte),
+    no IDAT or no IEND chunk; None for a sound chunk structure or a file that is not a PNG at
+    all (PNG spec, section 5: signature, then chunks of length, type, data, CRC-32 of type and
+    data).  Checked before OpenCV sees the file, whose libpng would print its own complaint on
+    stderr besides the reader's one error line."""
+    view = memoryview(data).cast("B")
+    if view[:8] != _PNG_SIGNATURE:
+        return None
+    pos, size, seen = 8, len(view), set()
+    while pos < size:
+        if pos + 12 > size:
+            return f"truncated PNG file: {size} bytes, the chunk at byte {pos} is cut off"
+        n, kind = _CHUNK_HEAD.unpack_from(view, pos)
+        end = pos + 12 + n
+        name = kind.decode("latin-1")
+        if end > size:
+            return f"truncated PNG file: {size} bytes, the {name!r} chunk at byte {pos} needs {end}"
+        if crc32(view[pos + 4:end - 4]) != _U32.unpack_from(view, end - 4)[0]:
+            return f"corrupt PNG file: CRC mismatch in the {name!r} chunk at byte {pos}"
+        seen.add(kind)
+        if kind == b"IEND":
+            break
+        pos = end
+    if b"IDAT" not in seen:
+        return "corrupt PNG file: no 'IDAT' chunk (no image data)"
+    if b"IEND" not in seen:
+        return f"truncated PNG file: {size} bytes, no 'IEND' chunk"
+    return None
+
+
 def decode_gray_png(data: bytes, inflate, crc32, work: dict | None = None,
                     rows: np.ndarray | None = None) -> np.ndarray | None:
     """A non-interlaced 8/16-bit grayscale PNG with rows filtered None/Sub or all Up, decoded

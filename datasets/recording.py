@@ -8,15 +8,16 @@ page (extensions, if any, only as optional keys).
 from __future__ import annotations
 
 import os
+from decimal import ROUND_HALF_EVEN, Context, Decimal, InvalidOperation
 from pathlib import Path
 from typing import Iterable
 
 import cv2
 import numpy as np
 
-from datasets.csvio import read_table, write_table
+from datasets.csvio import INT64_MAX, INT64_MIN, parse_timestamp_ns, read_table, read_text, write_table
 from datasets import tonecurve
-from datasets.png import decode_gray_png, png_codec, png_write_params, read_frame_file  # noqa: F401 (re-exported)
+from datasets.png import decode_gray_png, png_codec, png_problem, png_size, png_write_params, read_frame_file  # noqa: F401 (re-exported)
 from datasets.errors import ConfigError, RecordingError
 from datasets.records import (
     MATERIALS,
@@ -91,6 +92,11 @@ def read_room_yaml(path: str | Path, warnings: list[str] | None = None) -> Room:
             calibration=None if calibration is None else _plain(calibration),
         )
         f.warn_unknown()
+        if not led.position_m[2] > 0:
+            raise f.error("position_m", f"LED height z = {led.position_m[2]:g} m is not above the floor (z = 0)")
+        if led.position_m[2] > ceiling:
+            warnings.append(f"{path}:{f._line('position_m')}: '{f._name('position_m')}': LED height "
+                            f"z = {led.position_m[2]:g} m is above ceiling_height_m = {ceiling:g} m")
         if any(other.id == led.id for other in leds):
             raise f.error("id", f"duplicate LED id {led.id}")
         if any(other.frequency_hz == led.frequency_hz for other in leds):
@@ -313,11 +319,10 @@ def _check_filename(path: Path, name: str, line: int) -> None:
 
 
 def _read_cam_csv(path: Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
-    if not path.is_file():
-        raise RecordingError(path, "missing file")
     t_list, names, lines = [], [], []
     header_seen = False
-    for index, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    raw_lines = read_text(path).splitlines()
+    for index, line in enumerate(raw_lines, start=1):
         s = line.strip()
         if not s:
             continue
@@ -334,10 +339,7 @@ def _read_cam_csv(path: Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
             raise RecordingError(path, "missing column 'filename'", index)
         if len(cells) > 2:
             raise RecordingError(path, f"{len(cells)} values, expected 2", index)
-        try:
-            t = int(cells[0])
-        except ValueError:
-            raise RecordingError(path, f"timestamp {cells[0]!r} is not an integer number of nanoseconds", index) from None
+        t = parse_timestamp_ns(path, cells[0], index)
         if t_list and t < t_list[-1]:
             raise RecordingError(path, f"timestamp goes backwards ({t} after {t_list[-1]})", index)
         if t_list and t == t_list[-1]:
@@ -348,6 +350,8 @@ def _read_cam_csv(path: Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
         lines.append(index)
     if not header_seen:
         raise RecordingError(path, "missing '#' header line", 1)
+    if not t_list:
+        raise RecordingError(path, "no frames listed (a walk without a camera has no mav0/cam0 folder)", len(raw_lines))
     return np.array(t_list, dtype=np.int64), tuple(names), np.array(lines)
 
 
@@ -369,7 +373,7 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
     is the same either way.  ``load(i, rows=R)`` may undo the PNG filters on rows ``R`` only
     (``decode_gray_png``'s partial decode: those rows exact, the others 0) for a reader of
     those rows alone (``load.accepts_rows`` says the loader takes ``rows``)."""
-    expected = {"depth": None}
+    expected = {"depth": None, "first": None}
     inflate, crc32, _ = png_codec()
     work: dict = {}
 
@@ -378,7 +382,15 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
         data = read_frame_file(path, work)  # (None where path.is_file() is False)
         if data is None:
             raise RecordingError(csv_path, f"frame file cam0/data/{names[i]} is missing", int(lines[i]))
+        size = png_size(data)
+        if size is not None and size != (cam.width, cam.height):  # (before a partial decode of rows it may lack)
+            raise RecordingError(
+                path, f"frame is {size[0]}x{size[1]} but cam0/sensor.yaml says {cam.width}x{cam.height}")
         image = decode_gray_png(data, inflate, crc32, work, rows)
+        if image is None:
+            problem = png_problem(data, crc32)  # (libpng would print its own line on stderr for these)
+            if problem is not None:
+                raise RecordingError(path, f"cannot decode the image ({problem})")
         del data  # (a view of the loader's reused read buffer)
         if image is None:
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -394,13 +406,34 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
         if depth is None:
             raise RecordingError(path, f"unsupported pixel type {image.dtype} (8- or 16-bit required)")
         if expected["depth"] is None:
-            expected["depth"] = depth
+            expected["depth"], expected["first"] = depth, names[i]
         elif depth != expected["depth"]:
-            raise RecordingError(path, f"{depth}-bit frame among {expected['depth']}-bit frames")
+            raise RecordingError(path, f"{depth}-bit frame among {expected['depth']}-bit frames "
+                                       f"(the first frame read, {expected['first']}, is {expected['depth']}-bit)")
         return image
 
     load.accepts_rows = True
     return load
+
+
+# Magnitudes no IMU produces (a phone's gyroscope saturates near 35 rad/s, its accelerometer near
+# 160 m/s^2; these bounds are 30-60x beyond): a sample above them is a corrupt value, and the
+# attitude integration would overflow on it.
+MAX_GYRO_RAD_S = 1e3
+MAX_ACCEL_M_S2 = 1e4
+
+
+def _check_imu_magnitudes(table) -> None:
+    """One RecordingError naming the line of the first imu0 sample beyond ``MAX_GYRO_RAD_S`` /
+    ``MAX_ACCEL_M_S2`` (finite, but not a measurement)."""
+    for cols, bound, what, unit in ((slice(0, 3), MAX_GYRO_RAD_S, "angular rate", "rad/s"),
+                                    (slice(3, 6), MAX_ACCEL_M_S2, "specific force", "m/s^2")):
+        size = np.max(np.abs(table.values[:, cols]), axis=1)  # (a norm would overflow first)
+        bad = np.flatnonzero(size > bound)
+        if bad.size:
+            k = int(bad[0])
+            raise RecordingError(table.path, f"{what} {size[k]:.3g} {unit} is beyond any IMU "
+                                             f"(at most {bound:g} {unit} per axis)", int(table.lines[k]))
 
 
 def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording:
@@ -412,6 +445,10 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
     warnings: list[str] = []
     imu_model = read_imu_yaml(mav / "imu0" / "sensor.yaml", warnings)
     imu_table = read_table(mav / "imu0" / "data.csv", _columns(IMU_HEADER))
+    if not len(imu_table.t_ns):
+        raise RecordingError(imu_table.path, "no samples (imu0 needs at least one row)",
+                             len(read_text(imu_table.path).splitlines()))
+    _check_imu_magnitudes(imu_table)
     imu = ImuData(imu_table.t_ns, imu_table.values[:, 0:3], imu_table.values[:, 3:6])
     gaps = _gaps("imu0", imu.t_ns, imu_model.rate_hz)
 
@@ -582,10 +619,14 @@ def write_tum(path: str | Path, traj: Trajectory) -> Path:
     head.append("# t_s x y z qx qy qz qw (room frame, R_world_from_body)")
     rows = []
     for t, p, q in zip(np.asarray(traj.t_ns, dtype=np.int64), traj.p_m, q_xyzw):
-        seconds, nanos = divmod(int(t), 1_000_000_000)
-        rows.append(f"{seconds}.{nanos:09d} " + " ".join(repr(float(v)) for v in (*p, *q)))
+        sign = "-" if t < 0 else ""
+        seconds, nanos = divmod(abs(int(t)), 1_000_000_000)
+        rows.append(f"{sign}{seconds}.{nanos:09d} " + " ".join(repr(float(v)) for v in (*p, *q)))
     path.write_text("\n".join(head + rows) + "\n", encoding="utf-8")
     return path
+
+
+_NS_CONTEXT = Context(prec=40)  # seconds -> ns exactly for any TUM timestamp that fits int64 (19 digits)
 
 
 def read_tum(path: str | Path, name: str | None = None) -> Trajectory:
@@ -594,7 +635,7 @@ def read_tum(path: str | Path, name: str | None = None) -> Trajectory:
         raise RecordingError(path, "missing file")
     t, p, q = [], [], []
     position_only = False
-    for index, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for index, line in enumerate(read_text(path).splitlines(), start=1):
         s = line.strip()
         if not s:
             continue
@@ -605,15 +646,17 @@ def read_tum(path: str | Path, name: str | None = None) -> Trajectory:
         if len(cells) != 8:
             raise RecordingError(path, f"expected 8 values 't x y z qx qy qz qw', got {len(cells)}", index)
         try:
-            seconds, _, frac = cells[0].partition(".")
-            t_ns = int(seconds) * 1_000_000_000 + (int((frac + "000000000")[:9]) if frac else 0)
-            if cells[0].startswith("-"):
-                raise ValueError
+            seconds = Decimal(cells[0])  # exact decimal text: "12.000000005", evo's "1.403636580013555527e+09"
             values = [float(c) for c in cells[1:]]
-        except ValueError:
+        except (InvalidOperation, ValueError):
             raise RecordingError(path, "malformed number", index) from None
-        if not np.all(np.isfinite(values)):
+        if not seconds.is_finite() or not np.all(np.isfinite(values)):
             raise RecordingError(path, "non-finite number", index)
+        if seconds.adjusted() >= 10:  # |t| >= 1e10 s, before any arithmetic (int64 ns end at 9.22e9 s)
+            raise RecordingError(path, f"timestamp {cells[0]} s does not fit in 64-bit nanoseconds", index)
+        t_ns = int(_NS_CONTEXT.multiply(seconds, 1_000_000_000).to_integral_value(rounding=ROUND_HALF_EVEN))  # nearest ns
+        if not INT64_MIN <= t_ns <= INT64_MAX:
+            raise RecordingError(path, f"timestamp {cells[0]} s does not fit in 64-bit nanoseconds", index)
         if t and t_ns <= t[-1]:
             raise RecordingError(path, "timestamp does not increase", index)
         t.append(t_ns)

@@ -69,7 +69,10 @@ def load_yaml(path: Path) -> LineDict:
             loader.dispose()
     except yaml.MarkedYAMLError as err:
         line = err.problem_mark.line + 1 if err.problem_mark else None
-        raise RecordingError(path, f"YAML syntax: {err.problem}", line) from None
+        problem = f"YAML syntax: {err.problem}"
+        if err.context and err.context_mark is not None and err.context_mark.line + 1 != line:
+            problem += f" ({err.context} that starts on line {err.context_mark.line + 1})"  # e.g. an unclosed '['
+        raise RecordingError(path, problem, line) from None
     if not isinstance(data, LineDict):
         raise RecordingError(path, "expected a YAML mapping at the top level", 1)
     return data

@@ -106,7 +106,8 @@ def test_bulk_reader_equals_the_line_reader_on_every_variant(tmp_path: Path, ext
         got, want = _outcome(path, optional_empty, extra), _reference(path, optional_empty, extra)
         assert got == want, name
         seen[got[0]] += 1
-    assert seen["table"] >= 8 and seen["error"] >= 15 and seen["raised"] >= 1  # both kinds really exercised
+    assert seen["table"] >= 8 and seen["error"] >= 15  # both kinds really exercised
+    assert seen["raised"] == 0  # (a timestamp beyond int64 was an OverflowError until session 12: now an error line)
 
 
 def test_bulk_path_engages_on_plain_files_and_reads_exact_doubles(tmp_path: Path):

@@ -63,8 +63,19 @@ def read_json_object(path: str, what: str, expected: str) -> dict:
 
     from datasets.errors import ConfigError
 
+    def refuse_constant(name: str):
+        raise _NonFiniteJson(name)
+
+    text = None
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        text = Path(path).read_text(encoding="utf-8-sig")  # (a leading BOM dropped, as RFC 8259 allows)
+        data = json.loads(text, parse_constant=refuse_constant)
+    except _NonFiniteJson as exc:
+        import re
+
+        match = re.search(rf"(?<![\w.]){re.escape(exc.name)}(?![\w.])", text)
+        line = text.count("\n", 0, match.start()) + 1 if match else 1
+        raise ConfigError(f"{path}:{line}: not JSON ({exc.name} is not a JSON number; numbers must be finite)") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
@@ -74,6 +85,68 @@ def read_json_object(path: str, what: str, expected: str) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}:1: expected a JSON object {expected}")
     return data
+
+
+class _NonFiniteJson(Exception):
+    """NaN, Infinity or -Infinity in a JSON file (Python's json reads them; RFC 8259 has none)."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.name = name
+
+
+def check_override_types(path: str, base, override: dict, where: str = "") -> None:
+    """A ConfigError naming the file and the key where a value in ``override`` is not of its
+    field's type in ``base`` (a config dataclass): a bool for an int or float field, a float
+    for an int field, text for a number, and so on.  Python's own comparisons accept
+    ``true`` as 1 and 2.5 frames as a hop; the dataclasses' range checks would pass them.
+    Fields of other types (tuples, literals, nested unions) are left to the dataclasses."""
+    import dataclasses
+    import typing
+
+    from datasets.errors import ConfigError
+
+    try:
+        hints = typing.get_type_hints(type(base))
+    except Exception:  # noqa: BLE001 (an annotation this check cannot resolve: the dataclass decides)
+        return
+    for key, value in override.items():
+        name = f"{where}.{key}" if where else key
+        current = getattr(base, key, None)
+        if dataclasses.is_dataclass(current):
+            if isinstance(value, dict):
+                check_override_types(path, current, value, name)
+            continue
+        problem = _type_problem(hints.get(key), value)
+        if problem:
+            raise ConfigError(f"{path}: '{name}': a value of the wrong type or shape ({problem}, got {json_text(value)})")
+
+
+def _type_problem(hint, value) -> str | None:
+    import types
+    import typing
+
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        problems = [_type_problem(option, value) for option in options if option is not type(None)]
+        return None if not problems or any(p is None for p in problems) else problems[0]
+    if hint is bool:
+        return None if isinstance(value, bool) else "expected true or false"
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else "expected an integer"
+    if hint is float:
+        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else "expected a number"
+    if hint is str:
+        return None if isinstance(value, str) else "expected text"
+    return None
+
+
+def json_text(value) -> str:
+    import json
+
+    return json.dumps(value)
 
 
 def read_config_override(path: str) -> dict:
@@ -87,6 +160,7 @@ def apply_config_file(config, path: str):
     from datasets.errors import ConfigError
 
     override = read_config_override(path)
+    check_override_types(path, config, override)
     try:
         return type(config).from_dict(merge_config(config.to_dict(), override))
     except ConfigError as exc:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from datasets.csvio import INT64_MAX
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, Waypoints
 
@@ -58,7 +59,7 @@ class IndoorTrace:
 
 def _parse_rows(path: Path) -> tuple[dict[str, list], dict[str, list], dict]:
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # (a leading BOM dropped)
     except FileNotFoundError:
         raise RecordingError(path, "missing file") from None
     except UnicodeDecodeError as err:
@@ -66,6 +67,7 @@ def _parse_rows(path: Path) -> tuple[dict[str, list], dict[str, list], dict]:
     times: dict[str, list] = {k: [] for k in _N_VALUES}
     values: dict[str, list] = {k: [] for k in _N_VALUES}
     header: dict[str, str] = {}
+    widths: dict[str, tuple[int, int]] = {}  # kind -> (cells of its first row, that row's line)
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
@@ -84,10 +86,17 @@ def _parse_rows(path: Path) -> tuple[dict[str, list], dict[str, list], dict]:
         n = _N_VALUES[kind]
         if len(cells) < 2 + n:
             raise RecordingError(path, f"{kind} row has {len(cells) - 2} values, needs {n}", number)
-        try:
-            t_ms = int(cells[0])
-        except ValueError:
-            raise RecordingError(path, f"timestamp {cells[0]!r} is not an integer number of milliseconds", number) from None
+        width, first = widths.setdefault(kind, (len(cells), number))
+        if len(cells) != width:  # a cut or merged line: every row of a kind has one width
+            raise RecordingError(path, f"{kind} row has {len(cells) - 2} values, its first row (line {first}) "
+                                       f"has {width - 2}", number)
+        text_t = cells[0].strip()
+        if not (text_t.isascii() and text_t.isdigit()):  # Unix time in ms
+            raise RecordingError(path, f"timestamp {cells[0]!r} is not an integer number of milliseconds "
+                                       "(Unix time, >= 0)", number)
+        t_ms = int(text_t)
+        if t_ms * 1_000_000 > INT64_MAX:
+            raise RecordingError(path, f"timestamp {cells[0]!r} ms does not fit in 64-bit nanoseconds", number)
         try:
             row = [float(c) for c in cells[2 : 2 + n]]
         except ValueError:

@@ -43,6 +43,7 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from datasets.csvio import INT64_MAX
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, VlpFixes, Waypoints
 
@@ -68,24 +69,28 @@ IMU_COMMENT = (
 def _parse_time_ns(text: str, path: Path, line: int) -> int:
     """Decimal seconds -> integer ns without float round-off ("1670059047.388301")."""
     s = text.strip()
-    neg = s.startswith("-")
-    if neg or s.startswith("+"):
-        s = s[1:]
+    if s.startswith("-"):  # the source clock is Unix time
+        raise RecordingError(path, f"negative timestamp {text!r} (need Unix time in decimal seconds)", line)
+    s = s.removeprefix("+")
     whole, _, frac = s.partition(".")
-    if not whole.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
+    if not (whole.isascii() and whole.isdigit()) or (frac and not (frac.isascii() and frac.isdigit())) or len(frac) > 9:
         raise RecordingError(path, f"bad timestamp {text!r} (need decimal seconds)", line)
     ns = int(whole) * 1_000_000_000 + int((frac or "0").ljust(9, "0"))
-    return -ns if neg else ns
+    if ns > INT64_MAX:
+        raise RecordingError(path, f"timestamp {text!r} does not fit in 64-bit nanoseconds", line)
+    return ns
 
 
 def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """(t_ns, values) of a whitespace table; checks columns, finiteness and time order."""
+    """(t_ns, values) of a whitespace table; checks columns (every row as many as the first,
+    at least ``min_columns``), finiteness and time order."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, f"missing {what} file")
     t_list: list[int] = []
     rows: list[list[float]] = []
-    with path.open("r", encoding="utf-8", errors="strict") as fh:
+    width = None
+    with path.open("r", encoding="utf-8-sig", errors="strict") as fh:  # (a leading BOM dropped)
         try:
             lines = fh.read().splitlines()
         except UnicodeDecodeError as err:
@@ -97,6 +102,10 @@ def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.
         if len(cells) < min_columns:
             raise RecordingError(path, f"{len(cells)} columns, {what} needs at least "
                                        f"{min_columns}", number)
+        if width is None:
+            width = len(cells)
+        elif len(cells) != width:  # a cut or merged line (the file's rows all have one width)
+            raise RecordingError(path, f"{len(cells)} columns, the rows before have {width}", number)
         t = _parse_time_ns(cells[0], path, number)
         try:
             values = [float(c) for c in cells[1:min_columns]]

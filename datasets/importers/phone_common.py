@@ -18,9 +18,13 @@ rest); gyroscope rad/s; timestamps int64 ns on one clock.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
+import os
 import shutil
+import sys
+import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,6 +180,10 @@ def parse_int_ns(table: HeaderCsv, column: int, unit: str = "nanoseconds") -> np
         except ValueError:
             raise RecordingError(
                 table.path, f"{cell!r} in column '{name}' is not an integer number of {unit}", int(table.lines[k])
+            ) from None
+        except OverflowError:  # (beyond int64)
+            raise RecordingError(
+                table.path, f"{cell!r} in column '{name}' does not fit in 64 bits (int64 {unit})", int(table.lines[k])
             ) from None
     return out
 
@@ -366,14 +374,45 @@ class VideoFrame:
     gray: np.ndarray
 
 
+class _Held:
+    text = ""
+
+
+@contextlib.contextmanager
+def _stderr_held():
+    """Hold what native code writes to file descriptor 2 while the block runs (``.text`` after
+    it), so that a refused input still gives one error line.  Only around a call that can print
+    (opening a video); the CLI is single-threaded there."""
+    held = _Held()
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2 (embedded use): nothing to hold
+        yield held
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield held
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            held.text = sink.read().decode("utf-8", "replace")
+
+
 def iter_video_frames(path: str | Path) -> Iterator[VideoFrame]:
     """Decode every frame of a video file, in order, as 8-bit gray."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "missing file")
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise RecordingError(path, "OpenCV cannot open this video (unknown container or codec)")
+    with _stderr_held() as held:  # a damaged file makes OpenCV's demuxers print their own lines
+        cap = cv2.VideoCapture(str(path))
+        opened = cap.isOpened()
+    if not opened:  # (what OpenCV printed is dropped: the one error line says it)
+        raise RecordingError(path, "OpenCV cannot open this video (unknown container or codec, or a damaged file)")
+    if held.text:
+        sys.stderr.write(held.text)  # opened after all: its remarks are passed on
     try:
         index = 0
         while True:

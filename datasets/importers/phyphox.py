@@ -120,14 +120,29 @@ def read_time_reference(path: Path) -> list[tuple[str, float, int, int]]:
     return out
 
 
-def experiment_to_system_ns(t_s: np.ndarray, events: list[tuple[str, float, int, int]]) -> np.ndarray:
-    """phyphox ExperimentTimeReference: the last event with experiment time <= t is the reference."""
+def experiment_to_system_ns(t_s: np.ndarray, events: list[tuple[str, float, int, int]], *,
+                            path: Path | None = None, lines: np.ndarray | None = None) -> np.ndarray:
+    """phyphox ExperimentTimeReference: the last event with experiment time <= t is the reference.
+    A time whose clock time does not fit in int64 nanoseconds is a RecordingError (``path`` and
+    ``lines``, the rows' file lines, name it)."""
     exp = np.array([e[1] for e in events])
     sys_ns = np.array([e[2] for e in events], dtype=np.int64)
     # searchsorted(side="right") - 1 = the last event whose experiment time is <= t (a START that
     # follows a PAUSE at the same experiment time wins, as in getReferenceIndexFromExperimentTime).
     i = np.clip(np.searchsorted(exp, t_s, side="right") - 1, 0, len(events) - 1)
-    return sys_ns[i] + np.round((t_s - exp[i]) * 1e9).astype(np.int64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        offset_ns = (np.asarray(t_s, dtype=float) - exp[i]) * 1e9
+        _check_ns_range(offset_ns + sys_ns[i].astype(float), t_s, path, lines)
+    return sys_ns[i] + np.round(offset_ns).astype(np.int64)
+
+
+def _check_ns_range(approx_ns: np.ndarray, t_s: np.ndarray, path: Path | None, lines: np.ndarray | None) -> None:
+    with np.errstate(over="ignore", invalid="ignore"):
+        bad = np.flatnonzero(~(np.abs(approx_ns) < 9.2e18))  # (int64 ends at 9.22e18 ns)
+    if len(bad):
+        k = int(bad[0])
+        raise RecordingError(path, f"time {float(t_s[k])!r} s does not fit in 64-bit nanoseconds on the clock",
+                             None if lines is None else int(lines[k]))
 
 
 def _csv_files(inputs: list[Path], workdir: Path) -> tuple[list[Path], Path | None]:
@@ -182,8 +197,10 @@ def import_phyphox(inputs: str | Path | list[str | Path], out_dir: str | Path) -
         streams = {}
         for kind, (path, t_s, xyz, lines) in found.items():
             if events is not None:
-                t_ns = experiment_to_system_ns(t_s, events)
+                t_ns = experiment_to_system_ns(t_s, events, path=path, lines=lines)
             else:
+                with np.errstate(over="ignore"):
+                    _check_ns_range(t_s * 1e9, t_s, path, lines)
                 t_ns = np.round(t_s * 1e9).astype(np.int64)
             streams[kind] = make_stream(path, t_ns, xyz, lines, notes, kind)
     if events is not None:
