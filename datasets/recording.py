@@ -436,6 +436,27 @@ def _check_imu_magnitudes(table) -> None:
                                              f"(at most {bound:g} {unit} per axis)", int(table.lines[k]))
 
 
+# How far outside the IMU's span a fix or waypoint may lie before the reader says so (s): the
+# estimators use nothing there, and a stamp that far off is usually another clock.
+OUTSIDE_IMU_WARN_S = 1.0
+
+
+def _warn_outside_imu(table, imu_t_ns: np.ndarray, what: str, warnings: list[str]) -> None:
+    """A warning naming the first row of ``table`` more than ``OUTSIDE_IMU_WARN_S`` before the
+    first IMU sample or after the last one (a valid file; the estimators cannot use the rows)."""
+    lo, hi = int(imu_t_ns[0]), int(imu_t_ns[-1])
+    margin = int(OUTSIDE_IMU_WARN_S * 1e9)
+    off = np.flatnonzero((table.t_ns < lo - margin) | (table.t_ns > hi + margin))
+    if off.size:
+        k = int(off[0])
+        t = int(table.t_ns[k])
+        by = (lo - t) if t < lo else (t - hi)
+        side = "before the first IMU sample" if t < lo else "after the last IMU sample"
+        warnings.append(f"{table.path}:{int(table.lines[k])}: {off.size} of {len(table.t_ns)} {what} lie more "
+                        f"than {OUTSIDE_IMU_WARN_S:g} s outside the IMU's span (this one {by / 1e9:.3f} s "
+                        f"{side}): no estimator uses them; another clock?")
+
+
 def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording:
     """Read a recording folder; ``check_frames`` also decodes and checks every frame."""
     root = Path(path)
@@ -494,10 +515,12 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
         if len(neg):
             raise RecordingError(vlp_path, "sigma must be > 0 (or empty where unknown)", int(table.lines[neg[0]]))
         vlp = VlpFixes(table.t_ns, table.values[:, 0:3], sigma)
+        _warn_outside_imu(table, imu.t_ns, "fixes", warnings)
     wp_path = mav / "waypoints0" / "data.csv"
     if wp_path.parent.exists():
         table = read_table(wp_path, _columns(WAYPOINT_HEADER), optional_empty=(3,))
         waypoints = Waypoints(table.t_ns, table.values[:, 0:3])
+        _warn_outside_imu(table, imu.t_ns, "waypoints", warnings)
     return Recording(
         path=root,
         imu_model=imu_model,

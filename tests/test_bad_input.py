@@ -379,3 +379,28 @@ def test_replay_config_values_of_the_wrong_kind(rec_dir: Path, tmp_path: Path, c
     cfg.write_bytes(b'\xef\xbb\xbf{"vlp": {"hop": 4}, "pdr_filter": {"fix_sigma_floor_m": 0.25}}')
     config = apply_config_file(ReplayConfig.preset("handheld"), str(cfg))
     assert config.vlp.hop == 4 and config.pdr_filter.fix_sigma_floor_m == 0.25
+
+
+def test_fixes_and_waypoints_far_outside_the_imu_span_are_a_warning(rec_dir: Path, capfd) -> None:
+    """A fix stamped 10^6 s after the IMU's last sample (another clock) was read without a word;
+    it is valid data, so a warning naming its line, in `refrec info` and on the replay's stderr."""
+    rec = read_recording(rec_dir)
+    assert rec.warnings == ()
+    p = rec_dir / "mav0/vlp0/data.csv"
+    lines = _lines(p)
+    cells = lines[3].split(",")  # the third fix, file line 4
+    cells[0] = str(int(cells[0]) + 10**15)
+    lines[3] = ",".join(cells)
+    _write(p, lines)
+    w = read_recording(rec_dir).warnings
+    assert len(w) == 1 and w[0].startswith(f"{p}:4: 1 of 3 fixes lie more than 1 s outside the IMU's span")
+    assert main(["info", str(rec_dir)]) == 0
+    assert f"warning: {p}:4: 1 of 3 fixes" in capfd.readouterr().out
+    wp = rec_dir / "mav0/waypoints0/data.csv"
+    lines = _lines(wp)
+    cells = lines[1].split(",")  # the first waypoint, 1.5 s before the IMU starts
+    cells[0] = str(int(cells[0]) - 1_500_000_000)
+    lines[1] = ",".join(cells)
+    _write(wp, lines)
+    w = read_recording(rec_dir).warnings
+    assert any(x.startswith(f"{wp}:2: 1 of 2 waypoints") and "1.500 s before the first IMU sample" in x for x in w)
