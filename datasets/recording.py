@@ -8,34 +8,31 @@ page (extensions, if any, only as optional keys).
 from __future__ import annotations
 
 import os
-from decimal import ROUND_HALF_EVEN, Context, Decimal, InvalidOperation
 from pathlib import Path
 from typing import Iterable
 
 import cv2
 import numpy as np
 
-from datasets.csvio import INT64_MAX, INT64_MIN, parse_timestamp_ns, read_table, read_text, write_table
+from datasets.csvio import parse_timestamp_ns, read_table, read_text, write_table
 from datasets import tonecurve
 from datasets.png import decode_gray_png, png_codec, png_problem, png_size, png_write_params, read_frame_file  # noqa: F401 (re-exported)
 from datasets.errors import ConfigError, RecordingError
 from datasets.records import (
-    MATERIALS,
     CameraFrames,
     CameraModel,
-    FloorZone,
     Gap,
     GroundTruth,
     ImuData,
     ImuModel,
-    Led,
     Recording,
     Room,
-    Trajectory,
     VlpFixes,
     Waypoints,
 )
-from datasets.yamlio import Fields, as_vector, flow_list, load_yaml, yaml_float
+from datasets.yamlio import Fields, flow_list, load_yaml, yaml_float, yaml_number
+from datasets.room_yaml import read_room_yaml, room_yaml_text, write_room_yaml  # noqa: F401 (re-exported)
+from datasets.tum import read_tum, write_tum  # noqa: F401 (re-exported)
 
 IMU_HEADER = (
     "timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
@@ -57,146 +54,6 @@ def _columns(header: str) -> tuple[str, ...]:
 
 # --------------------------------------------------------------------------------------------
 # room.yaml
-
-
-def read_room_yaml(path: str | Path, warnings: list[str] | None = None) -> Room:
-    path = Path(path)
-    warnings = [] if warnings is None else warnings
-    top = Fields(path, load_yaml(path), "", warnings)
-    frame = top.string("frame", "room")
-    if frame != "room":
-        raise top.error("frame", f"only the room frame of CONVENTIONS.md is supported, got {frame!r}")
-    ceiling = top.number("ceiling_height_m", positive=True)
-    bounds_raw = top.raw("floor_bounds_m")
-    if not isinstance(bounds_raw, list) or len(bounds_raw) != 2:
-        raise top.error("floor_bounds_m", "expected [[min_x, min_y], [max_x, max_y]]")
-    bounds = np.array([as_vector(path, b, "floor_bounds_m", top._line("floor_bounds_m"), 2) for b in bounds_raw])
-    if np.any(bounds[1] <= bounds[0]):
-        raise top.error("floor_bounds_m", "max_xy must exceed min_xy")
-    leds_raw = top.raw("leds")
-    if not isinstance(leds_raw, list) or not leds_raw:
-        raise top.error("leds", "expected a non-empty list of LEDs")
-    leds = []
-    for i, entry in enumerate(leds_raw):
-        f = Fields(path, entry, f"leds[{i}]", warnings, getattr(leds_raw, "line", None))
-        calibration = f.raw("calibration", None)
-        if calibration is not None and not isinstance(calibration, dict):
-            raise f.error("calibration", "expected a mapping")
-        led = Led(
-            id=f.integer("id"),
-            position_m=f.vector("position_m", 3),
-            frequency_hz=f.number("frequency_hz", positive=True),
-            power=f.number("power", None, positive=True),
-            lambertian_m=f.number("lambertian_m", None, nonneg=True),
-            phase_rad=f.number("phase_rad", None),
-            calibration=None if calibration is None else _plain(calibration),
-        )
-        f.warn_unknown()
-        if not led.position_m[2] > 0:
-            raise f.error("position_m", f"LED height z = {led.position_m[2]:g} m is not above the floor (z = 0)")
-        if led.position_m[2] > ceiling:
-            warnings.append(f"{path}:{f._line('position_m')}: '{f._name('position_m')}': LED height "
-                            f"z = {led.position_m[2]:g} m is above ceiling_height_m = {ceiling:g} m")
-        if any(other.id == led.id for other in leds):
-            raise f.error("id", f"duplicate LED id {led.id}")
-        if any(other.frequency_hz == led.frequency_hz for other in leds):
-            raise f.error("frequency_hz", f"frequency {led.frequency_hz} Hz used by two LEDs")
-        leds.append(led)
-    floor_default, zones = None, []
-    floor = top.mapping("floor", None)
-    if floor is not None:
-        floor_default = floor.string("default", None)
-        if floor_default is not None:
-            _check_material(floor, "default", floor_default)
-        zones_raw = floor.raw("zones", [])
-        if not isinstance(zones_raw, list):
-            raise floor.error("zones", "expected a list")
-        for i, entry in enumerate(zones_raw):
-            z = Fields(path, entry, f"floor.zones[{i}]", warnings, getattr(zones_raw, "line", None))
-            material = z.string("material")
-            _check_material(z, "material", material)
-            poly_raw = z.raw("polygon_m")
-            if not isinstance(poly_raw, list) or len(poly_raw) < 3:
-                raise z.error("polygon_m", "expected at least 3 [x, y] vertices")
-            poly = np.array([as_vector(path, p, z._name("polygon_m"), z._line("polygon_m"), 2) for p in poly_raw])
-            z.warn_unknown()
-            zones.append(FloorZone(material, poly))
-        floor.warn_unknown()
-    top.warn_unknown()
-    return Room(
-        ceiling_height_m=ceiling,
-        floor_bounds_m=bounds,
-        leds=tuple(leds),
-        floor_default=floor_default,
-        zones=tuple(zones),
-        frame=frame,
-        extra=top.unknown(),
-    )
-
-
-def _check_material(fields: Fields, key: str, name: str) -> None:
-    if name not in MATERIALS:
-        fields.warnings.append(
-            f"{fields.path}:{fields._line(key)}: material '{name}' is not one of the paper's seven "
-            f"({', '.join(MATERIALS)}); treated as unknown"
-        )
-
-
-def _plain(value):
-    """Strip the line-number subclasses so records hold plain dicts and lists."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_plain(v) for v in value]
-    return value
-
-
-def room_yaml_text(room: Room) -> str:
-    lines = [
-        "frame: room                 # world frame of CONVENTIONS.md, metres",
-        f"ceiling_height_m: {yaml_float(room.ceiling_height_m)}",
-        f"floor_bounds_m: {flow_list(room.floor_bounds_m.tolist())}   # [min_xy, max_xy]",
-        "leds:",
-    ]
-    for led in room.leds:
-        parts = [f"id: {led.id}", f"position_m: {flow_list(led.position_m.tolist())}", f"frequency_hz: {_num(led.frequency_hz)}"]
-        for key in ("power", "lambertian_m", "phase_rad"):
-            value = getattr(led, key)
-            if value is not None:
-                parts.append(f"{key}: {yaml_float(value)}")
-        if led.calibration:
-            parts.append("calibration: " + _flow_mapping(led.calibration))
-        lines.append("  - {" + ", ".join(parts) + "}")
-    if room.floor_default is not None or room.zones:
-        lines.append("floor:")
-        if room.floor_default is not None:
-            lines.append(f"  default: {room.floor_default}")
-        if room.zones:
-            lines.append("  zones:")
-            for zone in room.zones:
-                lines.append(f"    - {{material: {zone.material}, polygon_m: {flow_list(zone.polygon_m.tolist())}}}")
-    return "\n".join(lines) + "\n"
-
-
-def _num(value: float) -> str:
-    return str(int(value)) if float(value).is_integer() else yaml_float(value)
-
-
-def _flow_mapping(mapping) -> str:
-    import yaml
-
-    return yaml.safe_dump(_plain(dict(mapping)), default_flow_style=True, sort_keys=True, width=10_000).strip()
-
-
-def write_room_yaml(path: str | Path, room: Room) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(room_yaml_text(room), encoding="utf-8")
-    return path
-
-
-# --------------------------------------------------------------------------------------------
-# sensor.yaml files
 
 
 def _read_T_BS(f: Fields) -> np.ndarray:
@@ -261,7 +118,7 @@ def read_imu_yaml(path: Path, warnings: list[str]) -> ImuModel:
 
 
 def _matrix_yaml(T: np.ndarray) -> str:
-    data = ", ".join(_num(v) for v in np.asarray(T, dtype=float).ravel())
+    data = ", ".join(yaml_number(v) for v in np.asarray(T, dtype=float).ravel())
     return f"T_BS: {{cols: 4, rows: 4, data: [{data}]}}"
 
 
@@ -271,7 +128,7 @@ def camera_yaml_text(cam: CameraModel, comment: str | None = None) -> str:
         lines += [f"# {c}" for c in comment.splitlines()]
     lines += [
         "sensor_type: camera",
-        f"rate_hz: {_num(cam.rate_hz)}",
+        f"rate_hz: {yaml_number(cam.rate_hz)}",
         f"resolution: [{cam.width}, {cam.height}]               # [width, height]",
         "camera_model: pinhole",
         f"intrinsics: {flow_list(cam.intrinsics.tolist())}   # fx, fy, cx, cy (pixels)",
@@ -290,7 +147,7 @@ def imu_yaml_text(imu: ImuModel, comment: str | None = None) -> str:
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines += [
         "sensor_type: imu",
-        f"rate_hz: {_num(imu.rate_hz)}",
+        f"rate_hz: {yaml_number(imu.rate_hz)}",
         f"gyroscope_noise_density: {yaml_float(imu.gyroscope_noise_density)}      # rad/s/sqrt(Hz)",
         f"gyroscope_random_walk: {yaml_float(imu.gyroscope_random_walk)}        # rad/s^2/sqrt(Hz)",
         f"accelerometer_noise_density: {yaml_float(imu.accelerometer_noise_density)}  # m/s^2/sqrt(Hz)",
@@ -623,67 +480,3 @@ def write_recording(path: str | Path, rec: Recording, *, frames: Iterable[np.nda
         for t, image in zip(rec.frames.t_ns, images):
             writer.add_frame(int(t), image)
     return writer.finish(rec.imu, rec.groundtruth, rec.vlp, rec.waypoints)
-
-
-# --------------------------------------------------------------------------------------------
-# TUM trajectories (RECORDING.md, "Trajectory output")
-
-
-def write_tum(path: str | Path, traj: Trajectory) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    n = len(traj)
-    if traj.q_wxyz is None:
-        q_xyzw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
-        head = [f"# {traj.name}: position-only estimator; quaternions are identity placeholders"]
-    else:
-        q_xyzw = np.asarray(traj.q_wxyz)[:, [1, 2, 3, 0]]
-        head = [f"# {traj.name}"]
-    head.append("# t_s x y z qx qy qz qw (room frame, R_world_from_body)")
-    rows = []
-    for t, p, q in zip(np.asarray(traj.t_ns, dtype=np.int64), traj.p_m, q_xyzw):
-        sign = "-" if t < 0 else ""
-        seconds, nanos = divmod(abs(int(t)), 1_000_000_000)
-        rows.append(f"{sign}{seconds}.{nanos:09d} " + " ".join(repr(float(v)) for v in (*p, *q)))
-    path.write_text("\n".join(head + rows) + "\n", encoding="utf-8")
-    return path
-
-
-_NS_CONTEXT = Context(prec=40)  # seconds -> ns exactly for any TUM timestamp that fits int64 (19 digits)
-
-
-def read_tum(path: str | Path, name: str | None = None) -> Trajectory:
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(path, "missing file")
-    t, p, q = [], [], []
-    position_only = False
-    for index, line in enumerate(read_text(path).splitlines(), start=1):
-        s = line.strip()
-        if not s:
-            continue
-        if s.startswith("#"):
-            position_only |= "position-only" in s
-            continue
-        cells = s.split()
-        if len(cells) != 8:
-            raise RecordingError(path, f"expected 8 values 't x y z qx qy qz qw', got {len(cells)}", index)
-        try:
-            seconds = Decimal(cells[0])  # exact decimal text: "12.000000005", evo's "1.403636580013555527e+09"
-            values = [float(c) for c in cells[1:]]
-        except (InvalidOperation, ValueError):
-            raise RecordingError(path, "malformed number", index) from None
-        if not seconds.is_finite() or not np.all(np.isfinite(values)):
-            raise RecordingError(path, "non-finite number", index)
-        if seconds.adjusted() >= 10:  # |t| >= 1e10 s, before any arithmetic (int64 ns end at 9.22e9 s)
-            raise RecordingError(path, f"timestamp {cells[0]} s does not fit in 64-bit nanoseconds", index)
-        t_ns = int(_NS_CONTEXT.multiply(seconds, 1_000_000_000).to_integral_value(rounding=ROUND_HALF_EVEN))  # nearest ns
-        if not INT64_MIN <= t_ns <= INT64_MAX:
-            raise RecordingError(path, f"timestamp {cells[0]} s does not fit in 64-bit nanoseconds", index)
-        if t and t_ns <= t[-1]:
-            raise RecordingError(path, "timestamp does not increase", index)
-        t.append(t_ns)
-        p.append(values[0:3])
-        q.append([values[6], values[3], values[4], values[5]])
-    q_arr = None if position_only else np.array(q, dtype=float).reshape(-1, 4)
-    return Trajectory(name or path.stem, np.array(t, dtype=np.int64), np.array(p, dtype=float).reshape(-1, 3), q_arr)

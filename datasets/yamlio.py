@@ -203,3 +203,8 @@ def yaml_float(value: float) -> str:
         mantissa, exponent = text.split("e")
         text = f"{mantissa}.0e{exponent}"
     return text
+
+
+def yaml_number(value: float) -> str:
+    """``yaml_float``, but a whole number as an integer ("50", not "50.0")."""
+    return str(int(value)) if float(value).is_integer() else yaml_float(value)
