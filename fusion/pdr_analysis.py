@@ -27,6 +27,7 @@ import numpy as np
 
 from datasets.records import PoseMeasurement
 from fusion.pdr_config import PdrFilterConfig
+from fusion.pdr_holes import HoleInflation, inflate
 from fusion.pdr_model import (fix_heading_offset, heading_jacobian, heading_states, joseph, position_gain,
                               position_jacobian, predict_step, reanchored_covariance, state_layout, update_heading,
                               update_position)
@@ -130,6 +131,8 @@ def analysed_after(P_e: np.ndarray, ops: list[list[StepOp | FixOp]], config: Pdr
         for op in event:
             if isinstance(op, StepOp):
                 P_e = analysed_step(P_e, op, truth)
+            elif isinstance(op, HoleInflation):  # a bridged IMU hole: the same bounds (fusion.pdr_holes)
+                P_e = inflate(P_e, op.var_p, op.var_psi)
             else:
                 P_e = analysed_fix(P_e, op, config, truth, threshold_heading)
         out.append(P_e)

@@ -9,6 +9,9 @@ from dataclasses import asdict, dataclass
 from datasets.errors import ConfigError
 
 
+MAX_IMU_BRIDGE_S = 5.0  # PdrFilterConfig.max_imu_bridge_s at most (as tools.live.tracker's)
+
+
 @dataclass(frozen=True)
 class PdrFilterConfig:
     sigma_length_rel: float = 0.10  # per-step length error, relative
@@ -90,6 +93,13 @@ class PdrFilterConfig:
     # sec. 7.2).  The estimates, the gate and the smoother do not change; the correlation times
     # and the states are the filter's (the error then follows the filter's own transition).
     covariance_analysis: Mapping[str, float] | None = None
+    # IMU holes (``fusion.pdr_holes``, docs/live.md "IMU holes"; the live tracker's
+    # ``TrackerConfig`` defaults): two IMU samples more than max_imu_gap_s apart are a hole, one of
+    # at most max_imu_bridge_s is bridged (the detector and the AHRS filled over it, its peaks no
+    # steps, a HOLE event predicting the walk over it and inflating the covariance); a longer one
+    # is left as it is.  0 (or <= max_imu_gap_s): never bridge, the replay of sessions 1-12
+    max_imu_gap_s: float = 0.1
+    max_imu_bridge_s: float = 1.0
 
     def __post_init__(self) -> None:
         _check_analysis(self)
@@ -102,7 +112,11 @@ class PdrFilterConfig:
                 continue
             if name in ("fix_knots", "stop_model", "split_steps_at_fixes", "smoother", "position_fix_consider_heading"):
                 continue
-            if name == "max_consecutive_rejections":
+            if name == "max_imu_bridge_s":
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= MAX_IMU_BRIDGE_S:
+                    raise ConfigError(f"PdrFilterConfig.max_imu_bridge_s must lie in [0, {MAX_IMU_BRIDGE_S:g}] s, "
+                                      f"got {value!r}")
+            elif name == "max_consecutive_rejections":
                 if value < 1:
                     raise ConfigError("PdrFilterConfig.max_consecutive_rejections must be >= 1")
             elif not value > 0 and name != "gate_probability":

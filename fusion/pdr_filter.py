@@ -38,6 +38,11 @@ rad, scale walk 0.001) on top of the handheld default it gives a consistent cova
 1.77 averaged over paper-walk seeds 1-5), not the default: worse on two of the three held-out
 walks (out/s6-fusedyaw/SUMMARY.md).
 
+Session 12 (``fusion.pdr_holes``, docs/live.md "IMU holes"): an IMU hole of at most
+``max_imu_bridge_s`` is bridged as live (the PDR on the IMU filled over it, no step inside it, a
+"hole" event predicting the walk over it and inflating the covariance, ``PdrFilter.hole``); after
+a longer one the next fix re-anchors (``fusion.pdr_holes.reanchor_at``).
+
 The pieces (session 6): ``fusion.pdr_config`` (``PdrFilterConfig``), ``fusion.pdr_model`` (the state
 layout, transition, Jacobian, start state, updates, ``apply_fix``), ``fusion.pdr_start`` (the PDR
 run from the first fix), ``fusion.pdr_knots`` (the output between knots); this module keeps the
@@ -57,6 +62,7 @@ from datasets.records import ImuData, PoseMeasurement, Trajectory
 from fusion.pdr_config import PdrFilterConfig
 from fusion.pdr_knots import interpolate_knots
 from fusion.pdr_analysis import FixOp, StepOp, analysed_after, analysed_covariances
+from fusion.pdr_holes import REANCHOR_NEXT, HoleEvent, HoleInflation, hole_inflation, predict_hole, reanchor_at
 from fusion.pdr_model import (PdrStep, StateLayout, apply_fix, fix_heading_offset, heading_states, initial_state,
                               predict_step, state_layout, step_jacobian, tilt_error_rad, update_heading,
                               update_position)
@@ -179,8 +185,11 @@ class PdrFilter:
                                                 or cfg.fix_heading_sigma_floor_rad is not None):
             R_ahrs = self.ahrs_at(int(f.t_ns))
         x_in, P_in = x, P
-        x, P, rej, decision, nis = apply_fix(x, P, rej, f, R_ahrs, cfg, self.threshold, self.threshold_heading,
-                                             self._sig_h)
+        if rej == REANCHOR_NEXT:  # the first fix after a long IMU hole (``fusion.pdr_holes``)
+            x, P, rej, decision, nis = reanchor_at(x, P, f, R_ahrs, cfg, self._sig_h)
+        else:
+            x, P, rej, decision, nis = apply_fix(x, P, rej, f, R_ahrs, cfg, self.threshold, self.threshold_heading,
+                                                 self._sig_h)
         if ops is not None:
             ops.append(FixOp(x_in, P_in, f, R_ahrs, decision))
         return x, P, rej, PdrFixLog(int(f.t_ns), nis, self.threshold, decision in ("accepted", "reanchor"), decision)
@@ -195,7 +204,7 @@ class PdrFilter:
         comes (the replay then starts at the first fix after step k)."""
         split = self.config.split_steps_at_fixes
         if split:
-            while i > 0 and self._events[i - 1][0] == "fix":
+            while i > 0 and self._events[i - 1][0] in ("fix", "hole"):
                 i -= 1
         x, P, rej = self._state(i - 1)
         t_prev = self.t0_ns
@@ -223,6 +232,17 @@ class PdrFilter:
                                     fraction=frac, turn_rad=turn)
                 log, t_last, done, nxt = None, t, 0.0, None
                 pred = (x, P, F)
+            elif kind == "hole" and item.reanchor:  # a long hole: the next fix re-anchors (``_apply``)
+                log, pred, rej = None, (x, P, F), REANCHOR_NEXT
+            elif kind == "hole":  # ``fusion.pdr_holes``: the walk over it and the inflation, no step
+                x_in = x
+                x, P, F = predict_hole(x, P, item.hole_ns * 1e-9, self.config, item.length_m, item.heading_rad,
+                                       item.turn_bound_rad_s)
+                if record:
+                    if item.length_m > 0:
+                        ops.append(StepOp(x_in, float(item.length_m), float(item.heading_rad), 0.0, 1.0, 0.0))
+                    ops.append(HoleInflation(*hole_inflation(item.hole_ns * 1e-9, item.turn_bound_rad_s)))
+                log, pred = None, (x, P, F)
             else:
                 if split and (nxt is None or nxt <= n):
                     nxt = next((m for m in range(n + 1, len(self._events)) if self._events[m][0] == "step"), -1)
@@ -257,6 +277,18 @@ class PdrFilter:
         while i > 0 and self._events[i - 1][1] > t:
             i -= 1
         self._events.insert(i, ("step", t, step))
+        self._replay_from(i)
+
+    def hole(self, event: HoleEvent) -> None:
+        """A bridged IMU hole (``fusion.pdr_holes.HoleEvent``) after the first fix, placed in time
+        order after the fixes and steps at or before its instant: the walk over it predicted, the
+        covariance inflated (``predict_hole``); the next step still counts its dt from the step
+        before."""
+        t = int(event.t_ns)
+        i = len(self._events)
+        while i > 0 and self._events[i - 1][1] > t:
+            i -= 1
+        self._events.insert(i, ("hole", t, event))
         self._replay_from(i)
 
     def update(self, fix: PoseMeasurement) -> PdrFixLog:
@@ -333,12 +365,12 @@ class PdrFilter:
     def poses_at(self, t_ns) -> list[PdrPose | None]:
         """``pose_at`` at several instants (the knots are gathered once)."""
         kt, kx, covs, reported = self._knots()
-        if self._events and self._events[-1][0] == "fix" and self.config.split_steps_at_fixes:
+        if self._events and self._events[-1][0] in ("fix", "hole") and self.config.split_steps_at_fixes:
             # the state after the last fix is the state at ITS instant: a knot of its own
             kt = np.append(kt, max(int(self._events[-1][1]), int(kt[-1]) + 1))
             kx = np.vstack([kx, self._after[-1][0]])
             covs = covs + [reported[-1]]
-        elif self._events and self._events[-1][0] == "fix":  # fixes after the last step move it
+        elif self._events and self._events[-1][0] in ("fix", "hole"):  # fixes / holes after the last step move it
             kx = kx.copy()
             kx[-1] = self._after[-1][0]
             covs[-1] = reported[-1]
@@ -505,6 +537,13 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
     `pdr` estimator instead of three (about 12 ms each on 10 s of 200 Hz IMU)."""
     if not fixes:
         raise ConfigError("run_pdr_fused needs at least one fix to start from")
+    from fusion.pdr_holes import drop_steps_in_holes, fill_holes, hole_events, imu_holes
+
+    holes = imu_holes(imu.t_ns, config.max_imu_gap_s)
+    imu_out, spans = imu, ()
+    if len(holes):  # ``fusion.pdr_holes``: the PDR runs on the IMU filled over them (not the caller's run)
+        imu, spans = fill_holes(imu, holes)
+        pdr_run = None
     fixes = sorted(fixes, key=lambda f: int(f.t_ns))
     earliest = fixes[0]
     if config.max_tilt_error_rad is not None:
@@ -514,14 +553,30 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
     pdr = start_pdr(imu, first, pdr_config, first_run=pdr_run if first is earliest else None)
     filt = PdrFilter(first, pdr.attitude, config)
     fi = 1
-    from fusion.pdr_stops import filter_steps
+    from fusion.pdr_stops import filter_steps, still_intervals
+
+    pending: list[HoleEvent] = []
+    if spans:
+        from pdr.config import PdrConfig
+
+        pdr = drop_steps_in_holes(pdr, spans)
+        pending = hole_events(pdr, spans, int(first.t_ns), (pdr_config or PdrConfig()).steps.max_step_interval_s,
+                              still_intervals(imu, config) if config.stop_model else None, config.max_imu_bridge_s)
+
+    def holes_before(t_ns: int) -> None:  # a hole goes after the fixes and the step at its instant
+        while pending and pending[0].t_ns < t_ns:
+            filt.hole(pending.pop(0))
 
     for step in filter_steps(pdr.log, imu, int(first.t_ns), config):
         while fi < len(fixes) and fixes[fi].t_ns <= step.t_ns:
+            holes_before(int(fixes[fi].t_ns))
             filt.update(fixes[fi])
             fi += 1
+        holes_before(int(step.t_ns))
         filt.predict(step)
     while fi < len(fixes):
+        holes_before(int(fixes[fi].t_ns))
         filt.update(fixes[fi])
         fi += 1
-    return filt.result(imu.t_ns, with_smoothed=with_smoothed)
+    holes_before(np.iinfo(np.int64).max)
+    return filt.result(imu_out.t_ns, with_smoothed=with_smoothed)

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from datasets.records import PoseMeasurement
+from fusion.pdr_holes import walk_over_hole  # noqa: F401 (re-exported: one implementation, offline too)
 from tools.live.pdr_state import PdrState
 
 FIX, STEP = 0, 1  # at equal instants a fix goes first (run_pdr_fused: fixes with t_fix <= t_step)
@@ -139,18 +140,3 @@ def split_steps(events: list[tuple[int, int, Any]], last_committed: LiveStep | N
         elif not item.unsplit:
             out[j] = nxt
     return out
-
-
-def walk_over_hole(steps, t0_ns: int, hole_ns: int, max_step_interval_s: float) -> tuple[float, float]:
-    """(length, room heading) of the walk predicted over a bridged IMU hole of ``hole_ns`` after
-    the sample ``t0_ns`` (``tools.live.pdr_state.apply_hole``): the newest of ``steps``
-    (``LiveStep``) with a peak at or before ``t0_ns`` at its speed, length x hole / its period,
-    along its heading; (0, 0) when there is none within ``max_step_interval_s`` (the walker stood)."""
-    before = [st for st in steps if st.t_ns <= t0_ns]
-    if not before:
-        return 0.0, 0.0
-    last = max(before, key=lambda st: st.t_ns)
-    period = last.t_ns - last.start_t_ns
-    if t0_ns - last.t_ns > max_step_interval_s * 1e9 or period <= 0:
-        return 0.0, 0.0
-    return float(last.length_m) * hole_ns / period, float(last.heading_rad)

@@ -148,75 +148,18 @@ def rot_z(angle: float) -> np.ndarray:
 
 
 # ---- a bridged IMU hole (``TrackerConfig.max_imu_bridge_s``, docs/live.md "IMU holes") ----------
+# The bounds, the inflation and the fill are ``fusion.pdr_holes``'s (one implementation for the live
+# tracker and the offline replay); re-exported here.
 
-# Bounds on what a walker does unseen during a hole of T seconds, and the variance they give:
-# the unseen part is taken as uniform within its bound (the maximum-entropy distribution on a
-# bounded support): the walk over the hole about the predicted one uniform on a disc of radius
-# v_max T (variance (v_max T)^2 / 4 on each of x and y), the turn about the AHRS's prediction
-# uniform on [-w T, w T] (variance (w T)^2 / 3 on dpsi).  (The bound itself as the standard
-# deviation, the largest variance any distribution within it can have, gated in the 1.5-m
-# outliers and let them turn dpsi: on 0.8-s holes every ~5 s horizontal p90 1.43 m and yaw p90
-# 55 deg against 0.65 m / 17 deg, out/s12/imuholes/variants3.py.)
-# v_max: the fastest "maximum" walking speed of adults, 2.53 m/s (men in their 20s; 1.75-2.53 m/s
-# over the groups aged 20-79; comfortable speed 1.27-1.46 m/s), Bohannon, "Comfortable and maximum
-# walking speed of adults aged 20-79 years", Age and Ageing 26:15-19 (1997).  It bounds the walk
-# over the hole about the predicted one (the last step's speed along its heading) as long as the
-# walker's velocity changes by at most v_max (stopping, or turning by up to 60 deg at a constant
-# speed).  w: the turn over the hole about the AHRS's prediction, per second of hole, on the 15
-# real handheld walks of indoor-location-competition-20/site1 (OPPO PBCM10; 0.3 s and 0.8 s holes
-# at every 0.1 s, out/s12/imuholes/hole_turn_real.py): with the rate held over the hole (fill gyro
-# "interpolate") at most 68 deg/s (p99.9 39-53), so 70 deg/s; with no rotation over the hole
-# ("zero") the turn rate itself, at most 142 deg/s (turn_rate_bound.py: 141 deg/s averaged over
-# the worst 0.3 s), so 150 deg/s.
-WALK_SPEED_BOUND_M_S = 2.53
-TURN_RATE_BOUND_RAD_S = float(np.radians(150.0))  # fill gyro "zero"
-TURN_RATE_CHANGE_BOUND_RAD_S = float(np.radians(70.0))  # fill gyro "interpolate" (the rate held)
-
-
-def hole_turn_bound_rad_s(fill_gyro: str) -> float:
-    """w of the inflation for ``TrackerConfig.imu_bridge_gyro`` (the bounds above)."""
-    return TURN_RATE_CHANGE_BOUND_RAD_S if fill_gyro == "interpolate" else TURN_RATE_BOUND_RAD_S
-
-
-def hole_inflation(hole_s: float, turn_bound_rad_s: float) -> tuple[float, float]:
-    """(variance added to each of p_x and p_y (m^2), variance added to dpsi (rad^2)) over a
-    bridged IMU hole of ``hole_s`` seconds: (v_max T)^2 / 4 and (w T)^2 / 3 (the bounds above)."""
-    return (WALK_SPEED_BOUND_M_S * hole_s) ** 2 / 4.0, (turn_bound_rad_s * hole_s) ** 2 / 3.0
+from fusion.pdr_holes import (TURN_RATE_BOUND_RAD_S, TURN_RATE_CHANGE_BOUND_RAD_S,  # noqa: E402,F401
+                              WALK_SPEED_BOUND_M_S, hole_fill, hole_inflation, hole_turn_bound_rad_s, predict_hole)
 
 
 def apply_hole(state: PdrState, t_ns: int, hole_s: float, setup: FilterSetup, length_m: float = 0.0,
                heading_rad: float = 0.0, turn_bound_rad_s: float = TURN_RATE_BOUND_RAD_S) -> PdrState:
-    """A bridged IMU hole of ``hole_s`` starting at ``t_ns``.  The walk over it is predicted as
-    the motion model's step of ``length_m`` (the last step's length x hole / its period: its speed
-    held; 0 when the walker stood) along ``heading_rad`` (room frame; ``predict_step`` with dt 0:
-    its displacement k L u(heading + dpsi) and per-step noise, no drift of the rate or bias
-    states, which the next step's dt still counts); then the covariance grows by
-    ``hole_inflation`` (p_x, p_y, dpsi; no cross terms: the unseen motion is independent of what
-    the filter knows).  No step is counted: the detector saw none."""
-    from fusion.pdr_filter import predict_step
-
-    x, P = state.x, state.P
-    if length_m > 0:
-        x, P = predict_step(x, P, float(length_m), float(heading_rad), 0.0, setup.config)
-    var_p, var_psi = hole_inflation(hole_s, turn_bound_rad_s)
-    P = P.copy()
-    P[0, 0] += var_p
-    P[1, 1] += var_p
-    P[2, 2] += var_psi
+    """A bridged IMU hole of ``hole_s`` starting at ``t_ns``: ``fusion.pdr_holes.predict_hole``
+    (the walk over it, ``length_m`` along ``heading_rad`` (room frame), then ``hole_inflation``),
+    as ``fusion.pdr_filter.PdrFilter`` applies a hole event offline.  No step is counted: the
+    detector saw none."""
+    x, P, _ = predict_hole(state.x, state.P, hole_s, setup.config, length_m, heading_rad, turn_bound_rad_s)
     return replace(state, t_ns=max(state.t_ns, int(t_ns)), x=x, P=P)
-
-
-def hole_fill(t0_ns: int, gyro0: np.ndarray, accel0: np.ndarray, t1_ns: int, gyro1: np.ndarray, accel1: np.ndarray,
-              dt_ns: int, gyro: str = "interpolate") -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """The samples ``PdrLiveTracker`` puts into the step detector's buffer over a bridged hole
-    between the samples at ``t0_ns`` and ``t1_ns``: round(hole / dt) - 1 instants evenly inside it,
-    specific force linear between the two, gyro linear too ("interpolate") or zero ("zero")."""
-    hole = int(t1_ns) - int(t0_ns)
-    n = max(0, int(round(hole / max(int(dt_ns), 1))) - 1)
-    out = []
-    for j in range(1, n + 1):
-        t = int(t0_ns) + (hole * j) // (n + 1)
-        w = (t - int(t0_ns)) / hole
-        g = (1.0 - w) * gyro0 + w * gyro1 if gyro == "interpolate" else np.zeros(3)
-        out.append((t, g, (1.0 - w) * accel0 + w * accel1))
-    return out

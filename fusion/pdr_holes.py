@@ -1,0 +1,267 @@
+"""IMU holes in the PDR-propagated filter, offline and live (docs/live.md "IMU holes").
+
+A hole is two IMU samples more than ``max_imu_gap_s`` apart (a phone streaming over Wi-Fi loses
+0.1-0.5 s routinely); one of at most ``max_imu_bridge_s`` is BRIDGED, the same way by the live
+tracker (``tools.live.pdr_tracker.PdrLiveTracker._bridge``) and the offline replay
+(``fusion.pdr_filter.run_pdr_fused``, ``PdrFilterConfig.max_imu_gap_s`` / ``max_imu_bridge_s``):
+
+- the step detector and the AHRS get samples over it at the recording's rate (``hole_fill``:
+  specific force and gyro linear between the samples around it: the rate held, which is what one
+  trapezoid step of the AHRS over the hole does too), so the detector does not splice its two
+  sides;
+- a peak inside the hole is not a step (``drop_steps_in_holes``);
+- a HOLE event at the sample before it predicts the walk over it (``walk_over_hole``: the newest
+  step's length x hole / its period along its heading, nothing when the walker stood) and inflates
+  the covariance (``predict_hole``, ``hole_inflation``): (v_max T)^2 / 4 on x and y, (w T)^2 / 3 on
+  dpsi (the bounds below).
+
+Offline, a hole longer than ``max_imu_bridge_s`` is filled and its peaks dropped too, but no walk
+is predicted and nothing inflated: the first fix after it re-anchors the filter whatever its NIS
+(``reanchor_at``), the counterpart of the live restart at the next fix (measured against leaving
+it spliced and against bridging it anyway: docs/live.md); one longer than ``MAX_FILL_S`` is not
+filled (a recording paused for hours would be filled with millions of samples), the AHRS takes
+one step over it and the detector sees its sides spliced.  Pure functions; they know no file
+format.  The live names (``tools.live.pdr_state``, ``tools.live.pdr_events``) are these.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from datasets.records import ImuData
+
+# Bounds on what a walker does unseen during a hole of T seconds, and the variance they give:
+# the unseen part is taken as uniform within its bound (the maximum-entropy distribution on a
+# bounded support): the walk over the hole about the predicted one uniform on a disc of radius
+# v_max T (variance (v_max T)^2 / 4 on each of x and y), the turn about the AHRS's prediction
+# uniform on [-w T, w T] (variance (w T)^2 / 3 on dpsi).  (The bound itself as the standard
+# deviation, the largest variance any distribution within it can have, gated in the 1.5-m
+# outliers and let them turn dpsi: on 0.8-s holes every ~5 s horizontal p90 1.43 m and yaw p90
+# 55 deg against 0.65 m / 17 deg, out/s12/imuholes/variants3.py.)
+# v_max: the fastest "maximum" walking speed of adults, 2.53 m/s (men in their 20s; 1.75-2.53 m/s
+# over the groups aged 20-79; comfortable speed 1.27-1.46 m/s), Bohannon, "Comfortable and maximum
+# walking speed of adults aged 20-79 years", Age and Ageing 26:15-19 (1997).  It bounds the walk
+# over the hole about the predicted one (the last step's speed along its heading) as long as the
+# walker's velocity changes by at most v_max (stopping, or turning by up to 60 deg at a constant
+# speed).  w: the turn over the hole about the AHRS's prediction, per second of hole, on the 15
+# real handheld walks of indoor-location-competition-20/site1 (OPPO PBCM10; 0.3 s and 0.8 s holes
+# at every 0.1 s, out/s12/imuholes/hole_turn_real.py): with the rate held over the hole (fill gyro
+# "interpolate") at most 68 deg/s (p99.9 39-53), so 70 deg/s; with no rotation over the hole
+# ("zero") the turn rate itself, at most 142 deg/s (turn_rate_bound.py: 141 deg/s averaged over
+# the worst 0.3 s), so 150 deg/s.
+WALK_SPEED_BOUND_M_S = 2.53
+TURN_RATE_BOUND_RAD_S = float(np.radians(150.0))  # fill gyro "zero"
+TURN_RATE_CHANGE_BOUND_RAD_S = float(np.radians(70.0))  # fill gyro "interpolate" (the rate held)
+
+
+def hole_turn_bound_rad_s(fill_gyro: str) -> float:
+    """w of the inflation for the fill's gyro (``TrackerConfig.imu_bridge_gyro``; offline always
+    "interpolate")."""
+    return TURN_RATE_CHANGE_BOUND_RAD_S if fill_gyro == "interpolate" else TURN_RATE_BOUND_RAD_S
+
+
+def hole_inflation(hole_s: float, turn_bound_rad_s: float) -> tuple[float, float]:
+    """(variance added to each of p_x and p_y (m^2), variance added to dpsi (rad^2)) over a
+    bridged IMU hole of ``hole_s`` seconds: (v_max T)^2 / 4 and (w T)^2 / 3 (the bounds above)."""
+    return (WALK_SPEED_BOUND_M_S * hole_s) ** 2 / 4.0, (turn_bound_rad_s * hole_s) ** 2 / 3.0
+
+
+def inflate(P: np.ndarray, var_p: float, var_psi: float) -> np.ndarray:
+    """P with ``var_p`` added to p_x and p_y and ``var_psi`` to dpsi (no cross terms: the unseen
+    motion is independent of what the filter knows)."""
+    P = np.array(P, dtype=float, copy=True)
+    P[0, 0] += var_p
+    P[1, 1] += var_p
+    P[2, 2] += var_psi
+    return P
+
+
+@dataclass(frozen=True)
+class HoleEvent:
+    """A bridged IMU hole in the filter's events (``PdrFilter.hole``): ``t_ns`` the last sample
+    before it (or the first fix, if later), ``hole_ns`` the interval between the samples around
+    it, the walk predicted over it (``walk_over_hole``) and the w of its inflation."""
+
+    t_ns: int
+    hole_ns: int
+    length_m: float = 0.0
+    heading_rad: float = 0.0  # room frame
+    turn_bound_rad_s: float = TURN_RATE_CHANGE_BOUND_RAD_S
+    # a hole longer than ``max_imu_bridge_s``: no walk predicted, no inflation; the next fix
+    # re-anchors the filter (``PdrFilter``: as live restarts at the next fix)
+    reanchor: bool = False
+
+
+@dataclass(frozen=True)
+class HoleInflation:
+    """What a hole added to the covariance (``fusion.pdr_analysis``: the analysed error grows by
+    the same, the bounds are not analysis fields)."""
+
+    var_p: float
+    var_psi: float
+
+
+def predict_hole(x: np.ndarray, P: np.ndarray, hole_s: float, config, length_m: float = 0.0,
+                 heading_rad: float = 0.0, turn_bound_rad_s: float = TURN_RATE_BOUND_RAD_S
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, P, F) after a bridged IMU hole of ``hole_s``: the walk over it as the motion model's
+    step of ``length_m`` (the last step's length x hole / its period; 0 when the walker stood)
+    along ``heading_rad`` (room frame; ``predict_step`` with dt 0: its displacement k L u(heading +
+    dpsi) and per-step noise, no drift of the rate or bias states, which the next step's dt still
+    counts), then ``hole_inflation`` on p_x, p_y, dpsi.  F: the walk's Jacobian (identity when
+    none).  No step is counted: the detector saw none."""
+    from fusion.pdr_model import predict_step, step_jacobian
+
+    F = np.eye(len(x))
+    if length_m > 0:
+        F = step_jacobian(x, float(length_m), float(heading_rad), 1.0, 0.0, config, 0.0)
+        x, P = predict_step(x, P, float(length_m), float(heading_rad), 0.0, config)
+    return x, inflate(P, *hole_inflation(hole_s, turn_bound_rad_s)), F
+
+
+def hole_fill(t0_ns: int, gyro0: np.ndarray, accel0: np.ndarray, t1_ns: int, gyro1: np.ndarray, accel1: np.ndarray,
+              dt_ns: int, gyro: str = "interpolate") -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The samples put into the step detector's (and AHRS's) input over a bridged hole between
+    the samples at ``t0_ns`` and ``t1_ns``: round(hole / dt) - 1 instants evenly inside it,
+    specific force linear between the two, gyro linear too ("interpolate") or zero ("zero")."""
+    hole = int(t1_ns) - int(t0_ns)
+    n = max(0, int(round(hole / max(int(dt_ns), 1))) - 1)
+    out = []
+    for j in range(1, n + 1):
+        t = int(t0_ns) + (hole * j) // (n + 1)
+        w = (t - int(t0_ns)) / hole
+        g = (1.0 - w) * gyro0 + w * gyro1 if gyro == "interpolate" else np.zeros(3)
+        out.append((t, g, (1.0 - w) * accel0 + w * accel1))
+    return out
+
+
+def walk_over_hole(steps, t0_ns: int, hole_ns: int, max_step_interval_s: float) -> tuple[float, float]:
+    """(length, room heading) of the walk predicted over a bridged IMU hole of ``hole_ns`` after
+    the sample ``t0_ns``: the newest of ``steps`` (records with ``t_ns``, ``start_t_ns``,
+    ``length_m``, ``heading_rad``) with a peak at or before ``t0_ns`` at its speed, length x hole /
+    its period, along its heading; (0, 0) when there is none within ``max_step_interval_s`` (the
+    walker stood)."""
+    before = [st for st in steps if st.t_ns <= t0_ns]
+    if not before:
+        return 0.0, 0.0
+    last = max(before, key=lambda st: st.t_ns)
+    period = last.t_ns - last.start_t_ns
+    if t0_ns - last.t_ns > max_step_interval_s * 1e9 or period <= 0:
+        return 0.0, 0.0
+    return float(last.length_m) * hole_ns / period, float(last.heading_rad)
+
+
+# ---- offline (``run_pdr_fused``) ----------------------------------------------------------------
+
+# ``fusion.pdr_filter.PdrFilter``'s rejection count after a long IMU hole: the next fix re-anchors (``reanchor_at``)
+REANCHOR_NEXT = -1
+
+
+def reanchor_at(x: np.ndarray, P: np.ndarray, fix, R_ahrs, config,
+                sigma_heading_rad: float) -> tuple[np.ndarray, np.ndarray, int, str, float]:
+    """``apply_fix``'s re-anchoring at ``fix`` without the gate (the first fix after an IMU hole
+    longer than ``max_imu_bridge_s``); a fix the tilt test drops leaves the state waiting
+    (``REANCHOR_NEXT``).  Returns (x, P, rejections, decision, NIS = 0)."""
+    from fusion.pdr_model import reanchored_covariance, state_layout, tilt_error_rad
+
+    if (config.max_tilt_error_rad is not None and fix.R_world_from_body is not None and R_ahrs is not None
+            and tilt_error_rad(fix.R_world_from_body, R_ahrs) > config.max_tilt_error_rad):
+        return x, P, REANCHOR_NEXT, "tilt", float("nan")
+    lay = state_layout(config, len(x))
+    x = x.copy()
+    x[:2] = fix.p_m[:2]
+    if lay.position_bias is not None:
+        x[lay.position_bias:lay.position_bias + 2] = 0.0
+    R = fix.cov[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+    return x, reanchored_covariance(P, R, config, sigma_heading_rad), 0, "reanchor", 0.0
+
+
+def imu_holes(t_ns: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """Indices i of the samples followed by a hole: t[i+1] - t[i] > max_gap_s."""
+    return np.flatnonzero(np.diff(np.asarray(t_ns, dtype=np.int64)) > max_gap_s * 1e9)
+
+
+MAX_FILL_S = 5.0  # longer holes are not filled (``fill_holes``): the live bridge's upper limit
+
+
+def fill_holes(imu: ImuData, holes: np.ndarray) -> tuple[ImuData, tuple[tuple[int, int], ...]]:
+    """``imu`` with ``hole_fill`` samples (gyro "interpolate") over each hole after the sample
+    indices ``holes`` of at most ``MAX_FILL_S``, at the recording's median interval; and the
+    holes' spans (t0, t1): the samples around each (all of them)."""
+    t = np.asarray(imu.t_ns, dtype=np.int64)
+    dt_ns = int(np.median(np.diff(t)))
+    ts, gs, as_ = [t], [imu.gyro_rad_s], [imu.accel_m_s2]
+    spans = []
+    for i in holes:
+        i = int(i)
+        spans.append((int(t[i]), int(t[i + 1])))
+        if t[i + 1] - t[i] > MAX_FILL_S * 1e9:
+            continue
+        fill = hole_fill(int(t[i]), imu.gyro_rad_s[i], imu.accel_m_s2[i], int(t[i + 1]), imu.gyro_rad_s[i + 1],
+                         imu.accel_m_s2[i + 1], dt_ns, "interpolate")
+        if fill:
+            ts.append(np.array([f[0] for f in fill], dtype=np.int64))
+            gs.append(np.array([f[1] for f in fill]))
+            as_.append(np.array([f[2] for f in fill]))
+    t_all = np.concatenate(ts)
+    order = np.argsort(t_all, kind="stable")
+    filled = ImuData(t_all[order], np.concatenate(gs)[order], np.concatenate(as_)[order])
+    return filled, tuple(spans)
+
+
+def in_holes(t_ns: np.ndarray, spans: Sequence[tuple[int, int]]) -> np.ndarray:
+    """Per instant: inside a hole (strictly between the samples around it)?"""
+    t = np.asarray(t_ns, dtype=np.int64)
+    out = np.zeros(len(t), dtype=bool)
+    for a, b in spans:
+        out |= (t > a) & (t < b)
+    return out
+
+
+def drop_steps_in_holes(pdr, spans: Sequence[tuple[int, int]]):
+    """The ``pdr.tracker.PdrResult`` ``pdr`` without the steps whose peak lies inside a hole (a
+    peak of the fill, not a step; the live tracker's ``steps_in_holes``): its ``steps`` and
+    ``log`` (the log's positions keep the dropped steps' displacements: the filter reads only the
+    lengths and headings)."""
+    keep = ~in_holes(pdr.steps.t_ns, spans)
+    if keep.all():
+        return pdr
+    log = pdr.log
+    log = type(log)(log.t_ns[keep], log.length_m[keep], log.heading_rad[keep], log.displacement_m[keep], log.p_m[keep])
+    return replace(pdr, steps=pdr.steps.select(keep), log=log)
+
+
+@dataclass(frozen=True)
+class _Step:
+    t_ns: int
+    start_t_ns: int
+    length_m: float
+    heading_rad: float
+
+
+def hole_events(pdr, spans: Sequence[tuple[int, int]], t_first_ns: int, max_step_interval_s: float,
+                still_ns: np.ndarray | None = None, max_bridge_s: float = np.inf) -> list[HoleEvent]:
+    """The HOLE events of the holes ``spans`` ending after the first fix ``t_first_ns`` (at the
+    sample before each, or the first fix if later), the walk over each from the steps of ``pdr``
+    (after ``drop_steps_in_holes``) as the live tracker knows them: those after the first fix, or
+    with the stop model (``still_ns``: its still intervals) all of them and none while the phone is
+    still at the hole (``PdrLiveTracker._walk_over``).  A hole longer than ``max_bridge_s``: a
+    re-anchoring event instead (``HoleEvent.reanchor``)."""
+    steps = [_Step(int(t), int(s), float(L), float(h))
+             for t, s, L, h in zip(pdr.steps.t_ns, pdr.steps.start_t_ns, pdr.log.length_m, pdr.log.heading_rad)]
+    if still_ns is None:
+        steps = [st for st in steps if st.t_ns > t_first_ns]
+    out = []
+    for t0, t1 in spans:
+        if t1 <= t_first_ns:
+            continue
+        hole = t1 - t0
+        if hole > max_bridge_s * 1e9:
+            out.append(HoleEvent(max(int(t0), int(t_first_ns)), int(hole), reanchor=True))
+            continue
+        still = still_ns is not None and any(a <= t0 <= b for a, b in np.asarray(still_ns).reshape(-1, 2))
+        length, heading = (0.0, 0.0) if still else walk_over_hole(steps, t0, hole, max_step_interval_s)
+        out.append(HoleEvent(max(int(t0), int(t_first_ns)), int(hole), length, heading, TURN_RATE_CHANGE_BOUND_RAD_S))
+    return out

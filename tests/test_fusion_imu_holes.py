@@ -1,0 +1,275 @@
+"""IMU holes in the offline handheld replay (``fusion.pdr_filter.run_pdr_fused``, ``fusion.pdr_holes``;
+docs/live.md "IMU holes"), as the live tracker bridges them.
+
+The walk of tests/test_live_pdr.py (lap and a half, fixes at 10 Hz with 5 % 1.5-m outliers) with
+IMU rows deleted.  A hole of at most ``PdrFilterConfig.max_imu_bridge_s`` (1 s): the detector and
+the AHRS are filled over it, no step has its peak inside it, a HOLE event predicts the walk over
+it (the last step's length x hole / its period along its heading) and inflates the covariance by
+(v_max T)^2 / 4 on x, y and (w T)^2 / 3 on dpsi; a longer hole: the next fix re-anchors.  The
+offline step states stay within a few cm of the live tracker's committed ones on the same holed
+samples (the walk over a hole: offline from the final steps, live from the steps known when the
+hole came).  Without holes nothing changes.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import fusion.pdr_filter as pdr_filter
+from datasets.errors import ConfigError
+from fusion.pdr_filter import PdrFilter, PdrFilterConfig, run_pdr_fused
+from fusion.pdr_holes import (TURN_RATE_CHANGE_BOUND_RAD_S, WALK_SPEED_BOUND_M_S, HoleEvent, drop_steps_in_holes,
+                              fill_holes, imu_holes, walk_over_hole)
+from fusion.pdr_start import start_pdr
+from test_live_imu_bridge import HOLES_03, without
+from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, walk
+from tools.live.pdr_tracker import PdrLiveTracker
+from tools.live.tracker import TrackerConfig
+
+HOLE_05 = (T0 + 9_000_000_000, T0 + 9_500_000_000)  # walking (the first lane), after the first fix
+
+
+@pytest.fixture(scope="module")
+def lap():
+    return walk("smooth", route=LAP_AND_A_HALF)
+
+
+def filter_of(monkeypatch):
+    """run_pdr_fused's PdrFilter, caught at its ``result`` call."""
+    caught = {}
+    orig = PdrFilter.result
+
+    def result(self, *args, **kwargs):
+        caught["filter"] = self
+        return orig(self, *args, **kwargs)
+
+    monkeypatch.setattr(pdr_filter.PdrFilter, "result", result)
+    return caught
+
+
+def test_recordings_without_holes_are_unchanged(lap):
+    """No interval above max_imu_gap_s: the run is the run with holes switched off (the code of
+    sessions 1-12), bit for bit, also with the replay's handheld default (stop model, split steps,
+    smoother inputs, covariance analysis)."""
+    from tools.replay_config import _pdr_filter_default
+
+    imu, gt, fixes = lap
+    assert np.diff(imu.t_ns).max() <= 0.1e9
+    for cfg in (PdrFilterConfig(), _pdr_filter_default()):
+        a = run_pdr_fused(imu, fixes, config=cfg, with_smoothed=True)
+        b = run_pdr_fused(imu, fixes, config=PdrFilterConfig(**{**cfg.to_dict(), "max_imu_gap_s": 1e6,
+                                                                 "max_imu_bridge_s": 0.0}), with_smoothed=True)
+        np.testing.assert_array_equal(a.step_t_ns, b.step_t_ns)
+        np.testing.assert_array_equal(a.step_state, b.step_state)
+        for ta, tb in ((a.trajectory, b.trajectory), (a.smoothed, b.smoothed)):
+            np.testing.assert_array_equal(ta.p_m, tb.p_m)
+            np.testing.assert_array_equal(ta.q_wxyz, tb.q_wxyz)
+            np.testing.assert_array_equal(ta.cov_p, tb.cov_p)
+    # the walk of tests/test_live_pdr.py's exactness test still has its 13 steps
+    imu3, _, fixes3 = walk("smooth")
+    assert len(run_pdr_fused(imu3, fixes3).step_t_ns) == 13
+
+
+def test_a_bridged_hole_predicts_the_walk_and_inflates_the_covariance(lap, monkeypatch):
+    imu, gt, fixes = lap
+    imu_h = without(imu, [HOLE_05])
+    caught = filter_of(monkeypatch)
+    res = run_pdr_fused(imu_h, fixes)
+    filt = caught["filter"]
+    holes = [(i, item) for i, (kind, _, item) in enumerate(filt._events) if kind == "hole"]
+    assert len(holes) == 1
+    i, hole = holes[0]
+    t0 = int(imu_h.t_ns[imu_h.t_ns < HOLE_05[0]][-1])
+    assert hole.t_ns == t0 and hole.hole_ns == HOLE_05[1] - t0 and not hole.reanchor
+    # the walk over it: the newest step before it, its length x hole / its period, its heading
+    pdr = drop_steps_in_holes(start_pdr(fill_holes(imu_h, imu_holes(imu_h.t_ns, 0.1))[0], fixes[0]),
+                              [(t0, HOLE_05[1])])
+    k = int(np.flatnonzero(pdr.steps.t_ns <= t0)[-1])
+    period = int(pdr.steps.t_ns[k] - pdr.steps.start_t_ns[k])
+    assert 0.4e9 < period < 0.8e9 and t0 - pdr.steps.t_ns[k] < period
+    assert hole.length_m == pytest.approx(pdr.log.length_m[k] * hole.hole_ns / period, rel=1e-12)
+    assert hole.heading_rad == pytest.approx(pdr.log.heading_rad[k], abs=1e-12)
+    assert hole.length_m > 0.25  # ~0.5 s of a 0.5-m step per 0.62 s
+    # its state: x + k L u(heading + dpsi), P + the step's noise at dt 0 + the inflation
+    x0, P0, _ = filt._state(i - 1)
+    x1, P1, _ = filt._state(i)
+    psi = hole.heading_rad + x0[2]
+    np.testing.assert_allclose(x1[:2] - x0[:2], x0[3] * hole.length_m * np.array([-np.sin(psi), np.cos(psi)]),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(x1[2:], x0[2:])
+    T = hole.hole_ns * 1e-9
+    _, P_walk = pdr_filter.predict_step(x0, P0, hole.length_m, hole.heading_rad, 0.0, filt.config)
+    dP = P1 - P_walk
+    assert dP[0, 0] == pytest.approx((WALK_SPEED_BOUND_M_S * T) ** 2 / 4, rel=1e-9)
+    assert dP[1, 1] == pytest.approx((WALK_SPEED_BOUND_M_S * T) ** 2 / 4, rel=1e-9)
+    assert dP[2, 2] == pytest.approx((TURN_RATE_CHANGE_BOUND_RAD_S * T) ** 2 / 3, rel=1e-9)
+    assert (WALK_SPEED_BOUND_M_S * T) ** 2 / 4 == pytest.approx(0.40, abs=0.01)  # (2.53 x 0.5)^2 / 4
+    dP[0, 0] = dP[1, 1] = dP[2, 2] = 0.0
+    np.testing.assert_allclose(dP, 0.0, atol=1e-15)
+    # no step inside the hole, none invented around it: the steps outside it are the no-hole run's
+    ref = run_pdr_fused(imu, fixes)
+    assert not np.any((res.step_t_ns > t0) & (res.step_t_ns < HOLE_05[1]))
+    n_in = int(np.sum((ref.step_t_ns > t0) & (ref.step_t_ns < HOLE_05[1])))
+    assert n_in >= 1 and len(res.step_t_ns) == len(ref.step_t_ns) - n_in
+    far = np.abs(ref.step_t_ns - (t0 + HOLE_05[1]) // 2) > 2e9
+    np.testing.assert_array_equal(np.intersect1d(res.step_t_ns, ref.step_t_ns[far]), ref.step_t_ns[far])
+
+
+def test_the_filter_hole_event_without_walking():
+    """``PdrFilter.hole`` with no walk (the walker stood): x unchanged, P + exactly the inflation."""
+    imu, gt, fixes = walk("smooth")
+    filt = PdrFilter(fixes[0], start_pdr(imu, fixes[0]).attitude)
+    x0, P0 = filt.x, filt.P
+    filt.hole(HoleEvent(int(fixes[0].t_ns) + 10, 800_000_000, 0.0, 0.0, TURN_RATE_CHANGE_BOUND_RAD_S))
+    np.testing.assert_array_equal(filt.x, x0)
+    expect = P0.copy()
+    expect[0, 0] += (2.53 * 0.8) ** 2 / 4
+    expect[1, 1] += (2.53 * 0.8) ** 2 / 4
+    expect[2, 2] += (np.radians(70.0) * 0.8) ** 2 / 3
+    np.testing.assert_allclose(filt.P, expect, rtol=1e-12, atol=0)
+
+
+def test_fill_holes(lap):
+    """A 0.3-s hole gets round(hole / 5 ms) - 1 samples, specific force and gyro linear between the
+    samples around it; a hole longer than MAX_FILL_S (5 s) none (a paused recording is not filled
+    with millions of samples), but its span is kept (its re-anchoring still comes)."""
+    from fusion.pdr_holes import MAX_FILL_S
+
+    imu, _, _ = lap
+    imu_h = without(imu, [HOLES_03[0], (T0 + 12_000_000_000, T0 + 18_000_000_000)])
+    holes = imu_holes(imu_h.t_ns, 0.1)
+    assert len(holes) == 2 and MAX_FILL_S == 5.0
+    filled, spans = fill_holes(imu_h, holes)
+    (a0, a1), (b0, b1) = spans
+    assert a1 - a0 == 305_000_000 and b1 - b0 == 6_005_000_000
+    inside = (filled.t_ns > a0) & (filled.t_ns < a1)
+    assert inside.sum() == 60 and len(filled) == len(imu_h) + 60
+    np.testing.assert_array_equal(np.diff(filled.t_ns[(filled.t_ns >= a0) & (filled.t_ns <= a1)]), 5_000_000)
+    i = int(holes[0])
+    w = (filled.t_ns[inside] - a0) / (a1 - a0)
+    np.testing.assert_allclose(filled.accel_m_s2[inside], (1 - w)[:, None] * imu_h.accel_m_s2[i]
+                               + w[:, None] * imu_h.accel_m_s2[i + 1], atol=1e-12)
+    np.testing.assert_allclose(filled.gyro_rad_s[inside], (1 - w)[:, None] * imu_h.gyro_rad_s[i]
+                               + w[:, None] * imu_h.gyro_rad_s[i + 1], atol=1e-12)
+    assert not np.any((filled.t_ns > b0) & (filled.t_ns < b1))
+
+
+def test_walk_over_hole_rule():
+    from tools.live.pdr_events import LiveStep
+    from tools.live.pdr_events import walk_over_hole as live_walk_over_hole
+
+    assert live_walk_over_hole is walk_over_hole  # one implementation
+    steps = [LiveStep(1_000_000_000, 400_000_000, 0.6, 0.3, True), LiveStep(1_500_000_000, 1_000_000_000, 0.5, 0.7, True)]
+    assert walk_over_hole(steps, 1_600_000_000, 300_000_000, 1.0) == pytest.approx((0.5 * 0.3 / 0.5, 0.7))
+    assert walk_over_hole(steps, 1_200_000_000, 300_000_000, 1.0) == pytest.approx((0.6 * 0.3 / 0.6, 0.3))
+    assert walk_over_hole(steps, 2_600_000_000, 300_000_000, 1.0) == (0.0, 0.0)  # stood: > 1 s since
+    assert walk_over_hole(steps, 900_000_000, 300_000_000, 1.0) == (0.0, 0.0)  # no step yet
+
+
+def test_a_long_hole_reanchors_at_the_next_fix(lap, monkeypatch):
+    """A 1.5-s hole (> max_imu_bridge_s): no walk, no inflation; the first fix after it re-anchors
+    the filter (position = the fix, the position block its covariance + floor, the heading
+    variance at least the start's), whatever its NIS; no step inside the hole."""
+    imu, gt, fixes = lap
+    cut = (T0 + 9_000_000_000, T0 + 10_500_000_000)
+    imu_h = without(imu, [cut])
+    caught = filter_of(monkeypatch)
+    res = run_pdr_fused(imu_h, fixes)
+    filt = caught["filter"]
+    kinds = [kind for kind, _, _ in filt._events]
+    i = kinds.index("hole")
+    hole = filt._events[i][2]
+    assert hole.reanchor and hole.hole_ns > 1.0e9 and kinds.count("hole") == 1
+    np.testing.assert_array_equal(filt._state(i)[0], filt._state(i - 1)[0])
+    np.testing.assert_array_equal(filt._state(i)[1], filt._state(i - 1)[1])
+    j = next(n for n in range(i + 1, len(kinds)) if kinds[n] == "fix")
+    fix = filt._events[j][2]
+    assert fix.t_ns > hole.t_ns and fix.t_ns - hole.t_ns < 0.25e9
+    x, P, rej = filt._state(j)
+    log = filt._after[j][3]
+    assert log.reason == "reanchor" and rej == 0
+    np.testing.assert_array_equal(x[:2], fix.p_m[:2])
+    np.testing.assert_allclose(P[:2, :2], fix.cov[:2, :2] + np.eye(2) * filt.config.fix_sigma_floor_m ** 2, atol=1e-15)
+    assert P[2, 2] >= filt.config.initial_sigma_heading_rad ** 2
+    assert sum(lg.reason == "reanchor" for lg in res.logs) >= 1
+    assert not np.any((res.step_t_ns > cut[0]) & (res.step_t_ns < cut[1]))
+    # with the bridge raised to 2 s the same hole is bridged instead
+    run_pdr_fused(imu_h, fixes, config=PdrFilterConfig(max_imu_bridge_s=2.0))
+    filt2 = caught["filter"]
+    holes2 = [item for kind, _, item in filt2._events if kind == "hole"]
+    assert len(holes2) == 1 and not holes2[0].reanchor and holes2[0].length_m > 0.5
+
+
+def test_offline_is_the_live_tracker_within_1_cm_on_holed_samples(lap):
+    """The live tracker's committed step states against the offline ones on the walk with three
+    0.3-s holes: the same step instants, positions within 1 cm and heading offsets within 10 mrad
+    (measured 6.5e-3 m / 5.5e-3 rad; without holes 2e-11: the walk over a hole is predicted
+    offline from the final steps, live from those known at the hole); the old offline replay
+    (holes not seen) differs by far more (measured 0.37 m)."""
+    imu, gt, fixes = lap
+    imu_h = without(imu, HOLES_03)
+    off = run_pdr_fused(imu_h, fixes)
+    old = run_pdr_fused(imu_h, fixes, config=PdrFilterConfig(max_imu_gap_s=1e6))
+    tr = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
+    fi = 0
+    for k in range(len(imu_h)):
+        t = int(imu_h.t_ns[k])
+        while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
+            tr.on_fix(fixes[fi])
+            fi += 1
+        tr.on_imu(t, imu_h.gyro_rad_s[k], imu_h.accel_m_s2[k])
+    assert tr.stats()["imu_bridged"] == 3 and tr.stats()["filter_inits"] == 1
+    t_live, x_live = tr.committed_steps()
+    assert len(t_live) >= len(off.step_t_ns) - 4
+    np.testing.assert_array_equal(t_live, off.step_t_ns[:len(t_live)])
+    d = np.abs(x_live - off.step_state[:len(t_live)])
+    assert d[:, :2].max() < 0.01 and d[:, 2].max() < 0.01
+    common, il, io = np.intersect1d(t_live, old.step_t_ns, return_indices=True)
+    assert np.abs(x_live[il, :2] - old.step_state[io, :2]).max() > 0.2
+
+
+@pytest.mark.parametrize("kwargs", [dict(max_imu_bridge_s=-0.1), dict(max_imu_bridge_s=6.0),
+                                    dict(max_imu_bridge_s=float("nan")), dict(max_imu_bridge_s=True),
+                                    dict(max_imu_gap_s=0.0), dict(max_imu_gap_s=float("nan"))])
+def test_hole_config_is_validated(kwargs):
+    with pytest.raises(ConfigError):
+        PdrFilterConfig(**kwargs)
+
+
+def test_hole_config_is_reachable_by_replay_config(tmp_path):
+    from tools.cmd_replay import apply_config_file
+    from tools.pipeline import ReplayConfig
+
+    path = tmp_path / "holes.json"
+    path.write_text('{"pdr_filter": {"max_imu_bridge_s": 0.5, "max_imu_gap_s": 0.05}}', encoding="utf-8")
+    cfg = apply_config_file(ReplayConfig.preset("handheld"), str(path))
+    assert cfg.pdr_filter.max_imu_bridge_s == 0.5 and cfg.pdr_filter.max_imu_gap_s == 0.05
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"pdr_filter": {"max_imu_bridge_s": 9}}', encoding="utf-8")
+    with pytest.raises(ConfigError, match="max_imu_bridge_s"):
+        apply_config_file(ReplayConfig.preset("handheld"), str(bad))
+
+
+def test_the_replay_default_filter_bridges_and_reanchors(lap, monkeypatch):
+    """The handheld replay's filter (stop model, split steps, fix knots, the yaw scale state,
+    the covariance analysis) with a 0.5-s and a 1.5-s hole: finite outputs, one bridged and one
+    re-anchoring event, the analysed covariance grown at the bridged hole by at least the
+    inflation, a re-anchoring after the long hole."""
+    from tools.replay_config import _pdr_filter_default
+
+    imu, gt, fixes = lap
+    imu_h = without(imu, [HOLE_05, (T0 + 12_000_000_000, T0 + 13_500_000_000)])
+    caught = filter_of(monkeypatch)
+    res = run_pdr_fused(imu_h, fixes, config=_pdr_filter_default(), with_smoothed=True)
+    filt = caught["filter"]
+    holes = [(i, item) for i, (kind, _, item) in enumerate(filt._events) if kind == "hole"]
+    assert [h.reanchor for _, h in holes] == [False, True]
+    for tr in (res.trajectory, res.smoothed):
+        assert np.isfinite(tr.p_m).all() and np.isfinite(tr.q_wxyz).all() and np.isfinite(tr.cov_p).all()
+    A = filt.analysed_covariances()
+    i, hole = holes[0]
+    var_p = (WALK_SPEED_BOUND_M_S * hole.hole_ns * 1e-9) ** 2 / 4
+    assert var_p <= A[i + 1][0, 0] - A[i][0, 0] < var_p + 0.02
+    assert sum(lg.reason == "reanchor" for lg in res.logs) >= 1
+    truth = np.column_stack([np.interp(res.trajectory.t_ns, gt.t_ns, gt.p_m[:, k]) for k in range(2)])
+    assert np.percentile(np.linalg.norm(res.trajectory.p_m[:, :2] - truth, axis=1), 90) < 0.7  # measured 0.54
