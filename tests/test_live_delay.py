@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_live_pdr import walk
+from test_live_pdr import fed_samples, walk
 
 from datasets.errors import ConfigError
 from fusion.pdr_filter import run_pdr_fused
@@ -19,13 +19,8 @@ def feed_delayed(tracker: PdrLiveTracker, imu, fixes):
     """Every IMU sample in order, each fix once the IMU clock passed its arrival.  Returns the
     publication instants, the estimates, the checkpoint's instant at each publication and the
     tracker's events."""
-    fi, pub, ests, ck, events = 0, [], [], [], []
-    for k in range(len(imu)):
-        t = int(imu.t_ns[k])
-        while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
-            tracker.on_fix(fixes[fi])
-            fi += 1
-        est = tracker.on_imu(t, imu.gyro_rad_s[k], imu.accel_m_s2[k])
+    pub, ests, ck, events = [], [], [], []
+    for _, t, est in fed_samples(tracker, imu, fixes):
         events += tracker.drain_events()
         if est is not None:
             pub.append(t)

@@ -15,10 +15,10 @@ import pytest
 
 from datasets.errors import ConfigError
 from datasets.records import ImuData
-from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, feed, rmse_xy, walk
+from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, feed, fed_samples, rmse_xy, walk
 from tools.live.pdr_events import HOLE
 from tools.live.pdr_state import (TURN_RATE_BOUND_RAD_S, TURN_RATE_CHANGE_BOUND_RAD_S, WALK_SPEED_BOUND_M_S,
-                                  PdrState, apply_hole, hole_inflation, start_state)
+                                  apply_hole, hole_inflation, start_state)
 from tools.live.pdr_tracker import PdrLiveTracker
 from tools.live.tracker import TrackerConfig
 
@@ -40,14 +40,9 @@ def runs():
     out_ref = feed(ref, imu, fixes)
     holed = PdrLiveTracker(None, None, vlp=False, live=UNDELAYED)
     events = []
-    fi, t_out, p_out = 0, [], []
+    t_out, p_out = [], []
     imu_h = without(imu, HOLES_03)
-    for k in range(len(imu_h)):  # feed() with the events drained and the hole states recorded
-        t = int(imu_h.t_ns[k])
-        while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
-            holed.on_fix(fixes[fi])
-            fi += 1
-        est = holed.on_imu(t, imu_h.gyro_rad_s[k], imu_h.accel_m_s2[k])
+    for _, t, est in fed_samples(holed, imu_h, fixes):  # feed() with the events drained
         events += holed.drain_events()
         if est is not None:
             assert est.name == "fused"
@@ -111,13 +106,8 @@ def test_live_hole_event_carries_the_inflation_in_the_replay():
     a, b = HOLES_03[0]
     imu_h = without(imu, [(a, b)])
     tr = PdrLiveTracker(None, None, vlp=False, live=UNDELAYED)
-    fi, seen = 0, None
-    for k in range(len(imu_h)):
-        t = int(imu_h.t_ns[k])
-        while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
-            tr.on_fix(fixes[fi])
-            fi += 1
-        tr.on_imu(t, imu_h.gyro_rad_s[k], imu_h.accel_m_s2[k])
+    seen = None
+    for _ in fed_samples(tr, imu_h, fixes):
         holes = [(i, d) for i, d in enumerate(tr._cache) if d.kind == HOLE]
         if holes:
             i, done = holes[0]
@@ -214,7 +204,7 @@ def test_strapdown_bridge_is_the_offline_run_fused_on_the_same_samples():
     from datasets.records import CameraFrames, Recording
     from fusion.config import FusionConfig
     from fusion.run import run_fused
-    from test_live_runner import _merged_events
+    from test_live_runner import drive
     from tools.live.sim_source import static_streams
     from tools.live.tracker import PipelineTracker
     from vlp.config import VlpConfig
@@ -229,14 +219,7 @@ def test_strapdown_bridge_is_the_offline_run_fused_on_the_same_samples():
     fixes = [r.measurement for r in results if r.measurement is not None]
     offline = run_fused(imu_h, st.imu_model, fixes, FusionConfig()).trajectory
     tracker = PipelineTracker(st.room, st.camera, st.imu_model, config=TrackerConfig(vlp_hop=10, vlp_mode="sync"))
-    live = []
-    for t, kind, i in _merged_events(st, cut):
-        if kind == 0:
-            est = tracker.on_imu(t, st.imu.gyro_rad_s[i], st.imu.accel_m_s2[i])
-            if est is not None:
-                live.append(est)
-        else:
-            tracker.on_frame(t, st.frames[i])
+    live = drive(tracker, st, cut)
     s = tracker.stats()
     assert s["imu_bridged"] == 1 and s["imu_gaps"] == 0 and s["filter_inits"] == 1
     kinds = [e.kind for e in tracker.drain_events()]

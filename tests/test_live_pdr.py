@@ -59,10 +59,11 @@ def walk(turns: str, seed: int = 3, regular_stamps: bool = True, first_fix_s: fl
     return imu, gt, fixes
 
 
-def feed(tracker: PdrLiveTracker, imu: ImuData, fixes, skip=None):
-    """Every IMU sample in order, each fix once the IMU clock passed its arrival; ``skip`` (t0, t1)
-    silences the IMU over that span (fixes still come).  Returns the fused outputs (t, p)."""
-    fi, out_t, out_p = 0, [], []
+def fed_samples(tracker: PdrLiveTracker, imu: ImuData, fixes, skip=None):
+    """Every IMU sample in order, each fix handed over once the IMU clock passed its arrival;
+    yields (k, t_ns, estimate) per sample fed.  ``skip`` (t0, t1) silences the IMU over that
+    span (fixes still come)."""
+    fi = 0
     for k in range(len(imu)):
         t = int(imu.t_ns[k])
         while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
@@ -70,7 +71,13 @@ def feed(tracker: PdrLiveTracker, imu: ImuData, fixes, skip=None):
             fi += 1
         if skip is not None and skip[0] <= t < skip[1]:
             continue
-        est = tracker.on_imu(t, imu.gyro_rad_s[k], imu.accel_m_s2[k])
+        yield k, t, tracker.on_imu(t, imu.gyro_rad_s[k], imu.accel_m_s2[k])
+
+
+def feed(tracker: PdrLiveTracker, imu: ImuData, fixes, skip=None):
+    """``fed_samples`` to the end; returns the fused outputs (t, p)."""
+    out_t, out_p = [], []
+    for k, t, est in fed_samples(tracker, imu, fixes, skip):
         if est is not None:
             assert est.name == "fused" and est.R_world_from_body is not None
             if k % 500 == 0:  # the quaternion handed to the runner is the same attitude

@@ -126,6 +126,20 @@ def _merged_events(st, cut_ns):
     return sorted(events)
 
 
+def drive(tracker, st, cut_ns=(0, 0)) -> list:
+    """IMU samples (none in ``cut_ns``) and frames of ``st`` to ``tracker`` in time order;
+    returns the estimates the IMU samples gave."""
+    out = []
+    for t, kind, i in _merged_events(st, cut_ns):
+        if kind == 0:
+            est = tracker.on_imu(t, st.imu.gyro_rad_s[i], st.imu.accel_m_s2[i])
+            if est is not None:
+                out.append(est)
+        else:
+            tracker.on_frame(t, st.frames[i])
+    return out
+
+
 def test_tracker_survives_imu_cut_and_resumes():
     from tools.live.sim_source import static_streams
 
@@ -133,14 +147,7 @@ def test_tracker_survives_imu_cut_and_resumes():
     cut = (2_500_000_000, 5_500_000_000)  # IMU silent for 3 s
     tracker = PipelineTracker(st.room, st.camera, st.imu_model,
                               config=TrackerConfig(vlp_hop=25, vlp_mode="sync"))
-    fused_imu = []
-    for t, kind, i in _merged_events(st, cut):
-        if kind == 0:
-            est = tracker.on_imu(t, st.imu.gyro_rad_s[i], st.imu.accel_m_s2[i])
-            if est is not None:
-                fused_imu.append(est)
-        else:
-            tracker.on_frame(t, st.frames[i])
+    fused_imu = drive(tracker, st, cut)
     events = tracker.drain_events()
     kinds = [e.kind for e in events]
     s = tracker.stats()
@@ -180,14 +187,7 @@ def test_tracker_sync_reproduces_offline_replay_exactly():
     fixes = [r.measurement for r in results if r.measurement is not None]
     offline = run_fused(st.imu, st.imu_model, fixes, FusionConfig()).trajectory
     tracker = PipelineTracker(st.room, st.camera, st.imu_model, config=TrackerConfig(vlp_hop=10, vlp_mode="sync"))
-    live = []
-    for t, kind, i in _merged_events(st, (0, 0)):
-        if kind == 0:
-            est = tracker.on_imu(t, st.imu.gyro_rad_s[i], st.imu.accel_m_s2[i])
-            if est is not None:
-                live.append(est)
-        else:
-            tracker.on_frame(t, st.frames[i])
+    live = drive(tracker, st)
     assert tracker.stats()["fixes"] == len(fixes) >= 5
     assert np.array_equal([e.t_ns for e in live], offline.t_ns)
     assert np.max(np.abs(np.array([e.p_m for e in live]) - offline.p_m)) == 0.0
