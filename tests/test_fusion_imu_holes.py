@@ -22,7 +22,7 @@ from fusion.pdr_holes import (TURN_RATE_CHANGE_BOUND_RAD_S, WALK_SPEED_BOUND_M_S
                               fill_holes, imu_holes, walk_over_hole)
 from fusion.pdr_start import start_pdr
 from test_live_imu_bridge import HOLES_03, without
-from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, fed_samples, walk
+from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, feed, walk
 from tools.live.pdr_tracker import PdrLiveTracker
 from tools.live.tracker import TrackerConfig
 
@@ -211,8 +211,7 @@ def test_offline_is_the_live_tracker_within_1_cm_on_holed_samples(lap):
     off = run_pdr_fused(imu_h, fixes)
     old = run_pdr_fused(imu_h, fixes, config=PdrFilterConfig(max_imu_gap_s=1e6))
     tr = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
-    for _ in fed_samples(tr, imu_h, fixes):
-        pass
+    feed(tr, imu_h, fixes)
     assert tr.stats()["imu_bridged"] == 3 and tr.stats()["filter_inits"] == 1
     t_live, x_live = tr.committed_steps()
     assert len(t_live) >= len(off.step_t_ns) - 4

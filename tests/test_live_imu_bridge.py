@@ -268,7 +268,7 @@ def test_runner_logs_bridged_and_reset_holes_on_one_topic():
             self.msgs.append((topic, t_ns, payload))
 
         def close(self):
-            pass
+            """Nothing to release."""
 
     obs = Obs()
     runner = LiveRunner(Holes(), observers=[obs], camera_rate_hz=50.0)
