@@ -404,3 +404,17 @@ def test_fixes_and_waypoints_far_outside_the_imu_span_are_a_warning(rec_dir: Pat
     _write(wp, lines)
     w = read_recording(rec_dir).warnings
     assert any(x.startswith(f"{wp}:2: 1 of 2 waypoints") and "1.500 s before the first IMU sample" in x for x in w)
+
+
+def test_value_types_are_checked_where_every_configuration_is_built() -> None:
+    """The type check sits in ``ReplayConfig.from_dict`` (``dataclass_from_dict``), so `refrec
+    sweep` grid points and logged configurations get it too, not only `--config` files."""
+    from datasets.errors import ConfigError
+    from tools.cmd_replay import merge_config
+    from tools.pipeline import ReplayConfig
+
+    base = ReplayConfig().to_dict()
+    with pytest.raises(ConfigError, match=r"'pdr_filter\.fix_sigma_floor_m': a value of the wrong type or shape "
+                                          r"\(expected a number, got \"0.2\"\)"):
+        ReplayConfig.from_dict(merge_config(base, {"pdr_filter": {"fix_sigma_floor_m": "0.2"}}))
+    assert ReplayConfig.from_dict(base) == ReplayConfig()  # the logged shape round-trips

@@ -95,60 +95,6 @@ class _NonFiniteJson(Exception):
         self.name = name
 
 
-def check_override_types(path: str, base, override: dict, where: str = "") -> None:
-    """A ConfigError naming the file and the key where a value in ``override`` is not of its
-    field's type in ``base`` (a config dataclass): a bool for an int or float field, a float
-    for an int field, text for a number, and so on.  Python's own comparisons accept
-    ``true`` as 1 and 2.5 frames as a hop; the dataclasses' range checks would pass them.
-    Fields of other types (tuples, literals, nested unions) are left to the dataclasses."""
-    import dataclasses
-    import typing
-
-    from datasets.errors import ConfigError
-
-    try:
-        hints = typing.get_type_hints(type(base))
-    except Exception:  # noqa: BLE001 (an annotation this check cannot resolve: the dataclass decides)
-        return
-    for key, value in override.items():
-        name = f"{where}.{key}" if where else key
-        current = getattr(base, key, None)
-        if dataclasses.is_dataclass(current):
-            if isinstance(value, dict):
-                check_override_types(path, current, value, name)
-            continue
-        problem = _type_problem(hints.get(key), value)
-        if problem:
-            raise ConfigError(f"{path}: '{name}': a value of the wrong type or shape ({problem}, got {json_text(value)})")
-
-
-def _type_problem(hint, value) -> str | None:
-    import types
-    import typing
-
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        options = typing.get_args(hint)
-        if value is None and type(None) in options:
-            return None
-        problems = [_type_problem(option, value) for option in options if option is not type(None)]
-        return None if not problems or any(p is None for p in problems) else problems[0]
-    if hint is bool:
-        return None if isinstance(value, bool) else "expected true or false"
-    if hint is int:
-        return None if isinstance(value, int) and not isinstance(value, bool) else "expected an integer"
-    if hint is float:
-        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else "expected a number"
-    if hint is str:
-        return None if isinstance(value, str) else "expected text"
-    return None
-
-
-def json_text(value) -> str:
-    import json
-
-    return json.dumps(value)
-
-
 def read_config_override(path: str) -> dict:
     """The JSON object of ``--config`` (``read_json_object``)."""
     return read_json_object(path, "configuration", "of configuration parts")
@@ -160,7 +106,6 @@ def apply_config_file(config, path: str):
     from datasets.errors import ConfigError
 
     override = read_config_override(path)
-    check_override_types(path, config, override)
     try:
         return type(config).from_dict(merge_config(config.to_dict(), override))
     except ConfigError as exc:

@@ -4,6 +4,8 @@ and ``dataclass_from_dict`` to rebuild it from that shape.  ``tools.pipeline`` r
 names."""
 from __future__ import annotations
 
+import json
+
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -187,7 +189,7 @@ class ReplayConfig:
         unknown = sorted(set(data) - set(parts) - {"estimators", "fused_model", "fused_vlp", "gate"})
         if unknown:
             raise ConfigError(f"replay configuration: unknown key(s) {', '.join(unknown)}")
-        kwargs: dict[str, Any] = {k: dataclass_from_dict(c, data[k]) for k, c in parts.items() if k in data}
+        kwargs: dict[str, Any] = {k: dataclass_from_dict(c, data[k], k) for k, c in parts.items() if k in data}
         if "estimators" in data:
             kwargs["estimators"] = tuple(data["estimators"])
         if "fused_model" in data:
@@ -212,11 +214,15 @@ class ReplayConfig:
         }
 
 
-def dataclass_from_dict(cls: type, data: dict[str, Any]) -> Any:
+def dataclass_from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
     """Rebuild a (nested) frozen config dataclass from its ``asdict`` form.
 
     Unknown keys are a ConfigError (a log written by another version says so rather than
-    being silently half-applied); tuples come back as tuples.
+    being silently half-applied); tuples come back as tuples.  A value not of its field's type
+    (``_type_problem``: a bool for an int or float field, a float for an int field, text for a
+    number, ...) is a ConfigError naming the dotted key (``where``: the path of ``data``):
+    Python's comparisons would take ``true`` as 1 and 2.5 frames as a hop, and the dataclasses'
+    range checks would pass them (`refrec replay --config`, `refrec sweep` grids, logged runs).
     """
     import dataclasses
     import typing
@@ -231,12 +237,39 @@ def dataclass_from_dict(cls: type, data: dict[str, Any]) -> Any:
     values = {}
     for name, value in data.items():
         hint = hints.get(name)
+        key = f"{where}.{name}" if where else name
         if dataclasses.is_dataclass(hint) and isinstance(value, dict):
-            value = dataclass_from_dict(hint, value)
+            value = dataclass_from_dict(hint, value, key)
+        elif (problem := _type_problem(hint, value)) is not None:
+            raise ConfigError(f"'{key}': a value of the wrong type or shape ({problem}, got {json.dumps(value)})")
         elif isinstance(value, list) and typing.get_origin(hint) is tuple:
             value = tuple(value)
         values[name] = value
     return cls(**values)
+
+
+def _type_problem(hint, value) -> str | None:
+    """Why ``value`` is not of the plain type ``hint`` (bool, int, float, str, or a union of
+    them with None), else None; other hints (tuples, literals, nested types) are left to the
+    dataclass's own checks."""
+    import types
+    import typing
+
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        problems = [_type_problem(option, value) for option in options if option is not type(None)]
+        return None if not problems or any(p is None for p in problems) else problems[0]
+    if hint is bool:
+        return None if isinstance(value, bool) else "expected true or false"
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else "expected an integer"
+    if hint is float:
+        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else "expected a number"
+    if hint is str:
+        return None if isinstance(value, str) else "expected text"
+    return None
 
 
 def _as_dict(config: Any) -> dict[str, Any]:
