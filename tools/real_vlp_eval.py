@@ -172,16 +172,14 @@ def smoother_config(config):
                    init=replace(config.init, initial_position_m=None, sigma_p_m=None))
 
 
-def _moving_fix_error(vlp, gt, min_step_m: float = 0.02, outlier_m: float = 1.0) -> dict:
-    """Mean and std (x, y) of fix - truth at the truth rows where the cart moved more than
-    ``min_step_m`` since the previous row, fixes more than ``outlier_m`` off left out (the files
-    stamp fixes and truth at the same instants; otherwise the truth is interpolated)."""
-    gx = np.interp(vlp.t_ns.astype(float), gt.t_ns.astype(float), gt.p_m[:, 0])
-    gy = np.interp(vlp.t_ns.astype(float), gt.t_ns.astype(float), gt.p_m[:, 1])
-    e = vlp.p_m[:, :2] - np.column_stack([gx, gy])
-    g = np.column_stack([gx, gy])
-    moving = np.r_[False, np.hypot(*np.diff(g, axis=0).T) > min_step_m]
-    use = moving & (np.hypot(e[:, 0], e[:, 1]) < outlier_m)
+def _moving_fix_error(vlp, gt, outlier_m: float = 1.0) -> dict:
+    """Mean and std (x, y) of fix - truth at the fixes inside the truth's span where the cart
+    moves (``moving_mask``), fixes more than ``outlier_m`` off left out."""
+    inside = (vlp.t_ns >= gt.t_ns[0]) & (vlp.t_ns <= gt.t_ns[-1])
+    t = (vlp.t_ns[inside] - gt.t_ns[0]).astype(float)
+    g = np.column_stack([np.interp(t, (gt.t_ns - gt.t_ns[0]).astype(float), gt.p_m[:, k]) for k in (0, 1)])
+    e = vlp.p_m[inside, :2] - g
+    use = moving_mask(vlp.t_ns, gt.t_ns, gt.p_m) & (np.hypot(e[:, 0], e[:, 1]) < outlier_m)
     if use.sum() < 2:
         return {}
     return {"vlp_moving_mean_error_m": [round(float(v), 4) for v in e[use].mean(axis=0)],
