@@ -26,6 +26,13 @@ Conversions and what was ASSUMED:
   room frame is right-handed with z up (CONVENTIONS.md).  Fixes and ground truth are swapped
   alike, so horizontal errors are unchanged.  The start heading (source +y) becomes world +x,
   i.e. ZXY yaw -90 deg.
+- The swap is confirmed by the LEDs, independently of the gyroscope: the RSS columns of the
+  ground-truth files are the LED model of ../shared/data/README.md evaluated at the true
+  position, and they match it (runs A and C on every row to 0.3 %, run B at rest) only with
+  the LED positions as that README lists them taken as room (east, north, up) coordinates and
+  the positions swapped as here
+  (``LEDS_ROOM_M``, ``led_rss_model``; tests/test_real_ob_gins_frame.py).  The README's LED
+  list is thus in the room frame, its fix and truth columns in the source's (north, east).
 - The photodiode-to-IMU lever arm is unknown and taken as zero (the fixes are used as the
   body origin).
 - Noise figures of imu0/sensor.yaml: white-noise densities MEASURED as std * sqrt(dt) over the
@@ -55,6 +62,14 @@ GYRO_RANDOM_WALK = 5.7e-7  # rad/s^2/sqrt(Hz): 5 deg/h * sqrt(2 / 3600 s), upstr
 ACCEL_RANDOM_WALK = 7.1e-6  # m/s^3/sqrt(Hz): 30 mGal * sqrt(2 / 3600 s), upstream config
 UPSTREAM_GYRO_BIAS_STD = 2.4e-5  # rad/s (5 deg/h), upstream config
 UPSTREAM_ACCEL_BIAS_STD = 2.9e-4  # m/s^2 (30 mGal), upstream config
+
+# The five LEDs in the room frame (x = east, y = north, z = up), their emission power (model
+# units) and Lambertian order, as ../shared/data/README.md lists them (upstream config
+# 1203c0.yaml for the power and order); see the module docstring on the frame.
+LEDS_ROOM_M = np.array([(0.351, 1.342, 2.832), (3.56, 1.15, 2.841), (1.711, 3.305, 2.840),
+                        (3.5, 6.249, 2.833), (0.352, 5.972, 2.839)])
+LED_POWER = np.array([260.37, 292.37, 203.21, 247.67, 229.12])
+LED_LAMBERTIAN_M = np.array([0.7, 0.9, 0.9, 1.0, 1.0])
 
 # cart forward-right-down -> body (x right, y forward, z up)
 R_BODY_FROM_CART = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -142,6 +157,16 @@ def room_from_source(p_src_m: np.ndarray) -> np.ndarray:
     """Source (north, east, height) -> right-handed room (x = east, y = north, z = up)."""
     p = np.asarray(p_src_m, dtype=float)
     return p[..., [1, 0, 2]].copy()
+
+
+def led_rss_model(p_room_m: np.ndarray) -> np.ndarray:
+    """(n, 5) RSS of the five LEDs that the upstream model predicts for an upward-facing
+    photodiode at room positions ``p_room_m`` (n, 3): P (h/D)^(m+1) / D^2 with h the height
+    of the LED above the receiver and D their distance (../shared/data/README.md)."""
+    d = LEDS_ROOM_M[None] - np.atleast_2d(np.asarray(p_room_m, dtype=float))[:, None]
+    h = d[..., 2]
+    dist = np.linalg.norm(d, axis=-1)
+    return LED_POWER * (h / dist) ** (LED_LAMBERTIAN_M + 1.0) / dist ** 2
 
 
 def read_vlp(path: str | Path) -> VlpFixes:
