@@ -7,6 +7,8 @@ output is at the IMU rate with no gaps from the first fix on.  Inputs are record
 """
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass, replace
 from typing import Sequence
 
@@ -50,20 +52,23 @@ class FusedResult:
         return np.array([log.nis for log in self.logs], dtype=float)
 
 
+def position_fix(t_ns: int, p_m, sigma_m, *, default_sigma_m: float, delay_s: float = 0.0,
+                 source: str = "vlp0") -> PoseMeasurement:
+    """One position-only measurement (a vlp0 row, or a fix of ``refrec live``'s stream); an
+    unknown (NaN) sigma takes ``default_sigma_m``.  ``delay_s`` sets the arrival time
+    (t + delay) to model a processing latency."""
+    sigma = np.where(np.isfinite(sigma_m), sigma_m, default_sigma_m)
+    t = int(t_ns)
+    return PoseMeasurement(t_ns=t, arrival_t_ns=t + int(round(delay_s * 1e9)),
+                           p_m=np.array(p_m, dtype=float), R_world_from_body=None,
+                           cov=np.diag(sigma**2), source=source)
+
+
 def fixes_from_vlp(vlp: VlpFixes, *, default_sigma_m: float = 0.1, delay_s: float = 0.0,
                    source: str = "vlp0") -> list[PoseMeasurement]:
-    """Position-only measurements from vlp0 fixes; unknown sigmas take ``default_sigma_m``.
-
-    ``delay_s`` sets the arrival time (t + delay) to model a processing latency.
-    """
-    out = []
-    for i in range(len(vlp)):
-        sigma = np.where(np.isfinite(vlp.sigma_m[i]), vlp.sigma_m[i], default_sigma_m)
-        t = int(vlp.t_ns[i])
-        out.append(PoseMeasurement(t_ns=t, arrival_t_ns=t + int(round(delay_s * 1e9)),
-                                   p_m=np.asarray(vlp.p_m[i], dtype=float),
-                                   R_world_from_body=None, cov=np.diag(sigma**2), source=source))
-    return out
+    """Position-only measurements from vlp0 fixes (``position_fix`` per row)."""
+    return [position_fix(vlp.t_ns[i], vlp.p_m[i], vlp.sigma_m[i], default_sigma_m=default_sigma_m,
+                         delay_s=delay_s, source=source) for i in range(len(vlp))]
 
 
 def imu_inputs(imu: ImuData, mode: str) -> tuple[np.ndarray, np.ndarray]:
@@ -120,6 +125,64 @@ def causal_standing(imu: ImuData, detector) -> np.ndarray:
     last_moving = np.maximum.accumulate(np.where(still, -1, np.arange(n)))
     since = np.where(last_moving < 0, t - t[0], t - t[np.maximum(last_moving, 0)])
     return still & (since >= int(detector.min_duration_s * 1e9))
+
+
+def _norm3(v) -> float:
+    """|v| of a 3-vector with the operations of ``np.linalg.norm(rows, axis=1)`` (squares summed
+    left to right), so a sample's norm is the same online and over the array."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return math.sqrt((x * x + y * y) + z * z)
+
+
+class OnlineStanding:
+    """``causal_standing`` one sample at a time (``refrec live``'s ZUPTs), with the same
+    trailing window of ``window_samples`` (offline: ``detector.window_s`` times the median IMU
+    rate) and the same running sums, so online and offline flag the same samples
+    (tests/test_live_external_fixes.py)."""
+
+    def __init__(self, detector, window_samples: int):
+        self.detector, self.w = detector, max(3, int(window_samples))
+        self._sums = deque([(0.0, 0.0, 0.0)], maxlen=self.w + 1)  # cumulative |a|, |a|^2, |w|
+        self._n = 0
+        self._t0: int | None = None
+        self._t_last_moving: int | None = None
+        self._min_ns = int(detector.min_duration_s * 1e9)
+
+    def push(self, t_ns: int, gyro_rad_s, accel_m_s2) -> bool:
+        """Is the IMU still at this sample (by the samples up to it)?"""
+        mag, rate = _norm3(accel_m_s2), _norm3(gyro_rad_s)
+        c_mag, c_sq, c_rate = self._sums[-1]
+        self._sums.append((c_mag + mag, c_sq + mag * mag, c_rate + rate))
+        self._n += 1
+        if self._t0 is None:
+            self._t0 = int(t_ns)
+        hi, lo = self._sums[-1], self._sums[0]
+        count = min(self._n, self.w)
+        mean = (hi[0] - lo[0]) / count
+        std = math.sqrt(max((hi[1] - lo[1]) / count - mean * mean, 0.0))
+        still = (std < self.detector.accel_std_max_m_s2 and (hi[2] - lo[2]) / count < self.detector.gyro_max_rad_s
+                 and self._n >= self.w)
+        if not still:
+            self._t_last_moving = int(t_ns)
+        since = int(t_ns) - (self._t0 if self._t_last_moving is None else self._t_last_moving)
+        return still and since >= self._min_ns
+
+
+class SlotClock:
+    """``_every`` one sample at a time: True for the first sample of each 1/``rate_hz`` slot
+    counted from ``t0_ns`` (the stream's first sample, as offline from the recording's)."""
+
+    def __init__(self, rate_hz: float):
+        self.rate_hz = rate_hz
+        self._t0: int | None = None
+        self._slot: int | None = None
+
+    def tick(self, t_ns: int) -> bool:
+        if self._t0 is None:
+            self._t0 = int(t_ns)
+        slot = int((int(t_ns) - self._t0) * self.rate_hz // 1_000_000_000)
+        first, self._slot = slot != self._slot, slot
+        return first
 
 
 def step_speeds(imu: ImuData, config: FusionConfig) -> np.ndarray:

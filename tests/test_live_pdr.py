@@ -235,7 +235,11 @@ def test_motion_presets_pick_the_live_tracker(tmp_path):
             assert type(tracker) is kind
             if kind is PipelineTracker:
                 fc = tracker.fusion_config
-                assert not (fc.zero_velocity.enabled or fc.nonholonomic.enabled or fc.step_speed.enabled)
+                # what looks ahead is off live; the cart's causal ZUPT and its NHC run
+                # (tests/test_live_external_fixes.py: on the offline samples)
+                assert not fc.step_speed.enabled
+                assert fc.zero_velocity.enabled == fc.nonholonomic.enabled == (motion == "cart")
+                assert not fc.zero_velocity.enabled or fc.zero_velocity.causal
             else:
                 assert tracker.vlp_config == tracker_vlp_config()  # the replay's VLP, its hop (10) included
         finally:

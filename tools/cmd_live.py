@@ -41,7 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="frame timestamps (see tools/live/camera_stream.py)")
     sim = parser.add_argument_group("simulated streams (loopback)")
     sim.add_argument("--sim", metavar="SCENARIO", help="simulate SCENARIO, then play it in real time through 127.0.0.1")
-    sim.add_argument("--recording", metavar="DIR", help="play an existing recording folder instead of simulating")
+    sim.add_argument("--recording", metavar="DIR", help="play an existing recording folder instead of simulating (one without cam0 "
+                     "plays its IMU and vlp0 fixes: an external receiver, e.g. an imported OB_GINS_VLP run "
+                     "with --motion cart)")
     sim.add_argument("--seed", type=int, default=0, help="simulation seed (--sim)")
     sim.add_argument("--imu-transport", choices=("udp", "ws"), default="udp", help="IMU transport of the sim player")
     sim.add_argument("--jpeg-quality", type=int, default=100, help="MJPEG quality of the sim camera (1..100, default 100)")
@@ -148,18 +150,22 @@ def run(args: argparse.Namespace) -> int:
             report = sim_session(folder, duration_s=args.duration, imu_scheme=args.imu_transport, config=config,
                                  player=player, out=out, room=room)
     else:
-        if not (args.camera and args.imu and args.room and args.camera_model):
-            raise ConfigError("live streams need --camera, --imu, --room and --camera-model (or use --sim)")
+        camera_less = bool(args.imu) and not args.camera and args.motion != "handheld"
+        if not camera_less and not (args.camera and args.imu and args.room and args.camera_model):
+            raise ConfigError("live streams need --camera, --imu, --room and --camera-model (or use --sim); "
+                              "an external receiver's fixes on the IMU stream alone need --imu and "
+                              "--motion cart or handheld-imu")
         from datasets.recording import read_camera_yaml, read_imu_yaml, read_room_yaml
         from tools.live.session import DEFAULT_IMU_MODEL, live_session
 
         warnings: list[str] = []
-        room = read_room_yaml(args.room, warnings)
-        camera = read_camera_yaml(Path(args.camera_model), warnings)
+        room = read_room_yaml(args.room, warnings) if args.room else None
+        camera = None if camera_less else read_camera_yaml(Path(args.camera_model), warnings)
         imu_model = read_imu_yaml(Path(args.imu_model), warnings) if args.imu_model else DEFAULT_IMU_MODEL
         for w in warnings:
             print(f"warning: {w}")
-        _warn_uncalibrated(room)
+        if not camera_less:
+            _warn_uncalibrated(room)
         report = live_session(args.camera, args.imu, room, camera, imu_model=imu_model,
                               duration_s=args.duration or 600.0, config=config, out=out)
     print(summary(report))

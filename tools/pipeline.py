@@ -217,12 +217,9 @@ def _poi_rows(est: Any) -> np.ndarray | None:
 
 def fixes_from_vlp0(rec: Recording, default_sigma_m: float) -> list[PoseMeasurement]:
     """The recording's external VLP fixes as position-only measurements (sigma default where unknown)."""
-    fixes = rec.vlp
-    sigma = np.where(np.isnan(fixes.sigma_m), default_sigma_m, fixes.sigma_m)
-    return [
-        PoseMeasurement(int(t), int(t), p.copy(), None, np.diag(s**2), source="vlp0")
-        for t, p, s in zip(fixes.t_ns, fixes.p_m, sigma)
-    ]
+    from fusion.run import fixes_from_vlp
+
+    return fixes_from_vlp(rec.vlp, default_sigma_m=default_sigma_m)
 
 
 def trajectory_from_fixes(fixes: list[PoseMeasurement], name: str = "vlp") -> Trajectory:

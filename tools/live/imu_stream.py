@@ -11,6 +11,20 @@ The message (one sample per line; a datagram or WebSocket message may carry seve
 - no other keys.  UTF-8, at most ``ImuStreamConfig.max_line_bytes`` per line and
   ``max_packet_bytes`` per datagram or message.
 
+The same endpoint takes position fixes of an external VLP receiver (a photodiode system, as
+``vlp0`` of RECORDING.md), one per line::
+
+    {"t_ns": 1700000000000000000, "fix_m": [x, y, z], "sigma_m": [sx, sy, sz]}
+
+- ``t_ns``: the instant the fix describes, on the IMU's clock; strictly increasing from one
+  accepted fix to the next (fixes have their own order: a fix describes an instant before the
+  IMU samples sent around it);
+- ``fix_m``: the receiver's position in the room frame, metres; ``sigma_m`` (optional, metres,
+  > 0): its standard deviation per axis (RECORDING.md vlp0 ``sigma_*``); without it the
+  tracker takes its default (``TrackerConfig.fix_sigma_m``);
+- a fix is sent when it is known: the tracker hands it to the filter at the first IMU sample
+  that arrives after it, and applies it at its own instant (``fusion.run.run_fused``'s rule).
+
 Every packet or line that breaks a rule is dropped and COUNTED under one reason
 (``REJECT_REASONS``); nothing malformed reaches the tracker.  Receivers bind 127.0.0.1 unless
 told otherwise, poll with a short timeout and stop by themselves at their deadline.
@@ -50,6 +64,8 @@ REJECT_REASONS = (
     "protocol",  # WebSocket framing violation (unmasked, binary, bad opcode, bad handshake)
 )
 KEYS = frozenset(("t_ns", "gyro", "accel"))
+FIX_KEYS = (frozenset(("t_ns", "fix_m")), frozenset(("t_ns", "fix_m", "sigma_m")))
+MAX_ABS_FIX_M = 1.0e4  # a room-frame position further out is no indoor fix -> "schema"
 WS_GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455 section 1.3
 LOCALHOST = "127.0.0.1"
 
@@ -85,6 +101,16 @@ class ImuSample:
     arrival_ns: int
 
 
+@dataclass(frozen=True)
+class FixSample:
+    """One accepted external fix; ``sigma_m`` is NaN per axis where the sender gave none."""
+
+    t_ns: int
+    p_m: np.ndarray  # (3,)
+    sigma_m: np.ndarray  # (3,)
+    arrival_ns: int
+
+
 class Rejected(ValueError):
     """A line or packet broke a rule; ``reason`` is one of ``REJECT_REASONS``."""
 
@@ -112,8 +138,9 @@ def _vector3(obj: dict, key: str, limit: float) -> np.ndarray:
     return out
 
 
-def parse_line(line: bytes, config: ImuStreamConfig, arrival_ns: int = 0) -> ImuSample:
-    """One JSON line -> ``ImuSample`` or ``Rejected`` (time order is checked by ``ImuGate``)."""
+def parse_line(line: bytes, config: ImuStreamConfig, arrival_ns: int = 0) -> ImuSample | FixSample:
+    """One JSON line -> ``ImuSample``, ``FixSample`` or ``Rejected`` (time order is checked by
+    ``ImuGate``)."""
     if len(line) > config.max_line_bytes:
         raise Rejected("oversized", f"line of {len(line)} bytes > {config.max_line_bytes}")
     try:
@@ -126,13 +153,22 @@ def parse_line(line: bytes, config: ImuStreamConfig, arrival_ns: int = 0) -> Imu
         raise
     except (ValueError, RecursionError):
         raise Rejected("json") from None
-    if not isinstance(obj, dict) or set(obj) != KEYS:
-        raise Rejected("schema", "expected exactly the keys t_ns, gyro, accel")
+    is_fix = isinstance(obj, dict) and set(obj) in FIX_KEYS
+    if not isinstance(obj, dict) or (set(obj) != KEYS and not is_fix):
+        raise Rejected("schema", "expected exactly the keys t_ns, gyro, accel (a sample) or "
+                                 "t_ns, fix_m [, sigma_m] (a fix)")
     t = obj["t_ns"]
     if isinstance(t, float) and not math.isfinite(t):
         raise Rejected("non_finite", "t_ns")
     if isinstance(t, bool) or not isinstance(t, int) or not 0 <= t < 2**63:
         raise Rejected("schema", "t_ns must be an integer in [0, 2^63)")
+    if is_fix:
+        sigma = np.full(3, np.nan)
+        if "sigma_m" in obj:
+            sigma = _vector3(obj, "sigma_m", MAX_ABS_FIX_M)
+            if not np.all(sigma > 0):
+                raise Rejected("schema", "sigma_m must be > 0")
+        return FixSample(t, _vector3(obj, "fix_m", MAX_ABS_FIX_M), sigma, int(arrival_ns))
     return ImuSample(t, _vector3(obj, "gyro", config.max_abs_gyro_rad_s),
                      _vector3(obj, "accel", config.max_abs_accel_m_s2), int(arrival_ns))
 
@@ -144,14 +180,26 @@ def format_line(t_ns: int, gyro_rad_s, accel_m_s2) -> bytes:
     return f'{{"t_ns":{int(t_ns)},"gyro":[{g}],"accel":[{a}]}}'.encode()
 
 
-class ImuGate:
-    """Parses packets, enforces strictly increasing time and counts every outcome (thread-safe)."""
+def format_fix_line(t_ns: int, p_m, sigma_m=None) -> bytes:
+    """The wire form of one external fix (``sigma_m`` None or NaN: left out)."""
+    p = ",".join(repr(float(x)) for x in p_m)
+    line = f'{{"t_ns":{int(t_ns)},"fix_m":[{p}]'
+    if sigma_m is not None and np.all(np.isfinite(sigma_m)):
+        line += ',"sigma_m":[' + ",".join(repr(float(x)) for x in sigma_m) + "]"
+    return (line + "}").encode()
 
-    def __init__(self, sink: Callable[[ImuSample], None], config: ImuStreamConfig | None = None):
+
+class ImuGate:
+    """Parses packets, enforces strictly increasing time (samples and fixes each on their own)
+    and counts every outcome (thread-safe)."""
+
+    def __init__(self, sink: Callable[[ImuSample | FixSample], None], config: ImuStreamConfig | None = None):
         self.config = config or ImuStreamConfig()
         self._sink = sink
         self._lock = threading.Lock()
         self._last_t_ns: int | None = None
+        self._last_fix_t_ns: int | None = None
+        self.fixes = 0  # accepted fixes (``accepted`` counts IMU samples)
         self.accepted = 0
         self.packets = 0
         self.rejected: Counter[str] = Counter()
@@ -161,7 +209,7 @@ class ImuGate:
             self.rejected[reason] += count
 
     def feed(self, packet: bytes, arrival_ns: int | None = None) -> int:
-        """Handle one datagram/message; returns the number of samples accepted from it."""
+        """Handle one datagram/message; returns the number of lines (samples and fixes) accepted from it."""
         arrival_ns = time.monotonic_ns() if arrival_ns is None else arrival_ns
         with self._lock:
             self.packets += 1
@@ -177,19 +225,25 @@ class ImuGate:
             except Rejected as err:
                 self.reject(err.reason)
                 continue
+            fix = isinstance(sample, FixSample)
             with self._lock:
-                if self._last_t_ns is not None and sample.t_ns <= self._last_t_ns:
+                last = self._last_fix_t_ns if fix else self._last_t_ns
+                if last is not None and sample.t_ns <= last:
                     self.rejected["non_monotonic"] += 1
                     continue
-                self._last_t_ns = sample.t_ns
-                self.accepted += 1
+                if fix:
+                    self._last_fix_t_ns = sample.t_ns
+                    self.fixes += 1
+                else:
+                    self._last_t_ns = sample.t_ns
+                    self.accepted += 1
             self._sink(sample)
             n += 1
         return n
 
     def stats(self) -> dict:
         with self._lock:
-            return {"packets": self.packets, "accepted": self.accepted,
+            return {"packets": self.packets, "accepted": self.accepted, "fixes": self.fixes,
                     "rejected": {r: self.rejected.get(r, 0) for r in REJECT_REASONS},
                     "rejected_total": sum(self.rejected.values()), "last_t_ns": self._last_t_ns}
 

@@ -42,7 +42,7 @@ from scipy.spatial.transform import Rotation
 
 from datasets.errors import ConfigError
 from tools.live.camera_stream import Frame
-from tools.live.imu_stream import ImuSample
+from tools.live.imu_stream import FixSample, ImuSample
 from tools.live.tracker import Estimate, LiveTracker
 
 
@@ -314,14 +314,16 @@ class LiveRunner:
         self._last_frame_seq = -1
         self._last_data = time.monotonic()
         self._stop = threading.Event()
-        self.counts = {"imu_processed": 0, "imu_late": 0, "frames_processed": 0, "frame_holes": 0,
+        self.counts = {"imu_processed": 0, "imu_late": 0, "fixes_processed": 0, "fixes_ignored": 0,
+                       "frames_processed": 0, "frame_holes": 0,
                        "frames_missing_upstream": 0, "frames_unmapped": 0, "estimates": 0}
         self._latest: Estimate | None = None
         self._traj: dict[str, _TrajectoryBuffer] = {}
         self._max_lateness_ms = 0.0
 
     # -- sinks for the receiver threads ---------------------------------------------------------
-    def imu_sink(self, sample: ImuSample) -> None:
+    def imu_sink(self, sample: ImuSample | FixSample) -> None:
+        """IMU samples and external fixes share one queue, so they keep their arrival order."""
         self.imu_queue.put(sample)
 
     def frame_sink(self, frame: Frame) -> None:
@@ -367,7 +369,10 @@ class LiveRunner:
         self._events()
         samples = self.imu_queue.drain()
         for s in samples:
-            self._imu(s)
+            if isinstance(s, FixSample):
+                self._fix(s)
+            else:
+                self._imu(s)
         frames = self.frame_queue.drain(self.config.frames_per_step)
         for frame in frames:
             self._frame(frame)
@@ -384,6 +389,18 @@ class LiveRunner:
         if est is not None:
             self.latency.add("imu_to_pose", (time.monotonic_ns() - s.arrival_ns) * 1e-6)
             self._output(est)
+        self._events()
+
+    def _fix(self, s: FixSample) -> None:
+        """An external receiver's fix: to the tracker (``on_fix``) and out as a "vlp" estimate;
+        a tracker without ``on_fix`` (the handheld one) counts it under ``fixes_ignored``."""
+        on_fix = getattr(self.tracker, "on_fix", None)
+        if on_fix is None:
+            self.counts["fixes_ignored"] += 1
+            return
+        fix = on_fix(s.t_ns, s.p_m, s.sigma_m)
+        self.counts["fixes_processed"] += 1
+        self._output(Estimate.from_fix(fix), latest=self._latest is None or self._latest.name == "vlp")
         self._events()
 
     def _frame(self, frame: Frame) -> None:
@@ -467,6 +484,7 @@ class LiveRunner:
         return LiveReport(
             duration_s=elapsed_s,
             imu={"processed": self.counts["imu_processed"], "late": self.counts["imu_late"],
+                 "fixes_processed": self.counts["fixes_processed"], "fixes_ignored": self.counts["fixes_ignored"],
                  "late_threshold_ms": self.config.late_ms, "max_lateness_ms": self._max_lateness_ms,
                  "queue_dropped": self.imu_queue.dropped},
             frames={"processed": self.counts["frames_processed"], "queue_dropped": self.frame_queue.dropped,

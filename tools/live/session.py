@@ -3,7 +3,10 @@
 - ``live_session``: real streams (``--camera SRC --imu udp://...|ws://...``).
 - ``sim_session``: a recording played through the same network path on 127.0.0.1 (``--sim``,
   ``--recording``): UDP/WebSocket IMU and MJPEG-over-HTTP frames (``sim_source``), the player
-  in a spawned process of its own (like a phone).
+  in a spawned process of its own (like a phone).  A recording without cam0 but with external
+  fixes (vlp0: a photodiode receiver, the imported OB_GINS_VLP runs) plays its IMU and fixes on
+  the IMU channel (the player on a thread here: no frames to encode) and needs a strapdown
+  motion (``cart`` or ``handheld-imu``): the tracker fuses the fixes alone.
 
 Both return a ``runner.LiveReport``.  The default VLP mode and the sim player use
 multiprocessing "spawn": call them from a guarded entry point (``if __name__ == "__main__":``).
@@ -14,8 +17,10 @@ Motion models (``SessionConfig.motion``, ``refrec live --motion``, the presets o
 does not run live, ``tools.live.pdr_tracker.live_filter_config``: recorded in the session's
 configuration as "pdr_filter_off_live" and in the tracker's stats as "filter_off_live");
 ``handheld-imu`` and ``cart`` are the strapdown ESKF (``tools.live.tracker.PipelineTracker``)
-with the preset's fusion configuration minus the zero-velocity / non-holonomic / step-speed
-pseudo-updates, which need whole-array detectors and do not run live.  The VLP configuration is
+with the preset's fusion configuration minus the pseudo-updates that look ahead (the centred
+zero-velocity detector and the step speeds of ``handheld-imu``, whole-array detectors); the
+cart's causal zero-velocity detector and its non-holonomic constraint run live, on the same
+samples as offline (``fusion.run.OnlineStanding``, ``SlotClock``).  The VLP configuration is
 the offline replay's (``tools.pipeline.tracker_vlp_config``) unless ``SessionConfig.vlp`` says
 otherwise; pass the calibrated room (``refrec calibrate``) as ``room`` for calibrated ranging.
 """
@@ -98,16 +103,21 @@ def live_fusion_config(fusion: Any) -> Any:
     """``fusion`` without the pseudo-updates the live ESKF cannot run (module docstring)."""
     from dataclasses import replace
 
-    out = replace(fusion, zero_velocity=replace(fusion.zero_velocity, enabled=False),
-                  nonholonomic=replace(fusion.nonholonomic, enabled=False))
+    out = fusion
+    if not fusion.zero_velocity.causal:
+        out = replace(out, zero_velocity=replace(fusion.zero_velocity, enabled=False))
     if getattr(out, "step_speed", None) is not None:
         out = replace(out, step_speed=replace(out.step_speed, enabled=False))
     return out
 
 
-def make_tracker(room: Room, camera: CameraModel, imu_model: ImuModel, config: "SessionConfig"):
-    """The live tracker of ``config.motion`` (module docstring)."""
+def make_tracker(room: Room | None, camera: CameraModel | None, imu_model: ImuModel, config: "SessionConfig"):
+    """The live tracker of ``config.motion`` (module docstring); ``camera`` None: a strapdown
+    tracker of external fixes only."""
     parts = config.resolved()
+    if camera is None and config.motion == "handheld":
+        raise ConfigError("the handheld live tracker needs a camera; external fixes alone run a strapdown "
+                          "filter (--motion cart or handheld-imu)")
     if config.motion == "handheld":
         return PdrLiveTracker(room, camera, imu_model, vlp_config=parts["vlp"], pdr_config=parts["pdr"],
                               pdr_filter_config=parts["pdr_filter"], config=config.tracker, live=config.pdr_live)
@@ -138,10 +148,12 @@ def _check_listen(listen: str) -> None:
         raise ConfigError(f"--listen must be an IP address (e.g. 127.0.0.1), got {listen!r}") from None
 
 
-def live_session(camera_source: str, imu_url: str, room: Room, camera: CameraModel, *,
+def live_session(camera_source: str | None, imu_url: str, room: Room | None, camera: CameraModel | None, *,
                  imu_model: ImuModel = DEFAULT_IMU_MODEL, duration_s: float = 600.0,
                  config: SessionConfig | None = None, out: OutputOptions | None = None) -> LiveReport:
-    """Track from a camera source and an IMU endpoint for ``duration_s`` (then stop by itself)."""
+    """Track from a camera source and an IMU endpoint for ``duration_s`` (then stop by itself).
+    ``camera_source`` and ``camera`` None: no camera, the IMU endpoint's fix lines (an external
+    receiver) are the fixes (a strapdown motion)."""
     config = config or SessionConfig()
     out = out or OutputOptions()
     _check_listen(out.listen)
@@ -150,17 +162,20 @@ def live_session(camera_source: str, imu_url: str, room: Room, camera: CameraMod
     if url:
         print(f"rerun viewer: rerun {url}")
     status = StatusLine(rate_hz=config.runner.status_hz, enabled=out.status)
-    runner = LiveRunner(tracker, observers=observers, config=config.runner, camera_rate_hz=camera.rate_hz,
-                        status=status)
+    runner = LiveRunner(tracker, observers=observers, config=config.runner,
+                        camera_rate_hz=None if camera is None else camera.rate_hz, status=status)
     margin = duration_s + 10.0
     receiver = open_imu_receiver(imu_url, runner.imu_sink, config=config.imu_stream, deadline_s=margin)
-    cam = CameraStream(camera_source, runner.frame_sink, config=config.camera, deadline_s=margin).start()
+    cam = None
+    if camera_source is not None:
+        cam = CameraStream(camera_source, runner.frame_sink, config=config.camera, deadline_s=margin).start()
     try:
-        report = runner.run(duration_s, until=cam.finished.is_set if cam.kind == "file" else None,
-                            extra=lambda: {"imu_stream": receiver.gate.stats(), "camera": _camera_stats(cam),
-                                           "viewer": url})
+        report = runner.run(duration_s, until=cam.finished.is_set if cam is not None and cam.kind == "file" else None,
+                            extra=lambda: {"imu_stream": receiver.gate.stats(),
+                                           "camera": None if cam is None else _camera_stats(cam), "viewer": url})
     finally:
-        cam.stop()
+        if cam is not None:
+            cam.stop()
         receiver.stop()
     return report
 
@@ -192,15 +207,22 @@ def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_s
     _check_listen(out.listen)
     rec = read_recording(recording)
     room = room if room is not None else rec.room
-    if rec.camera is None or rec.frames is None or room is None:
-        raise ConfigError(f"{recording}: live tracking needs a recording with cam0 and room.yaml")
+    camera_less = rec.camera is None and rec.vlp is not None and len(rec.vlp) > 0
+    if not camera_less and (rec.camera is None or rec.frames is None or room is None):
+        raise ConfigError(f"{recording}: live tracking needs a recording with cam0 and room.yaml, "
+                          f"or one with vlp0 fixes")
+    if camera_less and config.motion == "handheld":
+        raise ConfigError(f"{recording}: no cam0, only vlp0 fixes: live tracking of external fixes runs a "
+                          f"strapdown filter: pass --motion cart or --motion handheld-imu")
+    if camera_less:
+        player_process = False  # IMU and fixes only: nothing heavy to keep off this process
     tracker = make_tracker(room, rec.camera, rec.imu_model, config)
     observers, url = _observers(out, room, rec.camera, rec.imu_model, config.to_dict())
     if url:
         print(f"rerun viewer: rerun {url}")
     status = StatusLine(rate_hz=config.runner.status_hz, enabled=out.status)
-    runner = LiveRunner(tracker, observers=observers, config=config.runner, camera_rate_hz=rec.camera.rate_hz,
-                        status=status)
+    runner = LiveRunner(tracker, observers=observers, config=config.runner,
+                        camera_rate_hz=None if camera_less else rec.camera.rate_hz, status=status)
     length_s = (rec.t_end_ns - rec.t_start_ns) / 1e9 if duration_s is None else duration_s
     margin = length_s / player.speed + player.lead_s + 15.0
     receiver = open_imu_receiver(f"{imu_scheme}://{out.listen}:0", runner.imu_sink, config=config.imu_stream,
@@ -212,21 +234,25 @@ def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_s
         sim = SimProcess(recording, imu_url, out.listen, config=player, duration_s=duration_s,
                          deadline_s=margin + 120.0)
         stream_url = sim.start()
+    elif camera_less:
+        sim = SimPlayer(rec, imu_url, None, config=player, duration_s=duration_s)
     else:
         server = MjpegServer(out.listen, 0, deadline_s=margin, client_queue=player.server_queue_frames).start()
         sim = SimPlayer(rec, imu_url, server, config=player, duration_s=duration_s)
         stream_url = server.url
     try:
-        cam = CameraStream(stream_url, runner.frame_sink, config=config.camera, deadline_s=margin + 120.0).start()
+        if not camera_less:
+            cam = CameraStream(stream_url, runner.frame_sink, config=config.camera, deadline_s=margin + 120.0).start()
         if player_process:
             sim.go()
         else:
             connect_by = time.monotonic() + 5.0  # let VideoCapture connect before the first frame
-            while server.clients < 1 and time.monotonic() < connect_by:
+            while server is not None and server.clients < 1 and time.monotonic() < connect_by:
                 time.sleep(0.01)
             sim.start()
         report = runner.run(margin, until=_settled(runner, sim, cam),
-                            extra=lambda: {"imu_stream": receiver.gate.stats(), "camera": _camera_stats(cam),
+                            extra=lambda: {"imu_stream": receiver.gate.stats(),
+                                           "camera": None if cam is None else _camera_stats(cam),
                                            "player": sim.stats(), "viewer": url, "recording": str(recording)})
     finally:
         sim.stop()
@@ -240,9 +266,9 @@ def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_s
     return report
 
 
-def _settled(runner: LiveRunner, sim, cam: CameraStream):
-    """``until`` of the sim run: the player finished and every sent frame and sample has come
-    through the tracker (or 1 s passed since the player finished)."""
+def _settled(runner: LiveRunner, sim, cam: CameraStream | None):
+    """``until`` of the sim run: the player finished and every sent frame, sample and fix has
+    come through the tracker (or 1 s passed since the player finished)."""
     done_at: list[float] = []
 
     def until() -> bool:
@@ -251,7 +277,9 @@ def _settled(runner: LiveRunner, sim, cam: CameraStream):
             return False
         if not done_at:
             done_at.append(time.monotonic())
-        all_in = cam.frames >= sim.frames_sent and runner.counts["imu_processed"] >= sim.imu_sent
+        frames_in = cam is None or cam.frames >= sim.frames_sent
+        fixes_in = runner.counts["fixes_processed"] + runner.counts["fixes_ignored"] >= getattr(sim, "fixes_sent", 0)
+        all_in = frames_in and fixes_in and runner.counts["imu_processed"] >= sim.imu_sent
         return all_in or time.monotonic() - done_at[0] > 1.0
 
     return until

@@ -7,6 +7,9 @@
 - IMU samples as UDP JSON lines (``tools.live.imu_stream`` format) to the receiver on
   127.0.0.1 (or WebSocket text messages when the receiver is ``ws://``), one sample per
   datagram, sent when due;
+- the recording's external fixes (vlp0), if any, as fix lines on the IMU channel, each sent
+  just before the first IMU sample at or after its instant (the sample at which the offline
+  replay hands it to the filter, ``fusion.run.run_fused``);
 - frames as grey JPEGs (quality ``jpeg_quality``, default 100: the JPEG error of the VLP
   amplitudes then stays below their noise, tests/test_live_camera_stream.py) published on a local ``MjpegServer``
   (``http://127.0.0.1:PORT/stream.mjpg``), read back by ``cv2.VideoCapture`` (FFMPEG) in
@@ -34,7 +37,7 @@ import numpy as np
 from datasets.errors import ConfigError
 from datasets.records import Recording
 from tools.live.camera_stream import MjpegServer, encode_jpeg
-from tools.live.imu_stream import UdpSender, WebSocketClient, format_line
+from tools.live.imu_stream import UdpSender, WebSocketClient, format_fix_line, format_line
 
 
 PREFETCH = 25  # frames encoded ahead of their publishing time (0.5 s at 50 Hz)
@@ -81,6 +84,7 @@ class SimPlayer:
         self._stop = threading.Event()
         self._wall0: float | None = None
         self.imu_sent = 0
+        self.fixes_sent = 0
         self.frames_sent = 0
         self.max_send_lag_ms = 0.0  # how late the player itself was (CPU starvation shows here)
         self.max_send_lag_at_s = 0.0  # recording time (from the start) of that worst send
@@ -129,6 +133,10 @@ class SimPlayer:
         cut_ns = self.config.cut_ns("imu", self.t0_ns)
         ws = self.imu_url.startswith("ws://")
         sender = WebSocketClient(self.imu_url) if ws else UdpSender(self.imu_url)
+        send = sender.send_text if ws else sender.send
+        fixes = self.rec.vlp
+        n_fix = 0 if fixes is None else len(fixes)
+        k = 0  # the next fix to send
         try:
             for t, g, a in zip(imu.t_ns.tolist(), imu.gyro_rad_s, imu.accel_m_s2):
                 if t > self.t_end_ns:
@@ -137,11 +145,11 @@ class SimPlayer:
                     continue
                 if not self._wait_until(t):
                     return
-                line = format_line(t, g, a)
-                if ws:
-                    sender.send_text(line)
-                else:
-                    sender.send(line)
+                while k < n_fix and int(fixes.t_ns[k]) <= t:
+                    send(format_fix_line(int(fixes.t_ns[k]), fixes.p_m[k], fixes.sigma_m[k]))
+                    self.fixes_sent += 1
+                    k += 1
+                send(format_line(t, g, a))
                 self.imu_sent += 1
         finally:
             sender.close()
@@ -190,7 +198,7 @@ class SimPlayer:
             producer.join(2.0)
 
     def stats(self) -> dict:
-        return {"imu_sent": self.imu_sent, "frames_sent": self.frames_sent,
+        return {"imu_sent": self.imu_sent, "fixes_sent": self.fixes_sent, "frames_sent": self.frames_sent,
                 "max_send_lag_ms": self.max_send_lag_ms, "max_send_lag_at_s": self.max_send_lag_at_s,
                 "late_sends_20ms": self.late_sends,
                 "server_skipped": None if self.server is None else self.server.skipped}

@@ -6,14 +6,18 @@
 - ``on_frame(t_ns, image) -> Estimate | None``
 - ``drain_events() -> list[TrackerEvent]``: what happened since the last call (VLP results,
   fixes handed to the filter, gaps), for logging and latency accounting;
-- ``poll()`` (collect work finished elsewhere, e.g. the VLP worker) and ``close()``.
+- ``poll()`` (collect work finished elsewhere, e.g. the VLP worker) and ``close()``;
+- ``on_fix(fix)`` (``PipelineTracker`` only): a position fix of an external VLP receiver
+  (``tools.live.imu_stream`` "fix" lines; vlp0 of a recording played with ``--recording``).
 
 ``PipelineTracker`` is the real pipeline of the offline replay on streams:
 ``vlp.estimator.VlpEstimator`` on every frame (``tools.live.vlp_stage``), its fixes queued and handed to
 ``fusion.eskf.Eskf`` at the first IMU sample at or after their ``arrival_t_ns`` -- the rule of
 ``fusion.run.run_fused`` -- so, given the same frames, IMU samples and configuration, the live
 filter reproduces the offline one (rollback mode applies a fix at the instant it describes,
-whatever the moment it is handed in).  Start-up is ``run_fused``'s too: the first fix and
+whatever the moment it is handed in).  External fixes (``on_fix``) join the same queue; with
+``camera`` None the tracker has no VLP of its own and fuses those alone (a photodiode receiver
+and its IMU, e.g. the OB_GINS_VLP cart: ``refrec live --recording RUN --motion cart``).  Start-up is ``run_fused``'s too: the first fix and
 the accelerometer mean over ``init.gravity_window_s`` give ``fusion.eskf.initial_state``.
 
 Stream holes (CONVENTIONS/RECORDING: gaps are data):
@@ -196,17 +200,18 @@ class VlpFeed:
 @dataclass(frozen=True)
 class _Pending:
     fix: PoseMeasurement
-    frame_t_ns: int
+    frame_t_ns: int | None  # the frame that started it (None: an external fix)
 
 
 class PipelineTracker:
     """VlpEstimator + Eskf on streams (module docstring)."""
 
-    def __init__(self, room: Room, camera: CameraModel, imu_model: ImuModel, *, vlp_config: Any = None,
+    def __init__(self, room: Room | None, camera: CameraModel | None, imu_model: ImuModel, *, vlp_config: Any = None,
                  fusion_config: Any = None, config: TrackerConfig | None = None, pdr_config: Any = None):
         """``pdr_config`` (``pdr.config.PdrConfig``, default its defaults = the replay presets'
         ``ReplayConfig.pdr``): the AHRS whose gravity the VLP gets when ``vlp_config.
-        gravity_sigma_rad`` is set (module docstring)."""
+        gravity_sigma_rad`` is set (module docstring).  ``camera`` None: no VLP of its own, the
+        fixes come through ``on_fix``."""
         # Import everything now: a first import inside the stream (filterpy pulls scipy.stats,
         # seconds) would stall the tracking loop and overflow the queues.
         from fusion.config import FusionConfig
@@ -222,15 +227,29 @@ class PipelineTracker:
         self.fusion_config = fusion_config or FusionConfig()
         fc = self.fusion_config
         step_speed = getattr(fc, "step_speed", None)
-        if fc.zero_velocity.enabled or fc.nonholonomic.enabled or (step_speed is not None and step_speed.enabled):
-            raise ConfigError("live tracking does not run the zero-velocity / non-holonomic / step-speed "
-                              "pseudo-updates (they need whole-array detectors); disable them in the fusion "
-                              "configuration")
-        self._feed = VlpFeed(VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode, hop=self.config.vlp_hop),
-                             camera.rate_hz, self.config.max_frame_gap_periods)
+        if (fc.zero_velocity.enabled and not fc.zero_velocity.causal) or (step_speed is not None and step_speed.enabled):
+            raise ConfigError("live tracking does not run the centred zero-velocity detector or the step-speed "
+                              "pseudo-updates (they look ahead: whole-array detectors); disable them or use the "
+                              "causal zero-velocity detector (zero_velocity.causal) in the fusion configuration")
+        from fusion.run import OnlineStanding, SlotClock
+
+        zv = fc.zero_velocity
+        self._standing = self._zupt_slots = self._nhc_slots = None
+        if zv.enabled:  # offline: fusion.run.causal_standing & _every, the same samples flagged
+            self._standing = OnlineStanding(zv.detector, round(zv.detector.window_s * imu_model.rate_hz))
+            self._zupt_slots = SlotClock(zv.rate_hz)
+        if fc.nonholonomic.enabled:
+            self._nhc_slots = SlotClock(fc.nonholonomic.rate_hz)
+        from fusion.run import position_fix
         from tools.live.gravity import GravityFeed
 
-        self._gravity = GravityFeed(self.vlp_config, camera.rate_hz)
+        self._position_fix = position_fix
+        self._feed = self._gravity = None
+        if camera is not None:
+            self._feed = VlpFeed(VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode,
+                                          hop=self.config.vlp_hop),
+                                 camera.rate_hz, self.config.max_frame_gap_periods)
+            self._gravity = GravityFeed(self.vlp_config, camera.rate_hz)
         self._pdr_config = pdr_config
         self._ahrs = self._new_ahrs()
         self._gravity_ns = int(self.fusion_config.init.gravity_window_s * 1e9)
@@ -241,7 +260,7 @@ class PipelineTracker:
         self._pending: deque[_Pending] = deque()
         self._last_fix: PoseMeasurement | None = None
         self._events: list[TrackerEvent] = []
-        self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "fixes_fused": 0,
+        self.counts = {"imu": 0, "frames": 0, "vlp_results": 0, "fixes": 0, "external_fixes": 0, "fixes_fused": 0,
                        "fixes_dropped": 0, "imu_gaps": 0, "imu_bridged": 0, "frame_gaps": 0, "filter_inits": 0}
 
     # -- protocol ------------------------------------------------------------------------------
@@ -250,35 +269,51 @@ class PipelineTracker:
         return events
 
     def stats(self) -> dict:
-        return {**self.counts, "motion": "strapdown", "tracking": self._eskf is not None, "pending_fixes": len(self._pending),
-                "vlp_mode": self.config.vlp_mode, "vlp_hop": self.config.vlp_hop,
-                **self._feed.stats(), **self._gravity.stats()}
+        own = {} if self._feed is None else {"vlp_mode": self.config.vlp_mode, "vlp_hop": self.config.vlp_hop,
+                                             **self._feed.stats(), **self._gravity.stats()}
+        return {**self.counts, "motion": "strapdown", "tracking": self._eskf is not None,
+                "pending_fixes": len(self._pending), "camera": self._feed is not None, **own}
 
     def close(self) -> None:
-        self._feed.close()
+        if self._feed is not None:
+            self._feed.close()
 
     def poll(self) -> None:
         """Collect the VLP results that finished on the worker ("process" and "thread" modes)."""
+        if self._feed is None:
+            return
         for result, frame_t_ns in self._feed.take():
             self.counts["vlp_results"] += 1
             self._events.append(TrackerEvent("vlp", int(result.t_ns), result, frame_t_ns))
-            fix = result.measurement
-            if fix is None:
-                continue
-            self.counts["fixes"] += 1
-            if self._last_fix is None or fix.t_ns >= self._last_fix.t_ns:
-                self._last_fix = fix
-            self._pending.append(_Pending(fix, frame_t_ns))
-            while len(self._pending) > self.config.max_pending_fixes:
-                old = self._pending.popleft()
-                self.counts["fixes_dropped"] += 1
-                self._events.append(TrackerEvent("fix_dropped", old.fix.t_ns, old.fix, old.frame_t_ns))
+            if result.measurement is not None:
+                self._queue_fix(result.measurement, frame_t_ns)
+
+    def on_fix(self, t_ns: int, p_m: np.ndarray, sigma_m: np.ndarray) -> PoseMeasurement:
+        """An external receiver's position fix (NaN sigma: the fusion configuration's
+        ``default_position_sigma_m``), handed to the filter at the next IMU sample; returns the
+        measurement queued."""
+        fix = self._position_fix(t_ns, p_m, sigma_m, default_sigma_m=self.fusion_config.default_position_sigma_m)
+        self.counts["external_fixes"] += 1
+        self._queue_fix(fix, None)
+        return fix
+
+    def _queue_fix(self, fix: PoseMeasurement, frame_t_ns: int | None) -> None:
+        self.counts["fixes"] += 1
+        if self._last_fix is None or fix.t_ns >= self._last_fix.t_ns:
+            self._last_fix = fix
+        self._pending.append(_Pending(fix, frame_t_ns))
+        while len(self._pending) > self.config.max_pending_fixes:
+            old = self._pending.popleft()
+            self.counts["fixes_dropped"] += 1
+            self._events.append(TrackerEvent("fix_dropped", old.fix.t_ns, old.fix, old.frame_t_ns))
 
     @property
     def filter_state(self):
         return None if self._eskf is None else self._eskf.state
 
     def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
+        if self._feed is None:
+            raise ConfigError("this tracker has no camera (it fuses external fixes): frames cannot be fed")
         self.counts["frames"] += 1
         gravity = None if self._ahrs is None else self._gravity.inputs(self._ahrs, int(t_ns))
         gap = self._feed.push(int(t_ns), image, gravity)
@@ -320,6 +355,13 @@ class PipelineTracker:
         while self._window[0][0] < t_ns - self._gravity_ns:
             self._window.popleft()
         prev, self._prev = self._prev, (t_ns, gyro, accel)
+        # pseudo-updates of this sample, decided on every sample from the first one (as offline)
+        zupt = nhc = False
+        if self._standing is not None:
+            still = self._standing.push(t_ns, gyro, accel)  # the detector sees every sample
+            zupt = self._zupt_slots.tick(t_ns) and still
+        if self._nhc_slots is not None:
+            nhc = self._nhc_slots.tick(t_ns)
         if self._eskf is None:
             return self._try_init(t_ns)
         if self.fusion_config.imu_input == "mean":
@@ -329,7 +371,8 @@ class PipelineTracker:
         arrived = []
         while self._pending and self._pending[0].fix.arrival_t_ns <= t_ns:
             arrived.append(self._pending.popleft())
-        state = self._eskf.step(t_ns, omega, f, fixes=[p.fix for p in arrived])
+        state = self._eskf.step(t_ns, omega, f, zero_velocity=bool(zupt), nonholonomic=bool(nhc),
+                                fixes=[p.fix for p in arrived])
         for p in arrived:
             self.counts["fixes_fused"] += 1
             self._events.append(TrackerEvent("fix_fused", t_ns, p.fix, p.frame_t_ns))
@@ -339,7 +382,7 @@ class PipelineTracker:
     def _new_ahrs(self):
         """The replay's AHRS on the IMU stream (``pdr.online.OnlinePdr``, attitude only: its steps
         are never asked for), when the VLP takes a gravity prior; else None."""
-        if not self._gravity.enabled:
+        if self._gravity is None or not self._gravity.enabled:
             return None
         from pdr.config import PdrConfig
         from pdr.online import OnlinePdr

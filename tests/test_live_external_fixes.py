@@ -1,0 +1,231 @@
+"""``refrec live`` with an external VLP receiver: fix lines on the IMU channel, a tracker without
+a camera, the cart's causal ZUPT and non-holonomic constraint run live on the samples the
+offline replay uses, and the real OB_GINS_VLP run C tracked live = replayed offline.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets.errors import ConfigError
+from datasets.records import ImuData, ImuModel, Recording, VlpFixes
+from fusion.run import OnlineStanding, SlotClock, _every, causal_standing, fixes_from_vlp, run_fused
+from tools.live.imu_stream import (FixSample, ImuGate, ImuSample, ImuStreamConfig, Rejected,
+                                   format_fix_line, format_line, parse_line)
+from tools.live.tracker import PipelineTracker
+from tools.real_vlp_eval import cart_config
+
+CFG = ImuStreamConfig()
+RUN_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ob-gins-vlp" / "1203"
+MODEL = ImuModel(200.0, 2.0e-4, 5.7e-7, 1.0e-3, 7.1e-6)
+
+
+# -- the wire ------------------------------------------------------------------------------------
+
+def test_fix_lines_round_trip_with_and_without_sigma():
+    s = parse_line(format_fix_line(1_670_065_435_000_000_000, [0.874, 1.654, 0.31], [0.05, 0.06, 0.1]), CFG, 7)
+    assert isinstance(s, FixSample) and s.t_ns == 1_670_065_435_000_000_000 and s.arrival_ns == 7
+    np.testing.assert_array_equal(s.p_m, [0.874, 1.654, 0.31])
+    np.testing.assert_array_equal(s.sigma_m, [0.05, 0.06, 0.1])
+    s = parse_line(format_fix_line(5, [1.0, 2.0, 3.0], [np.nan] * 3), CFG)
+    assert isinstance(s, FixSample) and np.isnan(s.sigma_m).all()
+    assert b"sigma_m" not in format_fix_line(5, [1.0, 2.0, 3.0], None)
+    assert isinstance(parse_line(format_line(5, [0, 0, 0], [0, 0, 9.8]), CFG), ImuSample)
+
+
+@pytest.mark.parametrize("line,reason", [
+    (b'{"t_ns": 5, "fix_m": [1, 2]}', "schema"),  # 2-vector
+    (b'{"t_ns": 5, "fix_m": [1, 2, 3], "sigma_m": [0.1, 0, 0.1]}', "schema"),  # sigma not > 0
+    (b'{"t_ns": 5, "fix_m": [1, 2, 3], "sigma": [0.1, 0.1, 0.1]}', "schema"),  # unknown key
+    (b'{"t_ns": 5, "fix_m": [1, 2, 3], "gyro": [0, 0, 0]}', "schema"),  # a mix of the two
+    (b'{"t_ns": 5, "fix_m": [1, NaN, 3]}', "non_finite"),
+    (b'{"t_ns": 5, "fix_m": [1, 2, 3e5]}', "schema"),  # no room is 300 km wide
+    (b'{"t_ns": 5.5, "fix_m": [1, 2, 3]}', "schema"),
+])
+def test_bad_fix_lines_are_rejected_with_their_reason(line, reason):
+    with pytest.raises(Rejected) as err:
+        parse_line(line, CFG)
+    assert err.value.reason == reason
+
+
+def test_fixes_keep_their_own_time_order_beside_the_samples():
+    got = []
+    gate = ImuGate(got.append, CFG)
+    packet = b"\n".join([format_line(10, [0, 0, 0], [0, 0, 9.8]),
+                         format_fix_line(5, [1, 2, 3]),  # earlier than the sample: a fix describes the past
+                         format_line(11, [0, 0, 0], [0, 0, 9.8]),
+                         format_fix_line(5, [1, 2, 3]),  # not after the last fix
+                         format_fix_line(9, [1, 2, 3])])
+    assert gate.feed(packet, arrival_ns=1) == 4
+    assert [type(s).__name__ for s in got] == ["ImuSample", "FixSample", "ImuSample", "FixSample"]
+    st = gate.stats()
+    assert st["accepted"] == 2 and st["fixes"] == 2 and st["rejected"]["non_monotonic"] == 1
+
+
+# -- the cart's pseudo-updates, online -----------------------------------------------------------
+
+def _still_move_still(seed: int) -> ImuData:
+    rng = np.random.default_rng(seed)
+    n = 200 * 9
+    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 5_000_000 + rng.integers(-200_000, 200_000, n)
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1)) + rng.normal(size=(n, 3)) * 0.003
+    gyro = rng.normal(size=(n, 3)) * 1e-4
+    moving = slice(600, 1200)  # 3 s .. 6 s
+    acc[moving] += rng.normal(size=(600, 3)) * 0.3
+    gyro[moving] += 0.05
+    return ImuData(t, gyro, acc)
+
+
+def test_online_standing_and_slots_flag_the_offline_samples():
+    imu = _still_move_still(3)
+    det = cart_config().zero_velocity.detector
+    offline = causal_standing(imu, det)
+    w = round(det.window_s * 1e9 / float(np.median(np.diff(imu.t_ns))))
+    on = OnlineStanding(det, w)
+    online = np.array([on.push(t, g, a) for t, g, a in zip(imu.t_ns.tolist(), imu.gyro_rad_s, imu.accel_m_s2)])
+    assert 200 < offline.sum() < len(offline) - 600  # flags at rest, none while moving
+    np.testing.assert_array_equal(online, offline)
+    clock = SlotClock(20.0)
+    np.testing.assert_array_equal([clock.tick(t) for t in imu.t_ns.tolist()], _every(imu.t_ns, 20.0))
+
+
+def _feed(tracker: PipelineTracker, imu: ImuData, fixes: VlpFixes) -> list:
+    """Each fix just before the first IMU sample at or after its instant (the sim player's
+    order); returns the fused estimates."""
+    out, k = [], 0
+    for i, t in enumerate(imu.t_ns.tolist()):
+        while k < len(fixes) and int(fixes.t_ns[k]) <= t:
+            tracker.on_fix(int(fixes.t_ns[k]), fixes.p_m[k], fixes.sigma_m[k])
+            k += 1
+        est = tracker.on_imu(t, imu.gyro_rad_s[i], imu.accel_m_s2[i])
+        if est is not None and est.name == "fused":
+            out.append(est)
+    return out
+
+
+def _same_as_offline(imu: ImuData, fixes: VlpFixes, config, model: ImuModel = MODEL) -> tuple[np.ndarray, object]:
+    offline = run_fused(imu, model, fixes_from_vlp(fixes, default_sigma_m=config.default_position_sigma_m), config)
+    tracker = PipelineTracker(None, None, model, fusion_config=config)
+    live = _feed(tracker, imu, fixes)
+    t = np.array([e.t_ns for e in live])
+    p = np.array([e.p_m for e in live])
+    np.testing.assert_array_equal(t, offline.trajectory.t_ns)
+    np.testing.assert_array_equal(p, offline.trajectory.p_m)
+    assert tracker.stats()["external_fixes"] == len(fixes) and tracker.stats()["camera"] is False
+    return p, offline
+
+
+def test_camera_less_tracker_equals_the_offline_filter_with_zupt_and_nhc():
+    imu = _still_move_still(5)
+    t_fix = imu.t_ns[0] + np.arange(1, 9, dtype=np.int64) * 1_000_000_000
+    rng = np.random.default_rng(11)
+    fixes = VlpFixes(t_fix, rng.normal(0.0, 0.05, (8, 3)) + [1.0, 2.0, 0.3], np.full((8, 3), np.nan))
+    _, offline = _same_as_offline(imu, fixes, cart_config())
+    zupt, nhc = offline.pseudo_counts["zero_velocity"], offline.pseudo_counts["nonholonomic"]
+    assert sum(zupt) > 20 and sum(nhc) > 100  # the pseudo-updates did run (and so live too)
+
+
+def test_handheld_motion_without_a_camera_is_one_clear_error(tmp_path):
+    from datasets.recording import write_recording
+    from tools.live.session import SessionConfig, sim_session
+
+    imu = _still_move_still(1)
+    rec = Recording(path=None, imu_model=MODEL, imu=imu,
+                    vlp=VlpFixes(imu.t_ns[[100, 300]], np.zeros((2, 3)), np.full((2, 3), np.nan)))
+    folder = write_recording(tmp_path / "fixes", rec)
+    with pytest.raises(ConfigError, match="--motion cart"):
+        sim_session(folder, config=SessionConfig(motion="handheld"))
+
+
+def test_a_camera_less_recording_plays_through_the_loopback(tmp_path):
+    """IMU + vlp0 fixes over UDP through ``sim_session``: every sample and fix arrives and the
+    live track is the offline one."""
+    from datasets.recording import read_recording, write_recording
+    from tools.live.session import OutputOptions, SessionConfig, sim_session
+    from tools.live.sim_source import PlayerConfig
+
+    imu = _still_move_still(8)
+    imu = ImuData(1_000_000_000 + np.arange(len(imu), dtype=np.int64) * 5_000_000, imu.gyro_rad_s, imu.accel_m_s2)
+    t_fix = imu.t_ns[0] + np.arange(1, 9, dtype=np.int64) * 1_000_000_000 + 2_500_000
+    fixes = VlpFixes(t_fix, np.tile([1.0, 2.0, 0.3], (8, 1)), np.full((8, 3), 0.05))
+    folder = write_recording(tmp_path / "cart", Recording(path=None, imu_model=MODEL, imu=imu, vlp=fixes))
+    rec = read_recording(folder)
+    report = sim_session(folder, config=SessionConfig(motion="cart"), player=PlayerConfig(speed=6.0),
+                         out=OutputOptions(status=False))
+    rep = report.to_dict()
+    assert rep["extra"]["player"]["fixes_sent"] == 8 and rep["imu"]["fixes_processed"] == 8
+    assert rep["extra"]["player"]["imu_sent"] == rep["imu"]["processed"] == len(imu)
+    assert rep["extra"]["camera"] is None and rep["tracker"]["external_fixes"] == 8
+    config = cart_config()
+    offline = run_fused(rec.imu, rec.imu_model, fixes_from_vlp(rec.vlp, default_sigma_m=config.default_position_sigma_m),
+                        config)
+    t_live, p_live, _ = report.trajectories["fused"]
+    np.testing.assert_array_equal(t_live, offline.trajectory.t_ns)
+    np.testing.assert_allclose(p_live, offline.trajectory.p_m, atol=1e-12, rtol=0)
+
+
+def test_real_cart_run_c_live_is_the_offline_replay():
+    """Run C of ../shared/data/ob-gins-vlp through the camera-less live tracker with the cart
+    preset (causal ZUPT, NHC, fix-bias states): the offline replay's track exactly, and so
+    ``tools.real_vlp_eval``'s figures from the first fix: fused p90 0.113 m against the VLP-only
+    fixes' 0.136 m (the README's -17 %)."""
+    if not RUN_DIR.is_dir():
+        pytest.skip(f"../shared/data not present: {RUN_DIR} is missing")
+    from datasets.importers.ob_gins_vlp import load_ob_gins_vlp
+    from tools.real_vlp_eval import horizontal_errors
+
+    rec = load_ob_gins_vlp(RUN_DIR / "VLP_2022123_190349.txt", RUN_DIR / "20221203_190354_imu.txt",
+                           RUN_DIR / "ground_truth_2022123_190349.txt", (0.34, -2.259, 180))
+    p, offline = _same_as_offline(rec.imu, rec.vlp, cart_config(), rec.imu_model)
+    gt = rec.waypoints
+    fused = np.percentile(horizontal_errors(offline.trajectory.t_ns, p, gt.t_ns, gt.p_m), 90)
+    vlp = np.percentile(horizontal_errors(rec.vlp.t_ns, rec.vlp.p_m, gt.t_ns, gt.p_m), 90)
+    assert fused == pytest.approx(0.113, abs=0.001) and vlp == pytest.approx(0.136, abs=0.002)
+
+
+def test_live_streams_without_a_camera_take_the_fixes_off_the_imu_endpoint():
+    """``live_session`` with no camera (``refrec live --imu udp://... --motion cart``): samples
+    and fix lines sent over UDP by a stand-in receiver are tracked as the offline filter does."""
+    import socket
+    import threading
+    import time
+
+    from tools.live.imu_stream import UdpSender
+    from tools.live.session import OutputOptions, SessionConfig, live_session
+
+    imu = _still_move_still(9)
+    imu = ImuData(1_000_000_000 + np.arange(len(imu), dtype=np.int64) * 5_000_000, imu.gyro_rad_s, imu.accel_m_s2)
+    fixes = VlpFixes(imu.t_ns[0] + np.arange(1, 9, dtype=np.int64) * 1_000_000_000,
+                     np.tile([1.0, 2.0, 0.3], (8, 1)), np.full((8, 3), np.nan))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a free port for the receiver
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    url = f"udp://127.0.0.1:{port}"
+    result = {}
+    session = threading.Thread(target=lambda: result.update(report=live_session(
+        None, url, None, None, imu_model=MODEL, duration_s=6.0, config=SessionConfig(motion="cart"),
+        out=OutputOptions(status=False))))
+    session.start()
+    time.sleep(1.0)  # the receiver binds
+    sender = UdpSender(url)
+    k = 0
+    for i, t in enumerate(imu.t_ns.tolist()):
+        while k < len(fixes) and int(fixes.t_ns[k]) <= t:
+            sender.send(format_fix_line(int(fixes.t_ns[k]), fixes.p_m[k]))
+            k += 1
+        sender.send(format_line(t, imu.gyro_rad_s[i], imu.accel_m_s2[i]))
+        if i % 50 == 0:
+            time.sleep(0.005)  # paced, so the loopback's socket buffer never overflows
+    sender.close()
+    session.join(20.0)
+    report = result["report"]
+    rep = report.to_dict()
+    assert rep["extra"]["camera"] is None and rep["extra"]["imu_stream"]["fixes"] == 8
+    assert rep["imu"]["processed"] == len(imu) and rep["tracker"]["external_fixes"] == 8
+    config = cart_config()
+    offline = run_fused(imu, MODEL, fixes_from_vlp(fixes, default_sigma_m=config.default_position_sigma_m), config)
+    t_live, p_live, _ = report.trajectories["fused"]
+    np.testing.assert_array_equal(t_live, offline.trajectory.t_ns)
+    np.testing.assert_allclose(p_live, offline.trajectory.p_m, atol=1e-12, rtol=0)
