@@ -2,7 +2,7 @@
 
 A filter tuned for robustness (the handheld default: a 0.4 m floor on every fix, larger step
 noise) reports its own covariance P, which is what its gains assume, not what its errors do:
-on the simulated walks its horizontal NEES is about 0.5 (README, "The same on other walks").
+on the simulated walks its horizontal NEES is about 0.5 (docs/walks.md).
 The error of a linear(ised) filter with gains K_k under noise (Q_true, R_true) and the same
 transition F_k has the covariance (Gelb 1974, "Applied Optimal Estimation", sec. 7.2;
 Maybeck 1979 vol. 1, sec. 6.8)

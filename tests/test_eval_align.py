@@ -135,7 +135,7 @@ TRACE = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "indoo
 
 
 def test_real_phone_walk_through_the_cli(tmp_path, capsys):
-    """README "The same walks through the CLI", one trace: import, replay pdr, evaluate --align se2."""
+    """docs/real-data.md "The same walks through the CLI", one trace: import, replay pdr, evaluate --align se2."""
     if not TRACE.is_file():
         pytest.skip(f"../shared/data not present: {TRACE} is missing")
     from tools.cli import main

@@ -2,7 +2,7 @@
 
 Its joint refinement used ``scipy.optimize.least_squares(method="lm")``, which for the same
 function, Jacobian and start returned different last bits depending on what memory freed
-before the call had held (README "Known limits"); in an ill-conditioned window that moved a
+before the call had held (docs/limits.md "Known limits"); in an ill-conditioned window that moved a
 pose by up to 2e-4 m and made replays differ run to run.  The refinement now calls MINPACK
 through ``leastsq``.  The case here is such a window: 15 POIs along the room's lower edge,
 4 LEDs, most of the 60 amplitudes under the SNR limit (50 for seed 0), so the problem is

@@ -74,7 +74,7 @@ def test_bad_grid_is_one_config_error(walk):
 
 
 def test_real_run_c_shifted_fixes_figures():
-    """Run C from the first fix with every fix 0.35 s later: the README's figure (0.092 m
+    """Run C from the first fix with every fix 0.35 s later: docs/real-data.md's figure (0.092 m
     against 0.113 m unshifted); the VLP-only baseline keeps the file's stamps."""
     if not RUN_DIR.is_dir():
         pytest.skip(f"../shared/data not present: {RUN_DIR} is missing")
@@ -150,7 +150,7 @@ def test_heading_clock_refuses_a_track_that_does_not_move():
 def test_real_truth_rows_are_on_the_imu_clock():
     """The ob-gins-vlp truth rows, stamped in whole seconds like the fixes, describe their
     stamps on the IMU clock within 0.04 s (so the real-data errors are measured against the
-    right instants; README "Results on real data")."""
+    right instants; docs/real-data.md)."""
     if not RUN_DIR.is_dir():
         pytest.skip(f"../shared/data not present: {RUN_DIR} is missing")
     from fusion.time_offset import heading_time_offset

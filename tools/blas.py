@@ -5,7 +5,7 @@ steps of a few dozen parameters).  OpenBLAS splits even such calls over every co
 loaded 2-core machine its threads then wait on each other: in session 11's profile of the
 gated replay one such ``pinv`` took 45 ms with the default threads against 0.7 ms with one,
 and the whole replay of paper-walk (20 s, the materials gate) took 29.3 s of wall time and
-50.5 s of CPU against 25.6 s and 25.2 s (README "Speed").
+50.5 s of CPU against 25.6 s and 25.2 s (docs/speed.md).
 
 ``limit_blas_threads`` sets the thread-count variables that BLAS libraries read when they are
 loaded (so libraries loaded later, and child processes such as ``refrec live``'s VLP process,

@@ -325,7 +325,7 @@ def run_aided_fused(rec: Recording, config: ReplayConfig, poi_means: np.ndarray)
 
     "loop" differs from "unaided" only in dropping fixes outside the room
     (``vlp.gated.plausible_fix``; no effect on the walks below) and in costing a second VLP pass.
-    Measured before the tracker's VLP dropped its warm start (README commands with ``--config``
+    Measured before the tracker's VLP dropped its warm start (docs/walks.md commands with ``--config``
     ``{"fused_vlp": "loop"}``, horizontal p90 m / yaw p90 deg, paper-walk seeds 1, 2, 3): 0.476 /
     4.59, 0.422 / 2.37, 0.484 / 5.92 against "unaided" 0.477 / 4.28, 0.607 / 2.50, 0.599 / 10.21;
     the warm start alone explained it, hence ``tracker_vlp_config``'s ``floor_warm_start=False``.

@@ -21,7 +21,7 @@ selection of the fix-noise parameters (``leave_one_out``) over ``LOO_GRID`` (tim
 ``--bias-distance-m`` / ``--bias-time-s`` run the whole evaluation with that bias model.
 ``--fix-time-shift`` moves the fixes in time before fusing (a clock offset: the files stamp the
 fixes in whole seconds), or estimates the offset per run from the innovations
-(``fusion.time_offset``; README "Results on real data").
+(``fusion.time_offset``; docs/real-data.md).
 """
 from __future__ import annotations
 

@@ -26,7 +26,7 @@ def tracker_vlp_config(method: str = "joint"):
     gave no fix after 40 s of its 57.  The joint fit ties every POI to one pose.  Chosen on
     seeds 1 and 2 (out/s8-lead; the chi-square and rotation limits from seed 1's fixes):
     VLP-only p90 0.252 / 0.235 m against 0.683 / 0.500 for the two-stage, fused 0.144 / 1.77 deg
-    and 0.130 / 1.86 against 0.237 / 3.32 and 0.145 / 2.57; README "The same on other walks"
+    and 0.130 / 1.86 against 0.237 / 3.32 and 0.145 / 2.57; docs/walks.md
     has all five seeds.  ``method="paper"``: the two-stage set-up (sessions 3-7), which the
     aided loop still uses (shadow-walk and materials-walk as ``--receiver two-stage``).
 

@@ -500,7 +500,7 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
     # MINPACK's lmder through ``leastsq``, the algorithm of ``least_squares(method="lm")``
     # (scipy >= 1.16: the same automatic scaling).  ``least_squares``' own LM path returned
     # different last bits for the same function, Jacobian and start depending on what freed
-    # memory had held (session 11, README "Known limits"); ``leastsq`` returns the same bits.
+    # memory had held (session 11, docs/limits.md "Known limits"); ``leastsq`` returns the same bits.
     # (full_output: at the evaluation limit it returns its last point, as least_squares did,
     # without a warning)
     x_opt = leastsq(fun, x0, Dfun=jac, full_output=True, xtol=1e-12, ftol=1e-12, gtol=1e-12,

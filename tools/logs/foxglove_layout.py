@@ -14,7 +14,7 @@ on, so ``refrec replay --out RUN.mcap`` writes ``RUN.foxglove-layout.json`` besi
 - ``Plot!xy``: x and y of the truth and of each estimator against time.
 
 Pure: ``foxglove_layout(estimators)`` returns the document; ``write_foxglove_layout`` writes it.
-Topic names are those of ``tools.logs.mcap_io`` (README "MCAP (Foxglove)").
+Topic names are those of ``tools.logs.mcap_io`` (the README's Commands table, ``refrec replay --out``).
 """
 from __future__ import annotations
 
