@@ -157,7 +157,9 @@ def test_lever_arm_nonholonomic_model():
         NonHolonomicConfig(lever_forward_m=20.0)
 
 
-def _still_move_still(rng):
+def still_move_still(rng, jitter_ns: int = 0) -> ImuData:
+    """9 s of a 200 Hz IMU: still, moving from 3 s to 6 s, still; stamps jittered by up to
+    ``jitter_ns`` (drawn last, so the samples do not depend on it)."""
     n = 200 * 9
     t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 5_000_000
     acc = np.tile([0.0, 0.0, 9.81], (n, 1)) + rng.normal(size=(n, 3)) * 0.003
@@ -165,12 +167,14 @@ def _still_move_still(rng):
     moving = slice(600, 1200)  # 3 s .. 6 s
     acc[moving] += rng.normal(size=(600, 3)) * 0.3
     gyro[moving] += 0.05
+    if jitter_ns:
+        t = t + rng.integers(-jitter_ns, jitter_ns, n)
     return ImuData(t, gyro, acc)
 
 
 def test_causal_standing_detector():
     rng = np.random.default_rng(7)
-    imu = _still_move_still(rng)
+    imu = still_move_still(rng)
     det = StandingDetector(window_s=0.5, accel_std_max_m_s2=0.02, gyro_max_rad_s=0.005,
                            min_duration_s=1.0)
     mask = causal_standing(imu, det)

@@ -17,6 +17,8 @@ from tools.live.imu_stream import (FixSample, ImuGate, ImuSample, ImuStreamConfi
 from tools.live.tracker import PipelineTracker
 from tools.real_vlp_eval import cart_config
 
+from test_fusion_fixbias import still_move_still
+
 CFG = ImuStreamConfig()
 RUN_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ob-gins-vlp" / "1203"
 MODEL = ImuModel(200.0, 2.0e-4, 5.7e-7, 1.0e-3, 7.1e-6)
@@ -67,15 +69,7 @@ def test_fixes_keep_their_own_time_order_beside_the_samples():
 # -- the cart's pseudo-updates, online -----------------------------------------------------------
 
 def _still_move_still(seed: int) -> ImuData:
-    rng = np.random.default_rng(seed)
-    n = 200 * 9
-    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 5_000_000 + rng.integers(-200_000, 200_000, n)
-    acc = np.tile([0.0, 0.0, 9.81], (n, 1)) + rng.normal(size=(n, 3)) * 0.003
-    gyro = rng.normal(size=(n, 3)) * 1e-4
-    moving = slice(600, 1200)  # 3 s .. 6 s
-    acc[moving] += rng.normal(size=(600, 3)) * 0.3
-    gyro[moving] += 0.05
-    return ImuData(t, gyro, acc)
+    return still_move_still(np.random.default_rng(seed), jitter_ns=200_000)
 
 
 def test_online_standing_and_slots_flag_the_offline_samples():
