@@ -166,6 +166,8 @@ def live_session(camera_source: str | None, imu_url: str, room: Room | None, cam
                         camera_rate_hz=None if camera is None else camera.rate_hz, status=status)
     margin = duration_s + 10.0
     receiver = open_imu_receiver(imu_url, runner.imu_sink, config=config.imu_stream, deadline_s=margin)
+    host, port = receiver.address[:2]
+    print(f"IMU{' and fixes' if camera is None else ''}: listening on {imu_url.split(':', 1)[0]}://{host}:{port}")
     cam = None
     if camera_source is not None:
         cam = CameraStream(camera_source, runner.frame_sink, config=config.camera, deadline_s=margin).start()
