@@ -366,9 +366,9 @@ def test_replay_config_values_of_the_wrong_kind(rec_dir: Path, tmp_path: Path, c
         '{"pdr_filter": {\n  "fix_sigma_floor_m": Infinity}}':
             f"{cfg}:2: not JSON (Infinity is not a JSON number; numbers must be finite)",
         '{"pdr_filter": {"fix_sigma_floor_m": NaN}}': f"{cfg}:1: not JSON (NaN is not a JSON number",
-        '{"vlp": {"hop": true}}': f"{cfg}: 'vlp.hop': a value of the wrong type or shape (expected an integer, got true)",
-        '{"vlp": {"hop": 2.5}}': f"{cfg}: 'vlp.hop': a value of the wrong type or shape (expected an integer, got 2.5)",
-        '{"vlp": {"linearize": 1}}': f"{cfg}: 'vlp.linearize': a value of the wrong type or shape (expected true or false, got 1)",
+        '{"vlp": {"hop": true}}': f"{cfg}:1: 'vlp.hop': a value of the wrong type or shape (expected an integer, got true)",
+        '{"vlp": {"hop": 2.5}}': f"{cfg}:1: 'vlp.hop': a value of the wrong type or shape (expected an integer, got 2.5)",
+        '{"vlp": {"linearize": 1}}': f"{cfg}:1: 'vlp.linearize': a value of the wrong type or shape (expected true or false, got 1)",
     }
     for text, want in cases.items():
         cfg.write_text(text, encoding="utf-8")

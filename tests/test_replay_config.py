@@ -57,7 +57,7 @@ def test_refused_keys_and_values_name_the_file(tmp_path):
         path.write_text(text, encoding="utf-8")
         with pytest.raises(ConfigError) as info:
             apply_config_file(base, str(path))
-        assert str(info.value).startswith(f"{path}: ")
+        assert str(info.value).startswith(f"{path}:1: ")  # (one-line files: the line of the key)
         assert problem in str(info.value)
     good = tmp_path / "good.json"
     good.write_text('{"vlp": {"hop": 4}}', encoding="utf-8")

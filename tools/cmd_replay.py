@@ -54,62 +54,115 @@ def load_input(path: str):
     return read_recording(path), None
 
 
-def read_json_object(path: str, what: str, expected: str) -> dict:
+def read_json_object(path: str, what: str, expected: str, lines: dict | None = None) -> dict:
     """The JSON object in the file ``path``; a file that cannot be read or is not a JSON object
     is a ConfigError naming the file and line (``what``: what the file holds, for the read
-    error; ``expected``: what the object should be)."""
+    error; ``expected``: what the object should be).  A key an object repeats is refused too
+    (json keeps the last value without a word).  ``lines``, when given, receives the line of
+    each key path (``tools.json_lines.json_key_lines``; nothing where PyYAML cannot compose
+    the text), for the errors of the values the caller checks."""
     import json
+    import math
     from pathlib import Path
 
     from datasets.errors import ConfigError
+    from tools.json_lines import json_key_lines
+    from tools.replay_config import dotted
 
     def refuse_constant(name: str):
         raise _NonFiniteJson(name)
 
+    def finite_float(literal: str) -> float:
+        value = float(literal)
+        if not math.isfinite(value):  # 1e400: json reads it as inf
+            raise _NonFiniteJson(literal)
+        return value
+
+    repeated: list[str] = []
+
+    def no_repeats(pairs: list) -> dict:
+        out = {}
+        for key, value in pairs:
+            if key in out and not repeated:
+                repeated.append(key)
+            out[key] = value
+        return out
+
     text = None
     try:
         text = Path(path).read_text(encoding="utf-8-sig")  # (a leading BOM dropped, as RFC 8259 allows)
-        data = json.loads(text, parse_constant=refuse_constant)
+        data = json.loads(text, parse_constant=refuse_constant, parse_float=finite_float, object_pairs_hook=no_repeats)
     except _NonFiniteJson as exc:
         import re
 
-        match = re.search(rf"(?<![\w.]){re.escape(exc.name)}(?![\w.])", text)
-        line = text.count("\n", 0, match.start()) + 1 if match else 1
-        raise ConfigError(f"{path}:{line}: not JSON ({exc.name} is not a JSON number; numbers must be finite)") from None
+        located = json_key_lines(text)  # the value itself (not a word in a string before it), else a search
+        line = next((n for value, n in located.plain if value == exc.name), None) if located else None
+        if line is None:
+            match = re.search(rf"(?<![\w.]){re.escape(exc.name)}(?![\w.])", text)
+            line = text.count("\n", 0, match.start()) + 1 if match else 1
+        if exc.name in ("NaN", "Infinity", "-Infinity"):
+            raise ConfigError(f"{path}:{line}: not JSON ({exc.name} is not a JSON number; "
+                              f"numbers must be finite)") from None
+        raise ConfigError(f"{path}:{line}: the number {exc.name} is too large (it reads as infinity; "
+                          f"numbers must be finite)") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}:{exc.lineno}: not JSON ({exc.msg})") from None
+        raise ConfigError(f"{path}:{exc.lineno}: not JSON ({exc.msg} at column {exc.colno})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not JSON (not UTF-8 text)") from None
+    except ValueError:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        import re
+        import sys
+
+        limit = sys.get_int_max_str_digits()
+        match = re.search(rf"\d{{{limit + 1},}}", text)
+        line = f":{text.count(chr(10), 0, match.start()) + 1}" if match else ""
+        raise ConfigError(f"{path}{line}: a number of more than {limit} digits (too long to read)") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}:1: expected a JSON object {expected}")
+    located = json_key_lines(text)
+    if repeated:
+        if located is not None and located.duplicates:
+            where, line, first = located.duplicates[0]
+            raise ConfigError(f"{path}:{line}: key '{dotted(where)}' repeats the one on line {first} "
+                              f"(JSON would keep the last value without a word)")
+        raise ConfigError(f"{path}: key '{repeated[0]}' appears twice in one object (JSON would keep the last "
+                          f"value without a word)")
+    if lines is not None and located is not None:
+        lines.update(located.lines)
     return data
 
 
 class _NonFiniteJson(Exception):
-    """NaN, Infinity or -Infinity in a JSON file (Python's json reads them; RFC 8259 has none)."""
+    """NaN, Infinity or -Infinity in a JSON file (Python's json reads them; RFC 8259 has none),
+    or a number too large for a float (json reads 1e400 as inf)."""
 
     def __init__(self, name: str):
         super().__init__(name)
         self.name = name
 
 
-def read_config_override(path: str) -> dict:
-    """The JSON object of ``--config`` (``read_json_object``)."""
-    return read_json_object(path, "configuration", "of configuration parts")
+def read_config_override(path: str, lines: dict | None = None) -> dict:
+    """The JSON object of ``--config`` (``read_json_object``; ``lines``: its key paths' lines)."""
+    return read_json_object(path, "configuration", "of configuration parts", lines)
 
 
 def apply_config_file(config, path: str):
     """``config`` (a ReplayConfig) with the ``--config`` file at ``path`` merged in; a key or
-    value the configuration refuses is one ConfigError naming the file."""
+    value the configuration refuses is one ConfigError naming the file and the line of the key
+    it is about (``ConfigKeyError.paths``, ``config_line``; no line where the key cannot be
+    located: ``json_key_lines``)."""
     from datasets.errors import ConfigError
+    from tools.replay_config import config_line
 
-    override = read_config_override(path)
+    lines: dict = {}
+    override = read_config_override(path, lines)
     try:
         return type(config).from_dict(merge_config(config.to_dict(), override))
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+        line = config_line(getattr(exc, "paths", ()), lines)
+        raise ConfigError(f"{path}:{line}: {exc}" if line else f"{path}: {exc}") from None
     except (TypeError, ValueError) as exc:  # a value of the wrong type or shape for its field
         raise ConfigError(f"{path}: a value of the wrong type or shape ({exc})") from None
 
@@ -129,13 +182,17 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from datasets.errors import ConfigError
     from datasets.recording import read_room_yaml, write_tum
     from tools.pipeline import ReplayConfig, replay
 
     rec, logged_config = load_input(args.input)
     names = tuple(n.strip() for n in (args.estimators or "fused,vlp,pdr").split(",") if n.strip())
     if logged_config is not None and args.motion is None:
-        config = ReplayConfig.from_dict(logged_config)  # replay the log as it was run
+        try:
+            config = ReplayConfig.from_dict(logged_config)  # replay the log as it was run
+        except ConfigError as exc:  # (a log's configuration is one JSON string: no line to name)
+            raise ConfigError(f"{args.input}: the logged configuration: {exc}") from None
         if args.estimators:
             from dataclasses import replace
 

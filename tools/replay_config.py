@@ -5,6 +5,7 @@ names."""
 from __future__ import annotations
 
 import json
+import re
 
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -146,17 +147,19 @@ class ReplayConfig:
 
     def __post_init__(self) -> None:
         if self.fused_model not in FUSED_MODELS:
-            raise ConfigError(f"fused_model must be one of {', '.join(FUSED_MODELS)}, got {self.fused_model!r}")
+            raise ConfigKeyError(f"fused_model must be one of {', '.join(FUSED_MODELS)}, got {self.fused_model!r}",
+                                 [("fused_model",)])
         if self.fused_vlp not in FUSED_VLP:
-            raise ConfigError(f"fused_vlp must be one of {', '.join(FUSED_VLP)}, got {self.fused_vlp!r}")
+            raise ConfigKeyError(f"fused_vlp must be one of {', '.join(FUSED_VLP)}, got {self.fused_vlp!r}",
+                                 [("fused_vlp",)])
         from tools.gate_presets import GATES
 
-        if self.gate not in GATES:
-            raise ConfigError(f"gate must be one of {', '.join(GATES)}, got {self.gate!r}")
+        if not isinstance(self.gate, str) or self.gate not in GATES:
+            raise ConfigKeyError(f"gate must be one of {', '.join(GATES)}, got {self.gate!r}", [("gate",)])
         unknown = [name for name in self.estimators if name not in ESTIMATORS]
         if unknown or not self.estimators:
-            raise ConfigError(f"unknown estimator(s) {', '.join(unknown) or '(none given)'}; "
-                              f"choose from {', '.join(ESTIMATORS)}")
+            raise ConfigKeyError(f"unknown estimator(s) {', '.join(unknown) or '(none given)'}; "
+                                 f"choose from {', '.join(ESTIMATORS)}", [("estimators",)])
 
     @classmethod
     def preset(cls, motion: str = "handheld", estimators: tuple[str, ...] = DEFAULT_ESTIMATORS) -> "ReplayConfig":
@@ -188,17 +191,22 @@ class ReplayConfig:
                  "aided": AidedConfig}
         unknown = sorted(set(data) - set(parts) - {"estimators", "fused_model", "fused_vlp", "gate"})
         if unknown:
-            raise ConfigError(f"replay configuration: unknown key(s) {', '.join(unknown)}")
+            raise ConfigKeyError(f"replay configuration: unknown key(s) {', '.join(unknown)}",
+                                 [(name,) for name in unknown])
         kwargs: dict[str, Any] = {k: dataclass_from_dict(c, data[k], k) for k, c in parts.items() if k in data}
         if "estimators" in data:
-            kwargs["estimators"] = tuple(data["estimators"])
+            names = data["estimators"]
+            if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+                raise ConfigKeyError(f"'estimators': a value of the wrong type or shape (expected a list of "
+                                     f"estimator names, got {json.dumps(names)})", [("estimators",)])
+            kwargs["estimators"] = tuple(names)
         if "fused_model" in data:
             kwargs["fused_model"] = data["fused_model"]
         if "fused_vlp" in data:
             kwargs["fused_vlp"] = data["fused_vlp"]
         if "gate" in data:  # (absent in logs before session 10: the default)
             kwargs["gate"] = data["gate"]
-        return cls(**kwargs)
+        return _construct(cls, kwargs, ())
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -214,6 +222,18 @@ class ReplayConfig:
         }
 
 
+class ConfigKeyError(ConfigError):
+    """A ConfigError about the values at some key paths of the configuration (``paths``: tuples
+    of keys in the shape of ``ReplayConfig.to_dict``, the likeliest first), so that the reader of
+    a configuration file can name the line (``config_line``; ``tools.cmd_replay.apply_config_file``).
+    Its text is a ConfigError's: without a file or a line (a sweep grid point or a logged
+    configuration has none)."""
+
+    def __init__(self, message: str, paths: Any = ()):
+        super().__init__(message)
+        self.paths = tuple(tuple(path) for path in paths)
+
+
 def dataclass_from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
     """Rebuild a (nested) frozen config dataclass from its ``asdict`` form.
 
@@ -223,17 +243,19 @@ def dataclass_from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any
     number, ...) is a ConfigError naming the dotted key (``where``: the path of ``data``):
     Python's comparisons would take ``true`` as 1 and 2.5 frames as a hop, and the dataclasses'
     range checks would pass them (`refrec replay --config`, `refrec sweep` grids, logged runs).
+    Every ConfigError raised here is a ``ConfigKeyError`` carrying the key paths it is about.
     """
     import dataclasses
     import typing
 
+    path = tuple(where.split(".")) if where else ()
     if not isinstance(data, dict):
-        raise ConfigError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+        raise ConfigKeyError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}", [path])
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigError(f"{cls.__name__}: unknown key(s) {', '.join(unknown)}")
+        raise ConfigKeyError(f"{cls.__name__}: unknown key(s) {', '.join(unknown)}", [path + (k,) for k in unknown])
     values = {}
     for name, value in data.items():
         hint = hints.get(name)
@@ -241,17 +263,115 @@ def dataclass_from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any
         if dataclasses.is_dataclass(hint) and isinstance(value, dict):
             value = dataclass_from_dict(hint, value, key)
         elif (problem := _type_problem(hint, value)) is not None:
-            raise ConfigError(f"'{key}': a value of the wrong type or shape ({problem}, got {json.dumps(value)})")
+            raise ConfigKeyError(f"'{key}': a value of the wrong type or shape ({problem}, got {json.dumps(value)})",
+                                 [path + (name,)])
         elif isinstance(value, list) and typing.get_origin(hint) is tuple:
             value = tuple(value)
         values[name] = value
-    return cls(**values)
+    return _construct(cls, values, path)
+
+
+def _construct(cls: type, values: dict[str, Any], path: tuple) -> Any:
+    """``cls(**values)``; its ConfigError (a range check) becomes a ConfigKeyError about the
+    fields its text names (``_paths_named``: the field at fault is not otherwise known), else
+    about ``path`` itself; a TypeError or ValueError (a value of a shape the dataclass's own
+    code cannot take) becomes one too."""
+    try:
+        return cls(**values)
+    except ConfigKeyError:
+        raise
+    except ConfigError as exc:
+        named = _paths_named(cls, str(exc), path) or _culprits(cls, values, path)
+        raise ConfigKeyError(str(exc), [*named, path]) from None
+    except (TypeError, ValueError) as exc:
+        named = _paths_named(cls, str(exc), path) or _culprits(cls, values, path)
+        what = dotted(named[0] if named else path) or cls.__name__
+        raise ConfigKeyError(f"'{what}': a value of the wrong type or shape ({exc})", [*named, path]) from None
+
+
+def _culprits(cls: type, values: dict[str, Any], path: tuple) -> list[tuple]:
+    """The fields of ``values`` whose default alone, in place of the given value, lets ``cls``
+    be built: the field at fault of an error whose text names none (a TypeError of the
+    dataclass's own code, "object of type 'float' has no len()")."""
+    import dataclasses
+
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.name not in values:
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            continue
+        try:
+            cls(**{**values, f.name: default})
+        except Exception:  # (still failing: not this field alone)
+            continue
+        out.append(path + (f.name,))
+    return out
+
+
+def _paths_named(cls: type, message: str, path: tuple) -> list[tuple]:
+    """The key paths (``path`` + fields of ``cls``, into nested dataclasses) that the words of
+    ``message`` name, in their order: "hop must be >= 1" names ``hop``,
+    "FusionConfig.nonholonomic.lever_forward_m must ..." ``nonholonomic.lever_forward_m``.
+    Quoted text (the values a message quotes) is skipped."""
+    import dataclasses
+    import typing
+
+    out: list[tuple] = []
+    for token in re.findall(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*", re.sub(r"'[^']*'|\"[^\"]*\"", " ", message)):
+        parts = token.split(".")
+        for start in range(len(parts)):  # "FusionConfig.init.x" names x from InitConfig, init.x from FusionConfig
+            node, found = cls, []
+            for depth, part in enumerate(parts[start:]):
+                if found and not dataclasses.is_dataclass(node):  # a mapping field's keys
+                    found.extend(parts[start + depth:])  # ("covariance_analysis.fix_sigma_floor_m")
+                    break
+                fields = {f.name for f in dataclasses.fields(node)} if dataclasses.is_dataclass(node) else set()
+                if part not in fields:
+                    break
+                found.append(part)
+                node = typing.get_type_hints(node).get(part)
+            if found:
+                if path + tuple(found) not in out:
+                    out.append(path + tuple(found))
+                break
+    return out
+
+
+def config_line(paths: Any, lines: dict[tuple, int]) -> int | None:
+    """The line (``lines``: ``tools.json_lines.json_key_lines`` of a configuration file) of the first of
+    ``paths`` (a ``ConfigKeyError``'s) that the file names; else of the deepest enclosing object
+    the file names (a check failing on values the file did not set, next to ones it did: the
+    part of the file that made it fail); None when the file names none of them."""
+    paths = tuple(path for path in paths if path)  # (the whole configuration: no one line)
+    for path in paths:
+        if path in lines:
+            return lines[path]
+    for path in paths:
+        for depth in range(len(path) - 1, 0, -1):
+            if path[:depth] in lines:
+                return lines[path[:depth]]
+    return None
+
+
+def dotted(path: tuple) -> str:
+    """``("pdr_filter", "x")`` -> ``pdr_filter.x``; ``("a", 2, "b")`` -> ``a[2].b``."""
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
 
 
 def _type_problem(hint, value) -> str | None:
     """Why ``value`` is not of the plain type ``hint`` (bool, int, float, str, or a union of
-    them with None), else None; other hints (tuples, literals, nested types) are left to the
-    dataclass's own checks."""
+    them with None; a nested config dataclass wants an object), else None; other hints (tuples,
+    literals) are left to the dataclass's own checks."""
+    import dataclasses
+    import math
     import types
     import typing
 
@@ -261,12 +381,19 @@ def _type_problem(hint, value) -> str | None:
             return None
         problems = [_type_problem(option, value) for option in options if option is not type(None)]
         return None if not problems or any(p is None for p in problems) else problems[0]
+    if dataclasses.is_dataclass(hint):
+        return None if isinstance(value, dict) else "expected an object"
     if hint is bool:
         return None if isinstance(value, bool) else "expected true or false"
     if hint is int:
         return None if isinstance(value, int) and not isinstance(value, bool) else "expected an integer"
     if hint is float:
-        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else "expected a number"
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            return "expected a number"
+        try:  # (json reads 1e400 as inf; a 400-digit integer does not fit a float)
+            return None if math.isfinite(float(value)) else "expected a finite number"
+        except OverflowError:
+            return "expected a finite number"
     if hint is str:
         return None if isinstance(value, str) else "expected text"
     return None
