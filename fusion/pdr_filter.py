@@ -41,7 +41,9 @@ walks (out/s6-fusedyaw/SUMMARY.md).
 Session 12 (``fusion.pdr_holes``, docs/live.md "IMU holes"): an IMU hole of at most
 ``max_imu_bridge_s`` is bridged as live (the PDR on the IMU filled over it, no step inside it, a
 "hole" event predicting the walk over it and inflating the covariance, ``PdrFilter.hole``); after
-a longer one the next fix re-anchors (``fusion.pdr_holes.reanchor_at``).
+a longer one the next fix re-anchors (``fusion.pdr_holes.reanchor_at``).  Session 13: after a
+bridged hole a fix only the inflation lets through waits for a second that agrees with it
+(``fusion.pdr_holes.gate_after_hole``, the state's ``HoleGate``).
 
 The pieces (session 6): ``fusion.pdr_config`` (``PdrFilterConfig``), ``fusion.pdr_model`` (the state
 layout, transition, Jacobian, start state, updates, ``apply_fix``), ``fusion.pdr_start`` (the PDR
@@ -62,7 +64,8 @@ from datasets.records import ImuData, PoseMeasurement, Trajectory
 from fusion.pdr_config import PdrFilterConfig
 from fusion.pdr_knots import interpolate_knots
 from fusion.pdr_analysis import FixOp, StepOp, analysed_after, analysed_covariances
-from fusion.pdr_holes import REANCHOR_NEXT, HoleEvent, HoleInflation, hole_inflation, predict_hole, reanchor_at
+from fusion.pdr_holes import (REANCHOR_NEXT, HoleEvent, HoleGate, HoleInflation, gate_after, gate_after_hole,
+                              hole_inflation, predict_hole, reanchor_at)
 from fusion.pdr_model import (PdrStep, StateLayout, apply_fix, fix_heading_offset, heading_states, initial_state,
                               predict_step, state_layout, step_jacobian, tilt_error_rad, update_heading,
                               update_position)
@@ -138,27 +141,27 @@ class PdrFilter:
         self.t0_ns = int(first.t_ns)
         self.first_p_m = np.asarray(first.p_m, float).copy()
         # time-ordered events ("step" PdrStep | "fix" PoseMeasurement) and the state after each:
-        # (x, P, consecutive rejections, log or None)
+        # (x, P, consecutive rejections, log or None, the gate after IMU holes: ``gate_after_hole``)
         self._events: list[tuple[str, int, object]] = []
-        self._after: list[tuple[np.ndarray, np.ndarray, int, PdrFixLog | None]] = []
+        self._after: list[tuple[np.ndarray, np.ndarray, int, PdrFixLog | None, HoleGate | None]] = []
         self._pred: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (x, P) before event i's update, F
         # with ``covariance_analysis``: what event i did (``fusion.pdr_analysis`` StepOp / FixOp), else None
         self._ops: list[list | None] = []
         self._analysis_cache = None  # (first fix, ops, covariances) of the last analysed_covariances
         self._first = first
-        self._start = (x, P, 0)
+        self._start = (x, P, 0, None)
         self._init_log = PdrFixLog(int(first.t_ns), 0.0, self.threshold, True, "init")
         self._z0 = float(first.p_m[2])
         self._psi_u: np.ndarray | None = None  # unwrapped AHRS heading (``_turn``), on first use
         self._cov_z0 = float(np.asarray(first.cov, float)[2, 2])
 
     # -- state ------------------------------------------------------------------------------
-    def _state(self, i: int) -> tuple[np.ndarray, np.ndarray, int]:
+    def _state(self, i: int) -> tuple[np.ndarray, np.ndarray, int, HoleGate | None]:
         """State after event i (-1: the start)."""
         if i < 0:
             return self._start
-        x, P, rej, _ = self._after[i]
-        return x, P, rej
+        x, P, rej, _, gate = self._after[i]
+        return x, P, rej, gate
 
     @property
     def x(self) -> np.ndarray:
@@ -173,12 +176,12 @@ class PdrFilter:
         ts = [t for kind, t, _ in self._events if kind == "step"]
         return ts[-1] if ts else self.t0_ns
 
-    def _apply(self, kind: str, t_ns: int, item, x, P, rej, t_prev_step: int, ops: list | None = None):
+    def _apply(self, kind: str, t_ns: int, item, x, P, rej, gate, t_prev_step: int, ops: list | None = None):
         cfg = self.config
         if kind == "step":
             x, P = predict_step(x, P, float(item.length_m), float(item.heading_rad),
                                 (int(t_ns) - t_prev_step) * 1e-9, cfg)
-            return x, P, rej, None
+            return x, P, rej, None, gate
         f = item
         R_ahrs = None
         if f.R_world_from_body is not None and (cfg.max_tilt_error_rad is not None
@@ -187,12 +190,14 @@ class PdrFilter:
         x_in, P_in = x, P
         if rej == REANCHOR_NEXT:  # the first fix after a long IMU hole (``fusion.pdr_holes``)
             x, P, rej, decision, nis = reanchor_at(x, P, f, R_ahrs, cfg, self._sig_h)
-        else:
-            x, P, rej, decision, nis = apply_fix(x, P, rej, f, R_ahrs, cfg, self.threshold, self.threshold_heading,
-                                                 self._sig_h)
+            gate = None if decision == "reanchor" else gate
+        else:  # after a bridged hole, a fix only its inflation lets through waits for a second one
+            x, P, rej, decision, nis, gate = gate_after_hole(x, P, rej, gate, f, R_ahrs, cfg, self.threshold,
+                                                             self.threshold_heading, self._sig_h)
         if ops is not None:
             ops.append(FixOp(x_in, P_in, f, R_ahrs, decision))
-        return x, P, rej, PdrFixLog(int(f.t_ns), nis, self.threshold, decision in ("accepted", "reanchor"), decision)
+        log = PdrFixLog(int(f.t_ns), nis, self.threshold, decision in ("accepted", "reanchor"), decision)
+        return x, P, rej, log, gate
 
     def _replay_from(self, i: int) -> None:
         """Recompute the states of events i, i+1, ... from the state before event i.
@@ -206,7 +211,7 @@ class PdrFilter:
         if split:
             while i > 0 and self._events[i - 1][0] in ("fix", "hole"):
                 i -= 1
-        x, P, rej = self._state(i - 1)
+        x, P, rej, gate = self._state(i - 1)
         t_prev = self.t0_ns
         for j in range(i - 1, -1, -1):
             if self._events[j][0] == "step":
@@ -238,6 +243,7 @@ class PdrFilter:
                 x_in = x
                 x, P, F = predict_hole(x, P, item.hole_ns * 1e-9, self.config, item.length_m, item.heading_rad,
                                        item.turn_bound_rad_s)
+                gate = gate_after(gate, hole_inflation(item.hole_ns * 1e-9, item.turn_bound_rad_s)[0])
                 if record:
                     if item.length_m > 0:
                         ops.append(StepOp(x_in, float(item.length_m), float(item.heading_rad), 0.0, 1.0, 0.0))
@@ -260,10 +266,10 @@ class PdrFilter:
                                             self.config, fraction=alpha - done, turn_rad=turn)
                         t_last, done = t, alpha
                 pred = (x, P, F)
-                x, P, rej, log = self._apply(kind, t, item, x, P, rej, t_prev, ops)
+                x, P, rej, log, gate = self._apply(kind, t, item, x, P, rej, gate, t_prev, ops)
             if kind == "step":
                 t_prev = t
-            self._after.append((x, P, rej, log))
+            self._after.append((x, P, rej, log, gate))
             self._pred.append(pred)
             self._ops.append(ops)
 

@@ -13,7 +13,11 @@ tracker (``tools.live.pdr_tracker.PdrLiveTracker._bridge``) and the offline repl
 - a HOLE event at the sample before it predicts the walk over it (``walk_over_hole``: the newest
   step's length x hole / its period along its heading, nothing when the walker stood) and inflates
   the covariance (``predict_hole``, ``hole_inflation``): (v_max T)^2 / 4 on x and y, (w T)^2 / 3 on
-  dpsi (the bounds below).
+  dpsi (the bounds below);
+- until the next accepted fix, the gate after it (``gate_after_hole``, ``HoleGate``; session 13):
+  a fix that only the inflation lets through (its NIS without the holes' position inflation
+  above the chi-square gate) is held, not applied, until the next such fix agrees with it (a
+  2.1-m outlier inside a 0.8-s hole had passed the widened gate and the track followed it).
 
 Offline, a hole longer than ``max_imu_bridge_s`` is filled and its peaks dropped too, but no walk
 is predicted and nothing inflated: the first fix after it re-anchors the filter whatever its NIS
@@ -119,6 +123,68 @@ def predict_hole(x: np.ndarray, P: np.ndarray, hole_s: float, config, length_m: 
         F = step_jacobian(x, float(length_m), float(heading_rad), 1.0, 0.0, config, 0.0)
         x, P = predict_step(x, P, float(length_m), float(heading_rad), 0.0, config)
     return x, inflate(P, *hole_inflation(hole_s, turn_bound_rad_s)), F
+
+
+@dataclass(frozen=True)
+class HoleGate:
+    """The gate after bridged IMU holes, until a fix is accepted or the filter re-anchors
+    (``gate_after_hole``; offline ``PdrFilter``, live ``tools.live.pdr_state.PdrState``):
+    ``var_p`` the position variance the holes added (``hole_inflation``), and the last fix that
+    only the inflation let through, held, not applied: its innovation ``held_nu``, its
+    covariance ``held_R`` (fix + floor) and the filter's position covariance ``held_HPH`` there
+    (H P H^T)."""
+
+    var_p: float
+    held_nu: np.ndarray | None = None
+    held_R: np.ndarray | None = None
+    held_HPH: np.ndarray | None = None
+
+
+def gate_after(gate: HoleGate | None, var_p: float) -> HoleGate:
+    """``gate`` after one more bridged hole adding ``var_p`` to p_x and p_y (a held fix stays
+    held: its innovation is against the same walk model, the covariance growth counts the hole)."""
+    return HoleGate(var_p) if gate is None else replace(gate, var_p=gate.var_p + float(var_p))
+
+
+def gate_after_hole(x: np.ndarray, P: np.ndarray, rejections: int, gate: HoleGate | None, fix, R_ahrs, config,
+                    threshold: float, threshold_heading: float, sigma_heading_rad: float):
+    """``fusion.pdr_model.apply_fix`` with the gate after bridged IMU holes (docs/live.md "IMU
+    holes"; ``gate`` None: ``apply_fix`` itself).  The hole's inflation (a Gaussian of the
+    variance of a uniform disc of radius v_max T) widens the chi-square gate past what the
+    motion explains best: a 2.1-m outlier (the walks' 1.5 m on x and y) 0.36 s into a 0.8-s
+    hole had NIS 4.8 (gate 13.8) and the track followed it for 2.5 s (out/s13/holegate).  So a
+    fix whose NIS without the holes' position inflation (S - var_p I: the covariance without it,
+    the heading inflation's growth over the steps since still in) exceeds the gate is taken only
+    when the previous such fix agrees with it: d = nu - nu_held within the gate of
+    R + R_held + (H P H^T - H P_held H^T) (the two fixes' noise and the walk's covariance growth
+    between them); else it is held (decision "gated": not applied, counted towards
+    ``max_consecutive_rejections`` like a gated fix) for the next one.  A fix within the
+    un-inflated gate is accepted with the inflated covariance as before; the gate ends at the
+    first accepted fix or re-anchoring.  Returns (x, P, rejections, decision, NIS, gate)."""
+    from fusion.pdr_model import apply_fix, position_jacobian, state_layout
+
+    args = (R_ahrs, config)
+    rest = (threshold_heading, sigma_heading_rad)
+    if gate is None:
+        return (*apply_fix(x, P, rejections, fix, *args, threshold, *rest), None)
+    H = position_jacobian(len(x), state_layout(config, len(x)).position_bias)
+    R = np.asarray(fix.cov, float)[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+    nu = np.asarray(fix.p_m, float)[:2] - H @ x
+    HPH = H @ P @ H.T
+    S = HPH + R
+    hold = (float(nu @ np.linalg.solve(S - gate.var_p * np.eye(2), nu)) > threshold
+            and float(nu @ np.linalg.solve(S, nu)) <= threshold)
+    if hold and gate.held_nu is not None:
+        grow = np.linalg.eigh(0.5 * (HPH - gate.held_HPH + (HPH - gate.held_HPH).T))
+        S_d = R + gate.held_R + (grow.eigenvectors * np.clip(grow.eigenvalues, 0.0, None)) @ grow.eigenvectors.T
+        d = nu - gate.held_nu
+        hold = float(d @ np.linalg.solve(S_d, d)) > threshold
+    x, P, rejections, decision, nis = apply_fix(x, P, rejections, fix, *args, -np.inf if hold else threshold, *rest)
+    if decision in ("accepted", "reanchor"):
+        return x, P, rejections, decision, nis, None
+    if hold and decision == "gated":
+        gate = replace(gate, held_nu=nu, held_R=R, held_HPH=HPH)
+    return x, P, rejections, decision, nis, gate
 
 
 def hole_fill(t0_ns: int, gyro0: np.ndarray, accel0: np.ndarray, t1_ns: int, gyro1: np.ndarray, accel1: np.ndarray,

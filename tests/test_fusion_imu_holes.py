@@ -21,7 +21,7 @@ from fusion.pdr_filter import PdrFilter, PdrFilterConfig, run_pdr_fused
 from fusion.pdr_holes import (TURN_RATE_CHANGE_BOUND_RAD_S, WALK_SPEED_BOUND_M_S, HoleEvent, drop_steps_in_holes,
                               fill_holes, imu_holes, walk_over_hole)
 from fusion.pdr_start import start_pdr
-from test_live_imu_bridge import HOLES_03, without
+from test_live_imu_bridge import HOLE_08, HOLES_03, far_fix_after_hole, without
 from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, feed, walk
 from tools.live.pdr_tracker import PdrLiveTracker
 from tools.live.tracker import TrackerConfig
@@ -91,8 +91,8 @@ def test_a_bridged_hole_predicts_the_walk_and_inflates_the_covariance(lap, monke
     assert hole.heading_rad == pytest.approx(pdr.log.heading_rad[k], abs=1e-12)
     assert hole.length_m > 0.25  # ~0.5 s of a 0.5-m step per 0.62 s
     # its state: x + k L u(heading + dpsi), P + the step's noise at dt 0 + the inflation
-    x0, P0, _ = filt._state(i - 1)
-    x1, P1, _ = filt._state(i)
+    x0, P0, _, _ = filt._state(i - 1)
+    x1, P1, _, _ = filt._state(i)
     psi = hole.heading_rad + x0[2]
     np.testing.assert_allclose(x1[:2] - x0[:2], x0[3] * hole.length_m * np.array([-np.sin(psi), np.cos(psi)]),
                                rtol=0, atol=1e-12)
@@ -185,9 +185,9 @@ def test_a_long_hole_reanchors_at_the_next_fix(lap, monkeypatch):
     j = next(n for n in range(i + 1, len(kinds)) if kinds[n] == "fix")
     fix = filt._events[j][2]
     assert fix.t_ns > hole.t_ns and fix.t_ns - hole.t_ns < 0.25e9
-    x, P, rej = filt._state(j)
+    x, P, rej, gate = filt._state(j)
     log = filt._after[j][3]
-    assert log.reason == "reanchor" and rej == 0
+    assert log.reason == "reanchor" and rej == 0 and gate is None
     np.testing.assert_array_equal(x[:2], fix.p_m[:2])
     np.testing.assert_allclose(P[:2, :2], fix.cov[:2, :2] + np.eye(2) * filt.config.fix_sigma_floor_m ** 2, atol=1e-15)
     assert P[2, 2] >= filt.config.initial_sigma_heading_rad ** 2
@@ -267,3 +267,105 @@ def test_the_replay_default_filter_bridges_and_reanchors(lap, monkeypatch):
     assert sum(lg.reason == "reanchor" for lg in res.logs) >= 1
     truth = np.column_stack([np.interp(res.trajectory.t_ns, gt.t_ns, gt.p_m[:, k]) for k in range(2)])
     assert np.percentile(np.linalg.norm(res.trajectory.p_m[:, :2] - truth, axis=1), 90) < 0.7  # measured 0.54
+
+
+def test_the_gate_after_a_hole_holds_a_far_fix_until_a_second_agrees():
+    """``gate_after_hole`` on the start state with an 0.8-s hole's inflation (1.02 m^2 on x and
+    y): a fix 2.1 m off passes the inflated gate (NIS 3.7 < 13.8) but not the one without the
+    inflation (NIS 24): held (not applied, "gated", one rejection); a second fix that agrees
+    with it is accepted and ends the gate, as is one near the prediction; one far elsewhere is
+    held in its place.  No gate: ``apply_fix`` itself."""
+    from dataclasses import replace
+
+    from scipy.stats import chi2
+
+    from fusion.pdr_holes import gate_after, gate_after_hole, hole_inflation, inflate
+    from fusion.pdr_model import apply_fix, initial_state
+
+    cfg = PdrFilterConfig()
+    _, _, fixes = walk("smooth")
+    f0 = fixes[0]
+    x, P0 = initial_state(f0, cfg, cfg.initial_sigma_heading_rad)
+    var_p = hole_inflation(0.8, TURN_RATE_CHANGE_BOUND_RAD_S)[0]
+    assert var_p == pytest.approx(1.024, abs=1e-3)
+    P = inflate(P0, var_p, 0.0)
+    args = (None, cfg, float(chi2.ppf(cfg.gate_probability, 2)), float(chi2.ppf(cfg.gate_probability, 1)),
+            cfg.initial_sigma_heading_rad)
+
+    def at(dx, dy):
+        return replace(f0, p_m=f0.p_m + np.array([dx, dy, 0.0]))
+
+    gate = gate_after(None, var_p)
+    assert apply_fix(x, P, 0, at(1.5, 1.5), *args)[3] == "accepted"  # the inflated gate alone
+    x1, P1, rej1, dec1, nis1, g1 = gate_after_hole(x, P, 0, gate, at(1.5, 1.5), *args)
+    assert (dec1, rej1) == ("gated", 1) and nis1 == pytest.approx(3.7, abs=0.1)
+    np.testing.assert_array_equal(x1, x)
+    np.testing.assert_array_equal(P1, P)
+    np.testing.assert_allclose(g1.held_nu, [1.5, 1.5], atol=1e-12)
+    assert g1.var_p == var_p
+    # a second fix that agrees (0.14 m from the held one): accepted, the gate over
+    x2, _, rej2, dec2, _, g2 = gate_after_hole(x1, P1, rej1, g1, at(1.6, 1.4), *args)
+    assert (dec2, rej2, g2) == ("accepted", 0, None)
+    np.testing.assert_array_equal(x2, apply_fix(x1, P1, rej1, at(1.6, 1.4), *args)[0])  # the ordinary update
+    assert np.linalg.norm(x2[:2] - x[:2]) > 1.9  # 92 % of the 2.13-m innovation (the inflated P)
+    # near the prediction: within the gate without the inflation, accepted
+    assert gate_after_hole(x1, P1, rej1, g1, at(0.2, -0.1), *args)[3:6:2] == ("accepted", None)
+    # far elsewhere (3 m from the held one): held instead
+    x3, _, rej3, dec3, _, g3 = gate_after_hole(x1, P1, rej1, g1, at(-1.5, 1.5), *args)
+    assert (dec3, rej3) == ("gated", 2)
+    np.testing.assert_array_equal(x3, x)
+    np.testing.assert_allclose(g3.held_nu, [-1.5, 1.5], atol=1e-12)
+    # the last rejection allowed re-anchors, as a gated fix does
+    assert gate_after_hole(x1, P1, cfg.max_consecutive_rejections - 1, g1, at(-1.5, 1.5), *args)[3] == "reanchor"
+    # a second hole adds its variance and keeps the held fix
+    assert gate_after(g1, 0.5).var_p == var_p + 0.5 and gate_after(g1, 0.5).held_nu is g1.held_nu
+    # no gate (no hole since the last accepted fix): apply_fix itself
+    for f in (at(1.5, 1.5), at(0.2, -0.1), at(5.0, 0.0)):
+        a, b = gate_after_hole(x, P, 0, None, f, *args), apply_fix(x, P, 0, f, *args)
+        assert a[2:5] == b[2:] and a[5] is None
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_a_far_fix_after_a_hole_waits_for_a_second_one(moved, monkeypatch):
+    """Offline: after an 0.8-s hole (fixes at 2 Hz, those inside it lost) the first fix is 2.1 m
+    off.  An outlier is held and dropped: the output is the run without that fix, bit for bit,
+    within 0.6 m of the truth over the 3 s after the hole (measured 0.55 m, the walk over the
+    hole's own error before the next fix); the session-12 gate (the inflated covariance alone)
+    took it and stayed 1.5-1.9 m off.  A real move (every fix from it on 1.5 m back along x, 2.4
+    m from the walk predicted over the hole) is taken at the second fix: the state after it
+    within 0.25 m of the moved truth (measured 0.17 m; the inflated gate alone took it at the
+    first, 0.16 m; with the un-inflated gate alone, no agreement, the 5th re-anchored,
+    out/s13/holegate/moved_strict.py)."""
+    imu_h, fx, k, truth = far_fix_after_hole(moved)
+    caught = filter_of(monkeypatch)
+
+    def run():
+        res = run_pdr_fused(imu_h, fx)
+        filt = caught["filter"]
+        reason = {lg.t_ns: lg.reason for lg in res.logs}
+        state = {t: filt._state(i)[0] for i, (kind, t, _) in enumerate(filt._events) if kind == "fix"}
+        tr = res.trajectory
+        after = (tr.t_ns >= HOLE_08[1]) & (tr.t_ns < HOLE_08[1] + 3_000_000_000)
+        err = np.linalg.norm(tr.p_m[after, :2] - truth(tr.t_ns[after]), axis=1)
+        return res, [reason[fx[k + j].t_ns] for j in (0, 1)], [state[fx[k + j].t_ns] for j in (0, 1)], err
+
+    res, reasons, states, err = run()
+    assert reasons == ["gated", "accepted"]
+    e_second = np.linalg.norm(states[1][:2] - truth([fx[k + 1].t_ns])[0])
+    if moved:
+        assert e_second < 0.25
+    else:
+        ref = run_pdr_fused(imu_h, fx[:k] + fx[k + 1:])
+        np.testing.assert_array_equal(res.trajectory.p_m, ref.trajectory.p_m)
+        np.testing.assert_array_equal(res.step_state, ref.step_state)
+        assert err.max() < 0.6 and e_second < 0.1  # measured 0.55 / 0.05 m
+    gate = pdr_filter.gate_after_hole
+    monkeypatch.setattr(pdr_filter, "gate_after_hole", lambda x, P, rej, g, *a: gate(x, P, rej, None, *a))
+    _, reasons_old, states_old, err_old = run()
+    assert reasons_old[0] == "accepted"
+    if moved:
+        assert np.linalg.norm(states_old[0][:2] - truth([fx[k].t_ns])[0]) < 0.25
+    else:
+        assert err_old.mean() > 1.0 and err_old.max() > 1.5  # measured 1.53 / 1.93 m

@@ -32,6 +32,32 @@ def without(imu: ImuData, holes) -> ImuData:
     return ImuData(imu.t_ns[keep], imu.gyro_rad_s[keep], imu.accel_m_s2[keep])
 
 
+HOLE_08 = (T0 + 9_050_000_000, T0 + 9_850_000_000)  # walking the first lane
+FAR = np.array([1.5, 1.5, 0.0])  # the walks' outliers (tests/test_live_pdr.walk)
+MOVED = np.array([-1.5, 0.0, 0.0])  # an unseen move (back along x): 2.4 m from the walk predicted over the hole
+
+
+def far_fix_after_hole(moved: bool):
+    """The lap walk with fixes at 2 Hz and an 0.8-s IMU hole (``HOLE_08``; the fixes inside it
+    lost with it); the first fix after it an outlier 1.5 m off on x and y (``FAR``), or
+    (``moved``) the walker really moved: every fix from it on, and the truth, shifted by
+    ``MOVED``.  Returns (holed IMU, fixes, index of that fix, truth)."""
+    from dataclasses import replace
+
+    imu, gt, fixes = walk("smooth", route=LAP_AND_A_HALF)
+    fx = [f for f in fixes[::5] if not HOLE_08[0] <= f.t_ns < HOLE_08[1]]
+    k = next(i for i, f in enumerate(fx) if f.t_ns >= HOLE_08[1])
+    end = len(fx) if moved else k + 1
+    fx[k:end] = [replace(f, p_m=f.p_m + (MOVED if moved else FAR)) for f in fx[k:end]]
+
+    def truth(t_ns):
+        t_ns = np.asarray(t_ns, np.int64)
+        p = np.column_stack([np.interp(t_ns, gt.t_ns, gt.p_m[:, j]) for j in range(2)])
+        return p + MOVED[:2] * (moved & (t_ns >= HOLE_08[1]))[:, None]
+
+    return without(imu, [HOLE_08]), fx, k, truth
+
+
 @pytest.fixture(scope="module")
 def runs():
     """(no-hole tracker, its output, tracker with the three 0.3-s holes, its output, gt, imu)."""
@@ -319,3 +345,45 @@ def test_hole_fill_and_the_walk_over_a_hole():
     assert walk_over_hole(steps, 1_300_000_000, 305_000_000, 2.0) == (pytest.approx(0.7 * 305 / 300), 0.5)
     assert walk_over_hole(steps, 3_300_000_000, 305_000_000, 2.0) == (0.0, 0.0)  # stood for 2.1 s
     assert walk_over_hole([], 1_000_000_000, 305_000_000, 2.0) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_a_far_fix_after_a_hole_waits_for_a_second_one_live(moved, monkeypatch):
+    """``fusion.pdr_holes.gate_after_hole`` live (``tools.live.pdr_state.apply_fix``): after an
+    0.8-s hole, a far first fix is held, not applied: an outlier (1.5 m on x and y) is dropped
+    (the committed steps after the hole within 0.6 m of the truth, measured 0.55 m at the first
+    step after it, the walk over the hole's own error, then < 0.35 m, measured 0.27 m; with the
+    inflated gate alone 1.74-1.93 m), a real move (``MOVED``) is taken at the second fix
+    (measured 2.05 m at the first step after the hole, then 0.26 m at most; the inflated gate
+    alone took it at the first fix, 0.17 m at that step); the committed steps are the offline
+    ones (< 1 mm, measured 1e-7 m)."""
+    from fusion import pdr_holes
+    from fusion.pdr_filter import run_pdr_fused
+
+    imu_h, fx, _, truth = far_fix_after_hole(moved)
+    off = run_pdr_fused(imu_h, fx)
+
+    def committed(tracker):
+        feed(tracker, imu_h, fx)
+        t, x = tracker.committed_steps()
+        after = (t > HOLE_08[1]) & (t < HOLE_08[1] + 3_000_000_000)
+        return t, x, np.linalg.norm(x[after, :2] - truth(t[after]), axis=1)
+
+    tr = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
+    t, x, err = committed(tr)
+    assert tr.stats()["imu_bridged"] == 1 and tr.stats()["filter_inits"] == 1 and len(err) == 5
+    np.testing.assert_array_equal(t, off.step_t_ns[:len(t)])
+    assert np.abs(x[:, :2] - off.step_state[:len(t), :2]).max() < 1e-3
+    if moved:
+        assert err[0] > 1.0 and err[1:].max() < 0.35  # measured 2.05, then 0.16 0.13 0.19 0.26
+    else:
+        assert err.max() < 0.6 and err[1:].max() < 0.35  # measured 0.55, then 0.18 0.13 0.20 0.27
+    # the session-12 gate (the inflated covariance alone; apply_fix imports gate_after_hole at
+    # each call) follows the outlier, and takes the move one fix earlier
+    gate = pdr_holes.gate_after_hole
+    monkeypatch.setattr(pdr_holes, "gate_after_hole", lambda x, P, rej, g, *a: gate(x, P, rej, None, *a))
+    _, _, err_old = committed(PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED))
+    if moved:
+        assert err_old[0] < 0.5  # measured 0.17
+    else:
+        assert err_old[:4].min() > 1.5  # measured 1.74 1.75 1.81 1.93

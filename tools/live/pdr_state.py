@@ -51,6 +51,7 @@ class PdrState:
     # ``t_part_ns`` (a fix's instant; None: nothing yet, the next step counts from t_step_ns)
     t_part_ns: int | None = None
     done: float = 0.0
+    hole_gate: Any = None  # ``fusion.pdr_holes.HoleGate`` after a bridged IMU hole (``apply_fix``)
 
 
 @dataclass(frozen=True)
@@ -97,15 +98,17 @@ def apply_fix(state: PdrState, fix: PoseMeasurement, setup: FilterSetup,
     """One fix as ``fusion.pdr_filter.PdrFilter`` applies it: the optional tilt test against the
     AHRS (``tilt_error_rad``), the gated position update (``update_position``), the optional
     heading update (``fix_heading_offset`` / ``update_heading``) and the re-anchoring after
-    ``max_consecutive_rejections``.  ``R_ahrs``: the room-frame AHRS attitude at the fix's instant
-    (needed by the two optional parts).  Returns (state, "accepted" | "gated" | "reanchor" |
-    "tilt", NIS)."""
-    from fusion.pdr_filter import apply_fix as filter_apply_fix
+    ``max_consecutive_rejections``; after a bridged IMU hole the gate of
+    ``fusion.pdr_holes.gate_after_hole`` (``state.hole_gate``).  ``R_ahrs``: the room-frame AHRS
+    attitude at the fix's instant (needed by the two optional parts).  Returns (state,
+    "accepted" | "gated" | "reanchor" | "tilt", NIS)."""
+    from fusion.pdr_holes import gate_after_hole
 
-    x, P, rejections, decision, nis = filter_apply_fix(state.x, state.P, state.rejections, fix, R_ahrs, setup.config,
-                                                       setup.threshold, setup.threshold_heading,
-                                                       setup.sigma_heading_rad)
-    return replace(state, t_ns=max(state.t_ns, int(fix.t_ns)), x=x, P=P, rejections=rejections), decision, nis
+    x, P, rejections, decision, nis, gate = gate_after_hole(state.x, state.P, state.rejections, state.hole_gate, fix,
+                                                            R_ahrs, setup.config, setup.threshold,
+                                                            setup.threshold_heading, setup.sigma_heading_rad)
+    return (replace(state, t_ns=max(state.t_ns, int(fix.t_ns)), x=x, P=P, rejections=rejections, hole_gate=gate),
+            decision, nis)
 
 
 def apply_step(state: PdrState, t_ns: int, length_m: float, heading_rad: float, setup: FilterSetup) -> PdrState:
@@ -152,14 +155,16 @@ def rot_z(angle: float) -> np.ndarray:
 # tracker and the offline replay); re-exported here.
 
 from fusion.pdr_holes import (TURN_RATE_BOUND_RAD_S, TURN_RATE_CHANGE_BOUND_RAD_S,  # noqa: E402,F401
-                              WALK_SPEED_BOUND_M_S, hole_fill, hole_inflation, hole_turn_bound_rad_s, predict_hole)
+                              WALK_SPEED_BOUND_M_S, gate_after, hole_fill, hole_inflation,
+                              hole_turn_bound_rad_s, predict_hole)
 
 
 def apply_hole(state: PdrState, t_ns: int, hole_s: float, setup: FilterSetup, length_m: float = 0.0,
                heading_rad: float = 0.0, turn_bound_rad_s: float = TURN_RATE_BOUND_RAD_S) -> PdrState:
     """A bridged IMU hole of ``hole_s`` starting at ``t_ns``: ``fusion.pdr_holes.predict_hole``
     (the walk over it, ``length_m`` along ``heading_rad`` (room frame), then ``hole_inflation``),
-    as ``fusion.pdr_filter.PdrFilter`` applies a hole event offline.  No step is counted: the
-    detector saw none."""
+    as ``fusion.pdr_filter.PdrFilter`` applies a hole event offline, and the gate after it
+    (``fusion.pdr_holes.gate_after``).  No step is counted: the detector saw none."""
     x, P, _ = predict_hole(state.x, state.P, hole_s, setup.config, length_m, heading_rad, turn_bound_rad_s)
-    return replace(state, t_ns=max(state.t_ns, int(t_ns)), x=x, P=P)
+    gate = gate_after(state.hole_gate, hole_inflation(hole_s, turn_bound_rad_s)[0])
+    return replace(state, t_ns=max(state.t_ns, int(t_ns)), x=x, P=P, hole_gate=gate)
