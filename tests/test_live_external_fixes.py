@@ -223,3 +223,18 @@ def test_live_streams_without_a_camera_take_the_fixes_off_the_imu_endpoint():
     t_live, p_live, _ = report.trajectories["fused"]
     np.testing.assert_array_equal(t_live, offline.trajectory.t_ns)
     np.testing.assert_allclose(p_live, offline.trajectory.p_m, atol=1e-12, rtol=0)
+
+
+def test_the_cli_refuses_a_handheld_run_without_a_camera_in_one_line(capfd, tmp_path):
+    from datasets.recording import write_recording
+
+    from test_bad_input import _cli_error
+
+    line = _cli_error(capfd, ["live", "--imu", "udp://127.0.0.1:0", "--duration", "1"])
+    assert "--motion cart or handheld-imu" in line
+    imu = _still_move_still(2)
+    folder = write_recording(tmp_path / "fixes", Recording(path=None, imu_model=MODEL, imu=imu,
+                                                           vlp=VlpFixes(imu.t_ns[[100]], np.zeros((1, 3)),
+                                                                        np.full((1, 3), np.nan))))
+    line = _cli_error(capfd, ["live", "--recording", str(folder)])
+    assert line.endswith("pass --motion cart or --motion handheld-imu") and str(folder) in line
