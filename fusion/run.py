@@ -101,30 +101,16 @@ def causal_standing(imu: ImuData, detector) -> np.ndarray:
     window of ``detector.window_s`` ending in the last ``detector.min_duration_s`` up to k,
     std(|a|) < ``accel_std_max_m_s2`` and mean |w| < ``gyro_max_rad_s`` (the thresholds of
     PDR's centred detector ``pdr.tracker.zero_velocity``, which also looks ahead).  Uses IMU
-    samples up to k only."""
+    samples up to k only: ``OnlineStanding`` run over the array (``refrec live`` runs the same
+    one sample at a time), its window ``window_s`` times the median IMU rate."""
     t = np.asarray(imu.t_ns, dtype=np.int64)
     n = len(t)
     if n < 2:
         return np.zeros(n, dtype=bool)
     rate = 1e9 / float(np.median(np.diff(t)))
-    w = max(3, int(round(detector.window_s * rate)))
-
-    def trailing_mean(x: np.ndarray) -> np.ndarray:
-        c = np.concatenate([[0.0], np.cumsum(x)])
-        k = np.arange(1, n + 1)
-        lo = np.maximum(k - w, 0)
-        return (c[k] - c[lo]) / (k - lo)
-
-    mag = np.linalg.norm(imu.accel_m_s2, axis=1)
-    mean = trailing_mean(mag)
-    std = np.sqrt(np.maximum(trailing_mean(mag * mag) - mean * mean, 0.0))
-    gyro = trailing_mean(np.linalg.norm(imu.gyro_rad_s, axis=1))
-    still = (std < detector.accel_std_max_m_s2) & (gyro < detector.gyro_max_rad_s)
-    still[:w - 1] = False  # a window must be full
-    # still for min_duration_s up to k: the last non-still sample is at least that old
-    last_moving = np.maximum.accumulate(np.where(still, -1, np.arange(n)))
-    since = np.where(last_moving < 0, t - t[0], t - t[np.maximum(last_moving, 0)])
-    return still & (since >= int(detector.min_duration_s * 1e9))
+    online = OnlineStanding(detector, round(detector.window_s * rate))
+    return np.array([online.push(tk, g, a) for tk, g, a in zip(t.tolist(), imu.gyro_rad_s, imu.accel_m_s2)],
+                    dtype=bool)
 
 
 def _norm3(v) -> float:
@@ -135,10 +121,9 @@ def _norm3(v) -> float:
 
 
 class OnlineStanding:
-    """``causal_standing`` one sample at a time (``refrec live``'s ZUPTs), with the same
-    trailing window of ``window_samples`` (offline: ``detector.window_s`` times the median IMU
-    rate) and the same running sums, so online and offline flag the same samples
-    (tests/test_live_external_fixes.py)."""
+    """The causal standing detector one sample at a time (``causal_standing`` over an array;
+    ``refrec live``'s ZUPTs): running sums of |a|, |a|^2 and |w| over the trailing
+    ``window_samples``, and the time since the last sample that was not still."""
 
     def __init__(self, detector, window_samples: int):
         self.detector, self.w = detector, max(3, int(window_samples))

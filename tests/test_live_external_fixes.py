@@ -72,17 +72,55 @@ def _still_move_still(seed: int) -> ImuData:
     return still_move_still(np.random.default_rng(seed), jitter_ns=200_000)
 
 
+def vectorised_standing(imu: ImuData, detector) -> np.ndarray:
+    """The causal standing detector written over whole arrays (cumulative sums; the replay's
+    implementation until session 13): the reference ``OnlineStanding`` must flag alike."""
+    t = np.asarray(imu.t_ns, dtype=np.int64)
+    n = len(t)
+    w = max(3, int(round(detector.window_s * 1e9 / float(np.median(np.diff(t))))))
+
+    def trailing_mean(x: np.ndarray) -> np.ndarray:
+        c = np.concatenate([[0.0], np.cumsum(x)])
+        k = np.arange(1, n + 1)
+        lo = np.maximum(k - w, 0)
+        return (c[k] - c[lo]) / (k - lo)
+
+    mag = np.linalg.norm(imu.accel_m_s2, axis=1)
+    mean = trailing_mean(mag)
+    std = np.sqrt(np.maximum(trailing_mean(mag * mag) - mean * mean, 0.0))
+    gyro = trailing_mean(np.linalg.norm(imu.gyro_rad_s, axis=1))
+    still = (std < detector.accel_std_max_m_s2) & (gyro < detector.gyro_max_rad_s)
+    still[:w - 1] = False
+    last_moving = np.maximum.accumulate(np.where(still, -1, np.arange(n)))
+    since = np.where(last_moving < 0, t - t[0], t - t[np.maximum(last_moving, 0)])
+    return still & (since >= int(detector.min_duration_s * 1e9))
+
+
 def test_online_standing_and_slots_flag_the_offline_samples():
     imu = _still_move_still(3)
     det = cart_config().zero_velocity.detector
-    offline = causal_standing(imu, det)
+    reference = vectorised_standing(imu, det)
     w = round(det.window_s * 1e9 / float(np.median(np.diff(imu.t_ns))))
     on = OnlineStanding(det, w)
     online = np.array([on.push(t, g, a) for t, g, a in zip(imu.t_ns.tolist(), imu.gyro_rad_s, imu.accel_m_s2)])
-    assert 200 < offline.sum() < len(offline) - 600  # flags at rest, none while moving
-    np.testing.assert_array_equal(online, offline)
+    assert 200 < reference.sum() < len(reference) - 600  # flags at rest, none while moving
+    np.testing.assert_array_equal(online, reference)
+    np.testing.assert_array_equal(causal_standing(imu, det), reference)
     clock = SlotClock(20.0)
     np.testing.assert_array_equal([clock.tick(t) for t in imu.t_ns.tolist()], _every(imu.t_ns, 20.0))
+
+
+def test_the_standing_detector_flags_the_real_cart_alike():
+    """Run C's IMU: the online detector and the array reference agree on every sample."""
+    if not RUN_DIR.is_dir():
+        pytest.skip(f"../shared/data not present: {RUN_DIR} is missing")
+    from datasets.importers.ob_gins_vlp import read_imu
+
+    imu = read_imu(RUN_DIR / "20221203_190354_imu.txt", (0.34, -2.259, 180))
+    det = cart_config().zero_velocity.detector
+    reference = vectorised_standing(imu, det)
+    assert 5000 < reference.sum() < len(reference) - 5000
+    np.testing.assert_array_equal(causal_standing(imu, det), reference)
 
 
 def _feed(tracker: PipelineTracker, imu: ImuData, fixes: VlpFixes) -> list:
