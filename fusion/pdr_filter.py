@@ -41,9 +41,10 @@ walks (out/s6-fusedyaw/SUMMARY.md).
 Session 12 (``fusion.pdr_holes``, docs/live.md "IMU holes"): an IMU hole of at most
 ``max_imu_bridge_s`` is bridged as live (the PDR on the IMU filled over it, no step inside it, a
 "hole" event predicting the walk over it and inflating the covariance, ``PdrFilter.hole``); after
-a longer one the next fix re-anchors (``fusion.pdr_holes.reanchor_at``).  Session 13: after a
+a longer one a fix re-anchors (``fusion.pdr_holes.reanchor_at``).  Session 13: after a
 bridged hole a fix only the inflation lets through waits for a second that agrees with it
-(``fusion.pdr_holes.gate_after_hole``, the state's ``HoleGate``).
+(``fusion.pdr_holes.gate_after_hole``, the state's ``HoleGate``); after a longer one a fix
+re-anchors only when it agrees with the one before it (``reanchor_after_long_hole``).
 
 The pieces (session 6): ``fusion.pdr_config`` (``PdrFilterConfig``), ``fusion.pdr_model`` (the state
 layout, transition, Jacobian, start state, updates, ``apply_fix``), ``fusion.pdr_start`` (the PDR
@@ -65,7 +66,7 @@ from fusion.pdr_config import PdrFilterConfig
 from fusion.pdr_knots import interpolate_knots
 from fusion.pdr_analysis import FixOp, StepOp, analysed_after, analysed_covariances
 from fusion.pdr_holes import (REANCHOR_NEXT, HoleEvent, HoleGate, HoleInflation, gate_after, gate_after_hole,
-                              hole_inflation, predict_hole, reanchor_at)
+                              end_of_long_hole, hole_inflation, predict_hole, reanchor_after_long_hole)
 from fusion.pdr_model import (PdrStep, StateLayout, apply_fix, fix_heading_offset, heading_states, initial_state,
                               predict_step, state_layout, step_jacobian, tilt_error_rad, update_heading,
                               update_position)
@@ -188,9 +189,8 @@ class PdrFilter:
                                                 or cfg.fix_heading_sigma_floor_rad is not None):
             R_ahrs = self.ahrs_at(int(f.t_ns))
         x_in, P_in = x, P
-        if rej == REANCHOR_NEXT:  # the first fix after a long IMU hole (``fusion.pdr_holes``)
-            x, P, rej, decision, nis = reanchor_at(x, P, f, R_ahrs, cfg, self._sig_h)
-            gate = None if decision == "reanchor" else gate
+        if rej == REANCHOR_NEXT:  # after a long IMU hole: re-anchor at a fix that agrees with the one before
+            x, P, rej, decision, nis, gate = reanchor_after_long_hole(x, P, gate, f, R_ahrs, cfg, self._sig_h)
         else:  # after a bridged hole, a fix only its inflation lets through waits for a second one
             x, P, rej, decision, nis, gate = gate_after_hole(x, P, rej, gate, f, R_ahrs, cfg, self.threshold,
                                                              self.threshold_heading, self._sig_h)
@@ -237,8 +237,14 @@ class PdrFilter:
                                     fraction=frac, turn_rad=turn)
                 log, t_last, done, nxt = None, t, 0.0, None
                 pred = (x, P, F)
-            elif kind == "hole" and item.reanchor:  # a long hole: the next fix re-anchors (``_apply``)
-                log, pred, rej = None, (x, P, F), REANCHOR_NEXT
+            elif kind == "hole" and item.reanchor:  # a long hole: re-anchoring from here (``_apply``)
+                end = item.end_t_ns if item.end_t_ns is not None else item.t_ns + item.hole_ns
+                log, pred, rej, gate = None, (x, P, F), REANCHOR_NEXT, HoleGate(0.0, reanchor_until_ns=int(end))
+            elif kind == "hole" and item.long_hole_end:  # bridged from the last fix re-anchored at inside it, if any
+                P, rej, gate, rest = end_of_long_hole(P, rej, gate, item)
+                if record and rest is not None:
+                    ops.append(rest)
+                log, pred = None, (x, P, F)
             elif kind == "hole":  # ``fusion.pdr_holes``: the walk over it and the inflation, no step
                 x_in = x
                 x, P, F = predict_hole(x, P, item.hole_ns * 1e-9, self.config, item.length_m, item.heading_rad,

@@ -20,9 +20,14 @@ tracker (``tools.live.pdr_tracker.PdrLiveTracker._bridge``) and the offline repl
   2.1-m outlier inside a 0.8-s hole had passed the widened gate and the track followed it).
 
 Offline, a hole longer than ``max_imu_bridge_s`` is filled and its peaks dropped too, but no walk
-is predicted and nothing inflated: the first fix after it re-anchors the filter whatever its NIS
-(``reanchor_at``), the counterpart of the live restart at the next fix (measured against leaving
-it spliced and against bridging it anyway: docs/live.md); one longer than ``MAX_FILL_S`` is not
+is predicted and nothing inflated: the filter re-anchors (``reanchor_at``) whatever its NIS, the
+counterpart of the live restart (measured against leaving it spliced and against bridging it
+anyway: docs/live.md), at a fix that agrees with the one before it since the hole
+(``reanchor_after_long_hole``, ``fixes_agree``: within v_max dt and the two fixes' noise; session
+13: the first fix re-anchored, an outlier there was followed for 2.5 s); inside the hole every
+agreeing fix re-anchors, and when one did, the rest of the hole after it is bridged
+(``end_of_long_hole``).  Live restarts at such a fix (``anchors_after_long_hole``, the same
+rule; the fixes inside the hole only agreed with).  One longer than ``MAX_FILL_S`` is not
 filled (a recording paused for hours would be filled with millions of samples), the AHRS takes
 one step over it and the detector sees its sides spliced.  Pure functions; they know no file
 format.  The live names (``tools.live.pdr_state``, ``tools.live.pdr_events``) are these.
@@ -93,9 +98,14 @@ class HoleEvent:
     length_m: float = 0.0
     heading_rad: float = 0.0  # room frame
     turn_bound_rad_s: float = TURN_RATE_CHANGE_BOUND_RAD_S
-    # a hole longer than ``max_imu_bridge_s``: no walk predicted, no inflation; the next fix
-    # re-anchors the filter (``PdrFilter``: as live restarts at the next fix)
+    # a hole longer than ``max_imu_bridge_s``: no walk predicted, no inflation; the filter
+    # re-anchors at a fix that agrees with the one before it (``reanchor_after_long_hole``:
+    # as live restarts), ``end_t_ns`` the first sample after the hole (None: t_ns + hole_ns)
     reanchor: bool = False
+    end_t_ns: int | None = None
+    # the end of such a hole (``t_ns`` its first sample after): when a fix inside it was re-anchored
+    # at, the rest of the hole is bridged from there (``end_of_long_hole``)
+    long_hole_end: bool = False
 
 
 @dataclass(frozen=True)
@@ -138,6 +148,13 @@ class HoleGate:
     held_nu: np.ndarray | None = None
     held_R: np.ndarray | None = None
     held_HPH: np.ndarray | None = None
+    # after a hole longer than ``max_imu_bridge_s`` (``reanchor_after_long_hole``): re-anchoring
+    # until a fix at or after ``reanchor_until_ns`` (the hole's end) re-anchors; the last fix
+    # since the hole ``held_fix`` and how many fixes in a row were held
+    reanchor_until_ns: int | None = None
+    held_fix: object = None
+    n_held: int = 0
+    anchored_t_ns: int | None = None  # the last fix inside the hole re-anchored at
 
 
 def gate_after(gate: HoleGate | None, var_p: float) -> HoleGate:
@@ -244,6 +261,96 @@ def reanchor_at(x: np.ndarray, P: np.ndarray, fix, R_ahrs, config,
     return x, reanchored_covariance(P, R, config, sigma_heading_rad), 0, "reanchor", 0.0
 
 
+def fixes_agree(held, fix, config) -> bool:
+    """Two fixes after a long IMU hole agree (``reanchor_after_long_hole``, the live restart):
+    their distance beyond what the walker can cover between them, v_max |dt|
+    (``WALK_SPEED_BOUND_M_S``), within the chi-square gate (``gate_probability``, 2 dof) of both
+    fixes' own covariances.  (With ``fix_sigma_floor_m`` (0.3 m) added to each the radius at
+    2 Hz would be 1.27 + 1.6 m: every 2.1-m outlier of the walks, at most 2.1 + 0.65 m from the
+    fix 0.5 s before or after it, would agree.)"""
+    from scipy.stats import chi2
+
+    d = np.asarray(fix.p_m, float)[:2] - np.asarray(held.p_m, float)[:2]
+    reach = WALK_SPEED_BOUND_M_S * abs(int(fix.t_ns) - int(held.t_ns)) * 1e-9
+    dist = float(np.hypot(*d))
+    if dist <= reach:
+        return True
+    e = d * (1.0 - reach / dist)
+    S = np.asarray(held.cov, float)[:2, :2] + np.asarray(fix.cov, float)[:2, :2] + np.eye(2) * 1e-12
+    return float(e @ np.linalg.solve(S, e)) <= float(chi2.ppf(config.gate_probability, df=2))
+
+
+def anchors_after_long_hole(held, n_held: int, fix, config) -> bool:
+    """Does ``fix`` re-anchor the filter (offline) / restart it (live) after a long IMU hole?
+    When it agrees with ``held``, the fix before it since the hole (``fixes_agree``), or when
+    ``max_consecutive_rejections`` fixes in a row have been held (``n_held``: fixes whose
+    noise is larger than their covariance says would else never agree)."""
+    return held is not None and (n_held >= config.max_consecutive_rejections or fixes_agree(held, fix, config))
+
+
+def hold_after_long_hole(held, n_held: int, fix, config) -> tuple[object, int]:
+    """(the fix to agree with, fixes held in a row) after ``fix`` (``anchors_after_long_hole``
+    with ``held``, ``n_held`` before it) was held, or re-anchored at inside the hole: ``fix``,
+    and 0 when it anchored, else ``n_held`` + 1.  Live: the fixes before the restart."""
+    return fix, (0 if anchors_after_long_hole(held, n_held, fix, config) else n_held + 1)
+
+
+def hold_after_fixes(held: tuple[object, int], fixes, config, t0_ns: float = -np.inf) -> tuple[object, int]:
+    """``hold_after_long_hole`` over ``fixes`` in order, from ``held`` = (fix, n_held); those
+    before ``t0_ns`` (the hole's start) skipped (``tools.live.pdr_tracker``'s restart)."""
+    for fix in fixes:
+        if int(fix.t_ns) >= t0_ns:
+            held = hold_after_long_hole(*held, fix, config)
+    return held
+
+
+def reanchor_after_long_hole(x: np.ndarray, P: np.ndarray, gate: HoleGate | None, fix, R_ahrs, config,
+                             sigma_heading_rad: float):
+    """A fix after an IMU hole longer than ``max_imu_bridge_s`` (``PdrFilter``; ``gate`` from the
+    hole event: ``reanchor_until_ns`` the hole's end).  The first fix after the hole used to
+    re-anchor whatever it was: a 2.1-m outlier there was followed until the fifth gated fix
+    re-anchored again (2.5 s at 2 Hz; p90 1.3-2.4 m on 1.2 / 2.0-s holes, out/s13/longhole).
+    Now a fix re-anchors (``reanchor_at``) only when ``anchors_after_long_hole`` (it agrees with
+    the fix before it since the hole), else it is held (decision "gated", not applied) for the
+    next one.  Inside the hole (the filter has no step there) this goes on at every fix, until
+    the hole's end (``end_of_long_hole``) or a re-anchoring at a fix after it.  The tilt test
+    drops a fix as before.  Returns (x, P, rejections, decision, NIS, gate); rejections
+    ``REANCHOR_NEXT`` while it goes on."""
+    if gate is None or gate.reanchor_until_ns is None:  # no hole event: re-anchor here
+        return (*reanchor_at(x, P, fix, R_ahrs, config, sigma_heading_rad), None)
+    from fusion.pdr_model import position_jacobian, state_layout, tilt_error_rad
+
+    if (config.max_tilt_error_rad is not None and fix.R_world_from_body is not None and R_ahrs is not None
+            and tilt_error_rad(fix.R_world_from_body, R_ahrs) > config.max_tilt_error_rad):
+        return x, P, REANCHOR_NEXT, "tilt", float("nan"), gate
+    held, n_held = hold_after_long_hole(gate.held_fix, gate.n_held, fix, config)
+    if n_held:
+        H = position_jacobian(len(x), state_layout(config, len(x)).position_bias)
+        nu = np.asarray(fix.p_m, float)[:2] - H @ x
+        S = H @ P @ H.T + np.asarray(fix.cov, float)[:2, :2] + np.eye(2) * config.fix_sigma_floor_m**2
+        return x, P, REANCHOR_NEXT, "gated", float(nu @ np.linalg.solve(S, nu)), replace(
+            gate, held_fix=held, n_held=n_held)
+    x, P, rej, decision, nis = reanchor_at(x, P, fix, R_ahrs, config, sigma_heading_rad)
+    if int(fix.t_ns) >= gate.reanchor_until_ns:
+        return x, P, rej, decision, nis, None
+    return x, P, REANCHOR_NEXT, decision, nis, replace(gate, held_fix=held, n_held=0, anchored_t_ns=int(fix.t_ns))
+
+
+def end_of_long_hole(P: np.ndarray, rejections: int, gate: HoleGate | None, event: HoleEvent):
+    """At the end of a hole longer than ``max_imu_bridge_s`` (``event.long_hole_end``): when a fix
+    inside it was re-anchored at (``gate.anchored_t_ns``), the rest of the hole from there is
+    bridged: no walk predicted (none is known), the covariance inflated by ``hole_inflation`` of
+    its length, and the fixes after it meet the gate after a bridged hole (``gate_after_hole``:
+    agreeing with the fix before, within v_max dt, had let a 2.1-m outlier 0.5 s after the last
+    fix inside the hole re-anchor: p90 1.47 m without this, 0.50 m with it, on walk 3, hole seed
+    3004, 1.2-s holes, out/s13/longhole after.json / after3.json); else the re-anchoring goes on.  Returns (P, rejections, gate, the
+    ``HoleInflation`` or None)."""
+    if rejections != REANCHOR_NEXT or gate is None or gate.anchored_t_ns is None:
+        return P, rejections, gate, None
+    rest = HoleInflation(*hole_inflation(max(0, int(event.t_ns) - gate.anchored_t_ns) * 1e-9, event.turn_bound_rad_s))
+    return inflate(P, rest.var_p, rest.var_psi), 0, HoleGate(rest.var_p), rest
+
+
 def imu_holes(t_ns: np.ndarray, max_gap_s: float) -> np.ndarray:
     """Indices i of the samples followed by a hole: t[i+1] - t[i] > max_gap_s."""
     return np.flatnonzero(np.diff(np.asarray(t_ns, dtype=np.int64)) > max_gap_s * 1e9)
@@ -325,7 +432,8 @@ def hole_events(pdr, spans: Sequence[tuple[int, int]], t_first_ns: int, max_step
             continue
         hole = t1 - t0
         if hole > max_bridge_s * 1e9:
-            out.append(HoleEvent(max(int(t0), int(t_first_ns)), int(hole), reanchor=True))
+            out.append(HoleEvent(max(int(t0), int(t_first_ns)), int(hole), reanchor=True, end_t_ns=int(t1)))
+            out.append(HoleEvent(int(t1), int(hole), long_hole_end=True))
             continue
         still = still_ns is not None and any(a <= t0 <= b for a, b in np.asarray(still_ns).reshape(-1, 2))
         length, heading = (0.0, 0.0) if still else walk_over_hole(steps, t0, hole, max_step_interval_s)

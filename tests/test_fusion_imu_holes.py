@@ -18,10 +18,10 @@ import pytest
 import fusion.pdr_filter as pdr_filter
 from datasets.errors import ConfigError
 from fusion.pdr_filter import PdrFilter, PdrFilterConfig, run_pdr_fused
-from fusion.pdr_holes import (TURN_RATE_CHANGE_BOUND_RAD_S, WALK_SPEED_BOUND_M_S, HoleEvent, drop_steps_in_holes,
-                              fill_holes, imu_holes, walk_over_hole)
+from fusion.pdr_holes import (REANCHOR_NEXT, TURN_RATE_CHANGE_BOUND_RAD_S, WALK_SPEED_BOUND_M_S, HoleEvent,
+                              drop_steps_in_holes, fill_holes, imu_holes, walk_over_hole)
 from fusion.pdr_start import start_pdr
-from test_live_imu_bridge import HOLE_08, HOLES_03, far_fix_after_hole, without
+from test_live_imu_bridge import HOLE_08, HOLE_15, HOLES_03, far_fix_after_hole, without
 from test_live_pdr import LAP_AND_A_HALF, T0, UNDELAYED, feed, walk
 from tools.live.pdr_tracker import PdrLiveTracker
 from tools.live.tracker import TrackerConfig
@@ -166,10 +166,12 @@ def test_walk_over_hole_rule():
     assert walk_over_hole(steps, 900_000_000, 300_000_000, 1.0) == (0.0, 0.0)  # no step yet
 
 
-def test_a_long_hole_reanchors_at_the_next_fix(lap, monkeypatch):
-    """A 1.5-s hole (> max_imu_bridge_s): no walk, no inflation; the first fix after it re-anchors
-    the filter (position = the fix, the position block its covariance + floor, the heading
-    variance at least the start's), whatever its NIS; no step inside the hole."""
+def test_a_long_hole_reanchors_at_a_fix_that_agrees_with_the_one_before(lap, monkeypatch):
+    """A 1.5-s hole (> max_imu_bridge_s): no walk, no inflation; the first fix after it is held (not
+    applied), the next one, agreeing with it (0.1 s apart), re-anchors the filter (position = the
+    fix, the position block its covariance + floor, the heading variance at least the start's)
+    whatever its NIS; inside the hole every agreeing fix re-anchors and the first one at or after
+    its end ends that; no step inside the hole."""
     imu, gt, fixes = lap
     cut = (T0 + 9_000_000_000, T0 + 10_500_000_000)
     imu_h = without(imu, [cut])
@@ -179,25 +181,110 @@ def test_a_long_hole_reanchors_at_the_next_fix(lap, monkeypatch):
     kinds = [kind for kind, _, _ in filt._events]
     i = kinds.index("hole")
     hole = filt._events[i][2]
-    assert hole.reanchor and hole.hole_ns > 1.0e9 and kinds.count("hole") == 1
+    assert hole.reanchor and hole.hole_ns > 1.0e9 and hole.end_t_ns >= cut[1]
+    assert [(h.reanchor, h.long_hole_end) for k, _, h in filt._events if k == "hole"] == [(True, False), (False, True)]
     np.testing.assert_array_equal(filt._state(i)[0], filt._state(i - 1)[0])
     np.testing.assert_array_equal(filt._state(i)[1], filt._state(i - 1)[1])
-    j = next(n for n in range(i + 1, len(kinds)) if kinds[n] == "fix")
-    fix = filt._events[j][2]
-    assert fix.t_ns > hole.t_ns and fix.t_ns - hole.t_ns < 0.25e9
-    x, P, rej, gate = filt._state(j)
-    log = filt._after[j][3]
-    assert log.reason == "reanchor" and rej == 0 and gate is None
-    np.testing.assert_array_equal(x[:2], fix.p_m[:2])
-    np.testing.assert_allclose(P[:2, :2], fix.cov[:2, :2] + np.eye(2) * filt.config.fix_sigma_floor_m ** 2, atol=1e-15)
+    j0, j1 = [n for n in range(i + 1, len(kinds)) if kinds[n] == "fix"][:2]
+    fix0, fix1 = filt._events[j0][2], filt._events[j1][2]
+    assert fix0.t_ns > hole.t_ns and fix0.t_ns - hole.t_ns < 0.25e9
+    x0, P0, rej0, g0 = filt._state(j0)
+    assert filt._after[j0][3].reason == "gated" and rej0 == REANCHOR_NEXT and g0.held_fix is fix0 and g0.n_held == 1
+    np.testing.assert_array_equal(x0, filt._state(j0 - 1)[0])
+    np.testing.assert_array_equal(P0, filt._state(j0 - 1)[1])
+    x, P, rej, gate = filt._state(j1)
+    assert filt._after[j1][3].reason == "reanchor" and rej == REANCHOR_NEXT  # inside the hole: goes on
+    assert gate.anchored_t_ns == fix1.t_ns and gate.held_fix is fix1 and gate.n_held == 0
+    np.testing.assert_array_equal(x[:2], fix1.p_m[:2])
+    np.testing.assert_allclose(P[:2, :2], fix1.cov[:2, :2] + np.eye(2) * filt.config.fix_sigma_floor_m ** 2, atol=1e-15)
     assert P[2, 2] >= filt.config.initial_sigma_heading_rad ** 2
-    assert sum(lg.reason == "reanchor" for lg in res.logs) >= 1
+    inside = [n for n in range(j1, len(kinds)) if kinds[n] == "fix" and filt._events[n][1] < hole.end_t_ns]
+    assert len(inside) == 14 and all(filt._after[n][3].reason == "reanchor" for n in inside)
+    jn = next(n for n in range(j1, len(kinds)) if kinds[n] == "fix" and filt._events[n][1] >= hole.end_t_ns)
+    assert filt._after[jn][3].reason == "reanchor" and filt._state(jn)[2:] == (0, None)  # the re-anchoring over
     assert not np.any((res.step_t_ns > cut[0]) & (res.step_t_ns < cut[1]))
     # with the bridge raised to 2 s the same hole is bridged instead
     run_pdr_fused(imu_h, fixes, config=PdrFilterConfig(max_imu_bridge_s=2.0))
     filt2 = caught["filter"]
     holes2 = [item for kind, _, item in filt2._events if kind == "hole"]
     assert len(holes2) == 1 and not holes2[0].reanchor and holes2[0].length_m > 0.5
+
+
+def test_two_fixes_agree_within_the_walk_and_their_noise():
+    """``fixes_agree``: the distance beyond v_max |dt| (2.53 m/s) within the chi-square gate (0.999,
+    13.8) of the two fixes' own covariances (no floor): 0.5 s apart with 5-cm fixes, up to
+    1.265 + 0.263 m; ``anchors_after_long_hole``: never without a fix before, always after
+    ``max_consecutive_rejections`` held; ``hold_after_long_hole`` counts the held ones."""
+    from dataclasses import replace
+
+    from fusion.pdr_holes import anchors_after_long_hole, fixes_agree, hold_after_fixes, hold_after_long_hole
+
+    cfg = PdrFilterConfig()
+    _, _, fixes = walk("smooth")
+    a = fixes[0]
+
+    def at(dx, dt_s, sigma=0.05):
+        return replace(a, t_ns=a.t_ns + int(dt_s * 1e9), p_m=a.p_m + np.array([dx, 0.0, 0.0]),
+                       cov=np.diag([sigma**2] * 3 + [0.02**2] * 3))
+
+    limit = WALK_SPEED_BOUND_M_S * 0.5 + np.sqrt(13.8155 * 2 * 0.05**2)
+    assert limit == pytest.approx(1.528, abs=1e-3)
+    assert fixes_agree(a, at(limit - 0.005, 0.5), cfg) and not fixes_agree(a, at(limit + 0.005, 0.5), cfg)
+    assert fixes_agree(at(limit - 0.005, 0.5), a, cfg)  # either order
+    assert fixes_agree(a, at(-2.5, 1.0), cfg) and not fixes_agree(a, at(2.1, 0.5), cfg)  # v_max dt: 2.53 / 1.265 m
+    assert fixes_agree(a, at(2.1, 0.5, sigma=0.5), cfg)  # noisy fixes: a wider gate
+    assert not anchors_after_long_hole(None, 0, a, cfg)
+    assert not anchors_after_long_hole(a, cfg.max_consecutive_rejections - 1, at(3.0, 0.5), cfg)
+    assert anchors_after_long_hole(a, cfg.max_consecutive_rejections, at(3.0, 0.5), cfg)
+    assert hold_after_long_hole(None, 0, a, cfg) == (a, 1)
+    b = at(0.5, 0.5)
+    assert hold_after_long_hole(a, 1, b, cfg) == (b, 0)
+    c = at(9.0, 1.0)
+    assert hold_after_long_hole(b, 0, c, cfg) == (c, 1)
+    assert hold_after_fixes((None, 0), [a, b, c], cfg) == (c, 1)
+    assert hold_after_fixes((None, 0), [a, b, c], cfg, t0_ns=c.t_ns) == (c, 1)
+    assert hold_after_fixes((None, 0), [a, c], cfg) == (c, 2)
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_an_outlier_first_after_a_long_hole_is_not_reanchored_onto(moved, monkeypatch):
+    """Offline: after a 1.5-s hole (``HOLE_15``; fixes at 2 Hz, those inside it lost) the first fix
+    is 2.1 m off.  An outlier is held, the next fix (0.5 s later, disagreeing with it) held too,
+    the third, agreeing with the second, re-anchors: the output from it to 3 s after the hole
+    within 0.6 m of the truth (measured 0.53 m); the old rule (the first fix re-anchors
+    whatever it is, out/s13/longhole/oldrule_check.py: the committed code bit for bit) stayed
+    1.6-2.4 m off there.  A real move (``MOVED``: every fix from it on) is re-anchored onto at
+    the second fix (the old rule at the first): the state there within 0.1 m of the moved truth,
+    the output from the third fix on within 0.65 m (measured 0.58 m)."""
+    from fusion.pdr_holes import reanchor_at
+
+    imu_h, fx, k, truth = far_fix_after_hole(moved, HOLE_15)
+    caught = filter_of(monkeypatch)
+
+    def run():
+        res = run_pdr_fused(imu_h, fx)
+        filt = caught["filter"]
+        reason = {lg.t_ns: lg.reason for lg in res.logs}
+        state = {t: filt._state(i)[0] for i, (kind, t, _) in enumerate(filt._events) if kind == "fix"}
+        tr = res.trajectory
+        window = (tr.t_ns >= fx[k + 2].t_ns) & (tr.t_ns < HOLE_15[1] + 3_000_000_000)
+        err = np.linalg.norm(tr.p_m[window, :2] - truth(tr.t_ns[window]), axis=1)
+        return [reason[fx[k + j].t_ns] for j in range(3)], state, err
+
+    reasons, state, err = run()
+    n = 1 if moved else 2  # the fix re-anchored at
+    assert reasons == (["gated", "reanchor", "accepted"] if moved else ["gated", "gated", "reanchor"])
+    np.testing.assert_array_equal(state[fx[k + n].t_ns][:2], fx[k + n].p_m[:2])
+    assert np.linalg.norm(state[fx[k + n].t_ns][:2] - truth([fx[k + n].t_ns])[0]) < 0.1
+    assert err.max() < (0.65 if moved else 0.6)  # measured 0.58 / 0.53 m
+    monkeypatch.setattr(pdr_filter, "reanchor_after_long_hole",
+                        lambda x, P, gate, f, R, cfg, sig: (*reanchor_at(x, P, f, R, cfg, sig), None))
+    reasons_old, state_old, err_old = run()
+    assert reasons_old[0] == "reanchor"
+    if moved:
+        assert np.linalg.norm(state_old[fx[k].t_ns][:2] - truth([fx[k].t_ns])[0]) < 0.1
+    else:
+        assert err_old.min() > 1.5  # measured 1.64-2.36 m
 
 
 def test_offline_is_the_live_tracker_within_1_cm_on_holed_samples(lap):
@@ -257,7 +344,7 @@ def test_the_replay_default_filter_bridges_and_reanchors(lap, monkeypatch):
     res = run_pdr_fused(imu_h, fixes, config=_pdr_filter_default(), with_smoothed=True)
     filt = caught["filter"]
     holes = [(i, item) for i, (kind, _, item) in enumerate(filt._events) if kind == "hole"]
-    assert [h.reanchor for _, h in holes] == [False, True]
+    assert [(h.reanchor, h.long_hole_end) for _, h in holes] == [(False, False), (True, False), (False, True)]
     for tr in (res.trajectory, res.smoothed):
         assert np.isfinite(tr.p_m).all() and np.isfinite(tr.q_wxyz).all() and np.isfinite(tr.cov_p).all()
     A = filt.analysed_covariances()

@@ -33,29 +33,30 @@ def without(imu: ImuData, holes) -> ImuData:
 
 
 HOLE_08 = (T0 + 9_050_000_000, T0 + 9_850_000_000)  # walking the first lane
+HOLE_15 = (T0 + 9_050_000_000, T0 + 10_550_000_000)  # the same, 1.5 s: longer than max_imu_bridge_s
 FAR = np.array([1.5, 1.5, 0.0])  # the walks' outliers (tests/test_live_pdr.walk)
 MOVED = np.array([-1.5, 0.0, 0.0])  # an unseen move (back along x): 2.4 m from the walk predicted over the hole
 
 
-def far_fix_after_hole(moved: bool):
-    """The lap walk with fixes at 2 Hz and an 0.8-s IMU hole (``HOLE_08``; the fixes inside it
+def far_fix_after_hole(moved: bool, hole=HOLE_08):
+    """The lap walk with fixes at 2 Hz and an IMU hole (``HOLE_08``: 0.8 s; the fixes inside it
     lost with it); the first fix after it an outlier 1.5 m off on x and y (``FAR``), or
     (``moved``) the walker really moved: every fix from it on, and the truth, shifted by
     ``MOVED``.  Returns (holed IMU, fixes, index of that fix, truth)."""
     from dataclasses import replace
 
     imu, gt, fixes = walk("smooth", route=LAP_AND_A_HALF)
-    fx = [f for f in fixes[::5] if not HOLE_08[0] <= f.t_ns < HOLE_08[1]]
-    k = next(i for i, f in enumerate(fx) if f.t_ns >= HOLE_08[1])
+    fx = [f for f in fixes[::5] if not hole[0] <= f.t_ns < hole[1]]
+    k = next(i for i, f in enumerate(fx) if f.t_ns >= hole[1])
     end = len(fx) if moved else k + 1
     fx[k:end] = [replace(f, p_m=f.p_m + (MOVED if moved else FAR)) for f in fx[k:end]]
 
     def truth(t_ns):
         t_ns = np.asarray(t_ns, np.int64)
         p = np.column_stack([np.interp(t_ns, gt.t_ns, gt.p_m[:, j]) for j in range(2)])
-        return p + MOVED[:2] * (moved & (t_ns >= HOLE_08[1]))[:, None]
+        return p + MOVED[:2] * (moved & (t_ns >= hole[1]))[:, None]
 
-    return without(imu, [HOLE_08]), fx, k, truth
+    return without(imu, [hole]), fx, k, truth
 
 
 @pytest.fixture(scope="module")
@@ -387,3 +388,41 @@ def test_a_far_fix_after_a_hole_waits_for_a_second_one_live(moved, monkeypatch):
         assert err_old[0] < 0.5  # measured 0.17
     else:
         assert err_old[:4].min() > 1.5  # measured 1.74 1.75 1.81 1.93
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_after_a_long_hole_live_restarts_at_a_fix_that_agrees_with_the_one_before(moved, monkeypatch):
+    """``fusion.pdr_holes.anchors_after_long_hole`` live: after a 1.5-s hole (``HOLE_15``, reset)
+    the first fix 2.1 m off.  An outlier is not restarted at; the filter restarts at the fix the
+    offline filter re-anchors at (the third, agreeing with the second), its committed steps in
+    the 3 s after the hole within 0.5 m of the truth (measured 0.45 m at the first, then 0.27,
+    0.10 m) and within 0.2 m of the offline ones (measured 0.17 m: live restarts, offline keeps
+    its heading offset and scale); restarting at the first fix (the old rule) they were 2.2-2.6
+    m off.  A real move (``MOVED``) is restarted at the second fix (measured 0.18 m at most;
+    the old rule at the first)."""
+    from fusion.pdr_filter import run_pdr_fused
+    from tools.live import pdr_tracker
+
+    imu_h, fx, k, truth = far_fix_after_hole(moved, HOLE_15)
+    off = run_pdr_fused(imu_h, fx)
+    reason = {lg.t_ns: lg.reason for lg in off.logs}
+
+    def restart():
+        tr = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
+        feed(tr, imu_h, fx)
+        inits = [e.payload for e in tr.drain_events() if e.kind == "filter_init"]
+        t, x = tr.committed_steps()
+        after = (t > HOLE_15[1]) & (t < HOLE_15[1] + 3_000_000_000)
+        assert tr.stats()["imu_gaps"] == 1 and len(inits) == 2 and after.sum() >= 3
+        return next(j for j in range(4) if fx[k + j] is inits[1]), t, x, np.linalg.norm(x[after, :2] - truth(t[after]), axis=1)
+
+    n, t, x, err = restart()
+    assert n == (1 if moved else 2) and reason[fx[k + n].t_ns] == "reanchor"  # the offline re-anchoring's fix
+    common, il, io = np.intersect1d(t, off.step_t_ns, return_indices=True)
+    assert len(common) == len(t) and np.abs(x[il, :2] - off.step_state[io, :2]).max() < 0.2  # measured 0.17 / 0.14
+    assert err.max() < (0.25 if moved else 0.5)  # measured 0.18 / 0.45
+    monkeypatch.setattr(pdr_tracker, "anchors_after_long_hole", lambda *a: True)
+    n_old, _, _, err_old = restart()
+    assert n_old == 0
+    if not moved:
+        assert err_old.min() > 2.0  # measured 2.17-2.62

@@ -169,7 +169,8 @@ def test_live_pdr_with_stops_and_jittered_stamps_differs_only_by_rounding_of_the
 
 def test_live_pdr_survives_a_5_s_imu_cut():
     """IMU silent for 5 s mid-walk: the filter is dropped, restarts at the newest fix once the AHRS
-    has its tilt again, and from there is the offline filter run on the IMU after the cut."""
+    has its tilt again (one agreeing with the fix before it), and from there is the offline
+    filter run on the IMU after the cut."""
     imu, gt, fixes = walk("smooth", route=LAP_AND_A_HALF)
     cut = (T0 + 6_000_000_000, T0 + 11_000_000_000)
     tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), live=UNDELAYED)
@@ -180,11 +181,19 @@ def test_live_pdr_survives_a_5_s_imu_cut():
     after = t_out >= cut[1]
     assert np.sum(after) > 1500 and t_out[-1] == imu.t_ns[-1]
     # The restart: the newest fix with an instant after the cut that had arrived once the AHRS
-    # had 0.5 s of samples again.  The first pose is that fix moved by the steps walked between
-    # its instant and its arrival (0.6 s): within a step of it, at the fix's height exactly.
+    # had 0.5 s of samples again, or the first after it that agrees with the fix before it
+    # (``fusion.pdr_holes.fixes_agree``: the one at 10.9 s is an outlier, so 11.1 s, not 11.0 s).
+    # The first pose is that fix moved by the steps walked between its instant and its arrival
+    # (0.6 s): within a step of it, at the fix's height exactly.
+    from fusion.pdr_holes import fixes_agree
+
     after_cut = [f for f in fixes if f.t_ns >= cut[1]]
     start_t = max(cut[1] + 500_000_000, after_cut[0].arrival_t_ns)
-    first = [f for f in after_cut if f.arrival_t_ns <= start_t][-1]
+    i = fixes.index([f for f in after_cut if f.arrival_t_ns <= start_t][-1])
+    while not fixes_agree(fixes[i - 1], fixes[i], tracker.filter_config):
+        i += 1
+    first = fixes[i]
+    assert first.t_ns == T0 + 11_100_000_000
     p_first = p_out[np.argmax(after)]
     assert np.linalg.norm(p_first[:2] - first.p_m[:2]) < 0.8 and p_first[2] == first.p_m[2]
     keep = imu.t_ns >= cut[1]

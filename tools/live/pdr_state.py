@@ -155,8 +155,8 @@ def rot_z(angle: float) -> np.ndarray:
 # tracker and the offline replay); re-exported here.
 
 from fusion.pdr_holes import (TURN_RATE_BOUND_RAD_S, TURN_RATE_CHANGE_BOUND_RAD_S,  # noqa: E402,F401
-                              WALK_SPEED_BOUND_M_S, gate_after, hole_fill, hole_inflation,
-                              hole_turn_bound_rad_s, predict_hole)
+                              WALK_SPEED_BOUND_M_S, anchors_after_long_hole, gate_after, hold_after_fixes,
+                              hole_fill, hole_inflation, hole_turn_bound_rad_s, predict_hole)
 
 
 def apply_hole(state: PdrState, t_ns: int, hole_s: float, setup: FilterSetup, length_m: float = 0.0,

@@ -36,23 +36,16 @@ measured: docs/live.md.
 R_ahrs is the attitude of the newest sample integrated (the AHRS runs in chunks of
 ``update_every`` samples).  ``cov_p``: the head's xy covariance, z at the fix floor sigma.
 
-Fixes are applied as ``fusion.pdr_filter.PdrFilter`` applies them (``apply_fix``: its pure
-functions, and its re-anchoring and optional tilt test / heading update bookkeeping, which has no
-pure function there to call).
+Fixes are applied as ``fusion.pdr_filter.PdrFilter`` applies them (``apply_fix`` and its bookkeeping).
 
 Start and IMU holes: the filter starts at the newest fix received once the AHRS has its tilt
 (``run_pdr_fused``'s start: x = [fix xy, 0, 1], the fix yaw as the heading at the AHRS's first
 sample, shifted by the heading error at the fix's instant when it exceeds 5 deg as in
-``fusion.pdr_filter.start_pdr``).  An IMU hole (two samples more than ``TrackerConfig.max_imu_gap_s``
-apart) of at most ``TrackerConfig.max_imu_bridge_s`` (default 1 s) is BRIDGED (``_bridge``,
-docs/live.md "IMU holes"): the filter is kept; the detector's buffer gets samples over the hole
-(specific force linear between the samples around it, gyro linear too -- the rate held, as the
-offline AHRS's one long step -- or zero with ``imu_bridge_gyro="zero"``); a peak inside the hole
-is not a step; a HOLE event at the sample before it predicts the walk over it (the last step's
-speed) and inflates the covariance (``tools.live.pdr_state.apply_hole``).  A longer hole drops the
-filter and the IMU buffer, and it starts again like that from the next fix after the hole.
-Meanwhile the estimates are the VLP fixes themselves (runner).  Frame holes restart the VLP
-window (``VlpFeed``).
+``fusion.pdr_filter.start_pdr``).  An IMU hole of at most ``TrackerConfig.max_imu_bridge_s`` (1 s)
+is BRIDGED (``_bridge``, docs/live.md "IMU holes").  A longer one drops the filter and the IMU
+buffer; it starts again like that at a fix after the hole that agrees with the fix before it
+(``fusion.pdr_holes.anchors_after_long_hole``, the offline re-anchoring's rule); meanwhile the
+estimates are the fixes themselves (runner).  Frame holes restart the VLP window (``VlpFeed``).
 
 Gravity prior (``VlpConfig.gravity_sigma_rad``, the tracker's joint VLP): before each frame the
 VLP gets the up vector and window rotation of ``OnlinePdr.attitude_at`` at the replay's
@@ -77,12 +70,13 @@ import numpy as np
 
 from datasets.errors import ConfigError
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
+from fusion.config import FusionConfig
 from tools.live.gravity import GravityFeed
 from tools.live.pdr_live_config import MAX_OUTPUT_DELAY_S, PdrLiveConfig  # noqa: F401 (re-exported)
 from tools.live.pdr_output import AttitudeHistory, KnotHistory, interpolate_knots, quat_to_matrix
 from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
-                                  apply_fix, apply_hole, apply_step, hole_fill, hole_turn_bound_rad_s,
-                                  live_filter_config, rot_z, split_at_fix, start_state)
+                                  anchors_after_long_hole, apply_fix, apply_hole, apply_step, hold_after_fixes,
+                                  hole_fill, hole_turn_bound_rad_s, live_filter_config, rot_z, split_at_fix, start_state)
 from tools.live.pdr_events import (FIX, HOLE, STEP, OUTCOME_COUNT, DoneEvent, FixEntry, HoleEntry, LiveStep,
                                    events_in_order, qz_times, same_event, split_steps, walk_over_hole)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
@@ -244,6 +238,9 @@ class PdrLiveTracker:
         self.poll()
         return self.current()
 
+    # an external fix without sigma (tools.live.tracker protocol): the replay's for vlp0
+    default_fix_sigma_m = FusionConfig.default_position_sigma_m
+
     def on_fix(self, fix: PoseMeasurement, frame_t_ns: int | None = None) -> None:
         """A fix (in t_ns order, as the VLP worker delivers them) for the filter."""
         self.counts["fixes"] += 1
@@ -371,7 +368,9 @@ class PdrLiveTracker:
         return any(a < t_ns < b for a, b in self._hole_spans)
 
     def _reset(self, t_ns: int) -> None:
-        """Drop the filter and the IMU buffer (an IMU hole): start again from the next fix."""
+        """Drop the filter and the IMU buffer (an IMU hole): start again at a fix (``_try_start``)."""
+        self._held = hold_after_fixes((None, 0), [e.fix for e in self._fixes] + [f for f, _ in self._waiting],
+                                      self.filter_config, self._prev_t)  # (fix, n held) since the hole's start
         self._pdr = self._new_pdr()
         self._still = self._new_still()
         self._raw.clear()
@@ -402,16 +401,18 @@ class PdrLiveTracker:
         return rot_z(self._setup.yaw0_rad) @ R
 
     def _try_start(self) -> bool:
-        """Start at the newest fix received (after the last IMU hole) once the AHRS has its tilt;
-        with ``max_tilt_error_rad``, only at a fix whose tilt agrees with the AHRS
-        (``fusion.pdr_filter.first_consistent_fix``)."""
+        """Start at the newest fix received once the AHRS has its tilt (after an IMU hole: one agreeing with
+        the fix before it; with ``max_tilt_error_rad``: its tilt with the AHRS's, ``first_consistent_fix``)."""
+        def drop(fix, frame_t):  # after a hole the fixes since its start are agreed with (``fusion.pdr_holes``)
+            self._held = hold_after_fixes(self._held, [fix] if self._restart_t is not None else [], self.filter_config)
+            self._drop(fix, frame_t)
         while self._waiting and self._restart_t is not None and self._waiting[0][0].t_ns < self._restart_t:
-            self._drop(*self._waiting.popleft())
+            drop(*self._waiting.popleft())
         if not self._waiting or not self._pdr.ready:
             return False
         first, frame_t = self._waiting.pop()
         while self._waiting:
-            self._drop(*self._waiting.popleft())
+            drop(*self._waiting.popleft())
         R_fix = self._pdr.attitude_at(int(first.t_ns))  # AHRS frame (yaw of the first sample 0)
         max_tilt = getattr(self.filter_config, "max_tilt_error_rad", None)
         if max_tilt is not None and first.R_world_from_body is not None and R_fix is not None:
@@ -420,6 +421,9 @@ class PdrLiveTracker:
             if tilt_error_rad(first.R_world_from_body, R_fix) > max_tilt:
                 self._drop(first, frame_t)
                 return False
+        if self._restart_t is not None and not anchors_after_long_hole(*self._held, first, self.filter_config):
+            drop(first, frame_t)
+            return False
         self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body)
         self._t0 = int(self._ck.t_ns)
         if self._delay_ns:
