@@ -11,7 +11,7 @@ import pytest
 
 from datasets.errors import ConfigError
 from datasets.records import ImuData, ImuModel, Recording, VlpFixes
-from fusion.run import OnlineStanding, SlotClock, _every, causal_standing, fixes_from_vlp, run_fused
+from fusion.run import OnlineStanding, SlotClock, _every, causal_standing, fixes_from_vlp, position_fix, run_fused
 from tools.live.imu_stream import (FixSample, ImuGate, ImuSample, ImuStreamConfig, Rejected,
                                    format_fix_line, format_line, parse_line)
 from tools.live.tracker import PipelineTracker
@@ -129,7 +129,8 @@ def _feed(tracker: PipelineTracker, imu: ImuData, fixes: VlpFixes) -> list:
     out, k = [], 0
     for i, t in enumerate(imu.t_ns.tolist()):
         while k < len(fixes) and int(fixes.t_ns[k]) <= t:
-            tracker.on_fix(int(fixes.t_ns[k]), fixes.p_m[k], fixes.sigma_m[k])
+            tracker.on_fix(position_fix(int(fixes.t_ns[k]), fixes.p_m[k], fixes.sigma_m[k],
+                                        default_sigma_m=tracker.default_fix_sigma_m))
             k += 1
         est = tracker.on_imu(t, imu.gyro_rad_s[i], imu.accel_m_s2[i])
         if est is not None and est.name == "fused":
@@ -159,16 +160,35 @@ def test_camera_less_tracker_equals_the_offline_filter_with_zupt_and_nhc():
     assert sum(zupt) > 20 and sum(nhc) > 100  # the pseudo-updates did run (and so live too)
 
 
-def test_handheld_motion_without_a_camera_is_one_clear_error(tmp_path):
-    from datasets.recording import write_recording
-    from tools.live.session import SessionConfig, sim_session
+def test_the_handheld_tracker_fuses_external_fixes_without_a_camera(tmp_path):
+    """A phone's IMU and a photodiode receiver's position fixes (no camera), the default
+    handheld motion, through the loopback: the fixes reach the PDR-propagated live filter and its
+    track is as good as the offline replay's of the same recording."""
+    from datasets.recording import read_recording, write_recording
+    from fusion.pdr_filter import run_pdr_fused
+    from tools.live.session import OutputOptions, SessionConfig, sim_session
+    from tools.live.sim_source import PlayerConfig
 
-    imu = _still_move_still(1)
-    rec = Recording(path=None, imu_model=MODEL, imu=imu,
-                    vlp=VlpFixes(imu.t_ns[[100, 300]], np.zeros((2, 3)), np.full((2, 3), np.nan)))
-    folder = write_recording(tmp_path / "fixes", rec)
-    with pytest.raises(ConfigError, match="--motion cart"):
-        sim_session(folder, config=SessionConfig(motion="handheld"))
+    from test_live_pdr import rmse_xy, walk
+
+    imu, gt, poses = walk("smooth")
+    rng = np.random.default_rng(4)
+    t_fix = np.array([f.t_ns for f in poses[::5]], dtype=np.int64)  # 2 Hz position fixes
+    p_fix = np.array([np.interp(t_fix, gt.t_ns, gt.p_m[:, k]) for k in range(3)]).T + rng.normal(0, 0.05, (len(t_fix), 3))
+    folder = write_recording(tmp_path / "phone", Recording(
+        path=None, imu_model=MODEL, imu=imu, vlp=VlpFixes(t_fix, p_fix, np.full((len(t_fix), 3), 0.05))))
+    rec = read_recording(folder)
+    report = sim_session(folder, config=SessionConfig(), player=PlayerConfig(speed=4.0),
+                         out=OutputOptions(status=False))
+    rep = report.to_dict()
+    assert rep["imu"]["fixes_processed"] == rep["extra"]["player"]["fixes_sent"] == len(t_fix)
+    assert rep["tracker"]["fixes"] == len(t_fix) and rep["tracker"]["filter_inits"] == 1
+    offline = run_pdr_fused(rec.imu, fixes_from_vlp(rec.vlp, default_sigma_m=0.1))
+    t_live, p_live, _ = report.trajectories["fused"]
+    live_rmse = rmse_xy(t_live, p_live, gt)
+    offline_rmse = rmse_xy(offline.trajectory.t_ns, offline.trajectory.p_m, gt)
+    # (measured 0.353 m against 0.335: the live default's delayed output, docs/live.md)
+    assert live_rmse < 1.15 * offline_rmse, (live_rmse, offline_rmse)
 
 
 def test_a_camera_less_recording_plays_through_the_loopback(tmp_path):
@@ -263,16 +283,8 @@ def test_live_streams_without_a_camera_take_the_fixes_off_the_imu_endpoint():
     np.testing.assert_allclose(p_live, offline.trajectory.p_m, atol=1e-12, rtol=0)
 
 
-def test_the_cli_refuses_a_handheld_run_without_a_camera_in_one_line(capfd, tmp_path):
-    from datasets.recording import write_recording
-
+def test_the_cli_names_what_a_live_stream_needs_in_one_line(capfd):
     from test_bad_input import _cli_error
 
-    line = _cli_error(capfd, ["live", "--imu", "udp://127.0.0.1:0", "--duration", "1"])
-    assert "--motion cart or handheld-imu" in line
-    imu = _still_move_still(2)
-    folder = write_recording(tmp_path / "fixes", Recording(path=None, imu_model=MODEL, imu=imu,
-                                                           vlp=VlpFixes(imu.t_ns[[100]], np.zeros((1, 3)),
-                                                                        np.full((1, 3), np.nan))))
-    line = _cli_error(capfd, ["live", "--recording", str(folder)])
-    assert line.endswith("pass --motion cart or --motion handheld-imu") and str(folder) in line
+    line = _cli_error(capfd, ["live", "--camera", "0", "--imu", "udp://127.0.0.1:0", "--duration", "1"])
+    assert "--room and --camera-model" in line and "--imu alone" in line

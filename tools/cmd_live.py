@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sim = parser.add_argument_group("simulated streams (loopback)")
     sim.add_argument("--sim", metavar="SCENARIO", help="simulate SCENARIO, then play it in real time through 127.0.0.1")
     sim.add_argument("--recording", metavar="DIR", help="play an existing recording folder instead of simulating (one without cam0 "
-                     "plays its IMU and vlp0 fixes: an external receiver, e.g. an imported OB_GINS_VLP run "
+                     "plays its IMU and vlp0 fixes: an external receiver, e.g. an imported OB_GINS_VLP run, "
                      "with --motion cart)")
     sim.add_argument("--seed", type=int, default=0, help="simulation seed (--sim)")
     sim.add_argument("--imu-transport", choices=("udp", "ws"), default="udp", help="IMU transport of the sim player")
@@ -150,11 +150,11 @@ def run(args: argparse.Namespace) -> int:
             report = sim_session(folder, duration_s=args.duration, imu_scheme=args.imu_transport, config=config,
                                  player=player, out=out, room=room)
     else:
-        camera_less = bool(args.imu) and not args.camera and args.motion != "handheld"
+        camera_less = bool(args.imu) and not (args.camera or args.camera_model)
         if not camera_less and not (args.camera and args.imu and args.room and args.camera_model):
             raise ConfigError("live streams need --camera, --imu, --room and --camera-model (or use --sim); "
-                              "an external receiver's fixes on the IMU stream alone need --imu and "
-                              "--motion cart or handheld-imu")
+                              "without a camera, --imu alone takes an external receiver's fixes on the IMU "
+                              "stream")
         from datasets.recording import read_camera_yaml, read_imu_yaml, read_room_yaml
         from tools.live.session import DEFAULT_IMU_MODEL, live_session
 

@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation
 
 from datasets.errors import ConfigError
 from tools.live.camera_stream import Frame
+from fusion.run import position_fix
 from tools.live.imu_stream import FixSample, ImuSample
 from tools.live.tracker import Estimate, LiveTracker
 
@@ -392,13 +393,16 @@ class LiveRunner:
         self._events()
 
     def _fix(self, s: FixSample) -> None:
-        """An external receiver's fix: to the tracker (``on_fix``) and out as a "vlp" estimate;
-        a tracker without ``on_fix`` (the handheld one) counts it under ``fixes_ignored``."""
+        """An external receiver's fix: a position-only measurement (``fusion.run.position_fix``,
+        the tracker's ``default_fix_sigma_m`` where it gives no sigma) to the tracker's
+        ``on_fix`` and out as a "vlp" estimate; a tracker without ``on_fix`` counts it under
+        ``fixes_ignored``."""
         on_fix = getattr(self.tracker, "on_fix", None)
         if on_fix is None:
             self.counts["fixes_ignored"] += 1
             return
-        fix = on_fix(s.t_ns, s.p_m, s.sigma_m)
+        fix = position_fix(s.t_ns, s.p_m, s.sigma_m, default_sigma_m=self.tracker.default_fix_sigma_m)
+        on_fix(fix)
         self.counts["fixes_processed"] += 1
         self._output(Estimate.from_fix(fix), latest=self._latest is None or self._latest.name == "vlp")
         self._events()

@@ -5,8 +5,8 @@
   ``--recording``): UDP/WebSocket IMU and MJPEG-over-HTTP frames (``sim_source``), the player
   in a spawned process of its own (like a phone).  A recording without cam0 but with external
   fixes (vlp0: a photodiode receiver, the imported OB_GINS_VLP runs) plays its IMU and fixes on
-  the IMU channel (the player on a thread here: no frames to encode) and needs a strapdown
-  motion (``cart`` or ``handheld-imu``): the tracker fuses the fixes alone.
+  the IMU channel (the player on a thread here: no frames to encode); the tracker, of any
+  motion, fuses those fixes alone (the cart runs: ``--motion cart``).
 
 Both return a ``runner.LiveReport``.  The default VLP mode and the sim player use
 multiprocessing "spawn": call them from a guarded entry point (``if __name__ == "__main__":``).
@@ -112,15 +112,13 @@ def live_fusion_config(fusion: Any) -> Any:
 
 
 def make_tracker(room: Room | None, camera: CameraModel | None, imu_model: ImuModel, config: "SessionConfig"):
-    """The live tracker of ``config.motion`` (module docstring); ``camera`` None: a strapdown
-    tracker of external fixes only."""
+    """The live tracker of ``config.motion`` (module docstring); ``camera`` None: no VLP of its
+    own, the fixes come from outside (``on_fix``: an external receiver's)."""
     parts = config.resolved()
-    if camera is None and config.motion == "handheld":
-        raise ConfigError("the handheld live tracker needs a camera; external fixes alone run a strapdown "
-                          "filter (--motion cart or handheld-imu)")
     if config.motion == "handheld":
         return PdrLiveTracker(room, camera, imu_model, vlp_config=parts["vlp"], pdr_config=parts["pdr"],
-                              pdr_filter_config=parts["pdr_filter"], config=config.tracker, live=config.pdr_live)
+                              pdr_filter_config=parts["pdr_filter"], config=config.tracker, live=config.pdr_live,
+                              vlp=camera is not None)
     return PipelineTracker(room, camera, imu_model, vlp_config=parts["vlp"], fusion_config=parts["fusion"],
                            config=config.tracker, pdr_config=parts["pdr"])
 
@@ -213,9 +211,6 @@ def sim_session(recording: str | Path, *, duration_s: float | None = None, imu_s
     if not camera_less and (rec.camera is None or rec.frames is None or room is None):
         raise ConfigError(f"{recording}: live tracking needs a recording with cam0 and room.yaml, "
                           f"or one with vlp0 fixes")
-    if camera_less and config.motion == "handheld":
-        raise ConfigError(f"{recording}: no cam0, only vlp0 fixes: live tracking of external fixes runs a "
-                          f"strapdown filter: pass --motion cart or --motion handheld-imu")
     if camera_less:
         player_process = False  # IMU and fixes only: nothing heavy to keep off this process
     tracker = make_tracker(room, rec.camera, rec.imu_model, config)

@@ -7,8 +7,10 @@
 - ``drain_events() -> list[TrackerEvent]``: what happened since the last call (VLP results,
   fixes handed to the filter, gaps), for logging and latency accounting;
 - ``poll()`` (collect work finished elsewhere, e.g. the VLP worker) and ``close()``;
-- ``on_fix(fix)`` (``PipelineTracker`` only): a position fix of an external VLP receiver
-  (``tools.live.imu_stream`` "fix" lines; vlp0 of a recording played with ``--recording``).
+- ``on_fix(fix, frame_t_ns=None)``: a fix from outside the tracker's own VLP (a
+  ``PoseMeasurement``; an external receiver's position fix: ``tools.live.imu_stream`` "fix"
+  lines, vlp0 of a recording played with ``--recording``); ``default_fix_sigma_m`` is the sigma
+  of such a fix that gives none.
 
 ``PipelineTracker`` is the real pipeline of the offline replay on streams:
 ``vlp.estimator.VlpEstimator`` on every frame (``tools.live.vlp_stage``), its fixes queued and handed to
@@ -240,10 +242,8 @@ class PipelineTracker:
             self._zupt_slots = SlotClock(zv.rate_hz)
         if fc.nonholonomic.enabled:
             self._nhc_slots = SlotClock(fc.nonholonomic.rate_hz)
-        from fusion.run import position_fix
         from tools.live.gravity import GravityFeed
 
-        self._position_fix = position_fix
         self._feed = self._gravity = None
         if camera is not None:
             self._feed = VlpFeed(VlpStage(room, camera, self.vlp_config, mode=self.config.vlp_mode,
@@ -288,14 +288,16 @@ class PipelineTracker:
             if result.measurement is not None:
                 self._queue_fix(result.measurement, frame_t_ns)
 
-    def on_fix(self, t_ns: int, p_m: np.ndarray, sigma_m: np.ndarray) -> PoseMeasurement:
-        """An external receiver's position fix (NaN sigma: the fusion configuration's
-        ``default_position_sigma_m``), handed to the filter at the next IMU sample; returns the
-        measurement queued."""
-        fix = self._position_fix(t_ns, p_m, sigma_m, default_sigma_m=self.fusion_config.default_position_sigma_m)
+    @property
+    def default_fix_sigma_m(self) -> float:
+        """An external fix without sigma: the fusion configuration's, as a vlp0 file's offline."""
+        return self.fusion_config.default_position_sigma_m
+
+    def on_fix(self, fix: PoseMeasurement, frame_t_ns: int | None = None) -> None:
+        """A fix from outside (an external receiver's), handed to the filter at the next IMU
+        sample as the VLP's own are."""
         self.counts["external_fixes"] += 1
-        self._queue_fix(fix, None)
-        return fix
+        self._queue_fix(fix, frame_t_ns)
 
     def _queue_fix(self, fix: PoseMeasurement, frame_t_ns: int | None) -> None:
         self.counts["fixes"] += 1
