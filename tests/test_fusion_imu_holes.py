@@ -47,6 +47,16 @@ def filter_of(monkeypatch):
     return caught
 
 
+def fused_and_read(imu_h, fx, caught):
+    """``run_pdr_fused`` and what its filter (``filter_of``) decided: (result, reason by fix
+    instant, state after each fix by instant)."""
+    res = run_pdr_fused(imu_h, fx)
+    filt = caught["filter"]
+    reason = {lg.t_ns: lg.reason for lg in res.logs}
+    state = {t: filt._state(i)[0] for i, (kind, t, _) in enumerate(filt._events) if kind == "fix"}
+    return res, reason, state
+
+
 def test_recordings_without_holes_are_unchanged(lap):
     """No interval above max_imu_gap_s: the run is the run with holes switched off (the code of
     sessions 1-12), bit for bit, also with the replay's handheld default (stop model, split steps,
@@ -262,10 +272,7 @@ def test_an_outlier_first_after_a_long_hole_is_not_reanchored_onto(moved, monkey
     caught = filter_of(monkeypatch)
 
     def run():
-        res = run_pdr_fused(imu_h, fx)
-        filt = caught["filter"]
-        reason = {lg.t_ns: lg.reason for lg in res.logs}
-        state = {t: filt._state(i)[0] for i, (kind, t, _) in enumerate(filt._events) if kind == "fix"}
+        res, reason, state = fused_and_read(imu_h, fx, caught)
         tr = res.trajectory
         window = (tr.t_ns >= fx[k + 2].t_ns) & (tr.t_ns < HOLE_15[1] + 3_000_000_000)
         err = np.linalg.norm(tr.p_m[window, :2] - truth(tr.t_ns[window]), axis=1)
@@ -429,10 +436,7 @@ def test_a_far_fix_after_a_hole_waits_for_a_second_one(moved, monkeypatch):
     caught = filter_of(monkeypatch)
 
     def run():
-        res = run_pdr_fused(imu_h, fx)
-        filt = caught["filter"]
-        reason = {lg.t_ns: lg.reason for lg in res.logs}
-        state = {t: filt._state(i)[0] for i, (kind, t, _) in enumerate(filt._events) if kind == "fix"}
+        res, reason, state = fused_and_read(imu_h, fx, caught)
         tr = res.trajectory
         after = (tr.t_ns >= HOLE_08[1]) & (tr.t_ns < HOLE_08[1] + 3_000_000_000)
         err = np.linalg.norm(tr.p_m[after, :2] - truth(tr.t_ns[after]), axis=1)
