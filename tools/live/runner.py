@@ -41,8 +41,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from datasets.errors import ConfigError
-from tools.live.camera_stream import Frame
 from fusion.run import position_fix
+from tools.live.camera_stream import Frame
 from tools.live.imu_stream import FixSample, ImuSample
 from tools.live.tracker import Estimate, LiveTracker
 

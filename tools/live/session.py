@@ -151,7 +151,7 @@ def live_session(camera_source: str | None, imu_url: str, room: Room | None, cam
                  config: SessionConfig | None = None, out: OutputOptions | None = None) -> LiveReport:
     """Track from a camera source and an IMU endpoint for ``duration_s`` (then stop by itself).
     ``camera_source`` and ``camera`` None: no camera, the IMU endpoint's fix lines (an external
-    receiver) are the fixes (a strapdown motion)."""
+    receiver) are the fixes."""
     config = config or SessionConfig()
     out = out or OutputOptions()
     _check_listen(out.listen)
