@@ -20,21 +20,9 @@ A fix describing an instant before H (a solve that took longer than ``max_fix_de
 half a window) is "late": it is applied at H, where offline would have applied it earlier
 (counted).
 
-Output (``PdrLiveConfig.output_delay_s`` D; default 0, the undelayed output of sessions 2-4,
-bit for bit; D > 0 is the opt-in delayed output below): with D = 0,
-one ``Estimate`` ("fused") per IMU sample from the first fix on: with the head state
-x = [p_x, p_y, dpsi, k] after its last step (instant t_s, length L, duration T),
-
-    p_xy(t) = p_xy + min(f_max, (t - t_s) / T) k L u(psi(t) + dpsi)    (u of fusion.pdr_filter)
-    z       = median height of the fixes accepted so far
-    R(t)    = Rz(dpsi) Rz(yaw0) R_ahrs(t)
-
-i.e. the latest state plus the fraction of the next step walked since, along the current AHRS
-heading, at most ``extrapolate_max_steps`` (f_max, default 0.25) of a step (offline interpolates
-between step states instead, which needs the next step). Why a fraction, and how the 0.25 was
-measured: docs/live.md.
-R_ahrs is the attitude of the newest sample integrated (the AHRS runs in chunks of
-``update_every`` samples).  ``cov_p``: the head's xy covariance, z at the fix floor sigma.
+Output: one ``Estimate`` ("fused") per IMU sample from the first fix on, the head state plus the
+fraction of the next step walked since (``output_delay_s`` D = 0, the default), or the knots
+interpolated at t - D (D > 0): ``tools.live.pdr_estimate`` (the formulas).
 
 Fixes are applied as ``fusion.pdr_filter.PdrFilter`` applies them (``apply_fix`` and its bookkeeping).
 
@@ -57,7 +45,8 @@ instants (``tools.live.gravity``); None until the AHRS has its tilt.
 The ported switches of session 4's walk model (``live_switches``: ``split_steps_at_fixes``,
 ``stop_model``) and session 5's delayed output (``output_delay_s`` > 0, ``tools.live.pdr_output``):
 docs/live.md, "The PDR tracker's switches and delayed output".  The event records and their
-order: ``tools.live.pdr_events``.
+order: ``tools.live.pdr_events``; the replay, commit and stop-model step bookkeeping as pure
+functions: ``tools.live.pdr_replay``.
 """
 from __future__ import annotations
 
@@ -73,12 +62,15 @@ from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
 from fusion.config import FusionConfig
 from tools.live.gravity import GravityFeed
 from tools.live.pdr_live_config import MAX_OUTPUT_DELAY_S, PdrLiveConfig  # noqa: F401 (re-exported)
-from tools.live.pdr_output import AttitudeHistory, KnotHistory, interpolate_knots, quat_to_matrix
+from tools.live.pdr_estimate import head_estimate, is_knot, knot_arrays, knot_estimate
+from tools.live.pdr_output import AttitudeHistory, KnotHistory, quat_to_matrix
+from tools.live.pdr_replay import (fix_horizon, head_step_and_z, n_committable, replay, still_now,
+                                   stop_aware_split)
 from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
-                                  anchors_after_long_hole, apply_fix, apply_hole, apply_step, hold_after_fixes,
-                                  hole_fill, hole_turn_bound_rad_s, live_filter_config, rot_z, split_at_fix, start_state)
+                                  anchors_after_long_hole, hold_after_fixes, hole_fill, hole_turn_bound_rad_s,
+                                  live_filter_config, rot_z, start_state)
 from tools.live.pdr_events import (FIX, HOLE, STEP, OUTCOME_COUNT, DoneEvent, FixEntry, HoleEntry, LiveStep,
-                                   events_in_order, qz_times, same_event, split_steps, walk_over_hole)
+                                   events_in_order, split_steps, walk_over_hole)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
 
 
@@ -89,7 +81,7 @@ from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
 # (never ignored silently).  ``smoother`` is not causal.  ``LIVE_PORTED`` are ported to the
 # checkpoint / head replay and run live when named in ``PdrLiveConfig.live_switches``.  ``fix_knots`` shapes the delayed output
 # (``output_delay_s`` > 0: its knots, as offline); the undelayed output is the head state,
-# fixes after the last step included, plus the extrapolated fraction of a step (module docstring).  The heading-rate state
+# fixes after the last step included, plus the extrapolated fraction of a step (``pdr_estimate``).  The heading-rate state
 # (``heading_rate_walk_rad_s_per_sqrt_s``) and the fix-bias states (``fix_bias_sigma_m``,
 # ``fix_heading_bias_sigma_rad``) always run live (``start_state``, ``predict_step``, ``apply_fix``);
 # the AHRS yaw scale state (``heading_scale_sigma``) does not (``LIVE_UNSUPPORTED``).
@@ -472,43 +464,21 @@ class PdrLiveTracker:
         self._update_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _stop_aware(self, rows: list[LiveStep], horizon: int | None) -> int | None:
-        """``stop_model``: the filter's steps are ``fusion.pdr_stops.stop_aware_steps`` of the PDR
-        steps and the still stretches found so far (``fusion.pdr_online_stops.OnlineStill`` on the
-        IMU buffer); those up to ``final_horizon_ns`` are final, the rest provisional.  Returns
-        that horizon (the checkpoint's step horizon)."""
-        from fusion.pdr_filter import PdrStep
-        from fusion.pdr_online_stops import final_horizon_ns
-        from fusion.pdr_stops import stop_aware_steps
-
+        """``stop_model``: the steps after the checkpoint, final and provisional
+        (``pdr_replay.stop_aware_split`` of the PDR steps and the still stretches found so far,
+        ``fusion.pdr_online_stops.OnlineStill`` on the IMU buffer).  Returns the checkpoint's step horizon."""
         buf = self._pdr.buffer()[0]
         self._still.update(buf)
-        recent = np.asarray(buf.t_ns) >= buf.t_ns[-1] - int(self.filter_config.stop_window_s * 1e9)
-        mag = np.linalg.norm(np.asarray(buf.accel_m_s2)[recent], axis=1)
-        self._still_now = bool(len(mag) > 2 and mag.std() < self.filter_config.stop_accel_std_max_m_s2)
+        self._still_now = still_now(buf, self.filter_config)
         for row in rows:
             if row.final:
                 self._raw.append(row)
                 self.counts["steps_final"] += row.t_ns > self._ck.t_step_ns
         if horizon is None:
             return None
-        cfg = self.filter_config
-        raw = list(self._raw) + [r for r in rows if not r.final]
-        h = final_horizon_ns(np.array([r.t_ns for r in self._raw], np.int64), horizon, self._still, cfg)
-        derived = stop_aware_steps([PdrStep(r.t_ns, r.length_m, r.heading_rad) for r in raw],
-                                   self._still.intervals(), cfg)
-        start_of = {r.t_ns: r.start_t_ns for r in raw}
-        old = {(st.t_ns, st.length_m, st.heading_rad): st for st in self._steps}
-        final, provisional, prev_t = [], [], None
-        for d in derived:
-            t, L, hd = int(d.t_ns), float(d.length_m), float(d.heading_rad)
-            if t > self._ck.t_step_ns:
-                start = start_of.get(t, prev_t if prev_t is not None else t - 500_000_000)
-                if t <= h:
-                    final.append(old.get((t, L, hd)) or LiveStep(t, start, L, hd, True))
-                else:
-                    provisional.append(LiveStep(t, start, L, hd, False))
-            prev_t = t
-        self._steps, self._provisional = final, provisional
+        self._steps, self._provisional, h = stop_aware_split(list(self._raw), [r for r in rows if not r.final], horizon,
+                                                             self._still, self._ck.t_step_ns, self._steps,
+                                                             self.filter_config)
         return h
 
     def _prune_stop_history(self) -> None:
@@ -523,50 +493,17 @@ class PdrLiveTracker:
                 self._raw.popleft()
 
     def _fix_horizon(self) -> int:
-        """No fix still to come describes an instant before this: the newest VLP result (they come
-        in time order), or, when results stall, ``max_fix_delay_s`` before the newest frame (a
-        window ending at a newer frame is centred later) -- before the newest IMU sample when
-        there is no camera or it has been silent for ``max_camera_silence_s`` (IMU clock)."""
-        newest = self._pdr.newest_t_ns
-        delay = int(self.live.max_fix_delay_s * 1e9)
-        ref = newest
-        if self._last_frame_t is not None and newest - self._last_frame_t < self.live.max_camera_silence_s * 1e9:
-            ref = min(newest, self._last_frame_t)
-        return max(self._last_result_t if self._last_result_t is not None else -(2**62), ref - delay)
-
-    def _events_after_checkpoint(self) -> list[tuple[int, int, Any]]:
-        return events_in_order(self._fixes, self._steps + self._provisional, self._holes)
+        """``pdr_replay.fix_horizon``: no fix still to come describes an instant before this."""
+        return fix_horizon(self._pdr.newest_t_ns, self._last_frame_t, self._last_result_t, self.live)
 
     def _replay(self) -> None:
-        """The head: the checkpoint + the events after it, re-applied from the first one that
-        changed since the last replay (the states after the others are cached)."""
-        events = self._events_after_checkpoint()
+        """The head: ``pdr_replay.replay`` of the events after the checkpoint."""
+        events = events_in_order(self._fixes, self._steps + self._provisional, self._holes)
         split_by = split_steps(events, self._last_committed_step, self.filter_config.split_steps_at_fixes)
-        i, cache = 0, self._cache
-        while i < len(events) and i < len(cache) and same_event(cache[i], events[i][1], events[i][2], split_by[i]):
-            i += 1
-        del cache[i:]
-        state = cache[-1].state if cache else self._ck
-        for (_, kind, item), nxt in zip(events[i:], split_by[i:]):
-            if kind == FIX:
-                state = split_at_fix(state, item.t_ns, nxt, self._setup)
-                state, outcome, _ = apply_fix(state, item.fix, self._setup, item.R_ahrs)
-            elif kind == HOLE:
-                state, outcome = apply_hole(state, item.t_ns, item.hole_ns * 1e-9, self._setup, item.length_m,
-                                            item.heading_rad, item.turn_bound_rad_s), None
-            else:
-                state, outcome = apply_step(state, item.t_ns, item.length_m, item.heading_rad, self._setup), None
-            cache.append(DoneEvent(kind, item, state, outcome, nxt))
-        last_step = self._last_committed_step
-        z = list(self._z_committed)
-        for done in cache:
-            if done.kind == STEP:
-                last_step = done.item
-            elif done.outcome == "accepted":
-                z.append(float(done.item.fix.p_m[2]))
-        self._head, self._head_step = state, last_step
+        self._head = replay(events, split_by, self._cache, self._ck, self._setup)
+        self._head_step, self._head_z = head_step_and_z(self._cache, self._last_committed_step, self._z_committed)
         self._head_version += 1
-        self._head_z, self._dirty = float(np.median(z)), False
+        self._dirty = False
 
     def _commit(self, horizon_ns: int) -> None:
         """Make every event up to ``horizon_ns`` part of the checkpoint, for good (its states are
@@ -575,16 +512,9 @@ class PdrLiveTracker:
             return
         if self._dirty:
             self._replay()
-        n = 0
-        for done in self._cache:
-            if done.item.t_ns > horizon_ns or (done.kind == STEP and not done.item.final):
-                break
-            n += 1
-        if self.filter_config.split_steps_at_fixes:  # a split fix's state needs its step final
-            while n and not (self._cache[n - 1].kind == STEP or self._cache[n - 1].item.unsplit):
-                n -= 1
+        n = n_committable(self._cache, horizon_ns, self.filter_config.split_steps_at_fixes)
         for done in self._cache[:n]:
-            if self._delay_ns and self._is_knot(done):
+            if self._delay_ns and is_knot(done, self.filter_config.fix_knots):
                 self._knots.append(done.item.t_ns, done.state.x, done.state.P)
             if done.kind == FIX:
                 self.counts[OUTCOME_COUNT[done.outcome]] += 1
@@ -611,7 +541,7 @@ class PdrLiveTracker:
     def _estimate(self, t_ns: int, count: bool = True) -> Estimate | None:
         """The output at the IMU sample ``t_ns``: without a delay the head state extrapolated
         (``_head_estimate``); with ``output_delay_s`` D the knots interpolated at t - D
-        (``tools.live.pdr_output``; None while t - D is before the filter's start)."""
+        (``tools.live.pdr_estimate.knot_estimate``; None while t - D is before the filter's start)."""
         if not self._delay_ns:
             return self._head_estimate(t_ns, self._R_ahrs, self._q_ahrs)
         t_q = int(t_ns) - self._delay_ns
@@ -620,69 +550,26 @@ class PdrLiveTracker:
         q_a = self._att.at(t_q)
         if q_a is None:
             q_a = self._q_ahrs
-        R_a = None if q_a is None else quat_to_matrix(q_a)
         self._knots.prune(t_q)
-        got = interpolate_knots(t_q, self._t0, *self._knot_arrays_now())
-        if got is None:  # after every knot: the undelayed rule at t - D
+        est = knot_estimate(t_q, self._t0, self._knot_arrays_now(), q_a, self._head_z, self._setup,
+                            self.filter_config.fix_sigma_floor_m)
+        if est is None:  # after every knot: the undelayed rule at t - D
             self.counts["output_extrapolated"] += count
-            return self._head_estimate(t_q, R_a, q_a)
+            return self._head_estimate(t_q, None if q_a is None else quat_to_matrix(q_a), q_a)
         self.counts["output_interpolated"] += count
-        xy, dpsi, cov_xy = got
-        R = q = None
-        if q_a is not None:
-            yaw = dpsi + self._setup.yaw0_rad
-            R, q = rot_z(yaw) @ R_a, qz_times(yaw, q_a)
-        cov = np.zeros((3, 3))
-        cov[:2, :2] = cov_xy
-        cov[2, 2] = self.filter_config.fix_sigma_floor_m**2
-        return Estimate("fused", t_q, np.array([xy[0], xy[1], self._head_z]), R, cov, q)
-
-    def _is_knot(self, done: DoneEvent) -> bool:
-        """A knot of the offline output (``PdrFilter._trajectory``): every step, and with
-        ``fix_knots`` every accepted (or re-anchoring) fix."""
-        return done.kind == STEP or (self.filter_config.fix_knots and done.outcome in ("accepted", "reanchor"))
+        return est
 
     def _knot_arrays_now(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t_ns (K,), x (K, 3), P_xy (K, 2, 2)) of the committed knots and the head's, rebuilt
-        when either changed."""
+        """``pdr_estimate.knot_arrays`` of the committed knots and the head's, rebuilt when either changed."""
         key = (self._knots.version, self._head_version)
         if self._knot_arrays is None or self._knot_arrays[0] != key:
-            rows = self._knots.items() + [(d.item.t_ns, d.state.x[:3], d.state.P[:2, :2])
-                                          for d in self._cache if self._is_knot(d)]
-            t = np.array([r[0] for r in rows], np.int64)
-            x = np.array([r[1] for r in rows]).reshape(len(rows), 3)
-            P = np.array([r[2] for r in rows]).reshape(len(rows), 2, 2)
-            self._knot_arrays = (key, t, x, P)
+            self._knot_arrays = (key, *knot_arrays(self._knots.items(), self._cache, self.filter_config.fix_knots))
         return self._knot_arrays[1:]
 
     def _head_estimate(self, t_ns: int, R_ahrs: np.ndarray | None, q_ahrs: np.ndarray | None) -> Estimate:
-        """The head state at ``t_ns`` plus at most ``extrapolate_max_steps`` of the next step
-        along the AHRS heading (module docstring), with the AHRS attitude ``R_ahrs`` / ``q_ahrs``."""
-        h = self._head
-        x = h.x
-        p = np.array([x[0], x[1], self._head_z])
-        R = q = None
-        if R_ahrs is not None:
-            yaw = x[2] + self._setup.yaw0_rad
-            R = rot_z(yaw) @ R_ahrs
-            q = qz_times(yaw, q_ahrs)
-        s = self._head_step
-        if s is not None and R is not None and self.live.extrapolate_max_steps > 0:
-            from pdr.heading import heading_from_attitude
-
-            period = max(s.t_ns - s.start_t_ns, 1)
-            frac = min(self.live.extrapolate_max_steps, max(0.0, (t_ns - s.t_ns) / period))
-            if h.t_step_ns == s.t_ns:  # the part of the next step the head already has (split at fixes)
-                frac = max(0.0, frac - h.done)
-            if self._still_now:  # stop model: the newest stop_window_s is still (no translation)
-                frac = 0.0
-            psi = float(heading_from_attitude(R, self.pdr_config.right_axis_body)) + self.pdr_config.heading_offset_rad
-            step = frac * x[3] * s.length_m
-            p[:2] += step * np.array([-np.sin(psi), np.cos(psi)])
-        cov = np.zeros((3, 3))
-        cov[:2, :2] = h.P[:2, :2]
-        cov[2, 2] = self.filter_config.fix_sigma_floor_m**2
-        return Estimate("fused", int(t_ns), p, R, cov, q)
+        return head_estimate(self._head, self._head_step, self._head_z, t_ns, R_ahrs, q_ahrs, self._setup,
+                             max_steps=self.live.extrapolate_max_steps, still=self._still_now,
+                             pdr_config=self.pdr_config, z_sigma_m=self.filter_config.fix_sigma_floor_m)
 
     def committed_steps(self) -> tuple[np.ndarray, np.ndarray]:
         """(t_ns (K,), state after each committed step (K, 4), or (K, 5) with the heading-rate
