@@ -288,3 +288,30 @@ def test_the_cli_names_what_a_live_stream_needs_in_one_line(capfd):
 
     line = _cli_error(capfd, ["live", "--camera", "0", "--imu", "udp://127.0.0.1:0", "--duration", "1"])
     assert "--room and --camera-model" in line and "--imu alone" in line
+
+
+def test_refrec_live_writes_a_foxglove_layout_beside_its_mcap(tmp_path, capfd):
+    """``refrec live --out RUN.mcap``: the replay's Foxglove layout beside it; every estimate
+    topic it names is in the MCAP (panels of what the live log lacks, the camera here, stay
+    empty)."""
+    import json
+    import re
+
+    from mcap.reader import make_reader
+
+    from datasets.recording import write_recording
+    from tools.cli import main
+
+    imu = _still_move_still(6)
+    imu = ImuData(1_000_000_000 + np.arange(len(imu), dtype=np.int64) * 5_000_000, imu.gyro_rad_s, imu.accel_m_s2)
+    fixes = VlpFixes(imu.t_ns[0] + np.arange(1, 9, dtype=np.int64) * 1_000_000_000,
+                     np.tile([1.0, 2.0, 0.3], (8, 1)), np.full((8, 3), 0.05))
+    folder = write_recording(tmp_path / "cart", Recording(path=None, imu_model=MODEL, imu=imu, vlp=fixes))
+    out = tmp_path / "live.mcap"
+    assert main(["live", "--recording", str(folder), "--motion", "cart", "--speed", "6", "--out", str(out)]) == 0
+    assert "Foxglove layout" in capfd.readouterr().out
+    layout = json.loads((tmp_path / "live.foxglove-layout.json").read_text())
+    named = set(re.findall(r'"(/estimate/[a-z_]+(?:/[a-z]+)?)', json.dumps(layout)))
+    with out.open("rb") as fh:
+        logged = {c.topic for c in make_reader(fh).get_summary().channels.values()}
+    assert {"/estimate/fused/path", "/estimate/vlp/path", "/estimate/fused"} <= named <= logged

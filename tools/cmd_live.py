@@ -169,6 +169,12 @@ def run(args: argparse.Namespace) -> int:
         report = live_session(args.camera, args.imu, room, camera, imu_model=imu_model,
                               duration_s=args.duration or 600.0, config=config, out=out)
     print(summary(report))
+    if args.out:  # the replay's Foxglove layout for the live MCAP (its topics; no truth live)
+        from tools.logs.foxglove_layout import layout_path_for, write_foxglove_layout
+
+        names = list(report.trajectories) or ["fused", "vlp"]
+        layout = write_foxglove_layout(layout_path_for(args.out), names, with_truth=False)
+        print(f"Foxglove layout (Layouts > Import from file): {layout}")
     if args.report:
         Path(args.report).write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n", encoding="utf-8")
     if args.tum and "fused" in report.trajectories:
