@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datasets.errors import ConfigError
 from datasets.records import ImuData, ImuModel, Recording, VlpFixes
 from fusion.run import OnlineStanding, SlotClock, _every, causal_standing, fixes_from_vlp, position_fix, run_fused
 from tools.live.imu_stream import (FixSample, ImuGate, ImuSample, ImuStreamConfig, Rejected,

@@ -19,8 +19,9 @@
 filter reproduces the offline one (rollback mode applies a fix at the instant it describes,
 whatever the moment it is handed in).  External fixes (``on_fix``) join the same queue; with
 ``camera`` None the tracker has no VLP of its own and fuses those alone (a photodiode receiver
-and its IMU, e.g. the OB_GINS_VLP cart: ``refrec live --recording RUN --motion cart``).  Start-up is ``run_fused``'s too: the first fix and
-the accelerometer mean over ``init.gravity_window_s`` give ``fusion.eskf.initial_state``.
+and its IMU, e.g. the OB_GINS_VLP cart: ``refrec live --recording RUN --motion cart``).
+Start-up is ``run_fused``'s too: the first fix and the accelerometer mean over
+``init.gravity_window_s`` give ``fusion.eskf.initial_state``.
 
 Stream holes (CONVENTIONS/RECORDING: gaps are data):
 - IMU hole (two samples more than ``max_imu_gap_s`` apart) of at most ``max_imu_bridge_s``:
