@@ -526,6 +526,10 @@ def replay(rec: Recording, config: ReplayConfig | None = None, *, room: Room | N
             # the `fused` filter's start run when it made one: the same call (``_first_fix_pdr``)
             pdr_result = pdr_first if pdr_first is not None else run_pdr(rec.imu, start_p, start_yaw, config.pdr)
         trajectories["pdr"] = held_to_imu_end(pdr_result, rec.imu.t_ns)
+        if len(pdr_result.trajectory) <= 1:
+            span_s = (int(rec.imu.t_ns[-1]) - int(rec.imu.t_ns[0])) * 1e-9
+            notes.append(f"pdr: no step detected in {span_s:.1f} s of IMU (a cart, or a phone at rest?): "
+                         "the PDR-only track stands at its start")
         if observer is not None:
             observer.on_pdr_result(pdr_result)
     if observer is not None:
