@@ -267,8 +267,9 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
     and the committed (K, 5) states are ``run_pdr_fused``'s with ``live_filter_config``'s
     switches, to rounding; the switches not run live (stop model, split at fixes) are set off by
     name, in the stats and in the session's configuration, not ignored.  The default since
-    session 5 runs both ported switches (only the AHRS yaw scale state is off live, and since
-    session 7 the analysed covariance, an offline output)."""
+    session 14 runs both ported switches undelayed, as the delayed opt-in of session 5 does (only
+    the AHRS yaw scale state is off live, and since session 7 the analysed covariance, an
+    offline output)."""
     from tools.live.pdr_tracker import live_filter_config
     from tools.live.session import SessionConfig
     from tools.pipeline import ReplayConfig
@@ -304,8 +305,14 @@ def test_live_pdr_runs_the_rate_state_and_names_the_switches_off_live():
     d = SessionConfig(pdr_live=UNDELAYED).to_dict()
     assert d["pdr_filter_off_live"] == ["split_steps_at_fixes", "stop_model", "heading_scale_sigma", "covariance_analysis"]
     assert d["pdr_filter"]["stop_model"] and not d["pdr_filter_live"]["stop_model"]
-    assert SessionConfig().to_dict() == d  # the default: the undelayed output, the walk model off live
     from tools.live.pdr_tracker import LIVE_PORTED
+
+    # the default since session 14: the undelayed output with both ported switches live
+    default = SessionConfig().to_dict()
+    assert default == SessionConfig(pdr_live=PdrLiveConfig(live_switches=LIVE_PORTED, output_delay_s=0.0)).to_dict()
+    assert default["pdr_filter_off_live"] == ["heading_scale_sigma", "covariance_analysis"]
+    assert default["pdr_filter_live"]["stop_model"] and default["pdr_filter_live"]["split_steps_at_fixes"]
+    assert default["pdr_live"]["extrapolate_horizon_s"] == 0.5 and default["pdr_live"]["output_delay_s"] == 0.0
 
     d = SessionConfig(pdr_live=PdrLiveConfig(live_switches=LIVE_PORTED, output_delay_s=1.5)).to_dict()
     assert d["pdr_filter_off_live"] == ["heading_scale_sigma", "covariance_analysis"] and d["pdr_filter_live"]["stop_model"]

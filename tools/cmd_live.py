@@ -65,11 +65,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       "docs/live.md \"IMU holes\"); longer holes reset the filter (default 1, 0: never bridge)")
     run_.add_argument("--output-delay", type=float, default=0.0, metavar="S",
                       help="handheld: publish the pose of S seconds ago, interpolated like the offline replay "
-                      "(default 0: the newest pose; 1.5 with --live-walk-model is nearly the replay's accuracy, "
-                      "S seconds late)")
-    run_.add_argument("--live-walk-model", action="store_true",
-                      help="handheld: run the replay's split-at-fix and stop model live too (lags without "
-                      "--output-delay)")
+                      "(default 0: the newest pose; 1.5 is nearly the replay's accuracy, S seconds late)")
+    walk = run_.add_mutually_exclusive_group()
+    walk.add_argument("--live-walk-model", action="store_true",
+                      help="handheld: run the replay's split-at-fix and stop model live (the default since "
+                      "session 14; the flag is kept for older scripts)")
+    walk.add_argument("--no-live-walk-model", action="store_true",
+                      help="handheld: without them, as the default of sessions 2-13 (docs/live.md)")
     run_.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="thread",
                       help="thread: solve the newest window on a worker thread, never block (default); process: "
                       "in a worker process; sync: inline, exactly as the offline replay")
@@ -95,7 +97,7 @@ def _session_config(args):
 
     base = SessionConfig()
     pdr_live = replace(base.pdr_live, output_delay_s=args.output_delay,
-                       live_switches=LIVE_PORTED if args.live_walk_model else base.pdr_live.live_switches)
+                       live_switches=() if args.no_live_walk_model else LIVE_PORTED)
     # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
     return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
                                                                max_imu_bridge_s=args.max_imu_bridge),

@@ -112,27 +112,32 @@ def same_event(done: DoneEvent, kind: int, item: Any, split_by: LiveStep | None)
     return same_step(done.item, item)
 
 
-def guessed_step(events: list[tuple[int, int, Any]], last_committed: LiveStep | None) -> LiveStep | None:
+def guessed_step(events: list[tuple[int, int, Any]], last_committed: LiveStep | None,
+                 standing_since_ns: int | None = None) -> LiveStep | None:
     """The head's stand-in for the step after the last one detected (split at fixes newer
     than every step): the last step again (among ``events``, else ``last_committed``), one
-    period (peak minus start) after it.  It moves the head to the newest fix's instant only:
-    such fixes are not committed before their real step is final (the tracker's ``_commit``)."""
+    period (peak minus start) after it; of length 0 when the stop model finds the phone
+    standing since ``standing_since_ns``, at or after that step (an open still stretch: the
+    walker stopped, and a fix from the stop must not walk the head on).  It moves the head to
+    the newest fix's instant only: such fixes are not committed before their real step is
+    final (the tracker's ``_commit``)."""
     last = next((item for _, kind, item in reversed(events) if kind == STEP), last_committed)
     if last is None:
         return None
     period = max(last.t_ns - last.start_t_ns, 1)
-    return LiveStep(last.t_ns + period, last.t_ns, last.length_m, last.heading_rad, False)
+    standing = standing_since_ns is not None and standing_since_ns >= last.t_ns
+    return LiveStep(last.t_ns + period, last.t_ns, 0.0 if standing else last.length_m, last.heading_rad, False)
 
 
 def split_steps(events: list[tuple[int, int, Any]], last_committed: LiveStep | None,
-                enabled: bool) -> list[LiveStep | None]:
+                enabled: bool, standing_since_ns: int | None = None) -> list[LiveStep | None]:
     """Per event: with ``split_steps_at_fixes`` (``enabled``), for a fix not ``unsplit``, the
-    next step after it among the events (``guessed_step`` after the last one); None for the
-    rest."""
+    next step after it among the events (``guessed_step`` after the last one, with
+    ``standing_since_ns``); None for the rest."""
     out: list[LiveStep | None] = [None] * len(events)
     if not enabled:
         return out
-    nxt = guessed_step(events, last_committed)
+    nxt = guessed_step(events, last_committed, standing_since_ns)
     for j in range(len(events) - 1, -1, -1):
         _, kind, item = events[j]
         if kind == STEP:

@@ -23,20 +23,26 @@ class PdrLiveConfig:
     max_pending_fixes: int = 256  # received fixes after the checkpoint (older ones are committed)
     max_committed_steps: int = 100_000  # kept for committed_steps() (bounded memory)
     max_z_values: int = 1000  # accepted fix heights kept for the median
-    extrapolate_max_steps: float = 0.25  # output: at most this fraction of a step past the head (0: hold)
+    # the undelayed output's walk past the head (tools.live.pdr_estimate): with split_steps_at_fixes
+    # live, in time from the head's instant at the last step's speed, at most this long (0: none)
+    extrapolate_horizon_s: float = 0.5
+    # without it, at most this fraction of a step past the head (0: none; the sessions 2-4 output)
+    extrapolate_max_steps: float = 0.25
     # output delay D (s): the pose published at IMU sample t describes t - D, interpolated between
     # the filter's knots as the offline output (tools.live.pdr_output); 0 (default): the latest
     # state extrapolated (the output of sessions 2-4); 1.5 s the recommended opt-in (module docstring)
     output_delay_s: float = 0.0
     detector_rate_hz: float | None = None  # step detector's sample rate (None: the buffer's median interval)
     # the ported switches of the filter configuration that run live (``LIVE_PORTED``; the others
-    # are set off, ``live_filter_config``); default none; ``LIVE_PORTED`` with the delayed output
-    # (with it they no longer lag)
-    live_switches: tuple[str, ...] = ()
+    # are set off, ``live_filter_config``); default all (since session 14: with the output's walk
+    # in time they no longer lag, docs/live.md); () is the walk model of sessions 2-13's default
+    live_switches: tuple[str, ...] = LIVE_PORTED
 
     def __post_init__(self) -> None:
         if not (self.buffer_s > 0 and self.final_lag_s > 0 and self.max_fix_delay_s > 0 and self.max_camera_silence_s > 0):
             raise ConfigError("PdrLiveConfig needs buffer_s, final_lag_s, max_fix_delay_s and max_camera_silence_s > 0")
+        if not 0 <= self.extrapolate_horizon_s <= 3:
+            raise ConfigError(f"PdrLiveConfig.extrapolate_horizon_s must lie in [0, 3] s, got {self.extrapolate_horizon_s}")
         if not 0 <= self.extrapolate_max_steps <= 3:
             raise ConfigError(f"PdrLiveConfig.extrapolate_max_steps must lie in [0, 3], got {self.extrapolate_max_steps}")
         if not 0 <= self.output_delay_s <= MAX_OUTPUT_DELAY_S:

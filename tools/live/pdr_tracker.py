@@ -21,8 +21,9 @@ half a window) is "late": it is applied at H, where offline would have applied i
 (counted).
 
 Output: one ``Estimate`` ("fused") per IMU sample from the first fix on, the head state plus the
-fraction of the next step walked since (``output_delay_s`` D = 0, the default), or the knots
-interpolated at t - D (D > 0): ``tools.live.pdr_estimate`` (the formulas).
+walk since the instant it describes (``output_delay_s`` D = 0, the default; in time at the
+step speed with the walk model live, the default since session 14, else a fraction of a step),
+or the knots interpolated at t - D (D > 0): ``tools.live.pdr_estimate`` (the formulas).
 
 Fixes are applied as ``fusion.pdr_filter.PdrFilter`` applies them (``apply_fix`` and its bookkeeping).
 
@@ -43,7 +44,7 @@ instants (``tools.live.gravity``); None until the AHRS has its tilt.
 ``run_pdr_fused``'s ``step_state`` for the same steps and fixes (tests/test_live_pdr.py).
 
 The ported switches of session 4's walk model (``live_switches``: ``split_steps_at_fixes``,
-``stop_model``) and session 5's delayed output (``output_delay_s`` > 0, ``tools.live.pdr_output``):
+``stop_model``; both on by default since session 14) and session 5's delayed output (``output_delay_s`` > 0, ``tools.live.pdr_output``):
 docs/live.md, "The PDR tracker's switches and delayed output".  The event records and their
 order: ``tools.live.pdr_events``; the replay, commit and stop-model step bookkeeping as pure
 functions: ``tools.live.pdr_replay``.
@@ -62,7 +63,7 @@ from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
 from fusion.config import FusionConfig
 from tools.live.gravity import GravityFeed
 from tools.live.pdr_live_config import MAX_OUTPUT_DELAY_S, PdrLiveConfig  # noqa: F401 (re-exported)
-from tools.live.pdr_estimate import head_estimate, is_knot, knot_arrays, knot_estimate
+from tools.live.pdr_estimate import head_estimate, head_event_instant, is_knot, knot_arrays, knot_estimate
 from tools.live.pdr_output import AttitudeHistory, KnotHistory, quat_to_matrix
 from tools.live.pdr_replay import (fix_horizon, head_step_and_z, n_committable, replay, still_now,
                                    stop_aware_split)
@@ -149,6 +150,12 @@ class PdrLiveTracker:
         self._unannounced: list[FixEntry] = []
         self._head_z = float("nan")
         self._still_now = False
+        # the undelayed output's walk in time (tools.live.pdr_estimate): the first still output's
+        # instant while the stop model finds the phone still, the newest committed step's or applied
+        # fix's instant, the PDR's latest step's speed (m/s)
+        self._still_since: int | None = None
+        self._ck_event_t: int | None = None
+        self._walk_speed = 0.0
         # delayed output (output_delay_s > 0, tools.live.pdr_output)
         self._delay_ns = int(round(self.live.output_delay_s * 1e9))
         self._knots = KnotHistory()
@@ -376,6 +383,7 @@ class PdrLiveTracker:
         self._knots.clear()
         self._att.clear()
         self._t0, self._knot_arrays = None, None
+        self._still_since, self._ck_event_t, self._walk_speed = None, None, 0.0
         self._awaiting_output.clear()
         while self._waiting:
             self._drop(*self._waiting.popleft())
@@ -417,7 +425,7 @@ class PdrLiveTracker:
             drop(first, frame_t)
             return False
         self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body)
-        self._t0 = int(self._ck.t_ns)
+        self._t0 = self._ck_event_t = int(self._ck.t_ns)
         if self._delay_ns:
             self._knots.append(self._t0, self._ck.x, self._ck.P)
         self._z_committed.append(float(first.p_m[2]))
@@ -449,6 +457,9 @@ class PdrLiveTracker:
             kept = [r for r in rows if not self._in_hole(r.t_ns)]
             self.counts["steps_in_holes"] += sum(r.final for r in rows) - sum(r.final for r in kept)
             rows = kept
+        if rows:  # the undelayed output's walking speed (the PDR's own latest step)
+            r = rows[-1]
+            self._walk_speed = r.length_m / max((r.t_ns - r.start_t_ns) * 1e-9, 1e-3)
         horizon = self._pdr.final_horizon_t_ns()
         if self._still is not None:
             horizon = self._stop_aware(rows, horizon)
@@ -499,7 +510,8 @@ class PdrLiveTracker:
     def _replay(self) -> None:
         """The head: ``pdr_replay.replay`` of the events after the checkpoint."""
         events = events_in_order(self._fixes, self._steps + self._provisional, self._holes)
-        split_by = split_steps(events, self._last_committed_step, self.filter_config.split_steps_at_fixes)
+        standing = None if self._still is None else self._still.open_start_ns
+        split_by = split_steps(events, self._last_committed_step, self.filter_config.split_steps_at_fixes, standing)
         self._head = replay(events, split_by, self._cache, self._ck, self._setup)
         self._head_step, self._head_z = head_step_and_z(self._cache, self._last_committed_step, self._z_committed)
         self._head_version += 1
@@ -520,7 +532,12 @@ class PdrLiveTracker:
                 self.counts[OUTCOME_COUNT[done.outcome]] += 1
                 if done.outcome == "accepted":
                     self._z_committed.append(float(done.item.fix.p_m[2]))
+                if done.outcome in ("accepted", "reanchor"):
+                    self._ck_event_t = int(done.item.t_ns)
+            elif done.kind == HOLE:
+                self._ck_event_t = int(done.item.t_ns + done.item.hole_ns)
             elif done.kind == STEP:
+                self._ck_event_t = int(done.item.t_ns)
                 self._committed.append((done.item.t_ns, done.state.x.copy()))
                 self._last_committed_step = done.item
         self._head_version += 1
@@ -543,7 +560,7 @@ class PdrLiveTracker:
         (``_head_estimate``); with ``output_delay_s`` D the knots interpolated at t - D
         (``tools.live.pdr_estimate.knot_estimate``; None while t - D is before the filter's start)."""
         if not self._delay_ns:
-            return self._head_estimate(t_ns, self._R_ahrs, self._q_ahrs)
+            return self._head_estimate(t_ns, self._R_ahrs, self._q_ahrs, hold=True)
         t_q = int(t_ns) - self._delay_ns
         if self._t0 is None or t_q < self._t0:
             return None
@@ -566,10 +583,27 @@ class PdrLiveTracker:
             self._knot_arrays = (key, *knot_arrays(self._knots.items(), self._cache, self.filter_config.fix_knots))
         return self._knot_arrays[1:]
 
-    def _head_estimate(self, t_ns: int, R_ahrs: np.ndarray | None, q_ahrs: np.ndarray | None) -> Estimate:
+    def _head_estimate(self, t_ns: int, R_ahrs: np.ndarray | None, q_ahrs: np.ndarray | None,
+                       hold: bool = False) -> Estimate:
+        """``pdr_estimate.head_estimate``: in time with ``split_steps_at_fixes`` live, else in
+        steps.  ``hold`` (the undelayed output): while the stop model finds the phone still, the
+        walk ends where the stop began (``stop_window_s`` before the first still output)."""
+        horizon = self.live.extrapolate_horizon_s if self.filter_config.split_steps_at_fixes else None
+        until = None
+        if horizon is not None and hold:
+            if not self._still_now:
+                self._still_since = None
+            elif self._still_since is None:
+                self._still_since = int(t_ns)
+            if self._still_since is not None:
+                until = self._still_since - int(self.filter_config.stop_window_s * 1e9)
+        t_head = None
+        if horizon is not None:
+            t_head = head_event_instant(self._cache, self._ck_event_t)
         return head_estimate(self._head, self._head_step, self._head_z, t_ns, R_ahrs, q_ahrs, self._setup,
                              max_steps=self.live.extrapolate_max_steps, still=self._still_now,
-                             pdr_config=self.pdr_config, z_sigma_m=self.filter_config.fix_sigma_floor_m)
+                             pdr_config=self.pdr_config, z_sigma_m=self.filter_config.fix_sigma_floor_m,
+                             horizon_s=horizon, t_head_ns=t_head, speed_m_s=self._walk_speed, until_ns=until)
 
     def committed_steps(self) -> tuple[np.ndarray, np.ndarray]:
         """(t_ns (K,), state after each committed step (K, 4), or (K, 5) with the heading-rate

@@ -22,11 +22,14 @@
    alignment);
 and prints: latency, memory (RSS at start/mid/end and its slope over the second half), accuracy
 (RMSE and p90 of the position error, live vs offline, and their ratio; the target is ratio <=
-1.10), drop/late counts, and the load average (1 min) at start/mid/end beside them.
+1.10 against the replay's own, for handheld the offline default: since session 14 the
+ratio against the same filter offline is printed as what the streaming alone costs, because
+the live default now runs the walk model, whose offline interpolation is far better than its
+newest state), drop/late counts, and the load average (1 min) at start/mid/end beside them.
 
-Handheld's live output is ``PdrLiveConfig.output_delay_s`` D late (0 by default, the output of
-sessions 3-4; ``--output-delay 1.5 --live-switch split_steps_at_fixes --live-switch stop_model``
-the opt-in delayed output with the walk model): each pose is scored at the
+Handheld's live output is ``PdrLiveConfig.output_delay_s`` D late (0 by default, the newest
+state with the walk model since session 14, ``--no-live-switches`` the output of sessions 2-13;
+``--output-delay 1.5`` the opt-in delayed output): each pose is scored at the
 instant it describes, and the printout names D, the pose latency D + processing (IMU sample ->
 pose, ``imu_to_pose``) and "frame_to_output" (frame arrival -> the delayed output at the fix's
 instant) beside the filter-state latency below.
@@ -208,6 +211,7 @@ def soak(duration_s: float = 120.0, *, scenario: str = "paper-walk", seed: int =
         config = replace(config, pdr_live=pdr_live)
     figures["pdr_live"] = {"live_switches": list(config.pdr_live.live_switches),
                            "extrapolate_max_steps": config.pdr_live.extrapolate_max_steps,
+                           "extrapolate_horizon_s": config.pdr_live.extrapolate_horizon_s,
                            "output_delay_s": config.pdr_live.output_delay_s if motion == "handheld" else 0.0}
     out = OutputOptions(mcap=work / "live.mcap", status=False)
     with MemorySampler() as mem:
@@ -273,8 +277,10 @@ def format_figures(f: dict) -> str:
     pl = f.get("pdr_live", {})
     lines = [f"soak: {f['scenario']} {f['duration_s']:g} s (walk {f.get('walk_s', 0):.1f} s), motion {f['motion']}, "
              f"VLP hop {f['vlp_hop']} ({f['vlp_mode']}), room: {f.get('room')}",
-             f"  live PDR tracker: ported switches on {pl.get('live_switches') or 'none'}, extrapolate_max_steps "
-             f"{pl.get('extrapolate_max_steps')}; filter switches off live: {f.get('filter_off_live') or 'none'}",
+             f"  live PDR tracker: ported switches on {pl.get('live_switches') or 'none'}, "
+             + (f"extrapolate_horizon_s {pl.get('extrapolate_horizon_s')}" if "split_steps_at_fixes"
+                in (pl.get("live_switches") or ()) else f"extrapolate_max_steps {pl.get('extrapolate_max_steps')}")
+             + f"; filter switches off live: {f.get('filter_off_live') or 'none'}",
              (f"  output delay D = {pl['output_delay_s']:g} s: each published pose describes the instant D before its "
               "publication (interpolated between the filter's knots as offline)" if pl.get("output_delay_s")
               else "  output delay D = 0 s: each published pose is the latest state (extrapolated)"),
@@ -306,12 +312,14 @@ def format_figures(f: dict) -> str:
                      f"p90 {off['p90_m']:.3f} m ({off['fixes']} fixes of {off['vlp_solves']} solves)")
     if "accuracy_ratio_rmse" in f:
         lines.append(f"  live / offline: RMSE x{f['accuracy_ratio_rmse']:.3f}, p90 x{f['accuracy_ratio_p90']:.3f} "
-                     "(target <= 1.10)")
+                     + ("(the streaming alone: the same filter offline)" if f.get("offline_default")
+                        else "(target <= 1.10)"))
     dflt = f.get("offline_default", {})
     if dflt.get("n") and live.get("n"):
         lines.append(f"  offline replay with the offline default filter (incl. {', '.join(f['filter_off_live'])}, "
                      f"off live): RMSE {dflt['rmse_m']:.3f} m, p90 {dflt['p90_m']:.3f} m; live / that: RMSE "
-                     f"x{live['rmse_m'] / dflt['rmse_m']:.3f}, p90 x{live['p90_m'] / dflt['p90_m']:.3f}")
+                     f"x{live['rmse_m'] / dflt['rmse_m']:.3f}, p90 x{live['p90_m'] / dflt['p90_m']:.3f} "
+                     "(target <= 1.10: `refrec replay`'s accuracy)")
     fx = f.get("fixes_live_vs_offline")
     if fx:
         gaps = f.get("counts", {}).get("tracker", {}).get("frame_gaps", 0)
@@ -363,20 +371,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--live-switch", action="append", default=[], metavar="NAME",
                         help="a ported filter switch to run live (tools.live.pdr_tracker.LIVE_PORTED; repeatable)")
     parser.add_argument("--no-live-switches", action="store_true",
-                        help="run none of the ported filter switches live (the live filter of sessions 3-4)")
+                        help="run none of the ported filter switches live (the live default of sessions 2-13)")
     parser.add_argument("--extrapolate-max-steps", type=float, help="PdrLiveConfig.extrapolate_max_steps")
+    parser.add_argument("--extrapolate-horizon", type=float, metavar="S", help="PdrLiveConfig.extrapolate_horizon_s")
     parser.add_argument("--output-delay", type=float, metavar="S",
                         help="PdrLiveConfig.output_delay_s (0: the latest state, the output of sessions 2-4)")
     args = parser.parse_args(argv)
     from tools.live.pdr_tracker import PdrLiveConfig
 
     pdr_live = None
-    if args.live_switch or args.no_live_switches or args.extrapolate_max_steps is not None or args.output_delay is not None:
+    if (args.live_switch or args.no_live_switches or args.extrapolate_max_steps is not None
+            or args.extrapolate_horizon is not None or args.output_delay is not None):
         pdr_live = PdrLiveConfig()
         if args.live_switch or args.no_live_switches:
             pdr_live = replace(pdr_live, live_switches=tuple(args.live_switch))
         if args.extrapolate_max_steps is not None:
             pdr_live = replace(pdr_live, extrapolate_max_steps=args.extrapolate_max_steps)
+        if args.extrapolate_horizon is not None:
+            pdr_live = replace(pdr_live, extrapolate_horizon_s=args.extrapolate_horizon)
         if args.output_delay is not None:
             pdr_live = replace(pdr_live, output_delay_s=args.output_delay)
     soak(args.duration, scenario=args.scenario, vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
