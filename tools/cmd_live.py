@@ -10,6 +10,10 @@ Real streams::
     refrec live --camera http://127.0.0.1:8080/stream.mjpg --imu udp://127.0.0.1:9000 \\
                 --room room.yaml --camera-model cam0/sensor.yaml [--imu-model imu0/sensor.yaml]
 
+A phone's IMU by Sensor Logger's HTTP Push (``tools/live/sensor_logger_push.py``, docs/live.md)::
+
+    refrec live --imu http://0.0.0.0:8000/data --phone-platform android [--fixes udp://0.0.0.0:9001]
+
 A simulated walk played in real time through the same network path (UDP JSON lines +
 MJPEG over HTTP on 127.0.0.1)::
 
@@ -31,7 +35,15 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_argument_group("live streams")
     src.add_argument("--camera", metavar="SRC", help="device index, http(s)/rtsp URL, or a video file (played at its pace)")
-    src.add_argument("--imu", metavar="URL", help="udp://HOST:PORT or ws://HOST:PORT to listen on")
+    src.add_argument("--imu", metavar="URL", help="udp://HOST:PORT or ws://HOST:PORT to listen on, or "
+                     "http://HOST:PORT/PATH for Sensor Logger's HTTP Push (docs/live.md)")
+    src.add_argument("--phone-platform", choices=("android", "ios"),
+                     help="with an http:// --imu (required): the pushing phone's platform")
+    src.add_argument("--standardised-frames", type=_yes_no, default=None, metavar="yes|no",
+                     help="with an http:// --imu on iOS (required): is Sensor Logger's 'Standardise Units & "
+                     "Frames' on? (as `refrec import sensor-logger`)")
+    src.add_argument("--fixes", metavar="udp://HOST:PORT", help="with an http:// --imu: an external receiver's "
+                     "fix lines (tools/live/imu_stream.py) on a UDP endpoint of their own")
     src.add_argument("--room", metavar="ROOM.yaml", help="the lights (RECORDING.md room.yaml); with --sim/--recording "
                      "it overrides the recording's (e.g. the calibrated room of `refrec calibrate`)")
     src.add_argument("--camera-model", metavar="sensor.yaml", help="camera intrinsics/extrinsic (mav0/cam0/sensor.yaml)")
@@ -86,6 +98,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run_.add_argument("--tum", metavar="FILE.tum", help="write the fused trajectory as TUM")
 
 
+def _yes_no(text: str) -> bool:
+    from tools.cmd_import_phone import _yes_no as yes_no
+
+    return yes_no(text)
+
+
+def _push_options(args) -> dict:
+    """``open_imu_receiver``'s keywords of ``--imu http://...`` (Sensor Logger push); one-line errors."""
+    from datasets.errors import ConfigError
+
+    push = bool(args.imu) and args.imu.lower().startswith("http://")
+    flags = [f for f, v in (("--phone-platform", args.phone_platform), ("--standardised-frames",
+             args.standardised_frames), ("--fixes", args.fixes)) if v is not None]
+    if not push:
+        if flags:
+            raise ConfigError(f"{', '.join(flags)}: only with --imu http://HOST:PORT/PATH (Sensor Logger HTTP Push)")
+        return {}
+    if args.phone_platform is None:
+        raise ConfigError("--imu http://... is Sensor Logger's HTTP Push, whose messages do not say the platform: "
+                          "pass --phone-platform android|ios")
+    if args.phone_platform == "ios" and args.standardised_frames is None:
+        raise ConfigError("--phone-platform ios: pass --standardised-frames yes|no (is Sensor Logger's 'Standardise "
+                          "Units & Frames' on? it flips the sign of acceleration)")
+    return {"phone_platform": args.phone_platform, "standardised_frames": args.standardised_frames,
+            "fixes_url": args.fixes}
+
+
 def _session_config(args):
     from dataclasses import replace
 
@@ -118,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
     out = OutputOptions(mcap=Path(args.out) if args.out else None, rrd=Path(args.rrd) if args.rrd else None,
                         serve=args.serve, listen=args.listen, grpc_port=args.grpc_port)
     config = _session_config(args)
+    imu_options = _push_options(args)
     if args.sim or args.recording:
         if args.sim and args.recording:
             raise ConfigError("give --sim SCENARIO or --recording DIR, not both")
@@ -169,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
         if not camera_less:
             _warn_uncalibrated(room)
         report = live_session(args.camera, args.imu, room, camera, imu_model=imu_model,
-                              duration_s=args.duration or 600.0, config=config, out=out)
+                              duration_s=args.duration or 600.0, config=config, out=out, imu_options=imu_options)
     print(summary(report))
     if args.out:  # the replay's Foxglove layout for the live MCAP (its topics; no truth live)
         from tools.logs.foxglove_layout import layout_path_for, write_foxglove_layout
@@ -179,6 +219,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"Foxglove layout (Layouts > Import from file): {layout}")
     if args.report:
         Path(args.report).write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n", encoding="utf-8")
+    if args.tum and "fused" not in report.trajectories:
+        print(f"no fused pose to write to {args.tum}: the tracker starts at its first fix, and none came")
     if args.tum and "fused" in report.trajectories:
         from datasets.recording import write_tum
         from datasets.records import Trajectory

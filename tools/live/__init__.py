@@ -2,6 +2,7 @@
 
 - ``imu_stream``: UDP / WebSocket (RFC 6455, standard library) JSON-lines IMU receivers; the
   message format; rejection of malformed and oversized packets, counted by reason.
+  ``sensor_logger_push``: a phone's IMU by Sensor Logger's HTTP Push (``--imu http://...``).
 - ``camera_stream``: ``cv2.VideoCapture`` sources (device, MJPEG-over-HTTP / RTSP URL, video
   file at its pace), frame timestamps (in-band strip, source clock, arrival), ``MjpegServer``.
 - ``tracker``: ``LiveTracker`` protocol and ``PipelineTracker`` (VlpEstimator + Eskf, the

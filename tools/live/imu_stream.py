@@ -546,11 +546,22 @@ def parse_endpoint(url: str, scheme: str) -> tuple[str, int]:
 
 
 def open_imu_receiver(url: str, sink: Callable[[ImuSample], None], *, config: ImuStreamConfig | None = None,
-                      deadline_s: float = 3600.0):
-    """``udp://HOST:PORT`` or ``ws://HOST:PORT`` -> a started receiver (port 0 = any free port)."""
+                      deadline_s: float = 3600.0, phone_platform: str | None = None,
+                      standardised_frames: bool | None = None, fixes_url: str | None = None):
+    """``udp://HOST:PORT`` or ``ws://HOST:PORT`` -> a started receiver (port 0 = any free port);
+    ``http://HOST:PORT[/PATH]``: Sensor Logger's HTTP Push (``tools.live.sensor_logger_push``),
+    which alone takes ``phone_platform``, ``standardised_frames`` and ``fixes_url``."""
     scheme = urlparse(url).scheme
+    if scheme == "http":
+        from tools.live.sensor_logger_push import open_push_receiver
+
+        return open_push_receiver(url, sink, platform=phone_platform, standardised=standardised_frames,
+                                  config=config, deadline_s=deadline_s, fixes_url=fixes_url)
+    if phone_platform is not None or standardised_frames is not None or fixes_url is not None:
+        raise ConfigError("--phone-platform, --standardised-frames and --fixes are for an http:// IMU URL "
+                          f"(Sensor Logger HTTP Push), not {url!r}")
     if scheme not in ("udp", "ws"):
-        raise ConfigError(f"--imu must be udp://HOST:PORT or ws://HOST:PORT, got {url!r}")
+        raise ConfigError(f"--imu must be udp://HOST:PORT, ws://HOST:PORT or http://HOST:PORT[/PATH], got {url!r}")
     host, port = parse_endpoint(url, scheme)
     cls = UdpImuReceiver if scheme == "udp" else WebSocketImuServer
     return cls(sink, host, port, config=config, deadline_s=deadline_s).start()

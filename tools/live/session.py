@@ -148,10 +148,12 @@ def _check_listen(listen: str) -> None:
 
 def live_session(camera_source: str | None, imu_url: str, room: Room | None, camera: CameraModel | None, *,
                  imu_model: ImuModel = DEFAULT_IMU_MODEL, duration_s: float = 600.0,
-                 config: SessionConfig | None = None, out: OutputOptions | None = None) -> LiveReport:
+                 config: SessionConfig | None = None, out: OutputOptions | None = None,
+                 imu_options: dict | None = None) -> LiveReport:
     """Track from a camera source and an IMU endpoint for ``duration_s`` (then stop by itself).
     ``camera_source`` and ``camera`` None: no camera, the IMU endpoint's fix lines (an external
-    receiver) are the fixes."""
+    receiver) are the fixes.  ``imu_options``: ``open_imu_receiver``'s keywords of an http://
+    (Sensor Logger push) endpoint."""
     config = config or SessionConfig()
     out = out or OutputOptions()
     _check_listen(out.listen)
@@ -163,9 +165,9 @@ def live_session(camera_source: str | None, imu_url: str, room: Room | None, cam
     runner = LiveRunner(tracker, observers=observers, config=config.runner,
                         camera_rate_hz=None if camera is None else camera.rate_hz, status=status)
     margin = duration_s + 10.0
-    receiver = open_imu_receiver(imu_url, runner.imu_sink, config=config.imu_stream, deadline_s=margin)
-    host, port = receiver.address[:2]
-    print(f"IMU{' and fixes' if camera is None else ''}: listening on {imu_url.split(':', 1)[0]}://{host}:{port}")
+    receiver = open_imu_receiver(imu_url, runner.imu_sink, config=config.imu_stream, deadline_s=margin,
+                                 **(imu_options or {}))
+    print(f"IMU{' and fixes' if camera is None and not imu_options else ''}: listening on {receiver.url}")
     cam = None
     if camera_source is not None:
         cam = CameraStream(camera_source, runner.frame_sink, config=config.camera, deadline_s=margin).start()
