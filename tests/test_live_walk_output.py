@@ -152,3 +152,26 @@ def test_the_default_output_beats_the_old_one_walking_and_at_stops():
     end = t > gt.t_ns[-1] - 1_200_000_000
     assert np.linalg.norm(p[end] - gt.p_m[-1, :2], axis=1).max() < 0.15
     assert tracker.counts["fixes_accepted"] > 150
+
+
+def test_the_delayed_outputs_fallback_walks_in_steps():
+    """With ``output_delay_s`` D > 0, an instant t - D after every knot falls back to the head
+    rule at t - D in STEPS, as before session 14: the phone's stillness now says nothing about
+    t - D (the time rule there: RMSE 0.155 against 0.116 m on the demo walk's emulation)."""
+    imu, gt, fixes = _walk(2, "smooth", 0.0)
+    cfg = ReplayConfig.preset("handheld")
+    tracker = PdrLiveTracker(None, None, vlp=False, pdr_config=cfg.pdr, pdr_filter_config=cfg.pdr_filter,
+                             live=PdrLiveConfig(output_delay_s=1.5))
+    t_stop = T0 + 12 * S  # walking
+    for _, t, _ in fed_samples(tracker, imu, [f for f in fixes if f.arrival_t_ns < t_stop]):
+        tracker.drain_events()
+        if t >= t_stop:
+            break
+    R, q = tracker._R_ahrs, tracker._q_ahrs
+    fallback = tracker._head_estimate(t, R, q)
+    steps = head_estimate(tracker._head, tracker._head_step, tracker._head_z, t, R, q, tracker._setup,
+                          max_steps=tracker.live.extrapolate_max_steps, still=tracker._still_now,
+                          pdr_config=tracker.pdr_config, z_sigma_m=tracker.filter_config.fix_sigma_floor_m)
+    np.testing.assert_array_equal(fallback.p_m, steps.p_m)
+    undelayed = tracker._head_estimate(t, R, q, undelayed=True)
+    assert np.linalg.norm(undelayed.p_m[:2] - steps.p_m[:2]) > 0.05  # the time rule walks further on

@@ -560,7 +560,7 @@ class PdrLiveTracker:
         (``_head_estimate``); with ``output_delay_s`` D the knots interpolated at t - D
         (``tools.live.pdr_estimate.knot_estimate``; None while t - D is before the filter's start)."""
         if not self._delay_ns:
-            return self._head_estimate(t_ns, self._R_ahrs, self._q_ahrs, hold=True)
+            return self._head_estimate(t_ns, self._R_ahrs, self._q_ahrs, undelayed=True)
         t_q = int(t_ns) - self._delay_ns
         if self._t0 is None or t_q < self._t0:
             return None
@@ -584,21 +584,22 @@ class PdrLiveTracker:
         return self._knot_arrays[1:]
 
     def _head_estimate(self, t_ns: int, R_ahrs: np.ndarray | None, q_ahrs: np.ndarray | None,
-                       hold: bool = False) -> Estimate:
-        """``pdr_estimate.head_estimate``: in time with ``split_steps_at_fixes`` live, else in
-        steps.  ``hold`` (the undelayed output): while the stop model finds the phone still, the
-        walk ends where the stop began (``stop_window_s`` before the first still output)."""
-        horizon = self.live.extrapolate_horizon_s if self.filter_config.split_steps_at_fixes else None
-        until = None
-        if horizon is not None and hold:
+                       undelayed: bool = False) -> Estimate:
+        """``pdr_estimate.head_estimate``.  The undelayed output (``undelayed``) with
+        ``split_steps_at_fixes`` live walks on in time, and while the stop model finds the phone
+        still its walk ends where the stop began (``stop_window_s`` before the first still
+        output); otherwise, and for the delayed output's fallback after every knot (whose t_q is
+        D in the past, where the phone's stillness now says nothing; the time rule there was
+        measured worse: RMSE 0.155 against 0.116 m on the demo walk), in steps."""
+        horizon = self.live.extrapolate_horizon_s if undelayed and self.filter_config.split_steps_at_fixes else None
+        until = t_head = None
+        if horizon is not None:
             if not self._still_now:
                 self._still_since = None
             elif self._still_since is None:
                 self._still_since = int(t_ns)
             if self._still_since is not None:
                 until = self._still_since - int(self.filter_config.stop_window_s * 1e9)
-        t_head = None
-        if horizon is not None:
             t_head = head_event_instant(self._cache, self._ck_event_t)
         return head_estimate(self._head, self._head_step, self._head_z, t_ns, R_ahrs, q_ahrs, self._setup,
                              max_steps=self.live.extrapolate_max_steps, still=self._still_now,
