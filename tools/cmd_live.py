@@ -84,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       "session 14; the flag is kept for older scripts)")
     walk.add_argument("--no-live-walk-model", action="store_true",
                       help="handheld: without them, as the default of sessions 2-13 (docs/live.md)")
+    run_.add_argument("--start-pose", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW_DEG"),
+                      help="handheld: start the filter at this room-frame pose (yaw as CONVENTIONS.md) without "
+                      "waiting for a fix: PDR from there on an IMU-only stream; fixes that come later update it")
     run_.add_argument("--vlp-mode", choices=("process", "thread", "sync"), default="thread",
                       help="thread: solve the newest window on a worker thread, never block (default); process: "
                       "in a worker process; sync: inline, exactly as the offline replay")
@@ -135,8 +138,13 @@ def _session_config(args):
     from tools.live.pdr_tracker import LIVE_PORTED
 
     base = SessionConfig()
+    if args.start_pose is not None and args.motion != "handheld":
+        from datasets.errors import ConfigError
+
+        raise ConfigError(f"--start-pose is for --motion handheld (the PDR tracker), not {args.motion}")
     pdr_live = replace(base.pdr_live, output_delay_s=args.output_delay,
-                       live_switches=() if args.no_live_walk_model else LIVE_PORTED)
+                       live_switches=() if args.no_live_walk_model else LIVE_PORTED,
+                       start_pose=None if args.start_pose is None else tuple(args.start_pose))
     # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
     return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
                                                                max_imu_bridge_s=args.max_imu_bridge),
@@ -220,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         Path(args.report).write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n", encoding="utf-8")
     if args.tum and "fused" not in report.trajectories:
-        print(f"no fused pose to write to {args.tum}: the tracker starts at its first fix, and none came")
+        print(f"no fused pose to write to {args.tum}: the tracker starts at its first fix, and none came "
+              "(--start-pose X Y Z YAW_DEG starts it without one)")
     if args.tum and "fused" in report.trajectories:
         from datasets.recording import write_tum
         from datasets.records import Trajectory

@@ -2,6 +2,7 @@
 construction; the design and its measurements are in the tracker's docstring and docs/live.md."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from datasets.errors import ConfigError
@@ -37,6 +38,11 @@ class PdrLiveConfig:
     # are set off, ``live_filter_config``); default all (since session 14: with the output's walk
     # in time they no longer lag, docs/live.md); () is the walk model of sessions 2-13's default
     live_switches: tuple[str, ...] = LIVE_PORTED
+    # (x, y, z, yaw_deg): start the filter there, at the first IMU sample with the AHRS's tilt
+    # when no fix is waiting (an IMU-only run: PDR from a known pose; fixes that come later
+    # update it), and after an IMU hole too long to bridge with no fix waiting, at the newest
+    # pose before it (``PdrLiveTracker._start_at_pose``); None: the filter starts at a fix
+    start_pose: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (self.buffer_s > 0 and self.final_lag_s > 0 and self.max_fix_delay_s > 0 and self.max_camera_silence_s > 0):
@@ -53,6 +59,10 @@ class PdrLiveConfig:
                               "(the attitude at t - D comes from the IMU buffer)")
         if min(self.update_every, self.max_pending_fixes, self.max_committed_steps, self.max_z_values) < 1:
             raise ConfigError("PdrLiveConfig counts must be >= 1")
+        if self.start_pose is not None and (len(self.start_pose) != 4 or not all(
+                isinstance(v, (int, float)) and math.isfinite(v) for v in self.start_pose)):
+            raise ConfigError(f"PdrLiveConfig.start_pose must be four finite numbers (x, y, z, yaw_deg), "
+                              f"got {self.start_pose!r}")
         unknown = [name for name in self.live_switches if name not in LIVE_PORTED]
         if unknown:
             raise ConfigError(f"PdrLiveConfig.live_switches: {', '.join(unknown)} not ported live "

@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from datasets.errors import ConfigError
+from datasets.frames import euler_ypr_from_matrix
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
 from fusion.config import FusionConfig
 from tools.live.gravity import GravityFeed
@@ -156,6 +157,9 @@ class PdrLiveTracker:
         self._still_since: int | None = None
         self._ck_event_t: int | None = None
         self._walk_speed = 0.0
+        self._restart_pose: Estimate | None = None  # ``start_pose``: the newest pose before an unbridged hole
+        self._start_fix: PoseMeasurement | None = None  # ``start_pose``: the last stand-in fix
+        self._hole_ns = 0  # the last unbridged IMU hole (``start_pose``: a restart's uncertainty)
         # delayed output (output_delay_s > 0, tools.live.pdr_output)
         self._delay_ns = int(round(self.live.output_delay_s * 1e9))
         self._knots = KnotHistory()
@@ -174,7 +178,7 @@ class PdrLiveTracker:
                        "fixes_tilt_rejected": 0, "fixes_unsplit": 0,
                        "steps_final": 0, "imu_gaps": 0, "imu_bridged": 0, "imu_fill_samples": 0,
                        "steps_in_holes": 0, "frame_gaps": 0, "filter_inits": 0,
-                       "output_interpolated": 0, "output_extrapolated": 0}
+                       "output_interpolated": 0, "output_extrapolated": 0, "start_pose_fixes": 0}
 
     def _new_still(self):
         if not self.filter_config.stop_model:
@@ -292,6 +296,7 @@ class PdrLiveTracker:
         elif hole is not None and hole > self.config.max_imu_gap_s * 1e9:
             self.counts["imu_gaps"] += 1
             self._events.append(TrackerEvent("imu_gap", t_ns, hole))
+            self._hole_ns = int(hole)
             self._reset(t_ns)
         elif hole is not None and hole <= 0:
             return None  # out of order or repeated: the buffer needs increasing time
@@ -302,6 +307,8 @@ class PdrLiveTracker:
         self._pdr.push(t_ns, gyro_rad_s, accel_m_s2)
         self._since_update += 1
         if self._ck is None:
+            if self.live.start_pose is not None and not self._waiting and self._pdr.ready:
+                self._start_at_pose(t_ns)
             if not self._try_start():
                 return None
         elif self._since_update >= self.live.update_every:
@@ -368,6 +375,8 @@ class PdrLiveTracker:
 
     def _reset(self, t_ns: int) -> None:
         """Drop the filter and the IMU buffer (an IMU hole): start again at a fix (``_try_start``)."""
+        if self.live.start_pose is not None and self._head is not None and self._R_ahrs is not None:
+            self._restart_pose = self._head_estimate(self._prev_t, self._R_ahrs, self._q_ahrs, undelayed=True)
         self._held = hold_after_fixes((None, 0), [e.fix for e in self._fixes] + [f for f, _ in self._waiting],
                                       self.filter_config, self._prev_t)  # (fix, n held) since the hole's start
         self._pdr = self._new_pdr()
@@ -399,6 +408,32 @@ class PdrLiveTracker:
         if R is None or self._setup is None:
             return None
         return rot_z(self._setup.yaw0_rad) @ R
+
+    def _start_at_pose(self, t_ns: int) -> None:
+        """``PdrLiveConfig.start_pose``: a stand-in fix at ``t_ns`` for ``_try_start``, with the
+        AHRS's tilt and the given position and yaw (0.05 m, 0.05 rad), or after an unbridged IMU
+        hole the newest pose before it (undelayed), its uncertainty grown by a walk of 1.5 m/s and a turn of
+        0.5 rad/s over the hole (the filter restarts there: no fix says otherwise)."""
+        from datasets.frames import matrix_from_euler_ypr
+
+        R_ahrs = self._pdr.attitude_at(t_ns)
+        if R_ahrs is None:
+            return
+        _, pitch, roll = euler_ypr_from_matrix(R_ahrs)
+        sigma_p, sigma_a = 0.05, 0.05
+        last = self._restart_pose
+        if self.counts["filter_inits"] == 0 or last is None or last.R_world_from_body is None:
+            x, y, z, yaw_deg = self.live.start_pose
+            p, yaw = np.array([x, y, z], float), np.radians(yaw_deg)
+        else:
+            p, yaw = last.p_m.copy(), float(euler_ypr_from_matrix(last.R_world_from_body)[0])
+            sigma_p += 1.5 * self._hole_ns * 1e-9
+            sigma_a += 0.5 * self._hole_ns * 1e-9
+            self._restart_t = None  # no fix to agree with: the stand-in starts it (``_try_start``)
+        cov = np.diag([sigma_p**2] * 3 + [sigma_a**2] * 3)
+        self._start_fix = PoseMeasurement(int(t_ns), int(t_ns), p, matrix_from_euler_ypr(yaw, pitch, roll), cov)
+        self._waiting.append((self._start_fix, None))
+        self.counts["start_pose_fixes"] += 1
 
     def _try_start(self) -> bool:
         """Start at the newest fix received once the AHRS has its tilt (after an IMU hole: one agreeing with
