@@ -541,6 +541,10 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
     a fix at or before a step's instant is applied before that step); ``with_smoothed``: the
     result also carries the smoothed output of the same run (``PdrFilter.result``).
 
+    ``config`` defaults to ``PdrFilterConfig()``, the bare filter; `refrec replay`'s handheld
+    filter (stop model, split at fixes, fix states, fix bias, ...) is
+    ``tools.pipeline.ReplayConfig.preset("handheld").pdr_filter`` (docs/python-api.md uses it).
+
     ``pdr_run``: ``pdr.tracker.run_pdr`` started at the earliest fix as ``start_pdr`` starts it
     (its position; its yaw, or 0 without attitude), when the caller has it (the replay's `pdr`
     estimator is that run).  Its AHRS attitude then serves the tilt check (``first_consistent_fix``:

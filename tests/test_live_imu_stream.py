@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from datasets.errors import ConfigError
 from tools.live.imu_stream import (
     REJECT_REASONS,
     ImuGate,
@@ -20,6 +21,7 @@ from tools.live.imu_stream import (
     WebSocketImuServer,
     encode_frame,
     format_line,
+    open_imu_receiver,
     parse_line,
     websocket_accept,
 )
@@ -164,3 +166,20 @@ def test_websocket_server_text_lines_fragments_and_protocol_violations():
     assert st["rejected"]["oversized"] == 1
     assert st["rejected"]["protocol"] == 3  # binary frame, unmasked frame, failed handshake
     assert st["accepted"] == 4
+
+
+@pytest.mark.parametrize("scheme,kind", [("udp", socket.SOCK_DGRAM), ("ws", socket.SOCK_STREAM)])
+def test_a_port_in_use_is_one_error_line_naming_the_endpoint(scheme, kind, capsys):
+    from tools.cli import main
+
+    with socket.socket(socket.AF_INET, kind) as busy:
+        busy.bind(("127.0.0.1", 0))
+        if kind == socket.SOCK_STREAM:
+            busy.listen(1)
+        port = busy.getsockname()[1]
+        with pytest.raises(ConfigError, match=rf"cannot listen on {scheme}://127.0.0.1:{port}: "):
+            open_imu_receiver(f"{scheme}://127.0.0.1:{port}", lambda s: None)
+        code = main(["live", "--imu", f"{scheme}://127.0.0.1:{port}", "--duration", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and f"cannot listen on {scheme}://127.0.0.1:{port}" in err[0]
+    assert "Traceback" not in err[0]

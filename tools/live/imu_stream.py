@@ -278,6 +278,16 @@ class _Receiver:
         self.stop()
 
 
+def _bind(sock: socket.socket, scheme: str, host: str, port: int) -> None:
+    """``sock.bind((host, port))``; a port in use or an address this machine does not have is
+    one ``ConfigError`` naming the endpoint (the socket closed), not a traceback."""
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        raise ConfigError(f"cannot listen on {scheme}://{host}:{port}: {err.strerror or err}") from None
+
+
 class UdpImuReceiver(_Receiver):
     """``udp://HOST:PORT``: one datagram = one or more JSON lines.  ``port=0`` picks a free port."""
 
@@ -286,7 +296,7 @@ class UdpImuReceiver(_Receiver):
         super().__init__(ImuGate(sink, config), deadline_s)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self._sock.bind((host, port))
+        _bind(self._sock, "udp", host, port)
         self._sock.settimeout(self.gate.config.poll_s)
         self.address = self._sock.getsockname()
 
@@ -365,7 +375,7 @@ class WebSocketImuServer(_Receiver):
         super().__init__(ImuGate(sink, config), deadline_s)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((host, port))
+        _bind(self._sock, "ws", host, port)
         self._sock.listen(self.gate.config.max_clients)
         self._sock.settimeout(self.gate.config.poll_s)
         self.address = self._sock.getsockname()
