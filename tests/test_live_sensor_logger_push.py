@@ -447,17 +447,16 @@ def test_refrec_live_tracks_a_pushing_phone_as_the_replay_tracks_its_export(tmp_
     assert 0.1 < replay_rmse < 0.4 and live_rmse < 1.15 * replay_rmse, (live_rmse, replay_rmse)
 
 
-def test_with_no_fix_the_handheld_tracker_publishes_nothing(tmp_path, capfd):
-    """IMU only (push, no fixes): the samples reach the tracker, but the handheld filter starts at
-    its first fix, so no pose is published and --tum writes nothing (and says so)."""
+def live_imu_only(tmp_path, extra: list[str] = ()) -> tuple[int, dict, Path]:
+    """`refrec live --imu http://127.0.0.1:P/data --phone-platform android [EXTRA]` for 2.5 s with
+    1.5 s of a simulated phone's pushes and no fix: (exit code, its --report JSON, its --tum path)."""
     from tools.cli import main
 
-    streams = simulated_phone("android", 3, duration_s=1.5)
-    messages = push_messages(streams, 3)
+    messages = push_messages(simulated_phone("android", 3, duration_s=1.5), 3)
     port = _free_port(socket.SOCK_STREAM)
     tum, report = tmp_path / "live.tum", tmp_path / "live.json"
     argv = ["live", "--imu", f"http://127.0.0.1:{port}/data", "--phone-platform", "android", "--duration", "2.5",
-            "--tum", str(tum), "--report", str(report)]
+            *extra, "--tum", str(tum), "--report", str(report)]
     result = {}
     cli = threading.Thread(target=lambda: result.update(code=main(argv)))
     cli.start()
@@ -468,9 +467,15 @@ def test_with_no_fix_the_handheld_tracker_publishes_nothing(tmp_path, capfd):
     finally:
         poster.close()
     cli.join(20.0)
+    return result["code"], json.loads(report.read_text()), tum
+
+
+def test_with_no_fix_the_handheld_tracker_publishes_nothing(tmp_path, capfd):
+    """IMU only (push, no fixes): the samples reach the tracker, but the handheld filter starts at
+    its first fix, so no pose is published and --tum writes nothing (and says so)."""
+    code, rep, tum = live_imu_only(tmp_path)
     out = capfd.readouterr().out
-    rep = json.loads(report.read_text())
-    assert result["code"] == 0 and rep["extra"]["imu_stream"]["accepted"] == rep["imu"]["processed"] > 250
+    assert code == 0 and rep["extra"]["imu_stream"]["accepted"] == rep["imu"]["processed"] > 250
     assert rep["extra"]["estimates"] == 0 and rep["tracker"]["filter_inits"] == 0
     assert "poses out: 0" in out and "no fused pose to write" in out and not tum.exists()
 

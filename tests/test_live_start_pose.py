@@ -115,34 +115,13 @@ def test_refrec_live_tracks_a_pushing_phone_alone_from_the_start_pose(tmp_path, 
     """`refrec live --imu http://... --phone-platform android --start-pose 1 2 1.1 30`, IMU only:
     poses from the AHRS's first tilt on, the first at the start pose, the TUM file written (without
     --start-pose the same run publishes nothing: tests/test_live_sensor_logger_push.py)."""
-    import json
-    import socket
-    import threading
-    import time
-
-    from test_live_sensor_logger_push import Poster, _free_port, push_messages, simulated_phone
+    from test_live_sensor_logger_push import live_imu_only
 
     from datasets.tum import read_tum
-    from tools.cli import main
 
-    messages = push_messages(simulated_phone("android", 3, duration_s=1.5), 3)
-    port = _free_port(socket.SOCK_STREAM)
-    tum, report = tmp_path / "live.tum", tmp_path / "live.json"
-    argv = ["live", "--imu", f"http://127.0.0.1:{port}/data", "--phone-platform", "android", "--duration", "2.5",
-            "--start-pose", "1", "2", "1.1", "30", "--tum", str(tum), "--report", str(report)]
-    result = {}
-    cli = threading.Thread(target=lambda: result.update(code=main(argv)))
-    cli.start()
-    time.sleep(0.8)
-    poster = Poster(port)
-    try:
-        assert [poster.post(m)[0] for m in messages] == [200] * len(messages)
-    finally:
-        poster.close()
-    cli.join(20.0)
+    code, rep, tum = live_imu_only(tmp_path, ["--start-pose", "1", "2", "1.1", "30"])
     capfd.readouterr()
-    rep = json.loads(report.read_text())
-    assert result["code"] == 0 and rep["tracker"]["filter_inits"] == 1 and rep["extra"]["estimates"] > 150
+    assert code == 0 and rep["tracker"]["filter_inits"] == 1 and rep["extra"]["estimates"] > 150
     track = read_tum(tum)
     np.testing.assert_allclose(track.p_m[0], [1.0, 2.0, 1.1], atol=1e-9)
     # the start pose is taken as a VLP fix's is (tools.live.pdr_state.start_state): its yaw is the
