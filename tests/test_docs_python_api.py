@@ -1,7 +1,7 @@
 """docs/python-api.md runs as written: every ```python block, in order, in one namespace, in a
 temp directory (later blocks use the names of earlier ones); each prints the ```text block that
-follows it in the guide (exactly, but for a last printed digit: ``same_printout``); and what the blocks print or leave behind is checked against
-figures computed here independently.
+follows it in the guide (exactly, but for a last printed digit: ``same_printout``); and what the
+blocks print or leave behind is checked against figures computed here independently.
 
 A block that raises fails the tests (the fixture runs them without catching anything).  The
 block whose first line is ``# needs ../shared`` (the real cart run) runs only when

@@ -27,11 +27,11 @@ class PdrLiveConfig:
     # the undelayed output's walk past the head (tools.live.pdr_estimate): with split_steps_at_fixes
     # live, in time from the head's instant at the last step's speed, at most this long (0: none)
     extrapolate_horizon_s: float = 0.5
-    # without it, at most this fraction of a step past the head (0: none; the sessions 2-4 output)
+    # without it, at most this fraction of a step past the head (0: none; the output of sessions 2-13)
     extrapolate_max_steps: float = 0.25
     # output delay D (s): the pose published at IMU sample t describes t - D, interpolated between
-    # the filter's knots as the offline output (tools.live.pdr_output); 0 (default): the latest
-    # state extrapolated (the output of sessions 2-4); 1.5 s the recommended opt-in (module docstring)
+    # the filter's knots as the offline output (tools.live.pdr_output); 0 (default): the newest
+    # state walked on (tools.live.pdr_estimate); 1.5 s the recommended opt-in (docs/live.md)
     output_delay_s: float = 0.0
     detector_rate_hz: float | None = None  # step detector's sample rate (None: the buffer's median interval)
     # the ported switches of the filter configuration that run live (``LIVE_PORTED``; the others

@@ -44,10 +44,10 @@ instants (``tools.live.gravity``); None until the AHRS has its tilt.
 ``run_pdr_fused``'s ``step_state`` for the same steps and fixes (tests/test_live_pdr.py).
 
 The ported switches of session 4's walk model (``live_switches``: ``split_steps_at_fixes``,
-``stop_model``; both on by default since session 14) and session 5's delayed output (``output_delay_s`` > 0, ``tools.live.pdr_output``):
-docs/live.md, "The PDR tracker's switches and delayed output".  The event records and their
-order: ``tools.live.pdr_events``; the replay, commit and stop-model step bookkeeping as pure
-functions: ``tools.live.pdr_replay``.
+``stop_model``; both on by default since session 14) and session 5's delayed output
+(``output_delay_s`` > 0, ``tools.live.pdr_output``): docs/live.md, "The PDR tracker's switches
+and delayed output".  The event records and their order: ``tools.live.pdr_events``; the replay,
+commit and stop-model step bookkeeping as pure functions: ``tools.live.pdr_replay``.
 """
 from __future__ import annotations
 
@@ -412,8 +412,8 @@ class PdrLiveTracker:
     def _start_at_pose(self, t_ns: int) -> None:
         """``PdrLiveConfig.start_pose``: a stand-in fix at ``t_ns`` for ``_try_start``, with the
         AHRS's tilt and the given position and yaw (0.05 m, 0.05 rad), or after an unbridged IMU
-        hole the newest pose before it (undelayed), its uncertainty grown by a walk of 1.5 m/s and a turn of
-        0.5 rad/s over the hole (the filter restarts there: no fix says otherwise)."""
+        hole the newest pose before it (undelayed), its uncertainty grown by a walk of 1.5 m/s and
+        a turn of 0.5 rad/s over the hole (the filter restarts there: no fix says otherwise)."""
         from datasets.frames import matrix_from_euler_ypr
 
         R_ahrs = self._pdr.attitude_at(t_ns)
@@ -567,14 +567,10 @@ class PdrLiveTracker:
                 self.counts[OUTCOME_COUNT[done.outcome]] += 1
                 if done.outcome == "accepted":
                     self._z_committed.append(float(done.item.fix.p_m[2]))
-                if done.outcome in ("accepted", "reanchor"):
-                    self._ck_event_t = int(done.item.t_ns)
-            elif done.kind == HOLE:
-                self._ck_event_t = int(done.item.t_ns + done.item.hole_ns)
             elif done.kind == STEP:
-                self._ck_event_t = int(done.item.t_ns)
                 self._committed.append((done.item.t_ns, done.state.x.copy()))
                 self._last_committed_step = done.item
+        self._ck_event_t = head_event_instant(self._cache[:n], self._ck_event_t)
         self._head_version += 1
         state = self._cache[n - 1].state if n else self._ck
         self._ck = replace(state, t_ns=max(state.t_ns, int(horizon_ns)))
