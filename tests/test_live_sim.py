@@ -109,3 +109,23 @@ def test_cli_rejects_conflicting_sources():
         _run(["--recording", "x", "--camera-cut", "1.0", "-5.0"])
     with pytest.raises(ConfigError, match="speed > 0"):
         _run(["--recording", "x", "--speed", "0"])
+
+
+def test_the_loopback_players_end_of_stream_is_not_reported_as_an_error(tmp_path):
+    """The player closes its MJPEG stream at the end; FFmpeg ("Stream ends prematurely",
+    "Connection reset by peer") and OpenCV (a VIDEOIO warning) used to print about it on every
+    `refrec live --sim` run.  A fresh process, as a user runs it: stderr holds none of it."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OPENCV_")}
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "live", "--sim", "paper-walk", "--duration", "2.0",
+                           "--report", str(tmp_path / "r.json")], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for noise in ("Stream ends prematurely", "Connection reset by peer", "VIDEOIO(FFMPEG)", "[ WARN"):
+        assert noise not in done.stderr, done.stderr[-2000:]
+    assert "live run:" in done.stdout

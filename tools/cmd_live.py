@@ -30,6 +30,7 @@ its entry point with ``if __name__ == "__main__":`` (multiprocessing "spawn").
 from __future__ import annotations
 
 import argparse
+import os
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -171,6 +172,14 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("give --sim SCENARIO or --recording DIR, not both")
         if args.camera or args.imu:
             raise ConfigError("--camera/--imu are for live streams; --sim/--recording play their own")
+        # the loopback player closes its MJPEG stream at the end: what FFmpeg and OpenCV print
+        # about that ("Stream ends prematurely", "Connection reset by peer") is not the user's
+        # concern (the run's own summary counts frames and gaps); a caller's settings are kept
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")  # AV_LOG_FATAL, read at the first capture
+        if "OPENCV_LOG_LEVEL" not in os.environ:  # (read when cv2 was imported: set it directly)
+            import cv2
+
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
         from tools.live.session import sim_session
         from tools.live.sim_source import PlayerConfig, simulated_recording
 
