@@ -405,3 +405,18 @@ def test_live_pdr_stop_model_commits_the_offline_states(switches):
     no_stops = run_pdr_fused(imu, fixes, config=replace(live_cfg, stop_model=False))
     assert not np.array_equal(no_stops.step_t_ns[:len(t_live)], t_live)
     assert rmse_xy(t_out, p_out, gt) < 0.40
+
+
+def test_fixes_that_wait_for_the_ahrs_start_the_filter_at_the_newest():
+    """Three fixes before the AHRS has its tilt (an external receiver faster than the phone's IMU
+    stream): the filter starts at the newest once the tilt is there, the two older dropped.
+    (Until session 14 this crashed: the hold bookkeeping of a long IMU hole was read before any
+    hole had set it.)"""
+    imu, _, fixes = walk("smooth")
+    tracker = PdrLiveTracker(None, None, vlp=False, live=UNDELAYED)
+    for f in fixes[:3]:
+        tracker.on_fix(f)
+    for k in range(400):
+        tracker.on_imu(int(imu.t_ns[k]), imu.gyro_rad_s[k], imu.accel_m_s2[k])
+    assert tracker.counts["filter_inits"] == 1 and tracker.counts["fixes_dropped"] == 2
+    assert tracker._t0 == fixes[2].t_ns

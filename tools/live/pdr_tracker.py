@@ -132,6 +132,7 @@ class PdrLiveTracker:
         self._hole_spans: deque[tuple[int, int]] = deque(maxlen=64)  # (last sample before, first after)
         self._restart_t: int | None = None  # first IMU sample after the last hole (None: start-up)
         self._waiting: deque[tuple[PoseMeasurement, int | None]] = deque()  # fixes before the start
+        self._held: tuple = (None, 0)  # ``fusion.pdr_holes.hold_after_fixes`` (fix, n held) since a long hole
         self._last_fix: PoseMeasurement | None = None
         self._last_result_t: int | None = None
         self._last_frame_t: int | None = None
