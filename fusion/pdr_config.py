@@ -20,6 +20,12 @@ class PdrFilterConfig:
     scale_walk_per_sqrt_step: float = 0.003  # random walk of k
     initial_sigma_heading_rad: float = 0.35  # around the first fix's yaw (or 0 without attitude)
     initial_sigma_heading_position_only_rad: float = 1.5
+    # fixes without attitude (a photodiode receiver's): the filter starts at the first fix at which
+    # the PDR has walked this far since the first fix, with the yaw that best turns the PDR track
+    # onto the fixes so far (``fusion.pdr_start.position_only_start``) and
+    # ``initial_sigma_heading_rad``; None = at the first fix with yaw 0 and
+    # ``initial_sigma_heading_position_only_rad`` (the default)
+    position_only_start_m: float | None = None
     initial_sigma_scale: float = 0.15
     # the step scale k at the first fix: 1.0 = the PDR's own length model; a per-user value (the k
     # the filter learnt against VLP on an earlier walk of the same user and phone) is an explicit
@@ -108,7 +114,7 @@ class PdrFilterConfig:
                 continue
             if name in ("max_tilt_error_rad", "fix_heading_sigma_floor_rad", "stop_accel_gain", "smoother_lag_s",
                         "heading_rate_walk_rad_s_per_sqrt_s", "fix_bias_sigma_m",
-                        "fix_heading_bias_sigma_rad", "heading_scale_sigma") and value is None:
+                        "fix_heading_bias_sigma_rad", "heading_scale_sigma", "position_only_start_m") and value is None:
                 continue
             if name in ("fix_knots", "stop_model", "split_steps_at_fixes", "smoother", "position_fix_consider_heading"):
                 continue

@@ -70,7 +70,7 @@ from fusion.pdr_holes import (REANCHOR_NEXT, HoleEvent, HoleGate, HoleInflation,
 from fusion.pdr_model import (PdrStep, StateLayout, apply_fix, fix_heading_offset, heading_states, initial_state,
                               predict_step, state_layout, step_jacobian, tilt_error_rad, update_heading,
                               update_position)
-from fusion.pdr_start import first_consistent_fix, pdr_steps_after, start_pdr
+from fusion.pdr_start import first_consistent_fix, pdr_steps_after, start_after_walk, start_pdr
 
 __all__ = ["Z_BOB_SIGMA_M", "PdrFilterConfig", "PdrFixLog", "PdrFusedResult", "PdrStep", "PdrPose", "PdrFilter",
            "StateLayout", "state_layout", "heading_states", "initial_state", "predict_step", "step_jacobian",
@@ -541,9 +541,8 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
     a fix at or before a step's instant is applied before that step); ``with_smoothed``: the
     result also carries the smoothed output of the same run (``PdrFilter.result``).
 
-    ``config`` defaults to ``PdrFilterConfig()``, the bare filter; `refrec replay`'s handheld
-    filter (stop model, split at fixes, fix states, fix bias, ...) is
-    ``tools.pipeline.ReplayConfig.preset("handheld").pdr_filter`` (docs/python-api.md uses it).
+    ``config`` defaults to the bare filter; `refrec replay`'s handheld one (stop model, fix
+    bias, ...) is ``ReplayConfig.preset("handheld").pdr_filter`` (tools.pipeline).
 
     ``pdr_run``: ``pdr.tracker.run_pdr`` started at the earliest fix as ``start_pdr`` starts it
     (its position; its yaw, or 0 without attitude), when the caller has it (the replay's `pdr`
@@ -567,6 +566,9 @@ def run_pdr_fused(imu: ImuData, fixes: Sequence[PoseMeasurement], pdr_config=Non
         fixes = fixes[first_consistent_fix(imu, fixes, config.max_tilt_error_rad, pdr_config, attitude=attitude):]
     first = fixes[0]
     pdr = start_pdr(imu, first, pdr_config, first_run=pdr_run if first is earliest else None)
+    if first.R_world_from_body is None and config.position_only_start_m is not None:
+        fixes, pdr = start_after_walk(imu, fixes, pdr, pdr_config, config)
+        first = fixes[0]
     filt = PdrFilter(first, pdr.attitude, config)
     fi = 1
     from fusion.pdr_stops import filter_steps, still_intervals

@@ -215,6 +215,23 @@ class OnlinePdr:
         if len(imu) < 3:
             return _empty_steps()
         self._horizon = int(imu.t_ns[-1]) - int(self.final_lag_s * 1e9)
+        out = self._detect(imu, att, self._last_final_t)
+        if len(out) and out.final.any():
+            self._last_final_t = int(out.t_ns[out.final][-1])
+        return out
+
+    def buffer_steps(self) -> OnlineSteps:
+        """Every step detected over the buffer now, final or not (``update``'s detection without
+        its bookkeeping: nothing is marked as reported)."""
+        imu, att = self.buffer()
+        if len(imu) < 3:
+            return _empty_steps()
+        return self._detect(imu, att, None, int(imu.t_ns[-1]) - int(self.final_lag_s * 1e9))
+
+    def _detect(self, imu: ImuData, att: Attitude, after_t_ns: int | None,
+                horizon_ns: int | None = None) -> OnlineSteps:
+        """The steps over ``imu`` after ``after_t_ns`` (None: all), final up to ``horizon_ns``
+        (None: ``update``'s horizon)."""
         c = self.config
         steps = detect_steps(imu.t_ns, imu.accel_m_s2, c.steps, rate_hz=self.rate_hz)
         if len(steps):
@@ -223,21 +240,18 @@ class OnlinePdr:
             steps = steps.select(~standing[idx])
         if not len(steps):
             return _empty_steps()
-        if self._last_final_t is not None:
-            steps = steps.select(steps.t_ns > self._last_final_t)
+        if after_t_ns is not None:
+            steps = steps.select(steps.t_ns > after_t_ns)
             if not len(steps):
                 return _empty_steps()
-        final = steps.t_ns <= self._horizon
+        final = steps.t_ns <= (self._horizon if horizon_ns is None else horizon_ns)
         steps = steps.with_rotation_rate(step_rotation_rate(imu.t_ns, imu.gyro_rad_s, steps))
         # Headings need the attitude over the steps' spans only (step_headings' cumulative sums
         # then start there: the same means up to rounding).
         lo = max(0, int(np.searchsorted(att.t_ns, int(steps.start_t_ns.min()), side="left")) - 1)
         part = Attitude(att.t_ns[lo:], att.q_wxyz[lo:])
-        out = OnlineSteps(steps.t_ns.copy(), steps.start_t_ns.copy(), self._length.lengths(steps),
-                          step_headings(part, steps, c), final)
-        if final.any():
-            self._last_final_t = int(out.t_ns[final][-1])
-        return out
+        return OnlineSteps(steps.t_ns.copy(), steps.start_t_ns.copy(), self._length.lengths(steps),
+                           step_headings(part, steps, c), final)
 
     def final_horizon_t_ns(self) -> int | None:
         """Every step with a peak at or before this instant has been returned as final (as of

@@ -161,6 +161,7 @@ class PdrLiveTracker:
         self._restart_pose: Estimate | None = None  # ``start_pose``: the newest pose before an unbridged hole
         self._start_fix: PoseMeasurement | None = None  # ``start_pose``: the last stand-in fix
         self._hole_ns = 0  # the last unbridged IMU hole (``start_pose``: a restart's uncertainty)
+        self._position_only_checked = 0  # waiting fixes at the last ``_position_only_yaw``
         # delayed output (output_delay_s > 0, tools.live.pdr_output)
         self._delay_ns = int(round(self.live.output_delay_s * 1e9))
         self._knots = KnotHistory()
@@ -410,6 +411,30 @@ class PdrLiveTracker:
             return None
         return rot_z(self._setup.yaw0_rad) @ R
 
+    def _position_only_yaw(self) -> float | None:
+        """``PdrFilterConfig.position_only_start_m`` (fixes without attitude): the yaw that turns
+        the AHRS frame onto the room, from the PDR steps in the buffer and the fixes waiting since
+        the first (``fusion.pdr_start.position_only_start``, as ``run_pdr_fused`` starts), once
+        the walk since the first is long enough; None before (checked again at each new fix)."""
+        from fusion.pdr_start import position_only_start
+
+        n = len(self._waiting)
+        if n == self._position_only_checked:
+            return None
+        self._position_only_checked = n
+        steps = self._pdr.buffer_steps()  # (not ``update``: the start's first update reports them)
+        if not len(steps):
+            return None
+        h = np.asarray(steps.heading_rad, float)
+        d = np.asarray(steps.length_m, float)[:, None] * np.stack([-np.sin(h), np.cos(h)], axis=1)
+        t = np.concatenate([[int(self._pdr.oldest_t_ns)], np.asarray(steps.t_ns, np.int64)])
+        xy = np.vstack([np.zeros((1, 2)), np.cumsum(d, axis=0)])  # the track from yaw 0, AHRS frame
+        fixes = [f for f, _ in self._waiting if f.t_ns >= t[0]]  # (older ones: before the buffer)
+        got = position_only_start(t, xy, np.array([f.t_ns for f in fixes], np.int64),
+                                  np.array([f.p_m[:2] for f in fixes]).reshape(-1, 2),
+                                  self.filter_config.position_only_start_m)
+        return None if got is None else got[1]
+
     def _start_at_pose(self, t_ns: int) -> None:
         """``PdrLiveConfig.start_pose``: a stand-in fix at ``t_ns`` for ``_try_start``, with the
         AHRS's tilt and the given position and yaw (0.05 m, 0.05 rad), or after an unbridged IMU
@@ -446,10 +471,20 @@ class PdrLiveTracker:
             drop(*self._waiting.popleft())
         if not self._waiting or not self._pdr.ready:
             return False
+        theta = None
+        if (self.filter_config.position_only_start_m is not None and self._restart_t is None
+                and self._waiting[-1][0].R_world_from_body is None):
+            theta = self._position_only_yaw()
+            if theta is None:
+                return False  # the fixes keep waiting (bounded: ``on_fix``) until the walk is long enough
         first, frame_t = self._waiting.pop()
         while self._waiting:
             drop(*self._waiting.popleft())
         R_fix = self._pdr.attitude_at(int(first.t_ns))  # AHRS frame (yaw of the first sample 0)
+        if theta is not None and R_fix is not None:
+            from fusion.pdr_start import with_start_yaw
+
+            first = with_start_yaw(first, theta, R_fix, self.filter_config.initial_sigma_heading_rad)
         max_tilt = getattr(self.filter_config, "max_tilt_error_rad", None)
         if max_tilt is not None and first.R_world_from_body is not None and R_fix is not None:
             from fusion.pdr_filter import tilt_error_rad
@@ -461,6 +496,8 @@ class PdrLiveTracker:
             drop(first, frame_t)
             return False
         self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body)
+        if theta is not None:  # the AHRS frame's yaw in the room, exactly (no start_state shift)
+            self._setup = replace(self._setup, yaw0_rad=float(theta))
         self._t0 = self._ck_event_t = int(self._ck.t_ns)
         if self._delay_ns:
             self._knots.append(self._t0, self._ck.x, self._ck.P)
