@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_live_pdr import walk
+from test_live_pdr import fed_samples, walk
 
 from datasets.frames import euler_ypr_from_matrix
 from datasets.records import PoseMeasurement
@@ -71,15 +71,9 @@ def test_offline_and_live_start_after_the_walk_with_the_walked_heading():
     bare = run_pdr_fused(imu, fixes, PRESET.pdr, replace(live_cfg, position_only_start_m=None))
     assert bare.trajectory.t_ns[0] == fixes[0].t_ns
     assert abs(np.degrees(float(euler_ypr_from_matrix(_R(bare.trajectory.q_wxyz[0]))[0]) - _true_yaw(gt, fixes[0].t_ns))) > 45
-    # live: the same start fix, the same yaw to 0.5 deg, the same committed states to a millimetre
+    # live: the same start fix, the same yaw to 0.5 deg, the same committed states to millimetres
     tracker = PdrLiveTracker(None, None, vlp=False, pdr_config=PRESET.pdr, pdr_filter_config=cfg, live=PdrLiveConfig())
-    fi = 0
-    for k in range(len(imu)):
-        t = int(imu.t_ns[k])
-        while fi < len(fixes) and fixes[fi].arrival_t_ns <= t:
-            tracker.on_fix(fixes[fi])
-            fi += 1
-        tracker.on_imu(t, imu.gyro_rad_s[k], imu.accel_m_s2[k])
+    for _ in fed_samples(tracker, imu, fixes):
         tracker.drain_events()
     assert tracker._t0 == start.t_ns and tracker.counts["filter_inits"] == 1
     off_yaw = float(euler_ypr_from_matrix(_R(off.trajectory.q_wxyz[0]))[0])
