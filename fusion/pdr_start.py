@@ -1,8 +1,8 @@
 """Starting the PDR filter (``fusion.pdr_filter``): the PDR run from the first fix
 (``start_pdr``), the first fix whose tilt agrees with the AHRS (``first_consistent_fix``), the
 steps after an instant (``pdr_steps_after``) and, for fixes without attitude, the start after a
-walk with the heading from it (``position_only_start``, ``start_after_walk``).  Split out of fusion/pdr_filter.py (session 6);
-the names are importable from ``fusion.pdr_filter`` too."""
+walk with the heading from it (``position_only_start``, ``start_after_walk``).  Split out of
+fusion/pdr_filter.py (session 6); the names are importable from ``fusion.pdr_filter`` too."""
 from __future__ import annotations
 
 from typing import Sequence

@@ -70,7 +70,8 @@ def test_offline_and_live_start_after_the_walk_with_the_walked_heading():
     # without it: the first fix, yaw 0, 90 deg off
     bare = run_pdr_fused(imu, fixes, PRESET.pdr, replace(live_cfg, position_only_start_m=None))
     assert bare.trajectory.t_ns[0] == fixes[0].t_ns
-    assert abs(np.degrees(float(euler_ypr_from_matrix(_R(bare.trajectory.q_wxyz[0]))[0]) - _true_yaw(gt, fixes[0].t_ns))) > 45
+    bare_yaw = float(euler_ypr_from_matrix(_R(bare.trajectory.q_wxyz[0]))[0])
+    assert abs(np.degrees(bare_yaw - _true_yaw(gt, fixes[0].t_ns))) > 45
     # live: the same start fix, the same yaw to 0.5 deg, the same committed states to millimetres
     tracker = PdrLiveTracker(None, None, vlp=False, pdr_config=PRESET.pdr, pdr_filter_config=cfg, live=PdrLiveConfig())
     for _ in fed_samples(tracker, imu, fixes):

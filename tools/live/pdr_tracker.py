@@ -161,7 +161,7 @@ class PdrLiveTracker:
         self._restart_pose: Estimate | None = None  # ``start_pose``: the newest pose before an unbridged hole
         self._start_fix: PoseMeasurement | None = None  # ``start_pose``: the last stand-in fix
         self._hole_ns = 0  # the last unbridged IMU hole (``start_pose``: a restart's uncertainty)
-        self._position_only_checked = 0  # waiting fixes at the last ``_position_only_yaw``
+        self._position_only_checked: int | None = None  # the newest waiting fix at the last ``_position_only_yaw``
         # delayed output (output_delay_s > 0, tools.live.pdr_output)
         self._delay_ns = int(round(self.live.output_delay_s * 1e9))
         self._knots = KnotHistory()
@@ -418,10 +418,10 @@ class PdrLiveTracker:
         the walk since the first is long enough; None before (checked again at each new fix)."""
         from fusion.pdr_start import position_only_start
 
-        n = len(self._waiting)
-        if n == self._position_only_checked:
+        newest = int(self._waiting[-1][0].t_ns)
+        if newest == self._position_only_checked:
             return None
-        self._position_only_checked = n
+        self._position_only_checked = newest
         steps = self._pdr.buffer_steps()  # (not ``update``: the start's first update reports them)
         if not len(steps):
             return None
