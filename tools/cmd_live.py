@@ -85,6 +85,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       "session 14; the flag is kept for older scripts)")
     walk.add_argument("--no-live-walk-model", action="store_true",
                       help="handheld: without them, as the default of sessions 2-13 (docs/live.md)")
+    run_.add_argument("--config", metavar="FILE.json",
+                      help="the replay's --config override (its vlp, pdr, pdr_filter and fusion parts: e.g. what "
+                      "`refrec sweep` chose) merged onto the motion's preset, as `refrec replay --config` does; "
+                      "--vlp-hop sets the hop")
     run_.add_argument("--start-pose", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW_DEG"),
                       help="handheld: start the filter at this room-frame pose (yaw as CONVENTIONS.md) without "
                       "waiting for a fix: PDR from there on an IMU-only stream; fixes that come later update it")
@@ -129,6 +133,27 @@ def _push_options(args) -> dict:
             "fixes_url": args.fixes}
 
 
+LIVE_CONFIG_PARTS = ("vlp", "pdr", "pdr_filter", "fusion")  # the replay configuration's parts live runs
+
+
+def _replay_config(path: str, motion: str):
+    """``ReplayConfig.preset(motion)`` with the ``--config`` file merged in (``apply_config_file``,
+    as `refrec replay --config`); a part live does not run (estimators, gates, ...) is refused
+    with its line, not ignored."""
+    from datasets.errors import ConfigError
+    from tools.cmd_replay import apply_config_file, read_config_override
+    from tools.pipeline import ReplayConfig
+
+    lines: dict = {}
+    unused = [k for k in read_config_override(path, lines) if k not in LIVE_CONFIG_PARTS]
+    if unused:
+        line = lines.get((unused[0],))
+        where = f"{path}:{line}" if line else path
+        raise ConfigError(f"{where}: {', '.join(repr(k) for k in unused)}: not a part `refrec live` runs "
+                          f"(it takes {', '.join(LIVE_CONFIG_PARTS)})")
+    return apply_config_file(ReplayConfig.preset(motion), path)
+
+
 def _session_config(args):
     from dataclasses import replace
 
@@ -143,11 +168,12 @@ def _session_config(args):
         from datasets.errors import ConfigError
 
         raise ConfigError(f"--start-pose is for --motion handheld (the PDR tracker), not {args.motion}")
+    replay = None if args.config is None else _replay_config(args.config, args.motion)
     pdr_live = replace(base.pdr_live, output_delay_s=args.output_delay,
                        live_switches=() if args.no_live_walk_model else LIVE_PORTED,
                        start_pose=None if args.start_pose is None else tuple(args.start_pose))
     # Trajectories are kept in memory only when they are written out (--tum): a live run may be long.
-    return replace(base, motion=args.motion, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
+    return replace(base, motion=args.motion, replay=replay, tracker=TrackerConfig(vlp_hop=args.vlp_hop, vlp_mode=args.vlp_mode,
                                                                max_imu_bridge_s=args.max_imu_bridge),
                    camera=CameraConfig(timestamps=args.timestamps), pdr_live=pdr_live,
                    runner=replace(base.runner, keep_estimates=bool(args.tum)))

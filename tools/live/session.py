@@ -66,6 +66,9 @@ class SessionConfig:
     fusion: Any = None  # FusionConfig of the strapdown motions (None: the preset's, live-capable)
     motion: str = "handheld"  # MOTIONS (module docstring)
     pdr_live: PdrLiveConfig = field(default_factory=PdrLiveConfig)
+    # the replay configuration whose VLP, PDR and filter parts the tracker runs (None: the
+    # motion's preset, ``ReplayConfig.preset``; `refrec live --config FILE.json`)
+    replay: Any = None
 
     def __post_init__(self) -> None:
         if self.motion not in MOTIONS:
@@ -77,7 +80,7 @@ class SessionConfig:
         config objects."""
         from tools.pipeline import ReplayConfig
 
-        preset = ReplayConfig.preset(self.motion)
+        preset = self.replay if self.replay is not None else ReplayConfig.preset(self.motion)
         vlp = self.vlp or preset.vlp
         if self.motion == "handheld":
             return {"vlp": vlp, "pdr": preset.pdr, "pdr_filter": preset.pdr_filter}
