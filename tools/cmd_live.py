@@ -32,6 +32,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from tools.cmd_import_phone import _yes_no  # (argparse only: no start-up cost)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_argument_group("live streams")
@@ -104,12 +106,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       "(default 127.0.0.1); --imu names its own")
     run_.add_argument("--report", metavar="FILE.json", help="write the run's report (counts, latencies) as JSON")
     run_.add_argument("--tum", metavar="FILE.tum", help="write the fused trajectory as TUM")
-
-
-def _yes_no(text: str) -> bool:
-    from tools.cmd_import_phone import _yes_no as yes_no
-
-    return yes_no(text)
 
 
 def _push_options(args) -> dict:

@@ -425,8 +425,9 @@ class PdrLiveTracker:
         steps = self._pdr.buffer_steps()  # (not ``update``: the start's first update reports them)
         if not len(steps):
             return None
-        h = np.asarray(steps.heading_rad, float)
-        d = np.asarray(steps.length_m, float)[:, None] * np.stack([-np.sin(h), np.cos(h)], axis=1)
+        from pdr.tracker import step_displacements
+
+        d = step_displacements(steps.length_m, steps.heading_rad)
         t = np.concatenate([[int(self._pdr.oldest_t_ns)], np.asarray(steps.t_ns, np.int64)])
         xy = np.vstack([np.zeros((1, 2)), np.cumsum(d, axis=0)])  # the track from yaw 0, AHRS frame
         fixes = [f for f, _ in self._waiting if f.t_ns >= t[0]]  # (older ones: before the buffer)
