@@ -121,10 +121,11 @@ def _rotation_2d(p: np.ndarray, f: np.ndarray) -> float:
 def with_start_yaw(fix: PoseMeasurement, theta_rad: float, R_ahrs: np.ndarray, sigma_rad: float) -> PoseMeasurement:
     """``fix`` with the attitude R = Rz(theta) R_ahrs (the AHRS frame, heading 0 at its first
     sample, turned onto the room by ``position_only_start``'s theta) and ``sigma_rad`` on its
-    angles: the start fix of a filter whose fixes carry no attitude."""
-    cov = np.array(fix.cov, float).copy()
+    angles: the start fix of a filter whose fixes carry no attitude.  A position-only fix's cov is
+    3x3 (``PoseMeasurement``; vlp0 rows, a live fix stream); the result's is 6x6."""
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.asarray(fix.cov, float)[:3, :3]
     cov[3:, 3:] = np.eye(3) * sigma_rad**2
-    cov[:3, 3:] = cov[3:, :3] = 0.0
     return PoseMeasurement(int(fix.t_ns), int(fix.arrival_t_ns), np.asarray(fix.p_m, float).copy(),
                            Rotation.from_euler("z", theta_rad).as_matrix() @ R_ahrs, cov)
 

@@ -45,8 +45,10 @@ def test_the_alignment_recovers_a_known_rotation_and_waits_for_the_walk():
 
 
 def _position_only(fixes):
-    return [PoseMeasurement(f.t_ns, f.arrival_t_ns, f.p_m, None, np.pad(np.asarray(f.cov)[:3, :3], ((0, 3), (0, 3))))
-            for f in fixes]
+    """Position-only fixes as vlp0 rows and a live fix stream give them: cov 3x3
+    (``PoseMeasurement``; session 14's test padded it to 6x6, which hid a crash in
+    ``with_start_yaw`` on real position-only fixes)."""
+    return [PoseMeasurement(f.t_ns, f.arrival_t_ns, f.p_m, None, np.asarray(f.cov)[:3, :3]) for f in fixes]
 
 
 def _true_yaw(gt, t_ns) -> float:
