@@ -66,12 +66,14 @@ class FilterSetup:
 
 
 def start_state(fix: PoseMeasurement, config: Any, R_ahrs_at_fix: np.ndarray | None = None,
-                right_axis_body=(1.0, 0.0, 0.0)) -> tuple[PdrState, FilterSetup]:
+                right_axis_body=(1.0, 0.0, 0.0), sigma_heading_rad: float | None = None) -> tuple[PdrState, FilterSetup]:
     """``run_pdr_fused``'s initial state at ``fix`` (``PdrFilter``'s start,
     ``fusion.pdr_filter.initial_state``): x = [fix xy, 0, initial_scale, ...];
     the start yaw is the fix's yaw, shifted like ``fusion.pdr_filter.start_pdr`` by the heading
     error at the fix's instant when that exceeds 5 deg (``R_ahrs_at_fix``: the AHRS-frame
-    attitude of the first sample at or after the fix)."""
+    attitude of the first sample at or after the fix).  ``sigma_heading_rad``: the start heading's
+    std instead of the config's (the live restart after an IMU hole, ``PdrLiveTracker._restart_yaw``);
+    the setup keeps the config's for later re-anchoring."""
     from scipy.stats import chi2
 
     from datasets.frames import wrap_angle_rad
@@ -87,7 +89,7 @@ def start_state(fix: PoseMeasurement, config: Any, R_ahrs_at_fix: np.ndarray | N
     sig_h = config.initial_sigma_heading_rad if has_attitude else config.initial_sigma_heading_position_only_rad
     from fusion.pdr_filter import initial_state
 
-    x, P = initial_state(fix, config, sig_h)  # PdrFilter's start (rate and fix-bias states included)
+    x, P = initial_state(fix, config, sig_h if sigma_heading_rad is None else float(sigma_heading_rad))  # PdrFilter's start (rate and fix-bias states included)
     setup = FilterSetup(config, float(chi2.ppf(config.gate_probability, df=2)),
                         float(chi2.ppf(config.gate_probability, df=1)), sig_h, yaw0)
     return PdrState(int(fix.t_ns), int(fix.t_ns), x, P), setup

@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from datasets.errors import ConfigError
-from datasets.frames import euler_ypr_from_matrix
+from datasets.frames import euler_ypr_from_matrix, wrap_angle_rad
 from datasets.records import CameraModel, ImuModel, PoseMeasurement, Room
 from fusion.config import FusionConfig
 from tools.live.gravity import GravityFeed
@@ -68,9 +68,9 @@ from tools.live.pdr_estimate import head_estimate, head_event_instant, is_knot, 
 from tools.live.pdr_output import AttitudeHistory, KnotHistory, quat_to_matrix
 from tools.live.pdr_replay import (fix_horizon, head_step_and_z, n_committable, replay, still_now,
                                    stop_aware_split)
-from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup, PdrState,  # noqa: F401 (re-exported)
-                                  anchors_after_long_hole, hold_after_fixes, hole_fill, hole_turn_bound_rad_s,
-                                  live_filter_config, rot_z, start_state)
+from tools.live.pdr_state import (LIVE_PORTED, LIVE_UNSUPPORTED, FilterSetup,  # noqa: F401 (re-exported)
+                                  PdrState, anchors_after_long_hole, hold_after_fixes, hole_fill,
+                                  hole_inflation, hole_turn_bound_rad_s, live_filter_config, rot_z, start_state)
 from tools.live.pdr_events import (FIX, HOLE, STEP, OUTCOME_COUNT, DoneEvent, FixEntry, HoleEntry, LiveStep,
                                    events_in_order, split_steps, walk_over_hole)
 from tools.live.tracker import Estimate, TrackerConfig, TrackerEvent, VlpFeed
@@ -161,6 +161,9 @@ class PdrLiveTracker:
         self._restart_pose: Estimate | None = None  # ``start_pose``: the newest pose before an unbridged hole
         self._start_fix: PoseMeasurement | None = None  # ``start_pose``: the last stand-in fix
         self._hole_ns = 0  # the last unbridged IMU hole (``start_pose``: a restart's uncertainty)
+        # (room yaw [rad], its variance) of the newest pose before an unbridged hole, the hole's
+        # turn included: the start yaw of a restart at a fix without attitude (``_restart_yaw``)
+        self._restart_heading: tuple[float, float] | None = None
         self._position_only_checked: int | None = None  # the newest waiting fix at the last ``_position_only_yaw``
         # delayed output (output_delay_s > 0, tools.live.pdr_output)
         self._delay_ns = int(round(self.live.output_delay_s * 1e9))
@@ -299,7 +302,7 @@ class PdrLiveTracker:
             self.counts["imu_gaps"] += 1
             self._events.append(TrackerEvent("imu_gap", t_ns, hole))
             self._hole_ns = int(hole)
-            self._reset(t_ns)
+            self._reset(t_ns, np.asarray(gyro_rad_s, dtype=float))
         elif hole is not None and hole <= 0:
             return None  # out of order or repeated: the buffer needs increasing time
         elif hole is not None:
@@ -375,10 +378,25 @@ class PdrLiveTracker:
     def _in_hole(self, t_ns: int) -> bool:
         return any(a < t_ns < b for a, b in self._hole_spans)
 
-    def _reset(self, t_ns: int) -> None:
-        """Drop the filter and the IMU buffer (an IMU hole): start again at a fix (``_try_start``)."""
-        if self.live.start_pose is not None and self._head is not None and self._R_ahrs is not None:
-            self._restart_pose = self._head_estimate(self._prev_t, self._R_ahrs, self._q_ahrs, undelayed=True)
+    def _reset(self, t_ns: int, gyro_after: np.ndarray | None = None) -> None:
+        """Drop the filter and the IMU buffer (an IMU hole): start again at a fix (``_try_start``).
+        ``gyro_after``: the first sample's gyro after the hole, for the yaw the restart starts at
+        (``_restart_heading``: the newest pose's yaw before the hole, turned on over it as a bridge's
+        fill turns, ``imu_bridge_gyro``: "interpolate" the mean of the yaw rates around it x the
+        hole, "zero" none; its variance that of the pose plus ``hole_inflation``'s for that fill)."""
+        self._restart_heading = None
+        if self._head is not None and self._R_ahrs is not None:
+            before = self._head_estimate(self._prev_t, self._R_ahrs, self._q_ahrs, undelayed=True)
+            if self.live.start_pose is not None:
+                self._restart_pose = before
+            hole_s = self._hole_ns * 1e-9
+            turn = 0.0
+            if self.config.imu_bridge_gyro == "interpolate" and gyro_after is not None and self._prev_sample is not None:
+                R = before.R_world_from_body
+                turn = 0.5 * hole_s * float((R @ self._prev_sample[0])[2] + (R @ gyro_after)[2])
+            var_turn = hole_inflation(hole_s, hole_turn_bound_rad_s(self.config.imu_bridge_gyro))[1]
+            self._restart_heading = (float(euler_ypr_from_matrix(before.R_world_from_body)[0]) + turn,
+                                     float(self._head.P[2, 2]) + var_turn)
         self._held = hold_after_fixes((None, 0), [e.fix for e in self._fixes] + [f for f, _ in self._waiting],
                                       self.filter_config, self._prev_t)  # (fix, n held) since the hole's start
         self._pdr = self._new_pdr()
@@ -436,6 +454,23 @@ class PdrLiveTracker:
                                   self.filter_config.position_only_start_m)
         return None if got is None else got[1]
 
+    def _restart_yaw(self) -> tuple[float | None, float | None]:
+        """(theta, sigma) for a restart after an unbridged IMU hole at a fix without attitude:
+        theta turns the new AHRS frame onto the room so that the phone's yaw at the first sample
+        after the hole is the one ``_reset`` predicted over it, sigma its std, at most
+        ``initial_sigma_heading_position_only_rad``.  (None, None) at
+        the first start, or when a second hole came before the restart (the AHRS started again,
+        the turn between is lost).  Before session 15 such a restart took yaw 0 of the new AHRS
+        frame, an arbitrary heading."""
+        if self._restart_t is None or self._restart_heading is None:
+            return None, None
+        R0 = self._pdr.attitude_at(int(self._restart_t))
+        if R0 is None:
+            return None, None
+        yaw, var = self._restart_heading
+        sigma = min(float(np.sqrt(var)), self.filter_config.initial_sigma_heading_position_only_rad)
+        return float(wrap_angle_rad(yaw - euler_ypr_from_matrix(R0)[0])), sigma
+
     def _start_at_pose(self, t_ns: int) -> None:
         """``PdrLiveConfig.start_pose``: a stand-in fix at ``t_ns`` for ``_try_start``, with the
         AHRS's tilt and the given position and yaw (0.05 m, 0.05 rad), or after an unbridged IMU
@@ -482,10 +517,14 @@ class PdrLiveTracker:
         while self._waiting:
             drop(*self._waiting.popleft())
         R_fix = self._pdr.attitude_at(int(first.t_ns))  # AHRS frame (yaw of the first sample 0)
+        sigma_heading = None
+        if theta is None and first.R_world_from_body is None and R_fix is not None:
+            theta, sigma_heading = self._restart_yaw()
         if theta is not None and R_fix is not None:
             from fusion.pdr_start import with_start_yaw
 
-            first = with_start_yaw(first, theta, R_fix, self.filter_config.initial_sigma_heading_rad)
+            sigma = self.filter_config.initial_sigma_heading_rad if sigma_heading is None else sigma_heading
+            first = with_start_yaw(first, theta, R_fix, sigma)
         max_tilt = getattr(self.filter_config, "max_tilt_error_rad", None)
         if max_tilt is not None and first.R_world_from_body is not None and R_fix is not None:
             from fusion.pdr_filter import tilt_error_rad
@@ -496,7 +535,9 @@ class PdrLiveTracker:
         if self._restart_t is not None and not anchors_after_long_hole(*self._held, first, self.filter_config):
             drop(first, frame_t)
             return False
-        self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body)
+        self._ck, self._setup = start_state(first, self.filter_config, R_fix, self.pdr_config.right_axis_body,
+                                            sigma_heading_rad=sigma_heading)
+        self._restart_heading = None
         if theta is not None:  # the AHRS frame's yaw in the room, exactly (no start_state shift)
             self._setup = replace(self._setup, yaw0_rad=float(theta))
         self._t0 = self._ck_event_t = int(self._ck.t_ns)
