@@ -318,8 +318,11 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
     """Read a recording folder; ``check_frames`` also decodes and checks every frame."""
     root = Path(path)
     if not root.is_dir():
-        raise RecordingError(root, "not a recording folder (no such directory)")
+        raise RecordingError(root, "not a recording folder (a file)" if root.exists() else
+                             "not a recording folder (no such directory)")
     mav = root / "mav0"
+    if not mav.is_dir():
+        raise RecordingError(root, "not a recording folder (no mav0/ folder in it)")
     warnings: list[str] = []
     imu_model = read_imu_yaml(mav / "imu0" / "sensor.yaml", warnings)
     imu_table = read_table(mav / "imu0" / "data.csv", _columns(IMU_HEADER))

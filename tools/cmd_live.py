@@ -237,8 +237,11 @@ def run(args: argparse.Namespace) -> int:
                               "without a camera, --imu alone takes an external receiver's fixes on the IMU "
                               "stream")
         from datasets.recording import read_camera_yaml, read_imu_yaml, read_room_yaml
+        from tools.live.camera_stream import source_kind
         from tools.live.session import DEFAULT_IMU_MODEL, live_session
 
+        if args.camera and source_kind(args.camera) == "file" and not Path(args.camera).is_file():
+            raise ConfigError(f"--camera {args.camera}: neither a device index, a URL nor a video file")
         warnings: list[str] = []
         room = read_room_yaml(args.room, warnings) if args.room else None
         camera = None if camera_less else read_camera_yaml(Path(args.camera_model), warnings)
@@ -283,10 +286,11 @@ def summary(report) -> str:
     """A few lines for the terminal."""
     lat = report.latency.get("frame_to_fused", {})
     imu = report.extra.get("imu_stream", {})
+    reasons = {k: v for k, v in imu.get("rejected", {}).items() if v}
     lines = [
         f"live run: {report.duration_s:.1f} s",
-        f"  imu: {report.imu['processed']} samples, {imu.get('rejected_total', 0)} rejected "
-        f"{ {k: v for k, v in imu.get('rejected', {}).items() if v} or ''}, {report.imu['late']} late "
+        f"  imu: {report.imu['processed']} samples, {imu.get('rejected_total', 0)} rejected"
+        f"{f' {reasons}' if reasons else ''}, {report.imu['late']} late "
         f"(> {report.imu['late_threshold_ms']:g} ms), {report.imu['queue_dropped']} dropped by the queue",
         f"  frames: {report.frames['processed']} processed, {report.frames['queue_dropped']} dropped by the queue, "
         f"{report.frames['missing_upstream']} missing upstream",
@@ -297,5 +301,9 @@ def summary(report) -> str:
     if lat:
         lines.append(f"  latency frame arrival -> fused pose: p50 {lat['p50_ms']:.1f} ms, p95 {lat['p95_ms']:.1f} ms, "
                      f"max {lat['max_ms']:.1f} ms ({lat['count']} fixes)")
+    camera = report.extra.get("camera")
+    if camera and not camera.get("frames"):
+        lines.append(f"  camera {camera.get('source')}: no frame received ({camera.get('reconnects', 0)} re-open "
+                     f"attempt(s)): is the URL right and the camera streaming?")
     lines.append(f"  poses out: {report.extra.get('estimates', 0)} (fused at the IMU rate, vlp per fix)")
     return "\n".join(lines)

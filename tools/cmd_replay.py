@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vlp-hop", type=int, default=None, metavar="N",
                         help="frames between VLP solves (default 10 = 5 solves/s at 50 fps for the joint fit; 1 = every frame)")
     parser.add_argument("--config", metavar="FILE.json",
-                        help="override parts of the configuration: a JSON object in the shape of the logged "
-                             "configuration (ReplayConfig.to_dict), e.g. "
+                        help="override parts of the configuration: a JSON object (in a file, or as the text itself) "
+                             "in the shape of the logged configuration (ReplayConfig.to_dict), e.g. "
                              "'{\"pdr_filter\": {\"max_tilt_error_rad\": null}}'; keys it names replace the "
                              "preset's, the rest stay")
     parser.add_argument("--out", metavar="RUN.mcap", help="log every stage to this MCAP file")
@@ -46,7 +46,7 @@ def load_input(path: str):
 
     from datasets.recording import read_recording
 
-    if Path(path).is_file() and path.endswith(".mcap"):
+    if path.endswith(".mcap") and not Path(path).is_dir():  # (read_run: a missing one is "no such MCAP file")
         from tools.logs.mcap_io import read_run, recording_from_run
 
         run = read_run(path)
@@ -60,7 +60,9 @@ def read_json_object(path: str, what: str, expected: str, lines: dict | None = N
     error; ``expected``: what the object should be).  A key an object repeats is refused too
     (json keeps the last value without a word).  ``lines``, when given, receives the line of
     each key path (``tools.json_lines.json_key_lines``; nothing where PyYAML cannot compose
-    the text), for the errors of the values the caller checks."""
+    the text), for the errors of the values the caller checks.  ``path`` may also be the JSON
+    text itself (it starts with ``{`` and no file has that name: ``--config '{"vlp": ...}'``,
+    ``--grid '{...}'``); the errors then name that text in place of a file."""
     import json
     import math
     from pathlib import Path
@@ -90,7 +92,8 @@ def read_json_object(path: str, what: str, expected: str, lines: dict | None = N
 
     text = None
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")  # (a leading BOM dropped, as RFC 8259 allows)
+        inline = str(path).lstrip().startswith("{") and not Path(path).exists()
+        text = str(path) if inline else Path(path).read_text(encoding="utf-8-sig")  # (a leading BOM dropped, as RFC 8259 allows)
         data = json.loads(text, parse_constant=refuse_constant, parse_float=finite_float, object_pairs_hook=no_repeats)
     except _NonFiniteJson as exc:
         import re
@@ -210,6 +213,8 @@ def run(args: argparse.Namespace) -> int:
     room = read_room_yaml(args.room, warnings) if args.room else None
     for warning in (*rec.warnings, *warnings):
         print(f"warning: {warning}", file=sys.stderr)
+    if not (args.tum_dir or args.out or args.rrd):
+        print("warning: no --tum-dir, --out or --rrd: the estimates are counted, not written", file=sys.stderr)
     observers = []
     from tools.logs.frames import JpegPreviews
 

@@ -23,8 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recordings", nargs="+", metavar="REC",
                         help="tune recordings: folders (RECORDING.md) or RUN.mcap written by refrec")
     parser.add_argument("--grid", required=True, metavar="GRID.json",
-                        help='JSON object of dotted configuration paths to lists of values, e.g. '
-                             '\'{"pdr_filter.fix_sigma_floor_m": [0.2, 0.3]}\'; the sweep runs their product')
+                        help='a JSON object of dotted configuration paths to lists of values, in a file or as the '
+                             'text itself, e.g. \'{"pdr_filter.fix_sigma_floor_m": [0.2, 0.3]}\'; the sweep '
+                             'runs their product')
     parser.add_argument("--config", metavar="BASE.json",
                         help="override parts of the base configuration, as `refrec replay --config`")
     parser.add_argument("--room", metavar="ROOM.yaml", help="room file overriding every recording's")

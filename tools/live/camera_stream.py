@@ -300,6 +300,11 @@ class CameraStream:
                 cap = _open(self.source, self.config)
                 if cap.isOpened():
                     self._read_all(cap)
+                elif self.frames == 0 and self.reconnects == 0 and self.kind != "file":
+                    import sys  # one line, not one per attempt (OpenCV's own warnings name no source)
+
+                    print(f"camera {self.source}: cannot open it (no stream there?); retrying every "
+                          f"{self.config.reconnect_s:g} s until the run ends", file=sys.stderr, flush=True)
                 cap.release()
                 if self.kind == "file":
                     return
