@@ -25,6 +25,26 @@ def read_text(path: Path, encoding: str = "utf-8-sig") -> str:
         raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
 
 
+def text_lines(text: str) -> list[str]:
+    """The lines of ``read_text``'s text, split at its newlines only.
+
+    ``read_text`` reads with universal newlines (CRLF and CR already are "\\n"); ``str.splitlines``
+    would also split at \\x0b, \\x0c, \\x1c-\\x1e, \\x85, \\u2028 and \\u2029, so a cell holding one of
+    those became two lines and every later message named a line one too far."""
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
+def increments_ns(t_ns: np.ndarray) -> np.ndarray:
+    """The steps of strictly increasing int64 timestamps, exact, as uint64 (``np.diff`` in int64
+    wraps round when a step exceeds 2**63 - 1 ns, e.g. from -2**63 to 0: a 292-year gap that
+    came out negative and was not reported)."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64).view(np.uint64)
+    return t[1:] - t[:-1]  # (modulo 2**64: the true step, which lies in 1 .. 2**64 - 1)
+
+
 @dataclass(frozen=True)
 class Table:
     """A numeric CSV table: int64 timestamps, float columns (NaN only where empties are allowed)."""
@@ -53,7 +73,7 @@ def read_table(
     goes through the line-by-line reader below, which gives the same table for a plain file and
     names the line of the first problem otherwise.
     """
-    raw_lines = read_text(path).splitlines()
+    raw_lines = text_lines(read_text(path))
     table = _plain_table(path, raw_lines, len(columns), len(columns) + len(extra_columns))
     if table is not None:
         return table

@@ -14,7 +14,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from datasets.csvio import parse_timestamp_ns, read_table, read_text, write_table
+from datasets.csvio import increments_ns, parse_timestamp_ns, read_table, read_text, text_lines, write_table
 from datasets import tonecurve
 from datasets.png import decode_gray_png, png_codec, png_problem, png_size, png_write_params, read_frame_file  # noqa: F401 (re-exported)
 from datasets.errors import ConfigError, RecordingError
@@ -60,7 +60,7 @@ def _read_T_BS(f: Fields) -> np.ndarray:
     t = f.mapping("T_BS")
     rows, cols = t.integer("rows"), t.integer("cols")
     if (rows, cols) != (4, 4):
-        raise t.error("rows", f"T_BS must be 4x4, got {rows}x{cols}")
+        raise t.error("rows" if rows != 4 else "cols", f"T_BS must be 4x4, got {rows}x{cols}")  # (the wrong key's line)
     data = t.vector("data", 16).reshape(4, 4)
     t.warn_unknown()
     R = data[:3, :3]
@@ -165,9 +165,15 @@ def _gaps(stream: str, t_ns: np.ndarray, rate_hz: float) -> list[Gap]:
     if len(t_ns) < 2:
         return []
     period = 1e9 / rate_hz
-    dt = np.diff(t_ns)
+    dt = increments_ns(t_ns)
     idx = np.nonzero(dt > 1.5 * period)[0]
-    return [Gap(stream, int(t_ns[i]), int(t_ns[i + 1]), int(round(dt[i] / period)) - 1) for i in idx]
+    return [Gap(stream, int(t_ns[i]), int(t_ns[i + 1]), int(round(int(dt[i]) / period)) - 1) for i in idx]
+
+
+def _shown(name: str) -> str:
+    """A file name for a message: as it is, or quoted with escapes when it holds a character
+    that does not print (a form feed or NEL in a name broke the message's one line)."""
+    return name if name.isprintable() else repr(name)
 
 
 def _check_filename(path: Path, name: str, line: int) -> None:
@@ -178,7 +184,7 @@ def _check_filename(path: Path, name: str, line: int) -> None:
 def _read_cam_csv(path: Path) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
     t_list, names, lines = [], [], []
     header_seen = False
-    raw_lines = read_text(path).splitlines()
+    raw_lines = text_lines(read_text(path))
     for index, line in enumerate(raw_lines, start=1):
         s = line.strip()
         if not s:
@@ -238,7 +244,7 @@ def _frame_loader(csv_path: Path, folder: Path, names: tuple[str, ...], lines: n
         path = folder / names[i]
         data = read_frame_file(path, work)  # (None where path.is_file() is False)
         if data is None:
-            raise RecordingError(csv_path, f"frame file cam0/data/{names[i]} is missing", int(lines[i]))
+            raise RecordingError(csv_path, f"frame file cam0/data/{_shown(names[i])} is missing", int(lines[i]))
         size = png_size(data)
         if size is not None and size != (cam.width, cam.height):  # (before a partial decode of rows it may lack)
             raise RecordingError(
@@ -293,6 +299,23 @@ def _check_imu_magnitudes(table) -> None:
                                              f"(at most {bound:g} {unit} per axis)", int(table.lines[k]))
 
 
+# A coordinate or position sigma beyond this (1e9 m: beyond any room, and beyond any terrestrial
+# coordinate an importer could pass on) is a corrupt value: the filters square it (a sigma of
+# 1e300 m overflowed to an infinite covariance and crashed the fused replay on a zero quaternion).
+MAX_POSITION_M = 1e9
+
+
+def _check_positions(table, cols: slice, what: str) -> None:
+    """One RecordingError naming the line of the first row whose ``what`` (columns ``cols`` of
+    ``table``, empty cells ignored) exceeds ``MAX_POSITION_M`` in size on an axis."""
+    size = np.max(np.nan_to_num(np.abs(table.values[:, cols]), nan=0.0), axis=1)
+    bad = np.flatnonzero(size > MAX_POSITION_M)
+    if bad.size:
+        k = int(bad[0])
+        raise RecordingError(table.path, f"{what} {size[k]:.3g} m is beyond any room (at most {MAX_POSITION_M:g} m "
+                                         f"per axis)", int(table.lines[k]))
+
+
 # How far outside the IMU's span a fix or waypoint may lie before the reader says so (s): the
 # estimators use nothing there, and a stamp that far off is usually another clock.
 OUTSIDE_IMU_WARN_S = 1.0
@@ -328,7 +351,7 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
     imu_table = read_table(mav / "imu0" / "data.csv", _columns(IMU_HEADER))
     if not len(imu_table.t_ns):
         raise RecordingError(imu_table.path, "no samples (imu0 needs at least one row)",
-                             len(read_text(imu_table.path).splitlines()))
+                             len(text_lines(read_text(imu_table.path))))
     _check_imu_magnitudes(imu_table)
     imu = ImuData(imu_table.t_ns, imu_table.values[:, 0:3], imu_table.values[:, 3:6])
     gaps = _gaps("imu0", imu.t_ns, imu_model.rate_hz)
@@ -345,7 +368,7 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
         present = _file_names(folder)
         for name, line in zip(names, lines):
             if name not in present and not (folder / name).is_file():
-                raise RecordingError(csv_path, f"frame file cam0/data/{name} is missing", int(line))
+                raise RecordingError(csv_path, f"frame file cam0/data/{_shown(name)} is missing", int(line))
         loader = _frame_loader(csv_path, folder, names, lines, camera)
         depth = None
         if check_frames:
@@ -360,9 +383,11 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
     gt_path = mav / "state_groundtruth_estimate0" / "data.csv"
     if gt_path.parent.exists():
         table = read_table(gt_path, _columns(GT_HEADER))
+        _check_positions(table, slice(0, 3), "position")
         v = table.values
         q = v[:, 3:7]
-        norms = np.linalg.norm(q, axis=1)
+        with np.errstate(over="ignore"):  # (a component near 1e300: the norm is inf, and the error says so, alone)
+            norms = np.linalg.norm(q, axis=1)
         bad = np.nonzero(np.abs(norms - 1.0) > 1e-3)[0]
         if len(bad):
             raise RecordingError(gt_path, f"quaternion norm {norms[bad[0]]:.6f} is not 1", int(table.lines[bad[0]]))
@@ -374,11 +399,14 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
         neg = np.nonzero(np.nan_to_num(sigma, nan=1.0) <= 0)[0]
         if len(neg):
             raise RecordingError(vlp_path, "sigma must be > 0 (or empty where unknown)", int(table.lines[neg[0]]))
+        _check_positions(table, slice(0, 3), "position")
+        _check_positions(table, slice(3, 6), "sigma")
         vlp = VlpFixes(table.t_ns, table.values[:, 0:3], sigma)
         _warn_outside_imu(table, imu.t_ns, "fixes", warnings)
     wp_path = mav / "waypoints0" / "data.csv"
     if wp_path.parent.exists():
         table = read_table(wp_path, _columns(WAYPOINT_HEADER), optional_empty=(3,))
+        _check_positions(table, slice(0, 3), "position")
         waypoints = Waypoints(table.t_ns, table.values[:, 0:3])
         _warn_outside_imu(table, imu.t_ns, "waypoints", warnings)
     return Recording(

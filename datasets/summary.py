@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from datasets.csvio import increments_ns
 from datasets.records import Recording
 
 
 def _rate(t_ns: np.ndarray) -> str:
     if len(t_ns) < 2:
         return "n/a"
-    return f"{1e9 / np.median(np.diff(t_ns)):.2f} Hz"
+    return f"{1e9 / np.median(increments_ns(t_ns)):.2f} Hz"
 
 
 def summarize(rec: Recording) -> str:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets.csvio import INT64_MAX, INT64_MIN, read_text
+from datasets.csvio import INT64_MAX, INT64_MIN, read_text, text_lines
 from datasets.errors import RecordingError
 from datasets.records import Trajectory
 
@@ -42,7 +42,7 @@ def read_tum(path: str | Path, name: str | None = None) -> Trajectory:
         raise RecordingError(path, "missing file")
     t, p, q = [], [], []
     position_only = False
-    for index, line in enumerate(read_text(path).splitlines(), start=1):
+    for index, line in enumerate(text_lines(read_text(path)), start=1):
         s = line.strip()
         if not s:
             continue

@@ -34,6 +34,11 @@ def _construct_mapping(loader: _LineLoader, node: yaml.MappingNode) -> LineDict:
     out.line = node.start_mark.line + 1
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError:  # ("{[a, b]: c}": a list or mapping as a key was a TypeError traceback)
+            line = key_node.start_mark.line + 1
+            raise RecordingError(loader.name, "a list or mapping cannot be a key", line) from None
         if key in out:
             raise RecordingError(loader.name, f"duplicate key '{key}'", key_node.start_mark.line + 1)
         out[key] = loader.construct_object(value_node, deep=True)
@@ -53,6 +58,19 @@ _LineLoader.add_implicit_resolver(
     re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
     list("-+0123456789"),
 )
+
+
+def _construct_timestamp(loader: _LineLoader, node: yaml.ScalarNode):
+    """YAML 1.1 dates ("2024-02-30" resolves as one): an impossible date was datetime's
+    ValueError, a traceback; now one error on its line (a valid date is then a wrong type)."""
+    try:
+        return yaml.constructor.SafeConstructor.construct_yaml_timestamp(loader, node)
+    except (ValueError, OverflowError) as err:
+        line = node.start_mark.line + 1
+        raise RecordingError(loader.name, f"{node.value!r} is not a valid date ({err})", line) from None
+
+
+_LineLoader.add_constructor("tag:yaml.org,2002:timestamp", _construct_timestamp)
 _LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 _LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_SEQUENCE_TAG, _construct_sequence)
 
@@ -117,7 +135,9 @@ class Fields:
             return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(key, f"expected a number, got {value!r}")
-        value = float(value)
+        value = _as_float(value)
+        if value is None:
+            raise self.error(key, "number beyond the floating-point range")
         if not np.isfinite(value):
             raise self.error(key, f"non-finite number {value!r}")
         if positive and value <= 0:
@@ -164,6 +184,15 @@ class Fields:
         return {k: v for k, v in self.data.items() if k not in self.used}
 
 
+def _as_float(value: int | float) -> float | None:
+    """``float(value)``, or None for an integer beyond the double range ("rate_hz: 1" followed by
+    400 zeros was an OverflowError traceback; a float literal that large already reads as inf)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
 def as_vector(path: Path, value: Any, name: str, line: int | None, length: int | tuple[int, ...] | None) -> np.ndarray:
     if not isinstance(value, (list, tuple)):
         raise RecordingError(path, f"'{name}': expected a list of numbers, got {value!r}", line)
@@ -171,9 +200,12 @@ def as_vector(path: Path, value: Any, name: str, line: int | None, length: int |
     for item in value:
         if isinstance(item, bool) or not isinstance(item, (int, float)):
             raise RecordingError(path, f"'{name}': expected numbers, got {item!r}", line)
-        if not np.isfinite(float(item)):
+        number = _as_float(item)
+        if number is None:
+            raise RecordingError(path, f"'{name}': number beyond the floating-point range", line)
+        if not np.isfinite(number):
             raise RecordingError(path, f"'{name}': non-finite number {item!r}", line)
-        out.append(float(item))
+        out.append(number)
     lengths = (length,) if isinstance(length, int) else length
     if lengths is not None and len(out) not in lengths:
         want = " or ".join(str(n) for n in lengths)

@@ -91,7 +91,8 @@ def led_bins_checked(frequency_hz: np.ndarray, frame_rate_hz: float, n_window: i
                           f"at {frame_rate_hz} fps, N = {n_window}")
     d = np.abs(q[:, None] - q[None, :]) + np.eye(len(q)) * 1e9
     if len(q) > 1 and d.min() < 1.0:
-        raise ConfigError(f"LED frequencies {list(frequency_hz)} Hz alias to bins {list(q)} closer "
+        freqs, bins = [float(f) for f in frequency_hz], [float(b) for b in q]  # (not "np.float64(101.0)")
+        raise ConfigError(f"LED frequencies {freqs} Hz alias to bins {bins} closer "
                           f"than one bin at {frame_rate_hz} fps, N = {n_window}")
     return q
 
