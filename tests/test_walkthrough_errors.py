@@ -120,3 +120,25 @@ def test_live_summary_names_a_camera_that_sent_nothing() -> None:
     assert "camera" not in text
     assert text.splitlines()[1] == "  imu: 10 samples, 2 rejected {'bad_json': 2}, 0 late (> 50 ms), 0 dropped by the queue"
     assert "camera" not in summary(_report(None, {}))  # --sim / --recording without a camera section
+
+
+def test_an_empty_estimator_list_is_refused_not_the_defaults(tmp_path: Path, capsys) -> None:
+    """`--estimators ""` (an unset shell variable) ran the three default estimators without a word."""
+    root = make_recording(tmp_path / "walk")
+    assert main(["replay", str(root), "--estimators", "", "--tum-dir", str(tmp_path / "d")]) == 2
+    line = _one_error_line(capsys.readouterr(), "replay")
+    assert "unknown estimator(s) (none given); choose from fused, vlp, pdr, smoothed" in line
+    assert not (tmp_path / "d").exists()
+
+
+def test_import_sensor_logger_takes_the_live_flag_name_too() -> None:
+    """`refrec live` spells it --phone-platform; the importer's --platform takes that name as well."""
+    import argparse
+
+    from tools import cmd_import
+
+    parser = argparse.ArgumentParser(prog="refrec import")
+    cmd_import.add_arguments(parser)
+    a = parser.parse_args(["sensor-logger", "x.zip", "--out", "o", "--phone-platform", "ios"])
+    b = parser.parse_args(["sensor-logger", "x.zip", "--out", "o", "--platform", "ios"])
+    assert a.platform == b.platform == "ios"

@@ -34,7 +34,7 @@ def add_phone_formats(subparsers) -> None:
     sl.add_argument("folder", help="the export folder or its .zip (Gyroscope.csv, TotalAcceleration.csv or Accelerometer.csv + "
                                    "Gravity.csv, Metadata.csv, Camera/)")
     sl.add_argument("--out", required=True, help="new recording folder")
-    sl.add_argument("--platform", choices=("android", "ios"),
+    sl.add_argument("--platform", "--phone-platform", choices=("android", "ios"),
                     help="phone platform, when Metadata.csv does not say it (must agree when it does)")
     sl.add_argument("--standardised-frames", nargs="?", const=True, type=_yes_no, default=None, metavar="yes|no",
                     help="iOS only: was 'Standardise Units & Frames' on? (needed when the export cannot tell)")

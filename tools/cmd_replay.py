@@ -190,13 +190,14 @@ def run(args: argparse.Namespace) -> int:
     from tools.pipeline import ReplayConfig, replay
 
     rec, logged_config = load_input(args.input)
-    names = tuple(n.strip() for n in (args.estimators or "fused,vlp,pdr").split(",") if n.strip())
+    names = tuple(n.strip() for n in (args.estimators if args.estimators is not None else "fused,vlp,pdr").split(",")
+                  if n.strip())  # (--estimators "" names none: refused below, not the defaults)
     if logged_config is not None and args.motion is None:
         try:
             config = ReplayConfig.from_dict(logged_config)  # replay the log as it was run
         except ConfigError as exc:  # (a log's configuration is one JSON string: no line to name)
             raise ConfigError(f"{args.input}: the logged configuration: {exc}") from None
-        if args.estimators:
+        if args.estimators is not None:
             from dataclasses import replace
 
             config = replace(config, estimators=names)

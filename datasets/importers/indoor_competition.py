@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets.csvio import INT64_MAX
+from datasets.csvio import INT64_MAX, text_lines
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, Waypoints
 
@@ -68,7 +68,7 @@ def _parse_rows(path: Path) -> tuple[dict[str, list], dict[str, list], dict]:
     values: dict[str, list] = {k: [] for k in _N_VALUES}
     header: dict[str, str] = {}
     widths: dict[str, tuple[int, int]] = {}  # kind -> (cells of its first row, that row's line)
-    for number, line in enumerate(text.splitlines(), start=1):
+    for number, line in enumerate(text_lines(text), start=1):  # (newlines only: ``csvio.text_lines``)
         if not line.strip():
             continue
         if line.startswith("#"):

@@ -50,7 +50,7 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from datasets.csvio import INT64_MAX
+from datasets.csvio import INT64_MAX, text_lines
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, VlpFixes, Waypoints
 
@@ -107,7 +107,7 @@ def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.
     width = None
     with path.open("r", encoding="utf-8-sig", errors="strict") as fh:  # (a leading BOM dropped)
         try:
-            lines = fh.read().splitlines()
+            lines = text_lines(fh.read())  # (newlines only, as the recording reader: ``csvio.text_lines``)
         except UnicodeDecodeError as err:
             raise RecordingError(path, f"not UTF-8 text ({err.reason})") from None
     for number, line in enumerate(lines, start=1):

@@ -33,7 +33,7 @@ from typing import Callable, Iterable, Iterator, Sequence
 import cv2
 import numpy as np
 
-from datasets.csvio import read_text
+from datasets.csvio import read_text, text_lines
 from datasets.errors import RecordingError
 from datasets.records import CameraModel, ImuData, ImuModel, Room
 
@@ -120,7 +120,7 @@ def read_header_csv(path: str | Path, *, comment_prefix: str | None = None) -> H
     """Read ``path``; ``comment_prefix`` lines (other than a header starting with it) are skipped."""
     path = Path(path)
     text = read_text(path, encoding="utf-8-sig")
-    raw = text.splitlines()
+    raw = text_lines(text)  # (newlines only: ``csvio.text_lines``)
     header_line = None
     for number, line in enumerate(raw, start=1):
         if line.strip():
