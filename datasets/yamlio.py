@@ -131,8 +131,8 @@ class Fields:
 
     def number(self, key: str, default: Any = ..., *, positive: bool = False, nonneg: bool = False) -> float:
         value = self.raw(key, default)
-        if value is None and default is None:
-            return None
+        if value is None and default is not ...:  # (an optional key given as null: absent, its default)
+            return default
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(key, f"expected a number, got {value!r}")
         value = _as_float(value)
@@ -148,14 +148,16 @@ class Fields:
 
     def integer(self, key: str, default: Any = ...) -> int:
         value = self.raw(key, default)
+        if value is None and default is not ...:  # (null: absent)
+            return default
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"expected an integer, got {value!r}")
         return int(value)
 
     def string(self, key: str, default: Any = ..., choices: tuple[str, ...] | None = None) -> str:
         value = self.raw(key, default)
-        if value is None and default is None:
-            return None
+        if value is None and default is not ...:  # (null: absent)
+            return default
         if not isinstance(value, str):
             raise self.error(key, f"expected text, got {value!r}")
         if choices is not None and value not in choices:
@@ -164,8 +166,8 @@ class Fields:
 
     def vector(self, key: str, length: int | tuple[int, ...] | None = None, default: Any = ...) -> np.ndarray:
         value = self.raw(key, default)
-        if value is None and default is None:
-            return None
+        if value is None and default is not ...:  # (null: absent)
+            return default
         return as_vector(self.path, value, self._name(key), self._line(key), length)
 
     def mapping(self, key: str, default: Any = ...) -> "Fields | None":

@@ -730,3 +730,17 @@ def test_regression_alias_message_prints_plain_numbers(base: Path) -> None:
         assert rc == 2 and err.splitlines() == [
             "refrec replay: error: LED frequencies [101.0, 106.0, 113.0] Hz alias to bins [20.0, 20.0, 10.0] closer "
             "than one bin at 2.5 fps, N = 50"]
+
+
+@pytest.mark.parametrize("key, default", [("exposure_s", None), ("line_time_s", 0.0), ("tone_curve", "linear")])
+def test_regression_null_for_an_optional_key_reads_as_absent(base: Path, key, default) -> None:
+    """RECORDING.md's optional cam0 keys given as `null` (YAML's "no value"): exposure_s read as
+    absent, line_time_s and tone_curve were "expected a number / text, got None"; each now takes
+    its default, as when the key is left out (datasets.yamlio.Fields)."""
+    rel = "mav0/cam0/sensor.yaml"
+    text = (base / rel).read_text()
+    assert re.search(rf"^{key}:", text, flags=re.M)
+    with mutated(base, rel, re.sub(rf"^{key}:.*$", f"{key}: null", text, flags=re.M).encode()):
+        assert getattr(read_recording(base).camera, key) == default
+    with mutated(base, rel, re.sub(rf"^{key}:.*$\n", "", text, flags=re.M).encode()):
+        assert getattr(read_recording(base).camera, key) == default
