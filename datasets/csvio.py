@@ -45,6 +45,27 @@ def increments_ns(t_ns: np.ndarray) -> np.ndarray:
     return t[1:] - t[:-1]  # (modulo 2**64: the true step, which lies in 1 .. 2**64 - 1)
 
 
+def check_within(path: Path, values: np.ndarray, lines: np.ndarray, bound: float, what: str, unit: str, *,
+                 empty_ok: bool = False) -> None:
+    """One RecordingError naming the line (``lines``: one per row of ``values``) of the first row
+    with a value beyond ``bound`` in size on an axis: finite, but no IMU's ("angular rate" /
+    "specific force" beyond ``datasets.recording.MAX_GYRO_RAD_S`` / ``MAX_ACCEL_M_S2``) or beyond
+    any room (unit "m", ``MAX_POSITION_M``).  The recording reader refuses such rows and the
+    importers never write them.  ``empty_ok``: NaN cells (empty where the format allows it) pass;
+    otherwise a NaN or an inf (an overflowed division) is beyond too.  The per-axis maximum, not a
+    norm, which would overflow first."""
+    values = np.abs(np.asarray(values, dtype=float))
+    if empty_ok:
+        values = np.where(np.isnan(values), 0.0, values)
+    size = np.max(values, axis=1)
+    bad = np.flatnonzero(~(size <= bound))
+    if bad.size:
+        k = int(bad[0])
+        beyond = "room" if unit == "m" else "IMU"
+        raise RecordingError(path, f"{what} {size[k]:.3g} {unit} is beyond any {beyond} (at most {bound:g} {unit} "
+                                   f"per axis)", int(lines[k]))
+
+
 @dataclass(frozen=True)
 class Table:
     """A numeric CSV table: int64 timestamps, float columns (NaN only where empties are allowed)."""

@@ -14,7 +14,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from datasets.csvio import increments_ns, parse_timestamp_ns, read_table, read_text, text_lines, write_table
+from datasets.csvio import check_within, increments_ns, parse_timestamp_ns, read_table, read_text, text_lines, write_table
 from datasets import tonecurve
 from datasets.png import decode_gray_png, png_codec, png_problem, png_size, png_write_params, read_frame_file  # noqa: F401 (re-exported)
 from datasets.errors import ConfigError, RecordingError
@@ -288,15 +288,9 @@ MAX_ACCEL_M_S2 = 1e4
 
 def _check_imu_magnitudes(table) -> None:
     """One RecordingError naming the line of the first imu0 sample beyond ``MAX_GYRO_RAD_S`` /
-    ``MAX_ACCEL_M_S2`` (finite, but not a measurement)."""
-    for cols, bound, what, unit in ((slice(0, 3), MAX_GYRO_RAD_S, "angular rate", "rad/s"),
-                                    (slice(3, 6), MAX_ACCEL_M_S2, "specific force", "m/s^2")):
-        size = np.max(np.abs(table.values[:, cols]), axis=1)  # (a norm would overflow first)
-        bad = np.flatnonzero(size > bound)
-        if bad.size:
-            k = int(bad[0])
-            raise RecordingError(table.path, f"{what} {size[k]:.3g} {unit} is beyond any IMU "
-                                             f"(at most {bound:g} {unit} per axis)", int(table.lines[k]))
+    ``MAX_ACCEL_M_S2`` (finite, but not a measurement; ``csvio.check_within``)."""
+    check_within(table.path, table.values[:, 0:3], table.lines, MAX_GYRO_RAD_S, "angular rate", "rad/s")
+    check_within(table.path, table.values[:, 3:6], table.lines, MAX_ACCEL_M_S2, "specific force", "m/s^2")
 
 
 # A coordinate or position sigma beyond this (1e9 m: beyond any room, and beyond any terrestrial
@@ -308,12 +302,7 @@ MAX_POSITION_M = 1e9
 def _check_positions(table, cols: slice, what: str) -> None:
     """One RecordingError naming the line of the first row whose ``what`` (columns ``cols`` of
     ``table``, empty cells ignored) exceeds ``MAX_POSITION_M`` in size on an axis."""
-    size = np.max(np.nan_to_num(np.abs(table.values[:, cols]), nan=0.0), axis=1)
-    bad = np.flatnonzero(size > MAX_POSITION_M)
-    if bad.size:
-        k = int(bad[0])
-        raise RecordingError(table.path, f"{what} {size[k]:.3g} m is beyond any room (at most {MAX_POSITION_M:g} m "
-                                         f"per axis)", int(table.lines[k]))
+    check_within(table.path, table.values[:, cols], table.lines, MAX_POSITION_M, what, "m", empty_ok=True)
 
 
 # How far outside the IMU's span a fix or waypoint may lie before the reader says so (s): the

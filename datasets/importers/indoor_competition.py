@@ -26,6 +26,7 @@ import numpy as np
 from datasets.csvio import INT64_MAX, text_lines
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, Waypoints
+from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_POSITION_M
 
 # Bosch BMI160 datasheet (BST-BMI160-DS000, 2020): gyroscope output noise 0.007 deg/s/sqrt(Hz),
 # accelerometer 180 ug/sqrt(Hz).  The random walks are not in the datasheet: ASSUMED values
@@ -43,6 +44,13 @@ ASSUMED_ACCEL_RANDOM_WALK = 1.0e-3  # m/s^3/sqrt(Hz)
 ORIENTATION_HEADER = "#timestamp [ns],q_w,q_x,q_y,q_z"
 
 _N_VALUES = {"TYPE_ACCELEROMETER": 3, "TYPE_GYROSCOPE": 3, "TYPE_WAYPOINT": 2, "TYPE_ROTATION_VECTOR": 3}
+# Per-axis bounds of the recording reader (datasets.recording): a value beyond them is refused here,
+# naming its source line, rather than written into a recording that cannot be read back.
+_BOUNDS = {"TYPE_ACCELEROMETER": (MAX_ACCEL_M_S2, "m/s^2"), "TYPE_GYROSCOPE": (MAX_GYRO_RAD_S, "rad/s"),
+           "TYPE_WAYPOINT": (MAX_POSITION_M, "m"), "TYPE_ROTATION_VECTOR": (math.inf, "")}
+# The rotation vector's x, y, z are a unit quaternion's: their norm is at most 1 (1 + 2.8e-8 on the
+# real traces of ../shared/data, float32 rounding); beyond this slack a row is corrupt.
+ROTATION_VECTOR_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
@@ -103,6 +111,14 @@ def _parse_rows(path: Path) -> tuple[dict[str, list], dict[str, list], dict]:
             raise RecordingError(path, f"{kind} row has a value that is not a number: {cells[2:2 + n]}", number) from None
         if not all(math.isfinite(v) for v in row):
             raise RecordingError(path, f"{kind} row has a non-finite value: {cells[2:2 + n]}", number)
+        size = max(abs(v) for v in row)
+        if size > _BOUNDS[kind][0]:  # (the recording reader refuses such a value: never written)
+            bound, unit = _BOUNDS[kind]
+            raise RecordingError(path, f"{kind} row has a value of {size:.3g} {unit}, beyond any "
+                                       f"{'room' if unit == 'm' else 'IMU'} (at most {bound:g} {unit} per axis)", number)
+        if kind == "TYPE_ROTATION_VECTOR" and math.hypot(*row) > 1.0 + ROTATION_VECTOR_SLACK:
+            raise RecordingError(path, f"{kind} row {cells[2:2 + n]} has a norm of {math.hypot(*row):.6g}: not the "
+                                       "x, y, z of a unit quaternion (at most 1)", number)
         if times[kind] and t_ms <= times[kind][-1]:
             raise RecordingError(path, f"{kind} timestamp {t_ms} ms does not increase (previous {times[kind][-1]} ms)", number)
         times[kind].append(t_ms)
@@ -161,8 +177,11 @@ def import_indoor_competition(path: str | Path, out_dir: str | Path, *, with_ori
     from datasets.recording import write_recording
 
     trace = read_indoor_competition(path)
-    dt = np.diff(trace.imu.t_ns)
+    dt = np.diff(trace.imu.t_ns)  # (exact: ms stamps * 1e6 within int64, increasing)
     rate_hz = round(1e9 / float(np.median(dt)), 3)
+    if not rate_hz > 0:  # (sensor.yaml keeps 3 decimals; the reader needs a rate > 0)
+        raise RecordingError(path, f"median TYPE_ACCELEROMETER step of {float(np.median(dt)) / 1e9:.4g} s: not an "
+                                   "IMU stream (its rate is 0 to the 3 decimals of sensor.yaml)")
     rec = Recording(
         path=None,
         imu_model=bmi160_imu_model(rate_hz),

@@ -50,9 +50,10 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from datasets.csvio import INT64_MAX, text_lines
+from datasets.csvio import INT64_MAX, check_within, increments_ns, text_lines
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, VlpFixes, Waypoints
+from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_POSITION_M
 
 RATE_HZ = 200.0
 START_YAW_RAD = -np.pi / 2.0  # heading along source +y = room +x (ZXY yaw)
@@ -96,14 +97,15 @@ def _parse_time_ns(text: str, path: Path, line: int) -> int:
     return ns
 
 
-def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """(t_ns, values) of a whitespace table; checks columns (every row as many as the first,
-    at least ``min_columns``), finiteness and time order."""
+def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_ns, values, 1-based file line of each row) of a whitespace table; checks columns
+    (every row as many as the first, at least ``min_columns``), finiteness and time order."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, f"missing {what} file")
     t_list: list[int] = []
     rows: list[list[float]] = []
+    numbers: list[int] = []
     width = None
     with path.open("r", encoding="utf-8-sig", errors="strict") as fh:  # (a leading BOM dropped)
         try:
@@ -133,9 +135,10 @@ def _read_rows(path: Path, min_columns: int, what: str) -> tuple[np.ndarray, np.
             raise RecordingError(path, f"timestamp {cells[0]} does not increase", number)
         t_list.append(t)
         rows.append(values)
+        numbers.append(number)
     if not t_list:
         raise RecordingError(path, f"no {what} rows")
-    return np.array(t_list, dtype=np.int64), np.array(rows, dtype=float)
+    return np.array(t_list, dtype=np.int64), np.array(rows, dtype=float), np.array(numbers, dtype=np.int64)
 
 
 def _is_float(text: str) -> bool:
@@ -170,29 +173,36 @@ def led_rss_model(p_room_m: np.ndarray) -> np.ndarray:
 
 
 def read_vlp(path: str | Path) -> VlpFixes:
-    t_ns, v = _read_rows(Path(path), 4, "VLP")
+    t_ns, v, lines = _read_rows(Path(path), 4, "VLP")
+    check_within(Path(path), v[:, 0:3], lines, MAX_POSITION_M, "position", "m")
     return VlpFixes(t_ns=t_ns, p_m=room_from_source(v[:, 0:3]),
                     sigma_m=np.full((len(t_ns), 3), np.nan))
 
 
 def read_groundtruth(path: str | Path) -> Waypoints:
-    t_ns, v = _read_rows(Path(path), 4, "ground-truth")
+    t_ns, v, lines = _read_rows(Path(path), 4, "ground-truth")
+    check_within(Path(path), v[:, 0:3], lines, MAX_POSITION_M, "position", "m")
     return Waypoints(t_ns=t_ns, p_m=room_from_source(v[:, 0:3]))
 
 
 def read_imu(path: str | Path, body_angles_deg: Sequence[float]) -> ImuData:
     """Increments -> body-frame rates (rad/s) and specific forces (m/s^2)."""
     path = Path(path)
-    t_ns, v = _read_rows(path, 7, "IMU")
+    t_ns, v, lines = _read_rows(path, 7, "IMU")
     if len(t_ns) < 2:
         raise RecordingError(path, "need at least two IMU rows")
     dt = np.empty(len(t_ns))
-    dt[1:] = np.diff(t_ns) * 1e-9
+    dt[1:] = increments_ns(t_ns) * 1e-9  # (exact steps: np.diff wraps round beyond 2**63 ns)
     dt[0] = float(np.median(dt[1:]))
     R = R_body_from_imu(body_angles_deg)
-    accel_imu = v[:, 0:3] / dt[:, None]
-    gyro_imu = np.radians(v[:, 3:6]) / dt[:, None]
-    return ImuData(t_ns=t_ns, gyro_rad_s=gyro_imu @ R.T, accel_m_s2=accel_imu @ R.T)
+    with np.errstate(over="ignore"):  # (an increment near 1e308 over a short step: inf, refused below)
+        accel_imu = v[:, 0:3] / dt[:, None]
+        gyro_imu = np.radians(v[:, 3:6]) / dt[:, None]
+    # only rates the recording reader accepts are written (checked on the body-frame values written)
+    R_accel, R_gyro = accel_imu @ R.T, gyro_imu @ R.T
+    check_within(path, R_gyro, lines, MAX_GYRO_RAD_S, "angular rate", "rad/s")
+    check_within(path, R_accel, lines, MAX_ACCEL_M_S2, "specific force", "m/s^2")
+    return ImuData(t_ns=t_ns, gyro_rad_s=R_gyro, accel_m_s2=R_accel)
 
 
 def imu_model() -> ImuModel:

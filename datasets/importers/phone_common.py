@@ -33,7 +33,7 @@ from typing import Callable, Iterable, Iterator, Sequence
 import cv2
 import numpy as np
 
-from datasets.csvio import read_text, text_lines
+from datasets.csvio import check_within, increments_ns, read_text, text_lines  # noqa: F401 (check_within re-exported)
 from datasets.errors import RecordingError
 from datasets.records import CameraModel, ImuData, ImuModel, Room
 
@@ -236,12 +236,13 @@ def make_stream(path: Path, t_ns: np.ndarray, xyz: np.ndarray, lines: np.ndarray
     xyz = np.asarray(xyz, dtype=float).reshape(len(t_ns), -1)
     if len(t_ns) == 0:
         raise RecordingError(path, f"no {what} samples")
-    dt = np.diff(t_ns)
-    back = np.nonzero(dt < 0)[0]
+    # (compared, not np.diff: a step beyond 2**63 - 1 ns wrapped round negative in int64, and a
+    # forward step from -2**63 was called "backwards")
+    back = np.nonzero(t_ns[1:] < t_ns[:-1])[0]
     if len(back):
         i = back[0] + 1
         raise RecordingError(path, f"timestamp goes backwards ({t_ns[i]} ns after {t_ns[i - 1]} ns)", int(lines[i]))
-    same = np.nonzero(dt == 0)[0]
+    same = np.nonzero(t_ns[1:] == t_ns[:-1])[0]
     keep = np.ones(len(t_ns), dtype=bool)
     for i in same:
         if not np.array_equal(xyz[i + 1], xyz[i]):
@@ -255,14 +256,31 @@ def make_stream(path: Path, t_ns: np.ndarray, xyz: np.ndarray, lines: np.ndarray
 def median_rate_hz(t_ns: np.ndarray) -> float:
     if len(t_ns) < 2:
         return 0.0
-    return float(1e9 / np.median(np.diff(np.asarray(t_ns, dtype=np.int64))))
+    return float(1e9 / np.median(increments_ns(np.asarray(t_ns, dtype=np.int64))))
+
+
+def check_rate(path: Path, rate_hz: float) -> None:
+    """imu0/sensor.yaml keeps the median rate to 3 decimals and the reader needs it > 0: a
+    median step of more than 2000 s (no IMU's) is refused, not written as rate_hz 0."""
+    if not round(rate_hz, 3) > 0:
+        raise RecordingError(path, f"median IMU sample step of {1.0 / rate_hz:.4g} s (a rate of {rate_hz:.3g} Hz, 0 to "
+                                   "the 3 decimals of sensor.yaml): not an IMU stream")
+
+
+def _offsets_ns(t_ns: np.ndarray, t0: int) -> np.ndarray:
+    """``t_ns - t0`` as floats, exact in int64 terms even when the difference exceeds 2**63 - 1
+    (int64 subtraction wrapped round: a stream from -2**63 interpolated at wrong instants)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    u, u0 = t.view(np.uint64), np.int64(t0).view(np.uint64)
+    ahead = t >= t0
+    return np.where(ahead, (u - u0).astype(float), -((u0 - u).astype(float)))
 
 
 def interpolate_stream(stream: Stream, t_ns: np.ndarray) -> np.ndarray:
     """Linear interpolation of ``stream`` at ``t_ns`` (inside its span; int64 offsets keep ns exact)."""
     t0 = int(stream.t_ns[0])
-    src = (stream.t_ns - t0).astype(float)
-    dst = (np.asarray(t_ns, dtype=np.int64) - t0).astype(float)
+    src = _offsets_ns(stream.t_ns, t0)
+    dst = _offsets_ns(t_ns, t0)
     return np.column_stack([np.interp(dst, src, stream.xyz[:, i]) for i in range(3)])
 
 
@@ -286,7 +304,7 @@ def resample_to_gyro(gyro: Stream, accel: Stream, notes: list[str],
             f"{int(after.sum())} after it ends ({tail_s:.3f} s): only the overlap is kept"
         )
     if len(accel) >= 2:
-        dt = np.diff(accel.t_ns)
+        dt = increments_ns(accel.t_ns)
         limit = max_gap_periods * float(np.median(dt))
         holes = np.nonzero(dt > limit)[0]
         in_hole = np.zeros(len(t), dtype=bool)
@@ -311,7 +329,8 @@ def resample_to_gyro(gyro: Stream, accel: Stream, notes: list[str],
 
 def check_specific_force(path: Path, accel_m_s2: np.ndarray, lo: float = 7.0, hi: float = 13.0) -> float:
     """The median |specific force| must look like gravity (catches g units, or gravity removed)."""
-    magnitude = float(np.median(np.linalg.norm(accel_m_s2, axis=1)))
+    with np.errstate(over="ignore"):  # (values near 1e200: inf, refused as not ~9.81)
+        magnitude = float(np.median(np.linalg.norm(accel_m_s2, axis=1)))
     if not lo <= magnitude <= hi:
         raise RecordingError(
             path,
@@ -528,15 +547,18 @@ def write_phone_recording(
     frames_path: Path | None = None,
     imu_model_fn: Callable[[float], tuple[ImuModel, str]] = default_phone_imu_model,
     png_compression: int = 0,
+    imu_path: Path | None = None,
 ) -> ImportReport:
     """Write the RECORDING.md folder; on any error leave ``out_dir`` as it was (absent or empty).
-    ``png_compression``: the frames' zlib level (``datasets.recording.png_write_params``)."""
+    ``png_compression``: the frames' zlib level (``datasets.recording.png_write_params``);
+    ``imu_path``: the source file of the IMU's timestamps, for the messages."""
     from datasets.recording import RecordingWriter
 
     out = Path(out_dir)
     if len(imu) < 2:
         raise RecordingError(out, "fewer than two IMU samples to write")
     rate = median_rate_hz(imu.t_ns)
+    check_rate(imu_path if imu_path is not None else out, rate)
     model, model_note = imu_model_fn(rate)
     # ``assumptions`` is read again after the frames are consumed: frame iterators append to it.
     later = [model_note]

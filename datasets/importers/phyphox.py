@@ -33,10 +33,12 @@ from pathlib import Path
 import numpy as np
 
 from datasets.errors import RecordingError
+from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S
 from datasets.importers.phone_common import (
     HeaderCsv,
     ImportReport,
     check_specific_force,
+    check_within,
     extract_zip,
     make_stream,
     parse_floats,
@@ -87,6 +89,10 @@ def read_phyphox_set(path: Path, notes: list[str]) -> tuple[str | None, HeaderCs
     t_s = parse_floats(table, time_col, decimal_comma=comma)
     pattern = KINDS[kind][0]
     xyz = np.column_stack([parse_floats(table, table.index(pattern.format(a)), decimal_comma=comma) for a in "xyz"])
+    if kind == "gyroscope":
+        check_within(path, xyz, table.lines, MAX_GYRO_RAD_S, "angular rate", "rad/s")
+    else:
+        check_within(path, xyz, table.lines, MAX_ACCEL_M_S2, "acceleration", "m/s^2")
     return kind, table, t_s, xyz
 
 
@@ -215,7 +221,7 @@ def import_phyphox(inputs: str | Path | list[str | Path], out_dir: str | Path) -
     accel = streams["accelerometer"]
     check_specific_force(accel.path, accel.xyz)
     imu = resample_to_gyro(streams["gyroscope"], accel, notes)
-    return write_phone_recording(out_dir, "phyphox", imu, notes)
+    return write_phone_recording(out_dir, "phyphox", imu, notes, imu_path=streams["gyroscope"].path)
 
 
 def phyphox_csv_text(columns: list[str], rows: np.ndarray, separator: str = ",", decimal_comma: bool = False) -> str:

@@ -41,11 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from datasets.errors import RecordingError
+from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S
 from datasets.importers.phone_common import (
     CameraInputs,
     ImportReport,
     Stream,
     check_specific_force,
+    check_within,
     extract_zip,
     interpolate_stream,
     load_camera_inputs,
@@ -65,10 +67,15 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".avi")
 
 
 def read_sensor_csv(path: Path, notes: list[str]) -> Stream:
-    """One Sensor Logger sensor file: ``time`` (ns epoch) and ``x``, ``y``, ``z`` by name."""
+    """One Sensor Logger sensor file: ``time`` (ns epoch) and ``x``, ``y``, ``z`` by name; values
+    within the recording reader's bounds (angular rate for Gyroscope*.csv, else acceleration)."""
     table = read_header_csv(path)
     t_ns = parse_int_ns(table, table.index("time"))
     xyz = np.column_stack([parse_floats(table, table.index(axis)) for axis in ("x", "y", "z")])
+    if path.stem.lower().startswith("gyroscope"):
+        check_within(path, xyz, table.lines, MAX_GYRO_RAD_S, "angular rate", "rad/s")
+    else:
+        check_within(path, xyz, table.lines, MAX_ACCEL_M_S2, "acceleration", "m/s^2")
     return make_stream(path, t_ns, xyz, table.lines, notes, path.stem)
 
 
@@ -178,6 +185,7 @@ def specific_force(folder: Path, sign: float, notes: list[str]) -> Stream:
         notes.append(f"dropped {int((~inside).sum())} Accelerometer.csv samples outside Gravity.csv's span")
     same_clock = len(grav) == inside.sum() and np.array_equal(grav.t_ns, acc.t_ns[inside])
     total_xyz = acc.xyz[inside] + interpolate_stream(grav, acc.t_ns[inside])
+    check_within(user, total_xyz, acc.lines[inside], MAX_ACCEL_M_S2, "specific force (with Gravity.csv)", "m/s^2")
     notes.append("specific force = Accelerometer.csv (user acceleration) + Gravity.csv"
                  + ("" if same_clock else " (gravity linearly interpolated onto the accelerometer's timestamps)"))
     return Stream(user, acc.t_ns[inside], sign * total_xyz, acc.lines[inside])
@@ -281,4 +289,4 @@ def import_sensor_logger(
     elif camera_yaml is not None:
         raise RecordingError(folder / "Camera", "--camera given but the export has no Camera/ frames")
     return write_phone_recording(out_dir, "sensor-logger", imu, notes, frames=frames, cams=cams, frames_path=frames_path,
-                                 png_compression=png_compression)
+                                 png_compression=png_compression, imu_path=gyro.path)

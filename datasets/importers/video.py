@@ -39,6 +39,7 @@ from datasets.errors import RecordingError
 from datasets.importers.phone_common import (
     ImportReport,
     check_specific_force,
+    check_within,
     load_camera_inputs,
     make_stream,
     parse_floats,
@@ -48,6 +49,7 @@ from datasets.importers.phone_common import (
     write_phone_recording,
 )
 from datasets.records import ImuData
+from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S
 
 IMU_COLUMNS = ("timestamp_ns", "gx", "gy", "gz", "ax", "ay", "az")
 
@@ -58,6 +60,8 @@ def read_imu_csv(path: str | Path, notes: list[str]) -> ImuData:
     table = read_header_csv(path, comment_prefix="#")
     t_ns = parse_int_ns(table, table.index("timestamp_ns", "timestamp [ns]"))
     values = np.column_stack([parse_floats(table, table.index(c)) for c in IMU_COLUMNS[1:]])
+    check_within(path, values[:, 0:3], table.lines, MAX_GYRO_RAD_S, "angular rate", "rad/s")
+    check_within(path, values[:, 3:6], table.lines, MAX_ACCEL_M_S2, "specific force", "m/s^2")
     stream = make_stream(path, t_ns, values, table.lines, notes, "IMU")
     if len(stream) < 2:
         raise RecordingError(path, "fewer than two IMU samples")
@@ -92,4 +96,4 @@ def import_video(
     check_specific_force(Path(imu_csv), imu.accel_m_s2)
     frames = timed_video_frames(video, Path(frames_csv) if frames_csv else None, video_start_ns, notes)
     return write_phone_recording(out_dir, "video", imu, notes, frames=frames, cams=cams, frames_path=video,
-                                 png_compression=png_compression)
+                                 png_compression=png_compression, imu_path=Path(imu_csv))

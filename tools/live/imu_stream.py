@@ -130,7 +130,10 @@ def _vector3(obj: dict, key: str, limit: float) -> np.ndarray:
     for x in value:
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             raise Rejected("schema", f"{key} must hold numbers")
-    out = np.array([float(x) for x in value])
+    try:
+        out = np.array([float(x) for x in value])
+    except OverflowError:  # (a JSON integer beyond float64, e.g. 1 followed by 400 zeros)
+        raise Rejected("non_finite", f"{key} holds an integer beyond float64") from None
     if not np.all(np.isfinite(out)):
         raise Rejected("non_finite", key)
     if np.any(np.abs(out) > limit):
