@@ -36,14 +36,18 @@ class ConfigError(RefrecError):
 
 def run_main(main, prog: str) -> int:
     """The exit code of a command's ``main()`` (None counts as 0): a ``RefrecError`` becomes its
-    one line, ``PROG: error: ...``, on stderr and exit code 2 (never a traceback), Ctrl-C exit code
-    130.  ``refrec`` (tools/cli.py) and every ``python -m`` entry point run through it."""
+    one line, ``PROG: error: ...``, on stderr and exit code 2 (never a traceback), and so does an
+    ``OSError`` (the system's: a full disk, a permission denied), Ctrl-C exit code 130.  ``refrec`` (tools/cli.py) and every ``python -m`` entry point run through it."""
     import sys
 
     try:
         return int(main() or 0)
     except RefrecError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the system's refusal (a full disk, a permission, a file gone): one line too
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"{prog}: error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

@@ -7,7 +7,9 @@ page (extensions, if any, only as optional keys).
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 from pathlib import Path
 from typing import Iterable
 
@@ -489,6 +491,26 @@ class RecordingWriter:
             self._write_cam_csv()
         _write_streams(self.root, self.imu_model, imu, groundtruth, vlp, waypoints, self.imu_comment)
         return self.root
+
+
+@contextlib.contextmanager
+def removed_on_error(path: str | Path):
+    """The block writes a recording to ``path``; on any error inside it, what it wrote is removed
+    again and the error goes on, so nothing half-written is left behind (a full disk, an
+    importer's late check).  Only when ``path`` was absent or an empty folder at the start (then
+    it is left absent, or empty); a folder with files in it is never touched (the writer refuses
+    it before writing)."""
+    out = Path(path)
+    existed = out.exists()
+    clean = not existed or (out.is_dir() and not any(out.iterdir()))
+    try:
+        yield out
+    except BaseException:
+        if clean:
+            shutil.rmtree(out, ignore_errors=True)
+            if existed:
+                out.mkdir(parents=True, exist_ok=True)
+        raise
 
 
 def write_recording(path: str | Path, rec: Recording, *, frames: Iterable[np.ndarray] | None = None,

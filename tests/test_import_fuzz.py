@@ -961,3 +961,44 @@ def test_regression_video_imu_rate_that_rounds_to_zero_is_refused(tmp_path, vide
     assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}: median IMU sample step of 1e+07 s (a rate of "
                             "1e-07 Hz, 0 to the 3 decimals of sensor.yaml): not an IMU stream\n")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("importer", ["ob-gins-vlp", "indoor-competition"])
+@pytest.mark.parametrize("start", ["absent", "empty", "full"])
+def test_a_failure_while_writing_leaves_the_out_folder_as_it_was(tmp_path, monkeypatch, importer, start):
+    """A write that fails half-way (a full disk: OSError after the IMU is written) left a partial
+    recording from these two importers (the phone importers already rolled back).  Now
+    (``datasets.recording.removed_on_error``) an absent --out stays absent and an empty one empty;
+    a folder with files in it is never touched (the writer refuses it before writing)."""
+    import datasets.recording as recording
+
+    if importer == "ob-gins-vlp":
+        argv = _ob_files(tmp_path, _ob_imu())
+    else:
+        argv = ["import", "indoor-competition", str(_indoor(tmp_path)), "--out", str(tmp_path / "out")]
+    out = tmp_path / "out"
+    if start != "absent":
+        out.mkdir()
+    if start == "full":
+        (out / "mine.txt").write_text("keep me\n")
+    real = recording.write_table
+
+    def write_table(path, *args, **kwargs):
+        real(path, *args, **kwargs)
+        if "imu0" in str(path):
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(recording, "write_table", write_table)
+    rc, stdout, err = run_cli(argv)
+    want = (f"{out}: output folder exists and is not empty (refusing to overwrite a recording)" if start == "full"
+            else "No space left on device")  # (an OSError: one line too, datasets.errors.run_main)
+    assert rc == 2 and err == f"refrec import: error: {want}\n"
+    if start == "absent":
+        assert not out.exists()
+    elif start == "empty":
+        assert out.is_dir() and not any(out.iterdir())
+    else:
+        assert sorted(p.name for p in out.iterdir()) == ["mine.txt"] and (out / "mine.txt").read_text() == "keep me\n"
+    monkeypatch.setattr(recording, "write_table", real)
+    if start != "full":
+        assert run_cli(argv)[0] == 0 and read_recording(out).imu is not None

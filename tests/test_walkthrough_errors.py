@@ -142,3 +142,19 @@ def test_import_sensor_logger_takes_the_live_flag_name_too() -> None:
     a = parser.parse_args(["sensor-logger", "x.zip", "--out", "o", "--phone-platform", "ios"])
     b = parser.parse_args(["sensor-logger", "x.zip", "--out", "o", "--platform", "ios"])
     assert a.platform == b.platform == "ios"
+
+
+def test_a_system_error_is_one_line_not_a_traceback(capsys) -> None:
+    """An OSError (a full disk, a permission denied, a file gone) ended every command in a
+    traceback; ``datasets.errors.run_main`` now prints it as the command's one error line."""
+    from datasets.errors import run_main
+
+    def denied():
+        raise PermissionError(13, "Permission denied", "/data/out/mav0")
+
+    def full():
+        raise OSError(28, "No space left on device")
+
+    assert run_main(denied, "refrec import") == 2 and run_main(full, "refrec replay") == 2
+    assert capsys.readouterr().err.splitlines() == ["refrec import: error: /data/out/mav0: Permission denied",
+                                                    "refrec replay: error: No space left on device"]

@@ -174,7 +174,7 @@ def import_indoor_competition(path: str | Path, out_dir: str | Path, *, with_ori
     ``with_orientation`` also writes the rotation vector to ``mav0/orientation0/data.csv``
     (an optional extension; the project's PDR does not use it).
     """
-    from datasets.recording import write_recording
+    from datasets.recording import removed_on_error, write_recording
 
     trace = read_indoor_competition(path)
     dt = np.diff(trace.imu.t_ns)  # (exact: ms stamps * 1e6 within int64, increasing)
@@ -189,12 +189,14 @@ def import_indoor_competition(path: str | Path, out_dir: str | Path, *, with_ori
         waypoints=trace.waypoints if len(trace.waypoints) else None,
     )
     comment = BMI160_MODEL_COMMENT + f"\nSource file: {Path(path).name}"
-    out = write_recording(out_dir, rec, imu_comment=comment)
-    if with_orientation and len(trace.rotation_t_ns):
-        folder = Path(out) / "mav0" / "orientation0"
-        folder.mkdir(parents=True, exist_ok=True)
-        rows = [ORIENTATION_HEADER] + [
-            f"{int(t)},{q[0]:.9g},{q[1]:.9g},{q[2]:.9g},{q[3]:.9g}" for t, q in zip(trace.rotation_t_ns, trace.rotation_q_wxyz)
-        ]
-        (folder / "data.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    with removed_on_error(out_dir):
+        out = write_recording(out_dir, rec, imu_comment=comment)
+        if with_orientation and len(trace.rotation_t_ns):
+            folder = Path(out) / "mav0" / "orientation0"
+            folder.mkdir(parents=True, exist_ok=True)
+            rows = [ORIENTATION_HEADER] + [
+                f"{int(t)},{q[0]:.9g},{q[1]:.9g},{q[2]:.9g},{q[3]:.9g}"
+                for t, q in zip(trace.rotation_t_ns, trace.rotation_q_wxyz)
+            ]
+            (folder / "data.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
     return Path(out)

@@ -226,7 +226,8 @@ def load_ob_gins_vlp(vlp_path: str | Path, imu_path: str | Path, gt_path: str | 
 def import_ob_gins_vlp(vlp_path: str | Path, imu_path: str | Path, gt_path: str | Path,
                        body_angles_deg: Sequence[float], out_dir: str | Path) -> Path:
     """Write the run as a RECORDING.md folder (imu0, vlp0, waypoints0); returns the folder."""
-    from datasets.recording import write_recording
+    from datasets.recording import removed_on_error, write_recording
 
     rec = load_ob_gins_vlp(vlp_path, imu_path, gt_path, body_angles_deg)
-    return write_recording(out_dir, rec, imu_comment=IMU_COMMENT)
+    with removed_on_error(out_dir):
+        return write_recording(out_dir, rec, imu_comment=IMU_COMMENT)

@@ -22,7 +22,6 @@ import contextlib
 import csv
 import math
 import os
-import shutil
 import sys
 import tempfile
 import zipfile
@@ -552,7 +551,7 @@ def write_phone_recording(
     """Write the RECORDING.md folder; on any error leave ``out_dir`` as it was (absent or empty).
     ``png_compression``: the frames' zlib level (``datasets.recording.png_write_params``);
     ``imu_path``: the source file of the IMU's timestamps, for the messages."""
-    from datasets.recording import RecordingWriter
+    from datasets.recording import RecordingWriter, removed_on_error
 
     out = Path(out_dir)
     if len(imu) < 2:
@@ -566,13 +565,12 @@ def write_phone_recording(
         later += [f"camera input: {w}" for w in cams.warnings]
         later.append("camera model (intrinsics, extrinsic T_BS, exposure) taken as given in --camera, not calibrated here")
         later.append(GRAY_NOTE)
-    existed = out.exists()  # then empty: the writer refuses a non-empty folder before writing anything
-    writer = RecordingWriter(out, room=cams.room if cams else None, camera=cams.camera if cams else None,
-                             imu_model=model, camera_comment=f"imported from {source_format}" if cams else None,
-                             png_compression=png_compression)
-    n_frames = 0
-    t_frames: list[int] = []
-    try:
+    with removed_on_error(out):  # (a non-empty folder: the writer refuses it, and it is left as it was)
+        writer = RecordingWriter(out, room=cams.room if cams else None, camera=cams.camera if cams else None,
+                                 imu_model=model, camera_comment=f"imported from {source_format}" if cams else None,
+                                 png_compression=png_compression)
+        n_frames = 0
+        t_frames: list[int] = []
         if frames is not None and cams is not None:
             cam = cams.camera
             for t_ns, gray in frames:
@@ -595,11 +593,6 @@ def write_phone_recording(
         notes = list(assumptions) + later
         writer.imu_comment = "\n".join([f"imported from {source_format}; assumptions:"] + notes)
         writer.finish(imu)
-    except BaseException:
-        shutil.rmtree(out, ignore_errors=True)  # nothing half-written is left behind
-        if existed:
-            out.mkdir(parents=True, exist_ok=True)
-        raise
     starts = [int(imu.t_ns[0])] + t_frames[:1]
     ends = [int(imu.t_ns[-1])] + t_frames[-1:]
     return ImportReport(out, source_format, len(imu), n_frames, rate, min(starts), max(ends), tuple(notes))
