@@ -49,7 +49,7 @@ LINE_KINDS = ["good", "good", "good", "fix", "value", "value", "t_ns", "truncate
 
 
 class _Constant(Exception):
-    pass
+    """NaN / Infinity in a line (the oracle refuses them as JSON has none)."""
 
 
 def _raise_constant(name):

@@ -101,8 +101,7 @@ def test_a_second_hole_before_the_restart_drops_the_heading(monkeypatch):
 
     monkeypatch.setattr(PdrLiveTracker, "_restart_yaw", spy)
     cut1 = (T0 + 10_000_000_000, T0 + 11_500_000_000)
-    for _ in fed_samples(_tracker(), imu, fixes, skip=cut1):
-        pass
+    list(fed_samples(_tracker(), imu, fixes, skip=cut1))  # (the whole walk fed)
     restart_t, yaw_pred, (theta, sigma) = got[-1]
     assert restart_t == cut1[1] and theta is not None and 0.0 < sigma <= PRESET.pdr_filter.initial_sigma_heading_position_only_rad
     assert abs(np.degrees(np.angle(np.exp(1j * (yaw_pred - _true_yaw(gt, restart_t)))))) < 10.0
