@@ -94,6 +94,13 @@ def check_import(argv: list[str], out: Path, want) -> object | None:
     return rec
 
 
+def fresh(folder: Path) -> Path:
+    """``folder`` empty (hypothesis runs every example of a test in the same ``tmp_path``)."""
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
+    return folder
+
+
 # ------------------------------------------------------------------------------ corruptions
 
 
@@ -292,9 +299,7 @@ def test_corrupted_ob_gins_vlp_imports_exactly_or_names_the_line(ob_slice, tmp_p
     bad = corrupt(lines, list(range(len(lines))), None, "\t", kind, row_pick, col_pick, cut_pick, garbage)
     data = {n: dress(ob_slice[n], False, False, False) for n in ob_slice}
     data[name] = dress(bad, bom, crlf, no_final_newline)
-    tmp = tmp_path / "ob"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
+    tmp = fresh(tmp_path / "ob")
     want = run_ob(tmp, data)
     if kind in ("repeat timestamp", "swap rows", "cell too few", "cell too many", "empty file"):
         assert want[0] == "bad"  # (the oracle agrees that these always break a rule)
@@ -398,9 +403,7 @@ def test_corrupted_indoor_trace_imports_exactly_or_names_the_line(ic_slice, tmp_
                                                                  cut_pick, garbage, bom, crlf, no_final_newline):
     lines, rows = ic_slice
     bad = corrupt(lines, rows, 9, "\t", kind, row_pick, col_pick, cut_pick, garbage)
-    tmp = tmp_path / "ic"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
+    tmp = fresh(tmp_path / "ic")
     want = run_ic(tmp, dress(bad, bom, crlf, no_final_newline))
     if kind in ("blank or comment line", "none"):
         assert want[0] == "ok"
@@ -591,9 +594,7 @@ def test_corrupted_sensor_logger_export_imports_exactly_or_names_the_line(sl_exp
     bad = corrupt(lines, list(range(1, len(lines))), 0, ",", kind, row_pick, col_pick, cut_pick, garbage)
     data = {n: dress(sl_export[n], False, False, False) for n in SL_FILES}
     data[name] = dress(bad, bom, crlf, no_final_newline)
-    tmp = tmp_path / "sl"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
+    tmp = fresh(tmp_path / "sl")
     want = run_sl(tmp, data)
     event(f"sl {name} {kind}: {want[0]}")
 
@@ -921,6 +922,12 @@ def test_regression_interpolation_across_more_than_int64_keeps_the_instants(tmp_
     np.testing.assert_allclose(rec.imu.accel_m_s2[:, 0], 0.005 + np.arange(40) * 0.01, rtol=0, atol=2e-6)
 
 
+def video_argv(vi: Path, out: Path) -> list[str]:
+    """`refrec import video` on the fixture's files copied to ``vi``."""
+    return ["import", "video", str(vi / "walk.avi"), "--imu", str(vi / "imu.csv"), "--frames", str(vi / "frames.csv"),
+            "--camera", str(vi / "camera.yaml"), "--room", str(vi / "room.yaml"), "--out", str(out)]
+
+
 def test_regression_phyphox_and_video_values_beyond_any_imu_are_an_error_line(tmp_path, ph_export, video_inputs):
     """An acceleration of 1e5 m/s^2 in a phyphox set, a gyro value of 1e5 rad/s in the video
     importer's IMU CSV: written, exit 0, and the reader refused the recording."""
@@ -940,8 +947,7 @@ def test_regression_phyphox_and_video_values_beyond_any_imu_are_an_error_line(tm
     text = (vi / "imu.csv").read_text().split("\n")
     text[3] = text[3].replace(",0.0,0.0,0.25,", ",1e5,0.0,0.25,")
     (vi / "imu.csv").write_text("\n".join(text))
-    argv = ["import", "video", str(vi / "walk.avi"), "--imu", str(vi / "imu.csv"), "--frames", str(vi / "frames.csv"),
-            "--camera", str(vi / "camera.yaml"), "--room", str(vi / "room.yaml"), "--out", str(tmp_path / "out")]
+    argv = video_argv(vi, tmp_path / "out")
     rc, out, err = run_cli(argv)
     assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}:4: angular rate 1e+05 rad/s is beyond any IMU "
                             "(at most 1000 rad/s per axis)\n")
@@ -955,8 +961,7 @@ def test_regression_video_imu_rate_that_rounds_to_zero_is_refused(tmp_path, vide
     t0 = 1_765_666_800_000_000_000
     (vi / "imu.csv").write_text("timestamp_ns,gx,gy,gz,ax,ay,az\n"
                                 + "".join(f"{t0 + k * 10**16},0,0,0.1,0,0,9.81\n" for k in range(3)))
-    argv = ["import", "video", str(vi / "walk.avi"), "--imu", str(vi / "imu.csv"), "--frames", str(vi / "frames.csv"),
-            "--camera", str(vi / "camera.yaml"), "--room", str(vi / "room.yaml"), "--out", str(tmp_path / "out")]
+    argv = video_argv(vi, tmp_path / "out")
     rc, out, err = run_cli(argv)
     assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}: median IMU sample step of 1e+07 s (a rate of "
                             "1e-07 Hz, 0 to the 3 decimals of sensor.yaml): not an IMU stream\n")
