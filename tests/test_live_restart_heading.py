@@ -118,3 +118,34 @@ def test_a_second_hole_before_the_restart_drops_the_heading(monkeypatch):
         tracker.on_imu(t, imu.gyro_rad_s[k], imu.accel_m_s2[k])
     assert tracker.stats()["imu_gaps"] == 2 and tracker.stats()["filter_inits"] == 2
     assert got and all(out == (None, None) for _, _, out in got)
+
+
+def test_an_imu_only_restart_from_the_start_pose_turns_on_over_the_hole():
+    """`--start-pose`, no fixes: after a 1.5-s cut in a corner (the walker turns 58 deg in it, its
+    rate peaking inside) the stand-in fix 0.5 s after the cut has the pre-hole yaw turned on at the
+    rates around the hole, then as the new AHRS turned: 21.6 deg off the truth (measured; the rate
+    held misses the corner's peak), where session 14's pre-hole yaw alone is 74 deg off and the
+    hole's turn without the AHRS's since 35 deg.  (IMU-only on session 13's holed walks: yaw p90
+    162 -> 24 deg with 1.2-s holes, out/s15/restart/startpose.py.)"""
+    from tools.live.pdr_tracker import PdrLiveConfig
+
+    imu, gt, _ = walk("smooth")
+    cut = (T0 + 8_000_000_000, T0 + 9_500_000_000)
+    y0 = float(np.degrees(_true_yaw(gt, int(gt.t_ns[0]))))
+    tracker = PdrLiveTracker(None, None, vlp=False, config=TrackerConfig(), pdr_config=PRESET.pdr,
+                             pdr_filter_config=PRESET.pdr_filter,
+                             live=PdrLiveConfig(start_pose=(float(gt.p_m[0, 0]), float(gt.p_m[0, 1]),
+                                                            float(gt.p_m[0, 2]), y0)))
+    yaw_before = None
+    for _, t, est in fed_samples(tracker, imu, [], skip=cut):
+        tracker.drain_events()
+        if est is not None and t < cut[0]:
+            yaw_before = float(euler_ypr_from_matrix(est.R_world_from_body)[0])
+    assert tracker.counts["imu_gaps"] == 1 and tracker.counts["filter_inits"] == 2
+    fix = tracker._start_fix
+    restart_yaw = float(euler_ypr_from_matrix(fix.R_world_from_body)[0])
+    true_turn = np.degrees(np.angle(np.exp(1j * (_true_yaw(gt, cut[1]) - _true_yaw(gt, cut[0])))))
+    assert abs(true_turn) > 50.0
+    err = np.degrees(np.angle(np.exp(1j * (restart_yaw - _true_yaw(gt, int(fix.t_ns))))))
+    assert abs(err) < 25.0
+    assert abs(np.degrees(np.angle(np.exp(1j * (yaw_before - _true_yaw(gt, int(fix.t_ns))))))) > 60.0

@@ -474,8 +474,10 @@ class PdrLiveTracker:
     def _start_at_pose(self, t_ns: int) -> None:
         """``PdrLiveConfig.start_pose``: a stand-in fix at ``t_ns`` for ``_try_start``, with the
         AHRS's tilt and the given position and yaw (0.05 m, 0.05 rad), or after an unbridged IMU
-        hole the newest pose before it (undelayed), its uncertainty grown by a walk of 1.5 m/s and
-        a turn of 0.5 rad/s over the hole (the filter restarts there: no fix says otherwise)."""
+        hole the newest pose before it (undelayed), its yaw turned on over the hole as ``_reset``
+        predicts and then as the new AHRS turned (since session 15; an IMU-only walk with 1.2-s
+        holes every ~6 s: yaw p90 162 -> 24 deg), its uncertainty grown by a walk of 1.5 m/s and a
+        turn of 0.5 rad/s over the hole (the filter restarts there: no fix says otherwise)."""
         from datasets.frames import matrix_from_euler_ypr
 
         R_ahrs = self._pdr.attitude_at(t_ns)
@@ -489,6 +491,9 @@ class PdrLiveTracker:
             p, yaw = np.array([x, y, z], float), np.radians(yaw_deg)
         else:
             p, yaw = last.p_m.copy(), float(euler_ypr_from_matrix(last.R_world_from_body)[0])
+            theta, _ = self._restart_yaw()  # turned on over the hole (``_reset``), then as the new AHRS turned
+            if theta is not None:
+                yaw = float(wrap_angle_rad(theta + euler_ypr_from_matrix(R_ahrs)[0]))
             sigma_p += 1.5 * self._hole_ns * 1e-9
             sigma_a += 0.5 * self._hole_ns * 1e-9
             self._restart_t = None  # no fix to agree with: the stand-in starts it (``_try_start``)
