@@ -46,14 +46,15 @@ def increments_ns(t_ns: np.ndarray) -> np.ndarray:
 
 
 def check_within(path: Path, values: np.ndarray, lines: np.ndarray, bound: float, what: str, unit: str, *,
-                 empty_ok: bool = False) -> None:
+                 empty_ok: bool = False, beyond: str | None = None) -> None:
     """One RecordingError naming the line (``lines``: one per row of ``values``) of the first row
     with a value beyond ``bound`` in size on an axis: finite, but no IMU's ("angular rate" /
     "specific force" beyond ``datasets.recording.MAX_GYRO_RAD_S`` / ``MAX_ACCEL_M_S2``) or beyond
-    any room (unit "m", ``MAX_POSITION_M``).  The recording reader refuses such rows and the
-    importers never write them.  ``empty_ok``: NaN cells (empty where the format allows it) pass;
-    otherwise a NaN or an inf (an overflowed division) is beyond too.  The per-axis maximum, not a
-    norm, which would overflow first."""
+    any room (unit "m", ``MAX_POSITION_M``); ``beyond`` names what else it is beyond ("vehicle"
+    for a velocity).  The recording reader refuses such rows and the importers never write them.
+    ``empty_ok``: NaN cells (empty where the format allows it) pass; otherwise a NaN or an inf (an
+    overflowed division) is beyond too.  The per-axis maximum, not a norm, which would overflow
+    first."""
     values = np.abs(np.asarray(values, dtype=float))
     if empty_ok:
         values = np.where(np.isnan(values), 0.0, values)
@@ -61,7 +62,7 @@ def check_within(path: Path, values: np.ndarray, lines: np.ndarray, bound: float
     bad = np.flatnonzero(~(size <= bound))
     if bad.size:
         k = int(bad[0])
-        beyond = "room" if unit == "m" else "IMU"
+        beyond = beyond or ("room" if unit == "m" else "IMU")
         raise RecordingError(path, f"{what} {size[k]:.3g} {unit} is beyond any {beyond} (at most {bound:g} {unit} "
                                    f"per axis)", int(lines[k]))
 

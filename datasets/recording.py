@@ -71,13 +71,32 @@ def _read_T_BS(f: Fields) -> np.ndarray:
     return data
 
 
+# The highest sample rates a sensor.yaml may state (Hz).  RECORDING.md sets no bound: these are
+# this reader's extension (docs/limits.md, "Bad input").  A rate_hz of 1e300 was read, and the
+# gap check divided every step by its period: each step "a gap of 5e297 samples".  The bounds
+# are 3x or more beyond the fastest output rates of such sensors: MEMS IMUs up to 32 kHz (TDK
+# ICM-42688-P; phones a few hundred Hz, tactical IMUs a few kHz); cameras a walk is recorded
+# with up to 960 fps (phones' slow motion) and a few kHz (machine-vision cameras on a reduced
+# window).  Scientific high-speed cameras film faster, but for seconds into their own memory.
+MAX_IMU_RATE_HZ = 1e5
+MAX_CAMERA_RATE_HZ = 1e4
+
+
+def _rate(f: Fields, bound: float, sensor: str) -> float:
+    """``rate_hz`` of a sensor.yaml: a number > 0 and at most ``bound`` (one error on its line)."""
+    rate = f.number("rate_hz", positive=True)
+    if rate > bound:
+        raise f.error("rate_hz", f"{rate:g} Hz is beyond any {sensor} (at most {bound:g} Hz)")
+    return rate
+
+
 def read_camera_yaml(path: Path, warnings: list[str]) -> CameraModel:
     f = Fields(path, load_yaml(path), "", warnings)
     sensor_type = f.string("sensor_type")
     if sensor_type != "camera":
         raise f.error("sensor_type", f"expected 'camera', got {sensor_type!r}")
     f.string("comment", None)
-    rate = f.number("rate_hz", positive=True)
+    rate = _rate(f, MAX_CAMERA_RATE_HZ, "camera")
     res = f.vector("resolution", 2)
     if np.any(res < 1) or np.any(res != np.round(res)):
         raise f.error("resolution", f"expected two positive integers, got {res.tolist()}")
@@ -108,7 +127,7 @@ def read_imu_yaml(path: Path, warnings: list[str]) -> ImuModel:
         raise f.error("sensor_type", f"expected 'imu', got {sensor_type!r}")
     f.string("comment", None)
     model = ImuModel(
-        rate_hz=f.number("rate_hz", positive=True),
+        rate_hz=_rate(f, MAX_IMU_RATE_HZ, "IMU"),
         gyroscope_noise_density=f.number("gyroscope_noise_density", nonneg=True),
         gyroscope_random_walk=f.number("gyroscope_random_walk", nonneg=True),
         accelerometer_noise_density=f.number("accelerometer_noise_density", nonneg=True),
@@ -307,6 +326,22 @@ def _check_positions(table, cols: slice, what: str) -> None:
     check_within(table.path, table.values[:, cols], table.lines, MAX_POSITION_M, what, "m", empty_ok=True)
 
 
+# A ground-truth velocity beyond this (m/s per axis: 13x the orbital speed, beyond anything that
+# moves on or over the Earth) is a corrupt value, as a position beyond MAX_POSITION_M; its bias
+# columns are bounded as the IMU's samples (a bias beyond what any IMU measures is no bias).
+MAX_VELOCITY_M_S = 1e5
+
+
+def _check_groundtruth_rates(table) -> None:
+    """One RecordingError naming the line of the first ground-truth row whose velocity exceeds
+    ``MAX_VELOCITY_M_S``, then the same for its gyroscope and accelerometer bias columns
+    (``MAX_GYRO_RAD_S``, ``MAX_ACCEL_M_S2``), in the columns' order."""
+    v = table.values
+    check_within(table.path, v[:, 7:10], table.lines, MAX_VELOCITY_M_S, "velocity", "m/s", beyond="vehicle")
+    check_within(table.path, v[:, 10:13], table.lines, MAX_GYRO_RAD_S, "gyroscope bias", "rad/s")
+    check_within(table.path, v[:, 13:16], table.lines, MAX_ACCEL_M_S2, "accelerometer bias", "m/s^2")
+
+
 # How far outside the IMU's span a fix or waypoint may lie before the reader says so (s): the
 # estimators use nothing there, and a stamp that far off is usually another clock.
 OUTSIDE_IMU_WARN_S = 1.0
@@ -382,6 +417,7 @@ def read_recording(path: str | Path, *, check_frames: bool = False) -> Recording
         bad = np.nonzero(np.abs(norms - 1.0) > 1e-3)[0]
         if len(bad):
             raise RecordingError(gt_path, f"quaternion norm {norms[bad[0]]:.6f} is not 1", int(table.lines[bad[0]]))
+        _check_groundtruth_rates(table)
         groundtruth = GroundTruth(table.t_ns, v[:, 0:3], q / norms[:, None], v[:, 7:10], v[:, 10:13], v[:, 13:16])
     vlp_path = mav / "vlp0" / "data.csv"
     if vlp_path.parent.exists():

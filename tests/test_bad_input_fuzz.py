@@ -38,7 +38,8 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from datasets.errors import RecordingError
-from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_POSITION_M, read_recording
+from datasets.recording import (MAX_ACCEL_M_S2, MAX_CAMERA_RATE_HZ, MAX_GYRO_RAD_S, MAX_IMU_RATE_HZ,
+                                MAX_POSITION_M, MAX_VELOCITY_M_S, read_recording)
 from test_datasets_recording import make_recording
 from tools.cli import main
 
@@ -190,6 +191,11 @@ def expected_table(text: str, rel: str, root: Path):
             bad = np.flatnonzero(np.abs(np.linalg.norm(values[:, 3:7], axis=1) - 1.0) > 1e-3)
         if bad.size:
             return ("bad", numbers[bad[0]])
+        for cols, bound in ((slice(7, 10), MAX_VELOCITY_M_S), (slice(10, 13), MAX_GYRO_RAD_S),
+                            (slice(13, 16), MAX_ACCEL_M_S2)):  # (velocity, then the gyro and accel biases)
+            bad = np.flatnonzero(np.max(np.abs(values[:, cols]), axis=1) > bound)
+            if bad.size:
+                return ("bad", numbers[bad[0]])
     if rel.endswith("vlp0/data.csv"):
         bad = np.flatnonzero(np.any(np.nan_to_num(values[:, 3:6], nan=1.0) <= 0, axis=1))
         if bad.size:
@@ -270,9 +276,11 @@ def check_cli(root: Path, error: RecordingError | None, tum_dir: Path) -> None:
     for argv in (["info", str(root)], replay):
         rc, out, err = run_cli(argv)
         assert "Traceback" not in err and "Warning" not in err, err
-        if error is None and argv[0] == "replay" and rc == 2:  # (a valid file the estimator cannot use, e.g. a
-            lines = err.strip().splitlines()  # frame rate at which two LEDs alias together: one line, no file to name)
-            assert len(lines) == 1 and lines[0].startswith("refrec replay: error: ") and "np." not in lines[0], err
+        if error is None and argv[0] == "replay" and rc == 2:  # (a valid file the VLP cannot use: a frame rate,
+            lines = err.strip().splitlines()  # exposure or line time that hides LEDs; one line naming both files)
+            assert len(lines) == 1 and "np." not in lines[0], err
+            assert lines[0].startswith(f"refrec replay: error: {root / 'mav0/cam0/sensor.yaml'}:"), err
+            assert f" in {root / 'room.yaml'}" in lines[0], err
             return
         if error is None:
             assert rc == 0, err
@@ -462,6 +470,8 @@ def remove_key(line: str, k: int, end: int) -> str:
 
 def negatives(category: str, key: str, value: str) -> list[tuple[str, bool]]:
     """(replacement, must fail) for the range checks of ``key``."""
+    if key == "rate_hz":  # (> 0, and at most MAX_IMU_RATE_HZ / MAX_CAMERA_RATE_HZ: beyond both here)
+        return [("-2.5", True), ("0", True), ("-0.0", True), ("1e300", True), ("100001", True)]
     if category == "pos":
         return [("-2.5", True), ("0", True), ("-0.0", True)]
     if category == "nonneg":
@@ -718,18 +728,114 @@ def test_regression_frame_name_that_does_not_print_stays_on_one_line(base: Path)
         check_cli(base, info.value, base.parent / "tum")
 
 
+ALIAS_TAIL = ("the camera VLP cannot measure these LEDs' flicker, and every estimator uses its fixes (the PDR-only "
+              "track, --estimators pdr, starts at the first one)")
+
+
 def test_regression_alias_message_prints_plain_numbers(base: Path) -> None:
     """cam0 rate_hz 2.5 (a valid file; at 2.5 fps two LEDs alias to one DFT bin): the replay's one
-    error line printed the lists as "[np.float64(101.0), ...]" (vlp/spectrum.py)."""
+    error line printed the lists as "[np.float64(101.0), ...]" (vlp/spectrum.py).  Session 16: it
+    named no file; now it names the two whose values conflict, cam0/sensor.yaml's rate_hz line
+    and the room file's lines of the LEDs that share a bin, and says why a PDR-only replay stops
+    too (tools/cmd_replay.led_conflict_message)."""
     rel = "mav0/cam0/sensor.yaml"
     text = (base / rel).read_text()
-    with mutated(base, rel, text.replace("rate_hz: 50", "rate_hz: 2.5").encode()):
+    with mutated(base, rel, text.replace("rate_hz: 50", "rate_hz: 2.5").encode()) as path:
         assert read_recording(base).camera.rate_hz == 2.5
         rc, out, err = run_cli(["replay", str(base), "--estimators", "pdr", "--no-progress",
                                 "--tum-dir", str(base.parent / "tum-alias")])
         assert rc == 2 and err.splitlines() == [
-            "refrec replay: error: LED frequencies [101.0, 106.0, 113.0] Hz alias to bins [20.0, 20.0, 10.0] closer "
-            "than one bin at 2.5 fps, N = 50"]
+            f"refrec replay: error: {path}:3: rate_hz 2.5 conflicts with the frequency_hz of LEDs 0 and 1 in "
+            f"{base / 'room.yaml'} (lines 5, 6): LED frequencies [101.0, 106.0, 113.0] Hz alias to bins "
+            f"[20.0, 20.0, 10.0] closer than one bin at 2.5 fps, N = 50 (N = vlp.window_frames); {ALIAS_TAIL}"]
+
+
+def test_regression_alias_with_a_room_file_names_that_file_and_its_led(base: Path, tmp_path: Path) -> None:
+    """`--room` with an LED at 100 Hz, which a 50-fps camera sees at DC: the message names the
+    --room file and that LED's line (its id 2, the third LED), not the recording's room.yaml."""
+    room = tmp_path / "calibrated.yaml"
+    room.write_text((base / "room.yaml").read_text().replace("frequency_hz: 113", "frequency_hz: 100"))
+    rc, out, err = run_cli(["replay", str(base), "--room", str(room), "--estimators", "pdr", "--no-progress",
+                            "--tum-dir", str(tmp_path / "tum")])
+    assert rc == 2 and err.splitlines() == [
+        f"refrec replay: error: {base / 'mav0/cam0/sensor.yaml'}:3: rate_hz 50 conflicts with the frequency_hz of "
+        f"LED 2 in {room} (line 7): LED frequencies [100.0] Hz alias to DC/Nyquist at 50 fps, N = 50 "
+        f"(N = vlp.window_frames); {ALIAS_TAIL}"]
+    assert not (tmp_path / "tum").exists()
+
+
+def test_regression_rolling_shutter_null_names_line_time_and_the_leds(base: Path) -> None:
+    """cam0 line_time_s 2.5 (a valid file): across a 32-row POI the rolling shutter nulls the
+    101-Hz and 113-Hz flicker.  `refrec replay` said "exposure 0.002 s nulls LED frequencies
+    [101. 113.] Hz (sinc zero)": no file, the wrong key (the exposure is not at fault) and numpy's
+    print of the list (found by session 16's tightened ``check_cli``).  Now it names line_time_s's
+    line and the two LEDs' lines."""
+    rel = "mav0/cam0/sensor.yaml"
+    text = (base / rel).read_text()
+    old = re.search(r"^line_time_s: .*$", text, flags=re.M).group(0)
+    with mutated(base, rel, text.replace(old, "line_time_s: 2.5").encode()) as path:
+        assert read_recording(base).camera.line_time_s == 2.5
+        rc, out, err = run_cli(["replay", str(base), "--estimators", "pdr", "--no-progress",
+                                "--tum-dir", str(base.parent / "tum-null")])
+        assert rc == 2 and err.splitlines() == [
+            f"refrec replay: error: {path}:11: line_time_s 2.5 conflicts with the frequency_hz of LEDs 0 and 2 in "
+            f"{base / 'room.yaml'} (lines 5, 7): line time 2.5 s over 32-row POIs nulls LED frequencies "
+            f"[101.0, 113.0] Hz (sinc zero) (POI rows = vlp.poi_size_px); {ALIAS_TAIL}"]
+
+
+@pytest.mark.parametrize("rel, bound, sensor", [("mav0/imu0/sensor.yaml", MAX_IMU_RATE_HZ, "IMU"),
+                                                ("mav0/cam0/sensor.yaml", MAX_CAMERA_RATE_HZ, "camera")])
+def test_regression_rate_beyond_any_sensor_is_an_error_line(base: Path, rel, bound, sensor) -> None:
+    """`rate_hz: 1e300` was read, and the gap check divided every step by its 1e-291 ns period:
+    `refrec info` listed each IMU step as a gap of 5e297 missing samples.  Now a rate beyond
+    MAX_IMU_RATE_HZ (1e5) / MAX_CAMERA_RATE_HZ (1e4) is the key's error line (this reader's
+    extension of RECORDING.md); the bound itself is read."""
+    text = (base / rel).read_text()
+    old = re.search(r"^rate_hz: .*$", text, flags=re.M).group(0)
+    line = text[:text.index(old)].count("\n") + 1
+    for value, shown in (("1e300", "1e+300"), (repr(bound * (1 + 1e-12)), f"{bound * (1 + 1e-12):g}")):
+        with mutated(base, rel, text.replace(old, f"rate_hz: {value}").encode()) as path:
+            with pytest.raises(RecordingError) as info:
+                read_recording(base)
+            assert str(info.value) == (f"{path}:{line}: 'rate_hz': {shown} Hz is beyond any {sensor} "
+                                       f"(at most {bound:g} Hz)")
+            check_cli(base, info.value, base.parent / "tum")
+    at_bound = text.replace(old, f"rate_hz: {bound:g}")
+    at_bound = re.sub(r"^exposure_s:.*$\n", "", at_bound, flags=re.M)  # (2 ms is longer than 0.1 ms frames)
+    with mutated(base, rel, at_bound.encode()):
+        rec = read_recording(base)
+        assert (rec.imu_model if sensor == "IMU" else rec.camera).rate_hz == bound
+        stream, t = ("imu0", rec.imu.t_ns.tolist()) if sensor == "IMU" else ("cam0", rec.frames.t_ns.tolist())
+        period = 1e9 / bound  # (every 5-ms / 20-ms step is a gap at this rate: 499 / 199 missing, the hole 1999)
+        assert [(g.start_ns, g.end_ns, g.missing) for g in rec.gaps if g.stream == stream] == [
+            (a, b, round((b - a) / period) - 1) for a, b in zip(t, t[1:])]
+
+
+@pytest.mark.parametrize("column, bound, words", [
+    (8, MAX_VELOCITY_M_S, "velocity 1e+300 m/s is beyond any vehicle (at most 100000 m/s per axis)"),
+    (12, MAX_GYRO_RAD_S, "gyroscope bias 1e+300 rad/s is beyond any IMU (at most 1000 rad/s per axis)"),
+    (16, MAX_ACCEL_M_S2, "accelerometer bias 1e+300 m/s^2 is beyond any IMU (at most 10000 m/s^2 per axis)")])
+def test_regression_groundtruth_velocity_and_bias_beyond_bounds_are_an_error_line(imu_only: Path, column, bound,
+                                                                                    words) -> None:
+    """The ground truth's velocity and bias columns had no bound while its positions had
+    MAX_POSITION_M: 1e300 m/s was read without a word.  Now they are bounded as the positions
+    (``csvio.check_within``): MAX_VELOCITY_M_S, and the IMU's own bounds for its biases."""
+    rel = "mav0/state_groundtruth_estimate0/data.csv"
+    lines = (imu_only / rel).read_text().split("\n")
+    cells = lines[4].split(",")
+    cells[column] = "-1e300"
+    lines[4] = ",".join(cells)
+    with mutated(imu_only, rel, "\n".join(lines).encode()) as path:
+        with pytest.raises(RecordingError) as info:
+            read_recording(imu_only)
+        assert str(info.value) == f"{path}:5: {words}"
+        check_cli(imu_only, info.value, imu_only.parent / "tum")
+        cells[column] = repr(-bound)  # (the bound itself is read)
+        lines[4] = ",".join(cells)
+        path.write_text("\n".join(lines))
+        g = read_recording(imu_only).groundtruth
+        values = np.hstack([g.v_m_s, g.bias_gyro_rad_s, g.bias_accel_m_s2])
+        assert values[3, column - 8] == -bound and np.count_nonzero(values) == 1
 
 
 @pytest.mark.parametrize("key, default", [("exposure_s", None), ("line_time_s", 0.0), ("tone_curve", "linear")])

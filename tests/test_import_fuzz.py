@@ -34,7 +34,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_POSITION_M, read_recording
+from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_IMU_RATE_HZ, MAX_POSITION_M, read_recording
 from tools.cli import main
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
@@ -823,12 +823,12 @@ def _indoor(tmp: Path, edit: tuple[str, int, str] | None = None, acc_step_ms: in
     return tmp / "trace.txt"
 
 
-@pytest.mark.parametrize("edit, line, words", [
-    (("TYPE_ACCELEROMETER", 3, "1e300"), 2, "TYPE_ACCELEROMETER row has a value of 1e+300 m/s^2, beyond any IMU "
+@pytest.mark.parametrize("edit, line, words", [  # (the bounds' words are csvio.check_within's since session 16)
+    (("TYPE_ACCELEROMETER", 3, "1e300"), 2, "TYPE_ACCELEROMETER specific force 1e+300 m/s^2 is beyond any IMU "
                                             "(at most 10000 m/s^2 per axis)"),
-    (("TYPE_GYROSCOPE", 2, "-2e3"), 3, "TYPE_GYROSCOPE row has a value of 2e+03 rad/s, beyond any IMU "
+    (("TYPE_GYROSCOPE", 2, "-2e3"), 3, "TYPE_GYROSCOPE angular rate 2e+03 rad/s is beyond any IMU "
                                        "(at most 1000 rad/s per axis)"),
-    (("TYPE_WAYPOINT", 2, "1e300"), 20, "TYPE_WAYPOINT row has a value of 1e+300 m, beyond any room "
+    (("TYPE_WAYPOINT", 2, "1e300"), 20, "TYPE_WAYPOINT position 1e+300 m is beyond any room "
                                         "(at most 1e+09 m per axis)"),
     (("TYPE_ROTATION_VECTOR", 3, "1e200"), 4, "TYPE_ROTATION_VECTOR row ['0.1', '1e200', '0.3'] has a norm of "
                                               "1e+200: not the x, y, z of a unit quaternion (at most 1)"),
@@ -842,6 +842,32 @@ def test_regression_indoor_values_beyond_what_the_reader_takes_are_an_error_line
     path = _indoor(tmp_path, edit)
     rc, out, err = run_cli(["import", "indoor-competition", str(path), "--out", str(tmp_path / "out")])
     assert (rc, err) == (2, f"refrec import: error: {path}:{line}: {words}\n")
+    assert not (tmp_path / "out").exists()
+
+
+def test_indoor_bound_keeps_the_file_order_of_the_problems(tmp_path):
+    """The bound check moved onto ``csvio.check_within`` (session 16) but still runs row by row:
+    a value beyond the bound on line 2 is named before a timestamp that goes backwards on line
+    5, and that one before a value beyond the bound on line 8 (a check over the whole table
+    after reading would have named line 5 first in the first case)."""
+    path = _indoor(tmp_path, ("TYPE_ACCELEROMETER", 3, "2e4"))
+    lines = path.read_text().split("\n")
+    lines[4] = lines[4].replace("1574559529220", "1574559529190")  # (line 5: the 2nd accelerometer row, backwards)
+    path.write_text("\n".join(lines))
+    rc, out, err = run_cli(["import", "indoor-competition", str(path), "--out", str(tmp_path / "out")])
+    assert (rc, err) == (2, f"refrec import: error: {path}:2: TYPE_ACCELEROMETER specific force 2e+04 m/s^2 is "
+                            "beyond any IMU (at most 10000 m/s^2 per axis)\n")
+    lines[1] = lines[1].replace("\t2e4\t", "\t0.2\t")
+    lines[7] = lines[7].replace("\t0.1\t", "\t1e4\t", 1).replace("\t0.2\t", "\t-1.5e4\t", 1)  # (line 8)
+    path.write_text("\n".join(lines))
+    rc, out, err = run_cli(["import", "indoor-competition", str(path), "--out", str(tmp_path / "out")])
+    assert (rc, err) == (2, f"refrec import: error: {path}:5: TYPE_ACCELEROMETER timestamp 1574559529190 ms does "
+                            "not increase (previous 1574559529200 ms)\n")
+    lines[4] = lines[4].replace("1574559529190", "1574559529220")
+    path.write_text("\n".join(lines))
+    rc, out, err = run_cli(["import", "indoor-competition", str(path), "--out", str(tmp_path / "out")])
+    assert (rc, err) == (2, f"refrec import: error: {path}:8: TYPE_ACCELEROMETER specific force 1.5e+04 m/s^2 is "
+                            "beyond any IMU (at most 10000 m/s^2 per axis)\n")
     assert not (tmp_path / "out").exists()
 
 
@@ -966,6 +992,52 @@ def test_regression_video_imu_rate_that_rounds_to_zero_is_refused(tmp_path, vide
     assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}: median IMU sample step of 1e+07 s (a rate of "
                             "1e-07 Hz, 0 to the 3 decimals of sensor.yaml): not an IMU stream\n")
     assert not (tmp_path / "out").exists()
+
+
+def test_regression_video_imu_rate_beyond_any_imu_is_refused(tmp_path, video_inputs):
+    """IMU rows 1 us apart: rate_hz 1e6 was written to imu0/sensor.yaml; the reader now refuses a
+    rate above MAX_IMU_RATE_HZ (session 16), so the importer refuses it first, naming the source.
+    10 us steps (100 kHz, the bound) import and read back."""
+    t0 = 1_765_666_800_000_000_000
+    for step_ns, ok in ((1_000, False), (10_000, True)):
+        vi = tmp_path / f"vi{step_ns}"
+        shutil.copytree(video_inputs, vi)
+        (vi / "imu.csv").write_text("timestamp_ns,gx,gy,gz,ax,ay,az\n"
+                                    + "".join(f"{t0 + k * step_ns},0,0,0.1,0,0,9.81\n" for k in range(50)))
+        rc, out, err = run_cli(video_argv(vi, tmp_path / f"out{step_ns}"))
+        if ok:
+            assert rc == 0, err
+            assert read_recording(tmp_path / f"out{step_ns}").imu_model.rate_hz == MAX_IMU_RATE_HZ
+        else:
+            assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}: median IMU sample step of 1000 ns (a "
+                                    "rate of 1e+06 Hz, beyond any IMU: at most 100000 Hz): not an IMU stream\n")
+            assert not (tmp_path / f"out{step_ns}").exists()
+
+
+def test_ob_gins_rss_columns_are_not_read(tmp_path):
+    """The importer's docstring (session 16): the rss_* and rss_std_* columns of the fix and
+    ground-truth files are not read, so garbage there imports the same recording as the real
+    values; a row without them among rows with them is still refused (a cut line)."""
+    rss = "\t".join(["37.138", "10.702", "13.891", "1.820", "2.835"] + ["0.100"] * 5)
+    junk = "\t".join(["abc", "nan", "1e999", "-inf", "--1"] + ["x"] * 5)
+    fixes = ["1670059052\t1.639\t0.893\t0.310", "1670059053\t1.641\t0.883\t0.310"]
+    recs = []
+    for cells in (rss, junk):
+        tmp = tmp_path / str(len(recs))
+        tmp.mkdir()
+        argv = _ob_files(tmp, _ob_imu(), [f"{row}\t{cells}" for row in fixes])
+        (tmp / "gt.txt").write_text("".join(f"{row}\t{cells}\n" for row in fixes))
+        rc, out, err = run_cli(argv)
+        assert rc == 0, err
+        recs.append(read_recording(tmp / "out"))
+    for rec in recs:
+        np.testing.assert_array_equal(rec.vlp.p_m, [[0.893, 1.639, 0.310], [0.883, 1.641, 0.310]])
+        np.testing.assert_array_equal(rec.waypoints.p_m, rec.vlp.p_m)
+    tmp = tmp_path / "cut"
+    tmp.mkdir()
+    argv = _ob_files(tmp, _ob_imu(), [f"{fixes[0]}\t{rss}", fixes[1]])
+    rc, out, err = run_cli(argv)
+    assert (rc, err) == (2, f"refrec import: error: {tmp / 'vlp.txt'}:2: 4 columns, the rows before have 14\n")
 
 
 @pytest.mark.parametrize("importer", ["ob-gins-vlp", "indoor-competition"])

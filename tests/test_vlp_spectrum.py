@@ -7,8 +7,8 @@ import pytest
 from datasets.errors import ConfigError
 from vlp.intensity import inverse_tone_curve, linearisation_lut, patch_index, poi_means, tone_curve
 from vlp.poi import layout_from_config, make_layout, paper_grid_px
-from vlp.spectrum import (AmplitudeCorrection, SlidingDft, aliased_bin, amplitude_noise, amplitudes,
-                          dft_at_bins, exposure_gain, led_bins_checked, noise_bins_for,
+from vlp.spectrum import (AmplitudeCorrection, LedConflictError, SlidingDft, aliased_bin, amplitude_noise,
+                          amplitudes, dft_at_bins, exposure_gain, led_bins_checked, noise_bins_for,
                           rolling_shutter_gain, window_spectra)
 
 PAPER_F = np.array([101.0, 106.0, 113.0, 120.0])
@@ -27,6 +27,31 @@ def test_paper_bins_are_1_6_13_20_and_derived_for_other_rates():
     np.testing.assert_allclose(aliased_bin([101.0, 106.0], 30.0, 60), [22.0, 28.0])
     with pytest.raises(ConfigError):
         led_bins_checked(np.array([101.0, 151.0]), 50.0, 50)  # both alias to 1 Hz
+
+
+def test_led_conflicts_name_the_leds_and_the_camera_keys_at_fault():
+    """``LedConflictError`` (a ConfigError) carries the indices of the LEDs at fault and the camera
+    model's keys, so that the CLI can name the lines of the files they came from (session 16)."""
+    cases = [
+        (lambda: led_bins_checked(np.array([120.0, 101.0, 151.0, 113.0]), 50.0, 50), (1, 2), ("rate_hz",),
+         "LED frequencies [120.0, 101.0, 151.0, 113.0] Hz alias to bins [20.0, 1.0, 1.0, 13.0] closer than one bin "
+         "at 50 fps, N = 50"),
+        (lambda: led_bins_checked(np.array([101.0, 100.0, 125.0]), 50.0, 50), (1, 2), ("rate_hz",),
+         "LED frequencies [100.0, 125.0] Hz alias to DC/Nyquist at 50 fps, N = 50"),  # (0 Hz and 25 Hz)
+        (lambda: AmplitudeCorrection.for_camera([106.0, 101.0], 1 / 101, 0.0, 32), (1,), ("exposure_s",),
+         "exposure 0.00990099 s nulls LED frequencies [101.0] Hz (sinc zero)"),
+        (lambda: AmplitudeCorrection.for_camera([106.0, 101.0], 0.002, 1 / (32 * 106), 32), (0,), ("line_time_s",),
+         "line time 0.000294811 s over 32-row POIs nulls LED frequencies [106.0] Hz (sinc zero)"),
+        (lambda: AmplitudeCorrection.for_camera([106.0, 101.0], None, 1 / (32 * 106), 32), (0,), ("line_time_s",),
+         "line time 0.000294811 s over 32-row POIs nulls LED frequencies [106.0] Hz (sinc zero)"),  # (no exposure)
+        (lambda: AmplitudeCorrection.for_camera([101.0], 0.97 / 101, 0.97 / (32 * 101), 32), (0,),
+         ("exposure_s", "line_time_s"), "exposure 0.00960396 s and line time 0.000300124 s over 32-row POIs null "
+                                        "LED frequencies [101.0] Hz (sinc zero)")]  # (each alone keeps 3 %)
+    for call, leds, keys, message in cases:
+        with pytest.raises(LedConflictError) as info:
+            call()
+        assert isinstance(info.value, ConfigError)
+        assert (info.value.leds, info.value.camera_keys, str(info.value)) == (leds, keys, message)
 
 
 def test_amplitude_of_exposed_sinusoid_matches_closed_form_with_sinc():

@@ -181,6 +181,54 @@ def merge_config(base: dict, override: dict) -> dict:
     return out
 
 
+def _yaml_line(path, *keys) -> int | None:
+    """The line of the key at ``keys`` (names and list indices) in the YAML file ``path``; None
+    when the file or the key cannot be read (it was read once already: the message then names
+    the file alone)."""
+    from pathlib import Path
+
+    from datasets.errors import RefrecError
+    from datasets.yamlio import load_yaml
+
+    try:
+        node = load_yaml(Path(path))
+        for key in keys[:-1]:
+            node = node[key]
+        return node.lines[keys[-1]]
+    except (RefrecError, OSError, LookupError, TypeError, AttributeError):
+        return None
+
+
+def led_conflict_message(exc, input_path: str, room_path: str | None, rec, room) -> str:
+    """The VLP's ``vlp.spectrum.LedConflictError`` as one line naming the two files whose values
+    conflict: the camera's rate_hz, exposure_s or line_time_s (cam0/sensor.yaml, or the MCAP log
+    that carries the camera model) and the LEDs' frequency_hz (``--room``, the recording's
+    room.yaml, or the log), with the lines of the keys.  The VLP library knows no files; this is
+    the CLI's part."""
+    from pathlib import Path
+
+    log = input_path.endswith(".mcap") and not Path(input_path).is_dir()  # (``load_input``'s test)
+    cam_file = input_path if log else str(Path(input_path) / "mav0" / "cam0" / "sensor.yaml")
+    room_file = room_path or (input_path if log else str(Path(input_path) / "room.yaml"))
+    keys = list(exc.camera_keys)
+    key_lines = [None if log else _yaml_line(cam_file, k) for k in keys]
+    values = [f"{k} {getattr(rec.camera, k):g}" + ("" if i == 0 or n is None else f" (line {n})")
+              for i, (k, n) in enumerate(zip(keys, key_lines))]
+    led_lines = [] if (log and not room_path) else [_yaml_line(room_file, "leds", i, "frequency_hz") for i in exc.leds]
+    ids = [str(room.leds[i].id) for i in exc.leds]
+    leds = f"LED {ids[0]}" if len(ids) == 1 else f"LEDs {', '.join(ids[:-1])} and {ids[-1]}"
+    where = ""
+    if led_lines and None not in led_lines:
+        where = f" (line{'s' if len(led_lines) > 1 else ''} {', '.join(str(n) for n in led_lines)})"
+    settings = [text for k, text in (("rate_hz", "N = vlp.window_frames"),  # (the configuration's part)
+                                     ("line_time_s", "POI rows = vlp.poi_size_px")) if k in keys]
+    settings_text = f" ({'; '.join(settings)})" if settings else ""
+    return (f"{cam_file}{'' if key_lines[0] is None else f':{key_lines[0]}'}: {' and '.join(values)} "
+            f"conflict{'s' if len(keys) == 1 else ''} with the frequency_hz of {leds} in {room_file}{where}: {exc}"
+            f"{settings_text}; the camera VLP cannot measure these LEDs' flicker, and every estimator uses its "
+            "fixes (the PDR-only track, --estimators pdr, starts at the first one)")
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
@@ -238,8 +286,12 @@ def run(args: argparse.Namespace) -> int:
         from tools.logs.observer import MultiObserver
 
         observer = MultiObserver(observers)
+    from vlp.spectrum import LedConflictError
+
     try:
         result = replay(rec, config, room=room, observer=observer, progress=not args.no_progress)
+    except LedConflictError as exc:  # (the camera's timing and the room's LEDs: the two files named)
+        raise ConfigError(led_conflict_message(exc, args.input, args.room, rec, room or rec.room)) from None
     finally:
         if observer is not None:
             observer.close()

@@ -82,18 +82,35 @@ def aliased_bin(frequency_hz: np.ndarray | float, frame_rate_hz: float, n_window
     return np.where(np.abs(q - qr) < 1e-9, qr, q)
 
 
+class LedConflictError(ConfigError):
+    """The camera's timing and the LED frequencies leave some LEDs unmeasurable: the frame rate
+    (with the window length) puts them on one DFT bin or at DC / Nyquist (``led_bins_checked``),
+    or the exposure or the rolling shutter nulls their flicker (``AmplitudeCorrection``).
+    ``leds``: the indices (into the frequencies) of the LEDs at fault; ``camera_keys``: the
+    camera model's fields at fault (``rate_hz``, ``exposure_s``, ``line_time_s``), for a caller
+    that knows which files those values came from (this library does not)."""
+
+    def __init__(self, message: str, leds: tuple[int, ...], camera_keys: tuple[str, ...]):
+        super().__init__(message)
+        self.leds = leds
+        self.camera_keys = camera_keys
+
+
 def led_bins_checked(frequency_hz: np.ndarray, frame_rate_hz: float, n_window: int) -> np.ndarray:
-    """``aliased_bin`` plus a check that LEDs do not share a bin nor sit at DC / Nyquist."""
+    """``aliased_bin`` plus a check that LEDs do not share a bin nor sit at DC / Nyquist
+    (``LedConflictError`` otherwise)."""
     q = aliased_bin(frequency_hz, frame_rate_hz, n_window)
     bad = (q < 0.5) | (q > n_window / 2.0 - 0.5)
     if np.any(bad):
-        raise ConfigError(f"LED frequencies {np.asarray(frequency_hz)[bad]} Hz alias to DC/Nyquist "
-                          f"at {frame_rate_hz} fps, N = {n_window}")
+        raise LedConflictError(f"LED frequencies {[float(f) for f in np.asarray(frequency_hz)[bad]]} Hz alias to "
+                               f"DC/Nyquist at {frame_rate_hz:g} fps, N = {n_window}",
+                               tuple(np.flatnonzero(bad).tolist()), ("rate_hz",))
     d = np.abs(q[:, None] - q[None, :]) + np.eye(len(q)) * 1e9
     if len(q) > 1 and d.min() < 1.0:
         freqs, bins = [float(f) for f in frequency_hz], [float(b) for b in q]  # (not "np.float64(101.0)")
-        raise ConfigError(f"LED frequencies {freqs} Hz alias to bins {bins} closer "
-                          f"than one bin at {frame_rate_hz} fps, N = {n_window}")
+        raise LedConflictError(f"LED frequencies {freqs} Hz alias to bins {bins} closer "
+                               f"than one bin at {frame_rate_hz:g} fps, N = {n_window}",
+                               tuple(np.flatnonzero(d.min(axis=1) < 1.0).tolist()), ("rate_hz",))
     return q
 
 
@@ -162,9 +179,17 @@ class AmplitudeCorrection:
         f = np.asarray(frequency_hz, dtype=float)
         if not enabled:
             return AmplitudeCorrection(np.ones_like(f))
-        g = exposure_gain(f, exposure_s) * rolling_shutter_gain(f, line_time_s, poi_rows)
+        g_exposure, g_shutter = exposure_gain(f, exposure_s), rolling_shutter_gain(f, line_time_s, poi_rows)
+        g = g_exposure * g_shutter
         if np.any(g < 1e-3):
-            raise ConfigError(f"exposure {exposure_s} s nulls LED frequencies {f[g < 1e-3]} Hz (sinc zero)")
+            nulled = g < 1e-3
+            keys = tuple(k for k, gk in (("exposure_s", g_exposure), ("line_time_s", g_shutter))
+                         if np.any(gk[nulled] < 1e-3)) or ("exposure_s", "line_time_s")
+            by = [f"exposure {exposure_s:g} s" if k == "exposure_s" else
+                  f"line time {line_time_s:g} s over {poi_rows}-row POIs" for k in keys]
+            raise LedConflictError(f"{' and '.join(by)} null{'s' if len(by) == 1 else ''} LED frequencies "
+                                   f"{[float(x) for x in f[nulled]]} Hz (sinc zero)",
+                                   tuple(np.flatnonzero(nulled).tolist()), keys)
         return AmplitudeCorrection(g)
 
 

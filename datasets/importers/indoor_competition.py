@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets.csvio import INT64_MAX, text_lines
+from datasets.csvio import INT64_MAX, check_within, text_lines
 from datasets.errors import RecordingError
 from datasets.records import ImuData, ImuModel, Recording, Waypoints
 from datasets.recording import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_POSITION_M
@@ -44,10 +44,12 @@ ASSUMED_ACCEL_RANDOM_WALK = 1.0e-3  # m/s^3/sqrt(Hz)
 ORIENTATION_HEADER = "#timestamp [ns],q_w,q_x,q_y,q_z"
 
 _N_VALUES = {"TYPE_ACCELEROMETER": 3, "TYPE_GYROSCOPE": 3, "TYPE_WAYPOINT": 2, "TYPE_ROTATION_VECTOR": 3}
-# Per-axis bounds of the recording reader (datasets.recording): a value beyond them is refused here,
-# naming its source line, rather than written into a recording that cannot be read back.
-_BOUNDS = {"TYPE_ACCELEROMETER": (MAX_ACCEL_M_S2, "m/s^2"), "TYPE_GYROSCOPE": (MAX_GYRO_RAD_S, "rad/s"),
-           "TYPE_WAYPOINT": (MAX_POSITION_M, "m"), "TYPE_ROTATION_VECTOR": (math.inf, "")}
+# Per-axis bounds of the recording reader (datasets.recording), as ``csvio.check_within``'s (bound,
+# what, unit): a value beyond them is refused here, naming its source line, rather than written
+# into a recording that cannot be read back.  (The rotation vector has its norm check instead.)
+_WITHIN = {"TYPE_ACCELEROMETER": (MAX_ACCEL_M_S2, "TYPE_ACCELEROMETER specific force", "m/s^2"),
+           "TYPE_GYROSCOPE": (MAX_GYRO_RAD_S, "TYPE_GYROSCOPE angular rate", "rad/s"),
+           "TYPE_WAYPOINT": (MAX_POSITION_M, "TYPE_WAYPOINT position", "m")}
 # The rotation vector's x, y, z are a unit quaternion's: their norm is at most 1 (1 + 2.8e-8 on the
 # real traces of ../shared/data, float32 rounding); beyond this slack a row is corrupt.
 ROTATION_VECTOR_SLACK = 1e-6
@@ -111,11 +113,10 @@ def _parse_rows(path: Path) -> tuple[dict[str, list], dict[str, list], dict]:
             raise RecordingError(path, f"{kind} row has a value that is not a number: {cells[2:2 + n]}", number) from None
         if not all(math.isfinite(v) for v in row):
             raise RecordingError(path, f"{kind} row has a non-finite value: {cells[2:2 + n]}", number)
-        size = max(abs(v) for v in row)
-        if size > _BOUNDS[kind][0]:  # (the recording reader refuses such a value: never written)
-            bound, unit = _BOUNDS[kind]
-            raise RecordingError(path, f"{kind} row has a value of {size:.3g} {unit}, beyond any "
-                                       f"{'room' if unit == 'm' else 'IMU'} (at most {bound:g} {unit} per axis)", number)
+        within = _WITHIN.get(kind)
+        # the reader's check and words, in file order; the plain test first spares a numpy call per row
+        if within is not None and max(abs(v) for v in row) > within[0]:
+            check_within(path, np.array([row]), np.array([number]), *within)
         if kind == "TYPE_ROTATION_VECTOR" and math.hypot(*row) > 1.0 + ROTATION_VECTOR_SLACK:
             raise RecordingError(path, f"{kind} row {cells[2:2 + n]} has a norm of {math.hypot(*row):.6g}: not the "
                                        "x, y, z of a unit quaternion (at most 1)", number)

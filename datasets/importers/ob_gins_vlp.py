@@ -5,6 +5,11 @@ Source files (../shared/data/README.md, "ob-gins-vlp/1203"), whitespace separate
 - ``VLP_*.txt``: ``t_unix_s x_m y_m z_m rss_1..rss_5 rss_std_1..rss_std_5`` -> ``vlp0``
   (positions as given, room frame z up; sigma columns left empty: the file gives none);
 - ``ground_truth_*.txt``: same layout, true positions -> ``waypoints0`` (position only);
+- the ``rss_*`` and ``rss_std_*`` columns of both files are NOT READ: the recording has no place
+  for them (vlp0 and waypoints0 hold positions) and the import does not use them, so a value
+  there is neither checked nor kept (garbage in them imports without a word); only each row's
+  width is checked, against a cut or merged line.  (``led_rss_model`` serves
+  tests/test_real_ob_gins_frame.py, which reads the ground truth's RSS itself.)
 - ``*_imu.txt``: ``t_unix_s dv_x dv_y dv_z dtheta_x dtheta_y dtheta_z``, increments over the
   interval ending at ``t`` (m/s and DEGREES) in the IMU's forward-right-down axes -> ``imu0``.
 

@@ -259,11 +259,17 @@ def median_rate_hz(t_ns: np.ndarray) -> float:
 
 
 def check_rate(path: Path, rate_hz: float) -> None:
-    """imu0/sensor.yaml keeps the median rate to 3 decimals and the reader needs it > 0: a
-    median step of more than 2000 s (no IMU's) is refused, not written as rate_hz 0."""
+    """imu0/sensor.yaml keeps the median rate to 3 decimals and the reader needs it > 0 and at
+    most ``datasets.recording.MAX_IMU_RATE_HZ``: a median step of more than 2000 s or of less
+    than 10 us (no IMU's) is refused, not written as a rate_hz the reader refuses."""
+    from datasets.recording import MAX_IMU_RATE_HZ
+
     if not round(rate_hz, 3) > 0:
         raise RecordingError(path, f"median IMU sample step of {1.0 / rate_hz:.4g} s (a rate of {rate_hz:.3g} Hz, 0 to "
                                    "the 3 decimals of sensor.yaml): not an IMU stream")
+    if round(rate_hz, 3) > MAX_IMU_RATE_HZ:
+        raise RecordingError(path, f"median IMU sample step of {1e9 / rate_hz:.4g} ns (a rate of {rate_hz:.3g} Hz, "
+                                   f"beyond any IMU: at most {MAX_IMU_RATE_HZ:g} Hz): not an IMU stream")
 
 
 def _offsets_ns(t_ns: np.ndarray, t0: int) -> np.ndarray:
