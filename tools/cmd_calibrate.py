@@ -25,13 +25,27 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", help="recording folder with ground truth (e.g. `refrec simulate paper-calib`)")
+    parser.add_argument("recording", help="recording folder with ground truth (e.g. `refrec simulate paper-calib`), "
+                                          "or any walk with --poses / --self-rounds")
     parser.add_argument("--out", required=True, metavar="ROOM.yaml", help="the calibrated room file to write")
     parser.add_argument("--config", metavar="VLP.yaml", help="VlpConfig fields as a YAML mapping")
     parser.add_argument("--room", metavar="ROOM.yaml", help="room file overriding the recording's")
-    parser.add_argument("--max-motion-m", type=float, default=0.15,
-                        help="use a (window, POI) sample only if its true floor point moves less than this over "
-                             "the window (default 0.15 m; the library's 0.05 m leaves too few samples on a walk)")
+    parser.add_argument("--max-motion-m", type=float, default=None,
+                        help="use a (window, POI) sample only if its floor point moves less than this over the window "
+                             "(default 0.15 m with the ground truth; the library's 0.05 m leaves too few samples on a "
+                             "walk; no limit with --poses or --self-rounds, which calibrate from ordinary walks)")
+    poses = parser.add_mutually_exclusive_group()
+    poses.add_argument("--poses", metavar="TRACK.tum",
+                       help="calibrate with this trajectory (TUM, with attitude) as the poses instead of the ground "
+                            "truth, e.g. a replay's smoothed.tum")
+    poses.add_argument("--self-rounds", type=int, metavar="N",
+                       help="self-calibration without ground truth: N rounds of `refrec replay` (estimator smoothed) "
+                            "then calibrate from its track, each round with the room of the one before (2 is a good "
+                            "choice: docs/experiments.md, Self-calibration)")
+    parser.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default=None,
+                        help="with --self-rounds: the replay's motion preset (default handheld)")
+    parser.add_argument("--replay-config", metavar="FILE.json",
+                        help="with --self-rounds: the replay's --config override (the shape `refrec replay --config` takes)")
     parser.add_argument("--bounce", action="store_true",
                         help="fit a one-bounce wall term (one wall albedo) instead of the learnt multipath correction")
     parser.add_argument("--saturation-mask", action="store_true",
@@ -123,7 +137,43 @@ def run(args: argparse.Namespace) -> int:
         from vlp.multipath import BounceFitConfig
 
         kw["multipath"] = BounceFitConfig(albedo_prior=prior)
-    cal = calibrate_recording(rec, config, room=room, max_motion_m=args.max_motion_m, **kw)
+    poses_path = getattr(args, "poses", None)
+    rounds = getattr(args, "self_rounds", None)
+    motion, replay_config = getattr(args, "motion", None), getattr(args, "replay_config", None)
+    if rounds is None and (motion is not None or replay_config is not None):
+        raise ConfigError("--motion and --replay-config need --self-rounds")
+    max_motion = args.max_motion_m
+    if max_motion is None and poses_path is None and rounds is None:
+        max_motion = 0.15
+    if max_motion is not None and not max_motion > 0:
+        raise ConfigError(f"--max-motion-m must be > 0, got {max_motion}")
+    if rounds is not None:
+        from tools.cmd_replay import apply_config_file
+        from tools.pipeline import ReplayConfig
+        from tools.selfcal import self_calibrate
+
+        rc = ReplayConfig.preset(motion or "handheld")
+        if replay_config:
+            rc = apply_config_file(rc, replay_config)
+        steps = self_calibrate(rec, config, room=room, rounds=rounds, replay_config=rc, max_motion_m=max_motion, **kw)
+        for i, step in enumerate(steps, start=1):
+            print(f"round {i}: the replay gave {step.fixes} VLP fixes; calibrated from its smoothed track "
+                  f"({len(step.poses)} poses) over {step.calibration.samples} (window, POI) samples")
+        cal = steps[-1].calibration
+    else:
+        track = None
+        if poses_path is not None:
+            from datasets.tum import read_tum
+
+            track = read_tum(poses_path)
+            if track.q_wxyz is None:
+                raise ConfigError(f"{poses_path}: a position-only trajectory; --poses needs the attitude")
+        if track is None:
+            cal = calibrate_recording(rec, config, room=room, max_motion_m=max_motion, **kw)
+        else:
+            from tools.selfcal import calibrate_from_track
+
+            cal = calibrate_from_track(rec, config, track, room=room, max_motion_m=max_motion, **kw)
     path = write_calibrated_room(args.out, room, cal)
     print(format_calibration(cal, room))
     bounce = (cal.info or {}).get("bounce")

@@ -71,7 +71,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation, Slerp
 
 from datasets.errors import ConfigError
-from datasets.records import CameraModel, Recording, Room
+from datasets.records import CameraModel, Recording, Room, Trajectory
 
 from .config import VlpConfig
 from .multipath import (BounceFitConfig, FloorCorrection, MultipathFitConfig, bounce_correction, bounce_map,
@@ -491,7 +491,8 @@ def _interpolate_poses(gt, t_ns: np.ndarray) -> list[tuple[np.ndarray, np.ndarra
 def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *, room: Room | None = None,
                         hop: int | None = None, poi_layout: str | None = None,
                         path_samples: int = 11, detrend_degree: int | None = 2,
-                        saturation_mask: bool = False) -> CalibrationSamples:
+                        saturation_mask: bool = False, poses: Trajectory | None = None,
+                        span_slack_ns: int | None = None) -> CalibrationSamples:
     """Every (window, POI) sample of a walk with ground truth whose ray hits the floor inside the
     room's floor bounds throughout the window, with its floor path at ``path_samples`` instants (module docstring).
 
@@ -501,13 +502,21 @@ def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *
     None: the estimator's own ``batch_amplitudes``); ``saturation_mask``: each window's POI means
     over the pixels that never reach the top code in that window (``saturation_masked_means``;
     with ``detrend_degree`` None the fit is then ``detrended_amplitudes`` of degree 0).
+    ``poses``: the body poses to use instead of the recording's ground truth (a tracker's
+    trajectory with attitude: self-calibration, module docstring).  Like the ground truth,
+    its end poses hold before its first and after its last stamp; ``span_slack_ns`` (with
+    ``poses``) leaves out instead the windows more than that outside its span.
     """
     room = room if room is not None else recording.room
-    cam, frames, gt = recording.camera, recording.frames, recording.groundtruth
+    cam, frames = recording.camera, recording.frames
+    gt = recording.groundtruth if poses is None else poses
     if room is None or cam is None or frames is None:
         raise ConfigError("calibration needs cam0 and a room")
+    if poses is not None and poses.q_wxyz is None:
+        raise ConfigError(f"calibration poses {poses.name!r}: a position-only trajectory (the rays need the attitude)")
     if gt is None or len(gt) < 2:
-        raise ConfigError("calibration needs state_groundtruth_estimate0 (known poses)")
+        raise ConfigError("calibration needs state_groundtruth_estimate0 (known poses)" if poses is None
+                          else f"calibration poses {poses.name!r}: fewer than two poses")
     if path_samples < 1:
         raise ConfigError(f"path_samples must be >= 1, got {path_samples}")
     N = config.window_frames
@@ -546,16 +555,21 @@ def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *
     t_first, t_last = t[ends - N + 1].astype(float), t[ends].astype(float)
     tq = (t_first[:, None] + frac[None] * (t_last - t_first)[:, None] + exp_ns / 2
           + float(np.mean(rows_ns))).ravel()
-    poses = _interpolate_poses(gt, tq)
+    pose_list = _interpolate_poses(gt, tq)
     pts = np.empty((W * path_samples, P, 2))
     hits = np.empty((W * path_samples, P), dtype=bool)
-    for i, (p, R) in enumerate(poses):
+    for i, (p, R) in enumerate(pose_list):
         f, hh = floor_points_from_pose(cam, p, R, uv)
         pts[i], hits[i] = f[:, :2], hh
     pts = pts.reshape(W, path_samples, P, 2).transpose(0, 2, 1, 3)  # (W, P, T, 2)
     lo, hi = np.asarray(room.floor_bounds_m, float)
     inside = np.all((pts >= lo) & (pts <= hi), axis=-1)  # (W, P, T): a ray past the walls sees a wall
     hits = hits.reshape(W, path_samples, P).transpose(0, 2, 1).all(axis=-1) & inside.all(axis=-1)  # (W, P)
+    if poses is not None and span_slack_ns is not None:  # only windows within the track's span (+- the slack)
+        shift = exp_ns / 2 + float(np.mean(rows_ns))  # (tq's own offset)
+        spanned = ((t_first + shift >= float(gt.t_ns[0]) - span_slack_ns)
+                   & (t_last + shift <= float(gt.t_ns[-1]) + span_slack_ns))
+        hits &= spanned[:, None]
     motion = np.linalg.norm(pts[:, :, -1] - pts[:, :, 0], axis=-1)
     d = np.linalg.norm(pts[..., None, :] - led_xy[None, None, None], axis=-1)  # (W, P, T, K)
     return CalibrationSamples(amp[hits], sig[hits], pts[hits], d[hits], motion[hits], np.nonzero(hits)[0])
@@ -566,8 +580,10 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
                         max_motion_m: float | None = None, loss: str = "soft_l1",
                         poi_layout: str | None = None, path_samples: int = 11, detrend_degree: int | None = 2,
                         multipath: MultipathFitConfig | None = MultipathFitConfig(),
-                        saturation_mask: bool = False, max_extent_m: float | None = None) -> LedCalibration:
-    """``refrec calibrate``: per-LED parameters from a walk with ground truth.
+                        saturation_mask: bool = False, max_extent_m: float | None = None,
+                        poses: Trajectory | None = None, span_slack_ns: int | None = None) -> LedCalibration:
+    """``refrec calibrate``: per-LED parameters from a walk with ground truth (or with ``poses``,
+    a trajectory used in its place: ``calibration_samples``).
 
     ``calibration_samples`` (motion-aware: every window is used) then ``fit_models``.
     ``max_motion_m``: keep only samples whose true floor point moves less than this over the
@@ -579,7 +595,8 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
     room = room if room is not None else recording.room
     samples = calibration_samples(recording, config, room=room, hop=hop, poi_layout=poi_layout,
                                   path_samples=path_samples, detrend_degree=detrend_degree,
-                                  saturation_mask=saturation_mask)
+                                  saturation_mask=saturation_mask, poses=poses,
+                                  span_slack_ns=span_slack_ns)
     if max_motion_m is not None:
         samples = samples.subset(samples.motion_m < max_motion_m)
     if max_extent_m is not None:
