@@ -175,3 +175,30 @@ def test_a_track_that_begins_while_walking_is_not_held():
     track = _track(2.5, 5.0)
     held = held_over_rests(track, imu)
     np.testing.assert_array_equal(held.t_ns, track.t_ns)
+
+
+# --- end to end: the demo walk calibrates its own room -------------------------------------
+@pytest.mark.slow
+def test_self_calibration_of_the_demo_walk_beats_calibration_free_ranging(tmp_path):
+    """paper-walk seed 1 (make demo's walk), no ground truth used: after one round the fused
+    track meets the issue's 0.25 m and takes 6x the fixes, where the calibration-free replay
+    the round started from scored 0.276 m p90 (smoothed) from 17 fixes (session 16: 0.225 m,
+    103 fixes).  A calibration that ignored the poses, or read them in another frame, would
+    not give fixes the filter accepts."""
+    from datasets.recording import read_recording
+    from datasets.sim import simulate
+    from tools.evaluation.metrics import error_stats, estimator_errors, truth_from
+    from tools.pipeline import ReplayConfig, replay, tracker_vlp_config
+    from tools.selfcal import self_calibrate
+
+    rec = read_recording(simulate("paper-walk", tmp_path / "walk", seed=1))
+    truth = truth_from(rec.groundtruth)
+    (step,) = self_calibrate(rec, tracker_vlp_config(), rounds=1)
+    before = error_stats(estimator_errors(truth, step.poses).horizontal_m).p90
+    assert step.fixes < 30 and 0.25 < before < 0.30
+    after = replay(rec, ReplayConfig.preset("handheld", ("fused",)), room=step.room_out)
+    p90 = error_stats(estimator_errors(truth, after.trajectories["fused"]).horizontal_m).p90
+    assert len(after.measurements) > 6 * step.fixes
+    assert p90 < 0.25 and p90 < 0.85 * before
+    for led in step.room_out.leds:  # the room written carries a calibration of every LED
+        assert led.calibration["samples"] == step.calibration.samples > 1000

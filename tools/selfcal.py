@@ -19,9 +19,10 @@ walk the first fix comes 0.7 s into the walker's first 1.2 s at rest: with those
 out, the model error read 0.35 in log A instead of 0.11, and the next round's VLP accepted
 195 fixes of 1.97 m p90 instead of 103 of 0.41 m.
 
-Measured (docs/experiments.md, "Self-calibration"): on the demo walk the rounds improve the
-fused track of the walk itself and of held-out walks in the same room, most of the way to a
-calibration from known poses; later rounds stop improving, so the default is two.
+Measured (docs/experiments.md, "Self-calibration"): calibrated so on the demo walk, the fused
+track of that walk and of four held-out walks in the same room meets the issue's 0.25 m / 3 deg
+from the first round on (calibration-free: 0.28-0.53 m), most of the way to a calibration from
+known poses; a third round is mixed, so the default is two.
 """
 from __future__ import annotations
 
