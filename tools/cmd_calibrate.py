@@ -18,6 +18,13 @@ pixels over-weight each POI's brightest LED).  ``--wall-albedo-prior MEAN,STD`` 
 ``--max-extent-m M`` (opt-in): only the static windows, those in which every POI's floor point
 stays within M metres (``vlp.calibration.still_window_mask``), for a stop-and-go calibration walk
 (``refrec simulate paper-calib-stops``: 2.5 s still at each of 25 marks); e.g. 0.02.
+``--poses TRACK.tum``: the calibration with a trajectory (with attitude) as the poses instead
+of the recording's ground truth; ``--self-rounds N``: self-calibration without ground truth,
+N rounds of a replay (estimator ``smoothed``) and a calibration from its track
+(``tools.selfcal``).  REC may also be a refrec MCAP: a replay's, or a `refrec live` run's,
+which logs every frame's POI means (the calibration then takes them in place of the frames,
+and the rounds replay it with its logged configuration): a session tracked live in a room
+without calibration calibrates it for the next.
 """
 from __future__ import annotations
 
@@ -114,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from datasets.errors import ConfigError
-    from datasets.recording import read_recording, read_room_yaml
+    from datasets.recording import read_room_yaml
     from vlp.calibration import calibrate_recording, write_calibrated_room
 
     prior = getattr(args, "wall_albedo_prior", None)
@@ -122,7 +129,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--wall-albedo-prior needs --bounce")
     prior = None if prior is None else parse_prior(prior)
     config = load_config(args.config)
-    rec = read_recording(args.recording)
+    from tools.cmd_replay import load_input
+
+    rec, logged = load_input(args.recording)  # a recording folder, or a refrec MCAP (replay's or live's)
     warnings: list[str] = list(rec.warnings)
     room = read_room_yaml(args.room, warnings) if args.room else rec.room
     for w in warnings:
@@ -133,6 +142,12 @@ def run(args: argparse.Namespace) -> int:
         if not extent > 0:
             raise ConfigError(f"--max-extent-m must be > 0, got {extent}")
         kw["max_extent_m"] = extent
+    if rec.frames is not None and len(rec.frames):
+        from tools.pipeline import logged_poi_intensities
+
+        means = logged_poi_intensities(rec.frames, config)  # a log's POI means, when taken as this calibration's
+        if means is not None:
+            kw["logged_means"] = means
     if getattr(args, "bounce", False):
         from vlp.multipath import BounceFitConfig
 
@@ -152,7 +167,12 @@ def run(args: argparse.Namespace) -> int:
         from tools.pipeline import ReplayConfig
         from tools.selfcal import self_calibrate
 
-        rc = ReplayConfig.preset(motion or "handheld")
+        if logged is not None and motion is None:  # a log: replayed with its own configuration
+            from tools.cmd_replay import config_from_log
+
+            rc = config_from_log(args.recording, logged)[0]
+        else:
+            rc = ReplayConfig.preset(motion or "handheld")
         if replay_config:
             rc = apply_config_file(rc, replay_config)
         steps = self_calibrate(rec, config, room=room, rounds=rounds, replay_config=rc, max_motion_m=max_motion, **kw)

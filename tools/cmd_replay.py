@@ -54,6 +54,37 @@ def load_input(path: str):
     return read_recording(path), None
 
 
+LIVE_LOG_KEYS = frozenset({"runner", "tracker"})  # parts only a `refrec live` log's configuration has
+REPLAY_PARTS = ("vlp", "pdr", "pdr_filter", "fusion")  # what a live log shares with the replay's
+
+
+def is_live_log(logged: dict) -> bool:
+    """True for the configuration a `refrec live` run logs (``tools.live.session``)."""
+    return bool(LIVE_LOG_KEYS & set(logged))
+
+
+def config_from_log(path: str, logged: dict):
+    """(ReplayConfig, where it came from) for a refrec MCAP's logged configuration: a replay's
+    as it is; a `refrec live` run's as its motion preset with the parts it shares with the
+    replay (``REPLAY_PARTS``: its VLP, PDR and filter settings; the POI means it logged for
+    every frame were taken with that VLP's settings), the live-only parts (streams, runner,
+    the live filter's switches) left out.  One ConfigError naming the log on a bad part."""
+    from datasets.errors import ConfigError
+    from tools.pipeline import ReplayConfig
+
+    try:
+        if not is_live_log(logged):
+            return ReplayConfig.from_dict(logged), "the one logged in the MCAP"
+        motion = logged.get("motion", "handheld")
+        base = ReplayConfig.preset(motion).to_dict()
+        parts = {k: logged[k] for k in REPLAY_PARTS if isinstance(logged.get(k), dict)}
+        config = ReplayConfig.from_dict(merge_config(base, parts))
+    except ConfigError as exc:  # (a log's configuration is one JSON string: no line to name)
+        raise ConfigError(f"{path}: the logged configuration: {exc}") from None
+    return config, (f"the refrec live run's logged {', '.join(sorted(parts))} on the {motion} preset "
+                    "(its live-only parts left out)")
+
+
 def read_json_object(path: str, what: str, expected: str, lines: dict | None = None) -> dict:
     """The JSON object in the file ``path``; a file that cannot be read or is not a JSON object
     is a ConfigError naming the file and line (``what``: what the file holds, for the read
@@ -241,15 +272,12 @@ def run(args: argparse.Namespace) -> int:
     names = tuple(n.strip() for n in (args.estimators if args.estimators is not None else "fused,vlp,pdr").split(",")
                   if n.strip())  # (--estimators "" names none: refused below, not the defaults)
     if logged_config is not None and args.motion is None:
-        try:
-            config = ReplayConfig.from_dict(logged_config)  # replay the log as it was run
-        except ConfigError as exc:  # (a log's configuration is one JSON string: no line to name)
-            raise ConfigError(f"{args.input}: the logged configuration: {exc}") from None
+        config, origin = config_from_log(args.input, logged_config)  # replay the log as it was run
         if args.estimators is not None:
             from dataclasses import replace
 
             config = replace(config, estimators=names)
-        print("configuration: the one logged in the MCAP")
+        print(f"configuration: {origin}")
     else:
         config = ReplayConfig.preset(args.motion or "handheld", names)
     if getattr(args, "config", None):

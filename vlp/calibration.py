@@ -89,6 +89,10 @@ from .ranging import LOG_2PI
 _TINY = 1e-300
 
 
+def layout_name(config: VlpConfig, poi_layout: str | None) -> str:
+    return f"{poi_layout or config.poi_layout}, {config.poi_size_px} px"
+
+
 @dataclass(frozen=True)
 class LedCalibration:
     """Fitted per-LED parameters of both models (arrays (K,), LED order of room.leds)."""
@@ -492,7 +496,7 @@ def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *
                         hop: int | None = None, poi_layout: str | None = None,
                         path_samples: int = 11, detrend_degree: int | None = 2,
                         saturation_mask: bool = False, poses: Trajectory | None = None,
-                        span_slack_ns: int | None = None) -> CalibrationSamples:
+                        span_slack_ns: int | None = None, logged_means: np.ndarray | None = None) -> CalibrationSamples:
     """Every (window, POI) sample of a walk with ground truth whose ray hits the floor inside the
     room's floor bounds throughout the window, with its floor path at ``path_samples`` instants (module docstring).
 
@@ -506,6 +510,9 @@ def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *
     trajectory with attitude: self-calibration, module docstring).  Like the ground truth,
     its end poses hold before its first and after its last stamp; ``span_slack_ns`` (with
     ``poses``) leaves out instead the windows more than that outside its span.
+    ``logged_means``: the (frames, POIs) means of every frame taken with this layout, POI size and
+    linearisation (a log's: ``tools.pipeline.logged_poi_intensities``); the frames are then not
+    decoded (and ``saturation_mask``, which needs their pixels, is refused).
     """
     room = room if room is not None else recording.room
     cam, frames = recording.camera, recording.frames
@@ -525,7 +532,14 @@ def calibration_samples(recording: Recording, config: VlpConfig = VlpConfig(), *
     lut = None
     x = np.empty((len(frames), len(layout)))
     patches, index, max_code = None, None, 255
-    for i in range(len(frames)):
+    if logged_means is not None:
+        if saturation_mask:
+            raise ConfigError("the saturation mask needs the frames' pixels, not logged POI means")
+        x = np.asarray(logged_means, dtype=float)
+        if x.shape != (len(frames), len(layout)):
+            raise ConfigError(f"logged POI means of shape {x.shape}: expected {(len(frames), len(layout))} "
+                              f"(frames, POIs of {layout_name(config, poi_layout)})")
+    for i in range(len(frames) if logged_means is None else 0):
         fr = frames.load(i)
         if config.linearize and lut is None:
             lut = linearisation_lut(8 if fr.dtype == np.uint8 else 16, cam.tone_curve)
@@ -581,7 +595,8 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
                         poi_layout: str | None = None, path_samples: int = 11, detrend_degree: int | None = 2,
                         multipath: MultipathFitConfig | None = MultipathFitConfig(),
                         saturation_mask: bool = False, max_extent_m: float | None = None,
-                        poses: Trajectory | None = None, span_slack_ns: int | None = None) -> LedCalibration:
+                        poses: Trajectory | None = None, span_slack_ns: int | None = None,
+                        logged_means: np.ndarray | None = None) -> LedCalibration:
     """``refrec calibrate``: per-LED parameters from a walk with ground truth (or with ``poses``,
     a trajectory used in its place: ``calibration_samples``).
 
@@ -596,7 +611,7 @@ def calibrate_recording(recording: Recording, config: VlpConfig = VlpConfig(), *
     samples = calibration_samples(recording, config, room=room, hop=hop, poi_layout=poi_layout,
                                   path_samples=path_samples, detrend_degree=detrend_degree,
                                   saturation_mask=saturation_mask, poses=poses,
-                                  span_slack_ns=span_slack_ns)
+                                  span_slack_ns=span_slack_ns, logged_means=logged_means)
     if max_motion_m is not None:
         samples = samples.subset(samples.motion_m < max_motion_m)
     if max_extent_m is not None:

@@ -412,6 +412,10 @@ class VlpEstimator:
             return poi_means(frame, self.layout, lut, self._index)
         return poi_means(frame, self.layout, index=self._index)
 
+    def poi_means_of(self, frame: np.ndarray) -> np.ndarray:
+        """The (P,) POI means ``push`` would take from ``frame`` (the estimator's state unchanged)."""
+        return self._intensities(frame)
+
     def push(self, t_ns: int, frame: np.ndarray) -> VlpResult | None:
         """One camera frame: its POI means (``_intensities``), then ``push_intensities``."""
         return self.push_intensities(t_ns, self._intensities(frame))

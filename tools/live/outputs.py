@@ -76,6 +76,9 @@ class LiveRerunObserver:
     def on_imu(self, t_ns: Any, gyro_rad_s: Any, accel_m_s2: Any) -> None:
         return None  # 200 Hz scalars would flood a live viewer; the MCAP keeps them
 
+    def on_poi_intensities(self, t_ns: int, intensity: Any, layout: Any) -> None:
+        return None  # every frame's POI means are the MCAP's (the replay's input), not a viewer's
+
     def on_message(self, topic: str, t_ns: int, payload: Any) -> None:
         self._at(t_ns)
         self.rec.log("events", self._rr.TextLog(f"{topic}: {payload}"))

@@ -234,6 +234,12 @@ class PdrLiveTracker:
             if result.measurement is not None:
                 self.on_fix(result.measurement, frame_t_ns)
 
+    @property
+    def last_poi_means(self) -> tuple[np.ndarray, dict] | None:
+        """The newest frame's POI means and their settings, for the logs (``VlpFeed``); None
+        without a camera or before a frame."""
+        return None if self._feed is None else self._feed.last_poi_means
+
     def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
         self.counts["frames"] += 1
         self._last_frame_t = int(t_ns)

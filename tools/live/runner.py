@@ -430,6 +430,9 @@ class LiveRunner:
         while len(self._frame_order) > 512:
             self._frame_arrivals.pop(self._frame_order.popleft(), None)
         est = self.tracker.on_frame(t_ns, frame.image)
+        poi = getattr(self.tracker, "last_poi_means", None)  # every frame's, for the logs' replay
+        if poi is not None:
+            self.pump.call("on_poi_intensities", t_ns, poi[0], poi[1])
         self.latency.add("frame", (time.monotonic_ns() - dequeued) * 1e-6)
         self.counts["frames_processed"] += 1
         every = self.config.frame_log_every

@@ -186,6 +186,11 @@ class VlpFeed:
     def take(self) -> list:
         return self.stage.take()
 
+    @property
+    def last_poi_means(self) -> tuple[np.ndarray, dict] | None:
+        """The newest frame's POI means and their settings (``VlpStage.last_poi_means``)."""
+        return self.stage.last_poi_means
+
     def stats(self) -> dict:
         ms = np.asarray(self.stage.solve_ms)
         return {"vlp_skipped_busy": self.stage.counts["skipped_busy"],
@@ -313,6 +318,12 @@ class PipelineTracker:
     @property
     def filter_state(self):
         return None if self._eskf is None else self._eskf.state
+
+    @property
+    def last_poi_means(self) -> tuple[np.ndarray, dict] | None:
+        """The newest frame's POI means and their settings, for the logs (``VlpFeed``); None
+        without a camera or before a frame."""
+        return None if self._feed is None else self._feed.last_poi_means
 
     def on_frame(self, t_ns: int, image: np.ndarray) -> Estimate | None:
         if self._feed is None:

@@ -93,6 +93,8 @@ class VlpStage:
         self._results: deque = deque()
         self._deadline = time.monotonic() + deadline_s
         self.counts = {"solved": 0, "skipped_busy": 0, "worker_errors": 0, "phase_wait": 0, "unaligned": 0}
+        self.last_poi_means: tuple[np.ndarray, dict] | None = None  # (P,) means of the newest frame, settings
+        self._poi_settings: dict | None = None
         self.solve_ms: deque[float] = deque(maxlen=5000)  # submit -> result in hand (worker modes)
         self._submit_t = 0.0
         self.restart()
@@ -117,6 +119,16 @@ class VlpStage:
             self._pool.submit(_warm_up).result(timeout=180.0)
         else:
             _warm_up()  # the kernels of this process (thread and sync modes)
+
+    def _keep_means(self, frame: np.ndarray, means: np.ndarray) -> None:
+        """``last_poi_means``: this frame's POI means with the settings they depend on
+        (``tools.pipeline.poi_settings``), for the logs (a replay of a live log takes them in
+        place of the frames, as it does a replay's log)."""
+        if self._poi_settings is None:
+            from tools.pipeline import poi_settings
+
+            self._poi_settings = poi_settings(self.config, 8 if frame.dtype == np.uint8 else 16)
+        self.last_poi_means = (np.array(means, dtype=float), self._poi_settings)
 
     def restart(self) -> None:
         """A new window (after a frame hole); results in flight are still delivered (their warm
@@ -148,12 +160,14 @@ class VlpStage:
         idx = self.frame_index(t_ns)
         if self._n == 0 and idx % self.hop:
             self.counts["phase_wait"] += 1
+            self._keep_means(frame, self._est.poi_means_of(frame))  # (logged all the same)
             return
         if gravity is None:
             self._est.set_gravity(None)
         else:
             self._est.set_gravity(*gravity)
         r = self._est.push(int(t_ns), frame)  # a result only when its first window fills (hop NEVER)
+        self._keep_means(frame, self._est.last_poi_means)
         self._n += 1
         if self._n < self.n_window:
             return
