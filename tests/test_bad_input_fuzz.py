@@ -112,6 +112,22 @@ def mutated(root: Path, rel: str, data: bytes):
         path.write_bytes(saved)
 
 
+@contextlib.contextmanager
+def one_cell(root: Path, rel: str, row: int, column: int, value: str):
+    """``mutated`` with the CSV cell (``row``, ``column``) of ``root/rel`` set to ``value``;
+    yields (path, put): ``put(v)`` rewrites that cell to ``v`` inside the block."""
+    lines = (root / rel).read_text().split("\n")
+    cells = lines[row].split(",")
+
+    def text(v: str) -> str:
+        cells[column] = v
+        lines[row] = ",".join(cells)
+        return "\n".join(lines)
+
+    with mutated(root, rel, text(value).encode()) as path:
+        yield path, lambda v: path.write_text(text(v))
+
+
 # ------------------------------------------------------------------------------ the CSV oracle
 
 
@@ -700,18 +716,12 @@ def test_regression_coordinates_beyond_any_room_are_an_error_line(imu_only: Path
     squared it to an infinite covariance and died on "ValueError: Found zero norm quaternions"
     (a traceback); a position of 1e200 m gave overflow RuntimeWarnings in the gate, and a
     waypoint of 1e300 m became the PDR track's start.  Now the reader says so (1e9 m at most)."""
-    lines = (imu_only / rel).read_text().split("\n")
-    cells = lines[2].split(",")
-    cells[column] = value
-    lines[2] = ",".join(cells)
-    with mutated(imu_only, rel, "\n".join(lines).encode()) as path:
+    with one_cell(imu_only, rel, 2, column, value) as (path, put):
         with pytest.raises(RecordingError) as info:
             read_recording(imu_only)
         assert str(info.value) == f"{path}:3: {words} (at most 1e+09 m per axis)"
         check_cli(imu_only, info.value, imu_only.parent / "tum")
-        cells[column] = "-1e9" if column != 4 else "1e9"  # (the bound itself is read, and replayed)
-        lines[2] = ",".join(cells)
-        path.write_text("\n".join(lines))
+        put("-1e9" if column != 4 else "1e9")  # (the bound itself is read, and replayed)
         check_cli(imu_only, None, imu_only.parent / "tum")
 
 
@@ -732,22 +742,29 @@ ALIAS_TAIL = ("the camera VLP cannot measure these LEDs' flicker, and every esti
               "track, --estimators pdr, starts at the first one)")
 
 
+def pdr_replay_with_camera_key(base: Path, old: str, new: str, key: str, value: float):
+    """(cam0/sensor.yaml's path, exit status, stderr) of a PDR-only replay with ``old`` replaced
+    by ``new`` in that file (a valid file: the reader takes ``key`` = ``value``), restored after."""
+    rel = "mav0/cam0/sensor.yaml"
+    text = (base / rel).read_text()
+    with mutated(base, rel, text.replace(old, new).encode()) as path:
+        assert getattr(read_recording(base).camera, key) == value
+        rc, out, err = run_cli(["replay", str(base), "--estimators", "pdr", "--no-progress",
+                                "--tum-dir", str(base.parent / f"tum-{key}")])
+    return path, rc, err
+
+
 def test_regression_alias_message_prints_plain_numbers(base: Path) -> None:
     """cam0 rate_hz 2.5 (a valid file; at 2.5 fps two LEDs alias to one DFT bin): the replay's one
     error line printed the lists as "[np.float64(101.0), ...]" (vlp/spectrum.py).  Session 16: it
     named no file; now it names the two whose values conflict, cam0/sensor.yaml's rate_hz line
     and the room file's lines of the LEDs that share a bin, and says why a PDR-only replay stops
     too (tools/cmd_replay.led_conflict_message)."""
-    rel = "mav0/cam0/sensor.yaml"
-    text = (base / rel).read_text()
-    with mutated(base, rel, text.replace("rate_hz: 50", "rate_hz: 2.5").encode()) as path:
-        assert read_recording(base).camera.rate_hz == 2.5
-        rc, out, err = run_cli(["replay", str(base), "--estimators", "pdr", "--no-progress",
-                                "--tum-dir", str(base.parent / "tum-alias")])
-        assert rc == 2 and err.splitlines() == [
-            f"refrec replay: error: {path}:3: rate_hz 2.5 conflicts with the frequency_hz of LEDs 0 and 1 in "
-            f"{base / 'room.yaml'} (lines 5, 6): LED frequencies [101.0, 106.0, 113.0] Hz alias to bins "
-            f"[20.0, 20.0, 10.0] closer than one bin at 2.5 fps, N = 50 (N = vlp.window_frames); {ALIAS_TAIL}"]
+    path, rc, err = pdr_replay_with_camera_key(base, "rate_hz: 50", "rate_hz: 2.5", "rate_hz", 2.5)
+    assert rc == 2 and err.splitlines() == [
+        f"refrec replay: error: {path}:3: rate_hz 2.5 conflicts with the frequency_hz of LEDs 0 and 1 in "
+        f"{base / 'room.yaml'} (lines 5, 6): LED frequencies [101.0, 106.0, 113.0] Hz alias to bins "
+        f"[20.0, 20.0, 10.0] closer than one bin at 2.5 fps, N = 50 (N = vlp.window_frames); {ALIAS_TAIL}"]
 
 
 def test_regression_alias_with_a_room_file_names_that_file_and_its_led(base: Path, tmp_path: Path) -> None:
@@ -770,17 +787,13 @@ def test_regression_rolling_shutter_null_names_line_time_and_the_leds(base: Path
     [101. 113.] Hz (sinc zero)": no file, the wrong key (the exposure is not at fault) and numpy's
     print of the list (found by session 16's tightened ``check_cli``).  Now it names line_time_s's
     line and the two LEDs' lines."""
-    rel = "mav0/cam0/sensor.yaml"
-    text = (base / rel).read_text()
+    text = (base / "mav0/cam0/sensor.yaml").read_text()
     old = re.search(r"^line_time_s: .*$", text, flags=re.M).group(0)
-    with mutated(base, rel, text.replace(old, "line_time_s: 2.5").encode()) as path:
-        assert read_recording(base).camera.line_time_s == 2.5
-        rc, out, err = run_cli(["replay", str(base), "--estimators", "pdr", "--no-progress",
-                                "--tum-dir", str(base.parent / "tum-null")])
-        assert rc == 2 and err.splitlines() == [
-            f"refrec replay: error: {path}:11: line_time_s 2.5 conflicts with the frequency_hz of LEDs 0 and 2 in "
-            f"{base / 'room.yaml'} (lines 5, 7): line time 2.5 s over 32-row POIs nulls LED frequencies "
-            f"[101.0, 113.0] Hz (sinc zero) (POI rows = vlp.poi_size_px); {ALIAS_TAIL}"]
+    path, rc, err = pdr_replay_with_camera_key(base, old, "line_time_s: 2.5", "line_time_s", 2.5)
+    assert rc == 2 and err.splitlines() == [
+        f"refrec replay: error: {path}:11: line_time_s 2.5 conflicts with the frequency_hz of LEDs 0 and 2 in "
+        f"{base / 'room.yaml'} (lines 5, 7): line time 2.5 s over 32-row POIs nulls LED frequencies "
+        f"[101.0, 113.0] Hz (sinc zero) (POI rows = vlp.poi_size_px); {ALIAS_TAIL}"]
 
 
 @pytest.mark.parametrize("rel, bound, sensor", [("mav0/imu0/sensor.yaml", MAX_IMU_RATE_HZ, "IMU"),
@@ -821,18 +834,12 @@ def test_regression_groundtruth_velocity_and_bias_beyond_bounds_are_an_error_lin
     MAX_POSITION_M: 1e300 m/s was read without a word.  Now they are bounded as the positions
     (``csvio.check_within``): MAX_VELOCITY_M_S, and the IMU's own bounds for its biases."""
     rel = "mav0/state_groundtruth_estimate0/data.csv"
-    lines = (imu_only / rel).read_text().split("\n")
-    cells = lines[4].split(",")
-    cells[column] = "-1e300"
-    lines[4] = ",".join(cells)
-    with mutated(imu_only, rel, "\n".join(lines).encode()) as path:
+    with one_cell(imu_only, rel, 4, column, "-1e300") as (path, put):
         with pytest.raises(RecordingError) as info:
             read_recording(imu_only)
         assert str(info.value) == f"{path}:5: {words}"
         check_cli(imu_only, info.value, imu_only.parent / "tum")
-        cells[column] = repr(-bound)  # (the bound itself is read)
-        lines[4] = ",".join(cells)
-        path.write_text("\n".join(lines))
+        put(repr(-bound))  # (the bound itself is read)
         g = read_recording(imu_only).groundtruth
         values = np.hstack([g.v_m_s, g.bias_gyro_rad_s, g.bias_accel_m_s2])
         assert values[3, column - 8] == -bound and np.count_nonzero(values) == 1
