@@ -19,10 +19,13 @@ walk the first fix comes 0.7 s into the walker's first 1.2 s at rest: with those
 out, the model error read 0.35 in log A instead of 0.11, and the next round's VLP accepted
 195 fixes of 1.97 m p90 instead of 103 of 0.41 m.
 
-Measured (docs/experiments.md, "Self-calibration"): calibrated so on the demo walk, the fused
-track of that walk and of four held-out walks in the same room meets the issue's 0.25 m / 3 deg
-from the first round on (calibration-free: 0.28-0.53 m), most of the way to a calibration from
-known poses; a third round is mixed, so the default is two.
+Measured (docs/experiments.md, "Self-calibration"), experimental: calibrated so on the demo
+walk, the fused track of that walk and of four held-out walks in the same room meets the
+issue's 0.25 m / 3 deg from the first round on (calibration-free: 0.28-0.53 m), most of the way
+to a calibration from known poses (a third round is mixed, so the default is two).  But
+self-calibrated on each of the other four walks, the rooms score 0.27-0.62 m on the rest, two
+of them worse than calibration-free: the track and the LED parameters are fitted to each other,
+and a track off in a consistent way is confirmed by the fixes of the room fitted to it.
 """
 from __future__ import annotations
 
