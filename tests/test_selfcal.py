@@ -184,7 +184,9 @@ def test_self_calibration_of_the_demo_walk_beats_calibration_free_ranging(tmp_pa
     track meets the issue's 0.25 m and takes 6x the fixes, where the calibration-free replay
     the round started from scored 0.276 m p90 (smoothed) from 17 fixes (session 16: 0.225 m,
     103 fixes).  A calibration that ignored the poses, or read them in another frame, would
-    not give fixes the filter accepts."""
+    not give fixes the filter accepts.  (Seed 1 is the walk self-calibration works best from;
+    from seeds 2 and 5 it makes the room worse than none: docs/experiments.md.  This test
+    pins the pipeline, not the method's reach.)"""
     from datasets.recording import read_recording
     from datasets.sim import simulate
     from tools.evaluation.metrics import error_stats, estimator_errors, truth_from
