@@ -122,3 +122,37 @@ def test_calibration_free_fit_recovers_spread_at_an_identifiable_pose(kind, shap
     assert fit.shape_fit == pytest.approx(shape, rel=1e-6)
     np.testing.assert_allclose(fit.xy_m, pts[:, :2], atol=1e-6)
     np.testing.assert_allclose(np.exp(fit.log_gain) / gain, 1.0, rtol=1e-5)
+
+
+def test_calibration_free_fit_keeps_a_lambertian_order_a_model():
+    """Amplitudes no Lambertian order explains (each LED about equally strong at every POI: the
+    best order is 0 and below, flatter than any law): MINPACK ran log m to -inf, exp() to 0, and
+    ``LedModel.with_shape`` raised ConfigError ("needs positive scale and shape") out of an
+    uncalibrated replay (office-walk seed 3, session 16).  log m now stops CF_LOG_SHAPE_SPAN below
+    its start; the floor points are those of m = 0 (to 1e-6 m).  An order near 0 that the data do
+    support (a uniform emitter) is still recovered exactly: the span is not a tight bound."""
+    from vlp.floorpoint import CF_LOG_SHAPE_SPAN
+
+    led_xy = np.array([[x, y] for y in (1.5, 4.5) for x in (1.0, 3.0, 5.0, 7.0)])  # office-walk's 8 LEDs
+    bounds = np.array([[0.0, 0.0], [8.0, 6.0]])
+    model = LedModel("lambertian", np.ones(8), np.ones(8), np.full(8, 2.8), led_xy)
+    rng = np.random.default_rng(9)  # (seeds 9, 102, 174, ... of this draw raised before the bound)
+    led = rng.uniform(0.005, 0.1, size=8)
+    a = led[None, :] * rng.uniform(0.7, 1.4, size=(15, 8)) * rng.uniform(0.5, 2, size=(15, 1))
+    sigma = a * rng.uniform(0.02, 0.5, size=a.shape)
+    fit = fit_calibration_free(model, a, sigma, bounds, shape_init=1.0)
+    assert fit.shape_fit == pytest.approx(np.exp(-CF_LOG_SHAPE_SPAN), rel=1e-9)  # at the bound
+    assert np.all(fit.valid) and np.all(np.isfinite(fit.xy_m)) and np.all(np.isfinite(fit.cost))
+    flat = LedModel("lambertian", np.ones(8), np.full(8, 1e-12), np.full(8, 2.8), led_xy)  # m = 0 in effect
+    at_zero = solve_floor_points(flat, a, sigma, bounds, xy_init=fit.xy_m)
+    np.testing.assert_allclose(at_zero.xy_m, fit.xy_m, atol=1e-6)  # the bound's floor points are m = 0's
+
+    pts = rng.uniform([0.5, 0.5], [7.5, 5.5], size=(15, 2))
+    gain = rng.uniform(0.5, 2.0, size=15)
+    d = np.linalg.norm(pts[:, None] - led_xy, axis=-1)
+    for m_true in (1e-3, 1e-6):  # a real uniform-ish emitter: recovered, not clipped at a factor of 20
+        true = LedModel("lambertian", np.ones(8), np.full(8, m_true), np.full(8, 2.8), led_xy)
+        a = model_amplitude(true, d, gain)
+        fit = fit_calibration_free(model, a, 1e-3 * a, bounds, shape_init=1.0)
+        assert fit.shape_fit == pytest.approx(m_true, rel=1e-3)
+        np.testing.assert_allclose(fit.xy_m, pts, atol=1e-9)

@@ -447,6 +447,9 @@ def _finish(model, a, w, theta, r, J, cost, shape_fit=None, shape_sigma=None, co
                     model, cost, shape_fit, shape_sigma)
 
 
+CF_LOG_SHAPE_SPAN = 30.0  # fit_calibration_free keeps log(spread) within this of log(shape_init) (e^30 ~ 1e13)
+
+
 def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma: np.ndarray,
                          bounds_xy: np.ndarray, *, shape_init: float, min_snr: float = 2.0,
                          iterations: int = 12, scan: np.ndarray | None = None) -> FloorFit:
@@ -454,7 +457,8 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
 
     ``model`` supplies the kind, LED geometry and (ignored) parameters; its ``scale`` is set to 1.
     The spread is scanned over ``scan`` (default: a log grid around ``shape_init``), the best
-    value refined jointly with all POIs by MINPACK's Levenberg-Marquardt (scipy ``leastsq``).
+    value refined jointly with all POIs by MINPACK's Levenberg-Marquardt (scipy ``leastsq``),
+    its log held within ``CF_LOG_SHAPE_SPAN`` of log ``shape_init``.
     """
     a = np.asarray(amplitude, float)
     w = amplitude_weights(a, amplitude_sigma, min_snr)
@@ -475,8 +479,15 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
     x0 = np.concatenate([fit0.xy_m.ravel(), fit0.log_gain, [np.log(s0)]])
     K = len(model)
 
+    # log(spread) held within CF_LOG_SHAPE_SPAN of its start: unbounded, LM can run it to exp() = 0
+    # on a window no spread explains, which is no LedModel (ConfigError in LedModel.with_shape: an
+    # uncalibrated replay of office-walk seed 3 stopped on it, session 16).  The span is wide: a
+    # Lambertian order near 0 (a uniform emitter) is a real LED's and stays recoverable.
+    log_lo = min(np.log(shape_init) - CF_LOG_SHAPE_SPAN, float(np.log(np.min(scan))))
+    log_hi = max(np.log(shape_init) + CF_LOG_SHAPE_SPAN, float(np.log(np.max(scan))))
+
     def unpack(x):
-        return x[: 2 * n_poi].reshape(n_poi, 2), x[2 * n_poi: 3 * n_poi], np.exp(x[-1])
+        return x[: 2 * n_poi].reshape(n_poi, 2), x[2 * n_poi: 3 * n_poi], np.exp(min(max(x[-1], log_lo), log_hi))
 
     def fun(x):
         xy, lg, s = unpack(x)
@@ -494,7 +505,8 @@ def fit_calibration_free(model: LedModel, amplitude: np.ndarray, amplitude_sigma
         Jm[idx, :, 2 * idx] = -w * g[..., 0]
         Jm[idx, :, 2 * idx + 1] = -w * g[..., 1]
         Jm[idx, :, 2 * n_poi + idx] = -w
-        Jm[..., -1] = -w * dlog_dshape(m, d) * s  # chain rule through log s
+        if log_lo < x[-1] < log_hi:  # (at the bound the clipped spread does not move)
+            Jm[..., -1] = -w * dlog_dshape(m, d) * s  # chain rule through log s
         return Jm.reshape(n_poi * K, -1)
 
     # MINPACK's lmder through ``leastsq``, the algorithm of ``least_squares(method="lm")``
