@@ -48,8 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     poses.add_argument("--self-rounds", type=int, metavar="N",
                        help="experimental self-calibration without ground truth: N rounds of `refrec replay` "
                             "(estimator smoothed) then calibrate from its track, each round with the room of the one "
-                            "before (2 was best on the one walk where it works well; on others it can make the room "
-                            "worse than none: docs/experiments.md, Self-calibration)")
+                            "before (1 is best on the simulated walks, and can still be worse than no calibration: "
+                            "docs/experiments.md, Self-calibration)")
     parser.add_argument("--motion", choices=("handheld", "handheld-imu", "cart"), default=None,
                         help="with --self-rounds: the replay's motion preset (default handheld)")
     parser.add_argument("--replay-config", metavar="FILE.json",

@@ -6,6 +6,14 @@ from datasets.errors import ConfigError
 
 TRACKER_VLP_HOP = 10  # frames between VLP solves of the tracker's joint fit (5 solves/s at 50 fps)
 TWO_STAGE_VLP_HOP = 5  # the same for its two-stage set-up (10 solves/s, sessions 4-7)
+# A joint fix more than this outside the room's floor bounds (or not between floor and ceiling) is
+# not accepted (``VlpConfig.max_outside_room_m``; the gated loop's ``plausible_fix`` margin; the
+# two-stage set-up, ``method="paper"``, keeps the acceptance of sessions 4-8).  Session
+# 16: in the office room (office-walk seeds 1-4 with the room calibrated from office-calib) the
+# replay fed the filter fixes up to 19 m outside the 8 x 6 m room and at the fit's 2.78-m height
+# bound, 12 of seed 1's 66 more than 1.5 m off: fused p90 6.30 / 2.53 / 6.32 / 7.05 m, and 0.72 /
+# 0.81 / 0.62 / 0.90 m with them dropped (a helper's experiment, out/s16/selfcal-office).
+ROOM_MARGIN_M = 0.5
 
 
 def tracker_vlp_config(method: str = "joint"):
@@ -62,4 +70,4 @@ def tracker_vlp_config(method: str = "joint"):
     if method != "joint":
         raise ConfigError(f"tracker_vlp_config: method must be 'joint' or 'paper', got {method!r}")
     return replace(two_stage, method="joint", hop=TRACKER_VLP_HOP, joint_starts=1, gravity_sigma_rad=0.02,
-                   joint_max_chi2_reduced=2.0, max_window_rotation_rad=0.35)
+                   joint_max_chi2_reduced=2.0, max_window_rotation_rad=0.35, max_outside_room_m=ROOM_MARGIN_M)

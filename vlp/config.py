@@ -95,6 +95,10 @@ class VlpConfig:
     - ``max_window_rotation_rad``: an estimate is not accepted when the phone turned by more
       than this over its window (told by ``set_gravity(window_rotation_rad=)``): every method
       fits one pose to the whole window.  None: no such test.
+    - ``max_outside_room_m``: an estimate is not accepted when its position lies more than this
+      outside the room's floor bounds, or its height not strictly between the floor and the
+      ceiling (``within_room``): a pose metres outside the room, or at the height bound of the
+      fit, is a failed solve, not a fix.  None: no such test.
     """
 
     window_frames: int = 50
@@ -129,6 +133,7 @@ class VlpConfig:
     gravity_sigma_rad: float | None = None
     joint_max_chi2_reduced: float | None = None
     max_window_rotation_rad: float | None = None
+    max_outside_room_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.window_frames < 4:
@@ -185,3 +190,5 @@ class VlpConfig:
                 raise ConfigError(f"{name} must be > 0 or None, got {value}")
         if self.min_snr < 0:
             raise ConfigError(f"min_snr must be >= 0, got {self.min_snr}")
+        if self.max_outside_room_m is not None and not self.max_outside_room_m >= 0:
+            raise ConfigError(f"max_outside_room_m must be >= 0 or None, got {self.max_outside_room_m}")

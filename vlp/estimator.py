@@ -502,10 +502,30 @@ class VlpEstimator:
         if self.pnp_warm_start:
             ts = res.two_stage
             self._prev_pose = (ts.p_m, ts.R_world_from_body) if ts is not None and ts.accepted else None
-        lim = self.config.max_window_rotation_rad
-        if lim is not None and res.accepted and self._window_rotation_rad is not None and self._window_rotation_rad > lim:
-            res = replace(res, accepted=False)  # one pose cannot describe a window spanning a turn
-        return res
+        return window_checked(res, self.config, self.room, self._window_rotation_rad)
+
+
+def window_checked(res: VlpResult, config: VlpConfig, room: Room, window_rotation_rad: float | None) -> VlpResult:
+    """``res`` not accepted when the phone turned more than ``config.max_window_rotation_rad``
+    over the window (one pose cannot describe a window spanning a turn) or its position is
+    outside the room by more than ``config.max_outside_room_m`` (``within_room``: a failed
+    solve, not a fix); otherwise ``res`` itself."""
+    lim = config.max_window_rotation_rad
+    if lim is not None and res.accepted and window_rotation_rad is not None and window_rotation_rad > lim:
+        return replace(res, accepted=False)
+    margin = config.max_outside_room_m
+    if margin is not None and res.accepted and res.p_m is not None and not within_room(res.p_m, room, margin):
+        return replace(res, accepted=False)
+    return res
+
+
+def within_room(p_m: np.ndarray, room: Room, margin_m: float) -> bool:
+    """A position the room allows: finite, horizontally within ``margin_m`` of the floor bounds,
+    0 < z < the ceiling (``VlpConfig.max_outside_room_m``, ``vlp.gated.plausible_fix``)."""
+    p = np.asarray(p_m, float)
+    b = np.asarray(room.floor_bounds_m, float)
+    return bool(np.all(np.isfinite(p)) and np.all(p[:2] >= b[0] - margin_m) and np.all(p[:2] <= b[1] + margin_m)
+                and 0.0 < p[2] < room.ceiling_height_m)
 
 
 def trajectory_from_results(results: list[VlpResult], name: str = "vlp") -> Trajectory:

@@ -40,7 +40,8 @@ from datasets.errors import ConfigError, RefrecError
 from datasets.records import CameraModel, Recording, Room, Trajectory
 
 from .config import VlpConfig
-from .estimator import VlpEstimator, VlpResult, estimate_from_amplitudes, trajectory_from_results, window_times_ns
+from .estimator import (VlpEstimator, VlpResult, estimate_from_amplitudes, trajectory_from_results, window_checked,
+                        window_times_ns, within_room)
 from .joint import floor_points_from_pose
 from .spectrum import amplitude_noise, amplitudes, oldest_first
 from .shadow import (BodyModel, DropTracker, GateLog, ShadowConfig, blocked_instants, combine_reasons, confirm_predicted,
@@ -356,10 +357,7 @@ class GatedVlpEstimator(VlpEstimator):
 
             res = robust_floor_pose(res, self.camera, self.pixels_undist_px[sel], self.config,
                                     target_rms_px=float(g.robust_pnp[0]), min_pois=int(g.robust_pnp[1]))
-        lim = self.config.max_window_rotation_rad
-        if (lim is not None and res.accepted and self._window_rotation_rad is not None
-                and self._window_rotation_rad > lim):
-            res = replace(res, accepted=False)  # as VlpEstimator.estimate: the window spans a turn
+        res = window_checked(res, self.config, self.room, self._window_rotation_rad)  # as VlpEstimator.estimate
         if res.accepted and res.p_m is not None and (
                 (g.min_pose_pois is not None and int(np.sum(res.poi_valid)) < g.min_pose_pois)
                 or (g.pose_height_m is not None and not g.pose_height_m[0] <= float(res.p_m[2]) <= g.pose_height_m[1])):
@@ -510,10 +508,7 @@ def plausible_fix(fix, room: Room, margin_m: float) -> bool:
     """A VLP fix the room allows: horizontal position within ``margin_m`` of the floor bounds,
     0 < z < ceiling, finite covariance.  (A fix hundreds of metres away is a failed PnP, and one
     such fix forced into the filter after its rejections can make it diverge.)"""
-    p = np.asarray(fix.p_m, float)
-    b = np.asarray(room.floor_bounds_m, float)
-    return bool(np.all(np.isfinite(p)) and np.all(p[:2] >= b[0] - margin_m) and np.all(p[:2] <= b[1] + margin_m)
-                and 0.0 < p[2] < room.ceiling_height_m and np.all(np.isfinite(fix.cov)))
+    return within_room(fix.p_m, room, margin_m) and bool(np.all(np.isfinite(fix.cov)))
 
 
 def run_gated_fusion(recording: Recording, room: Room | None = None, vlp_config: VlpConfig = VlpConfig(),
