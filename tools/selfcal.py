@@ -17,7 +17,8 @@ over the rest it ends in: ``pdr.tracker.zero_velocity``, no translation and no r
 the windows still outside are left out (``calibration_samples(span_slack_ns=0)``).  On the demo
 walk the first fix comes 0.7 s into the walker's first 1.2 s at rest: with those windows left
 out, the model error read 0.35 in log A instead of 0.11, and the next round's VLP accepted
-195 fixes of 1.97 m p90 instead of 103 of 0.41 m.
+195 fixes of 1.97 m p90 instead of 103 of 0.41 m (session 16, before fixes outside the room
+were turned down).
 
 Measured (docs/experiments.md, "Self-calibration"), experimental: each of five simulated walks
 in the paper room self-calibrated and scored on the other four gives fused p90 0.19-0.52 m after
@@ -26,25 +27,6 @@ as good as known poses (0.13-0.19 m); a second round is worse for every walk, so
 one.  It is chaotic: the track and the LED parameters are fitted to each other, and a track off
 in a consistent way is confirmed by the fixes of the room fitted to it (one fix of 17 more or
 less in the first round moved a room's figures by 0.1 m).
-
-A track covers only its own span (the replay's starts at the first VLP fix), and a window
-outside it has no pose.  Holding the end pose over such windows, as the ground truth's ends are
-held, is right only while the phone stands still: held over a walk it would make moving windows
-look still, and the calibration takes its model error from its stillest windows.  So
-``held_over_rests`` holds the first pose back over the rest the track begins in (and the last
-over the rest it ends in: ``pdr.tracker.zero_velocity``, no translation and no rotation), and
-the windows still outside are left out (``calibration_samples(span_slack_ns=0)``).  On the demo
-walk the first fix comes 0.7 s into the walker's first 1.2 s at rest: with those windows left
-out, the model error read 0.35 in log A instead of 0.11, and the next round's VLP accepted
-195 fixes of 1.97 m p90 instead of 103 of 0.41 m.
-
-Measured (docs/experiments.md, "Self-calibration"), experimental: calibrated so on the demo
-walk, the fused track of that walk and of four held-out walks in the same room meets the
-issue's 0.25 m / 3 deg from the first round on (calibration-free: 0.28-0.53 m), most of the way
-to a calibration from known poses (a third round is mixed, so the default is two).  But
-self-calibrated on each of the other four walks, the rooms score 0.27-0.62 m on the rest, two
-of them worse than calibration-free: the track and the LED parameters are fitted to each other,
-and a track off in a consistent way is confirmed by the fixes of the room fitted to it.
 """
 from __future__ import annotations
 
