@@ -23,8 +23,9 @@ from tools.sweep import (SweepRow, check_truth, choose, expand_grid, format_tabl
                          validate_points)
 
 # the simulated walks' room.yaml is nominal, not the simulated LEDs: without the joint fit's
-# chi-square test (as tests/test_replay_shared_ahrs.py) the 3 s walks get 10+ fixes
-BASE_JSON = {"vlp": {"ranging": "nominal", "joint_max_chi2_reduced": None}}
+# chi-square test (as tests/test_replay_shared_ahrs.py) and the room check (session 16) the 3 s
+# walks get 10+ fixes, some of them poor: what these tests of the sweep's machinery need
+BASE_JSON = {"vlp": {"ranging": "nominal", "joint_max_chi2_reduced": None, "max_outside_room_m": None}}
 IGNORE_FIXES = 1000.0  # a fix floor [m] so large that the fused track is PDR from its first fix
 
 

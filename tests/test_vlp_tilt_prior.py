@@ -149,6 +149,7 @@ def test_the_tracker_presets():
     assert paper.method == "paper" and paper.gravity_sigma_rad is None and paper.max_window_rotation_rad is None
     assert (joint.hop, paper.hop) == (10, 5)
     assert replace(joint, method="paper", hop=paper.hop, joint_starts=paper.joint_starts, gravity_sigma_rad=None,
-                   joint_max_chi2_reduced=None, max_window_rotation_rad=None) == paper
+                   joint_max_chi2_reduced=None, max_window_rotation_rad=None, max_outside_room_m=None) == paper
+    assert joint.max_outside_room_m == 0.5  # (the joint fit's room check, session 16)
     with pytest.raises(ConfigError, match="method"):
         pipeline.tracker_vlp_config("sech")
