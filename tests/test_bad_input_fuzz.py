@@ -796,6 +796,22 @@ def test_regression_rolling_shutter_null_names_line_time_and_the_leds(base: Path
         f"[101.0, 113.0] Hz (sinc zero) (POI rows = vlp.poi_size_px); {ALIAS_TAIL}"]
 
 
+def test_regression_calibrate_names_the_files_of_an_led_conflict(base: Path) -> None:
+    """`refrec calibrate` on the same valid file (2.5 fps: two LEDs on one bin) printed the VLP
+    library's message, which names no file (session 16); it now names both as the replay does."""
+    rel = "mav0/cam0/sensor.yaml"
+    text = (base / rel).read_text()
+    with mutated(base, rel, text.replace("rate_hz: 50", "rate_hz: 2.5").encode()) as path:
+        out = base.parent / "cal-alias.yaml"
+        rc, _, err = run_cli(["calibrate", str(base), "--out", str(out)])
+        assert rc == 2 and err.splitlines() == [
+            f"refrec calibrate: error: {path}:3: rate_hz 2.5 conflicts with the frequency_hz of LEDs 0 and 1 in "
+            f"{base / 'room.yaml'} (lines 5, 6): LED frequencies [101.0, 106.0, 113.0] Hz alias to bins "
+            f"[20.0, 20.0, 10.0] closer than one bin at 2.5 fps, N = 50 (N = vlp.window_frames); the LEDs' "
+            "amplitudes cannot be measured, so nothing is calibrated"]
+        assert not out.exists()
+
+
 @pytest.mark.parametrize("rel, bound, sensor", [("mav0/imu0/sensor.yaml", MAX_IMU_RATE_HZ, "IMU"),
                                                 ("mav0/cam0/sensor.yaml", MAX_CAMERA_RATE_HZ, "camera")])
 def test_regression_rate_beyond_any_sensor_is_an_error_line(base: Path, rel, bound, sensor) -> None:

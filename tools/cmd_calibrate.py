@@ -163,38 +163,47 @@ def run(args: argparse.Namespace) -> int:
         max_motion = 0.15
     if max_motion is not None and not max_motion > 0:
         raise ConfigError(f"--max-motion-m must be > 0, got {max_motion}")
-    if rounds is not None:
-        from tools.cmd_replay import apply_config_file
-        from tools.pipeline import ReplayConfig
-        from tools.selfcal import self_calibrate
+    from vlp.spectrum import LedConflictError
 
-        if logged is not None and motion is None:  # a log: replayed with its own configuration
-            from tools.cmd_replay import config_from_log
+    try:
+        if rounds is not None:
+            from tools.cmd_replay import apply_config_file
+            from tools.pipeline import ReplayConfig
+            from tools.selfcal import self_calibrate
 
-            rc = config_from_log(args.recording, logged)[0]
+            if logged is not None and motion is None:  # a log: replayed with its own configuration
+                from tools.cmd_replay import config_from_log
+
+                rc = config_from_log(args.recording, logged)[0]
+            else:
+                rc = ReplayConfig.preset(motion or "handheld")
+            if replay_config:
+                rc = apply_config_file(rc, replay_config)
+            steps = self_calibrate(rec, config, room=room, rounds=rounds, replay_config=rc, max_motion_m=max_motion, **kw)
+            for i, step in enumerate(steps, start=1):
+                print(f"round {i}: the replay gave {step.fixes} VLP fixes; calibrated from its smoothed track "
+                      f"({len(step.poses)} poses) over {step.calibration.samples} (window, POI) samples")
+            cal = steps[-1].calibration
         else:
-            rc = ReplayConfig.preset(motion or "handheld")
-        if replay_config:
-            rc = apply_config_file(rc, replay_config)
-        steps = self_calibrate(rec, config, room=room, rounds=rounds, replay_config=rc, max_motion_m=max_motion, **kw)
-        for i, step in enumerate(steps, start=1):
-            print(f"round {i}: the replay gave {step.fixes} VLP fixes; calibrated from its smoothed track "
-                  f"({len(step.poses)} poses) over {step.calibration.samples} (window, POI) samples")
-        cal = steps[-1].calibration
-    else:
-        track = None
-        if poses_path is not None:
-            from datasets.tum import read_tum
+            track = None
+            if poses_path is not None:
+                from datasets.tum import read_tum
 
-            track = read_tum(poses_path)
-            if track.q_wxyz is None:
-                raise ConfigError(f"{poses_path}: a position-only trajectory; --poses needs the attitude")
-        if track is None:
-            cal = calibrate_recording(rec, config, room=room, max_motion_m=max_motion, **kw)
-        else:
-            from tools.selfcal import calibrate_from_track
+                track = read_tum(poses_path)
+                if track.q_wxyz is None:
+                    raise ConfigError(f"{poses_path}: a position-only trajectory; --poses needs the attitude")
+            if track is None:
+                cal = calibrate_recording(rec, config, room=room, max_motion_m=max_motion, **kw)
+            else:
+                from tools.selfcal import calibrate_from_track
 
-            cal = calibrate_from_track(rec, config, track, room=room, max_motion_m=max_motion, **kw)
+                cal = calibrate_from_track(rec, config, track, room=room, max_motion_m=max_motion, **kw)
+    except LedConflictError as exc:  # (the camera's timing and the room's LEDs: the two files named)
+        from tools.cmd_replay import led_conflict_message
+
+        message = led_conflict_message(exc, args.recording, args.room, rec, room,
+                                       "the LEDs' amplitudes cannot be measured, so nothing is calibrated")
+        raise ConfigError(message) from None
     path = write_calibrated_room(args.out, room, cal)
     print(format_calibration(cal, room))
     bounce = (cal.info or {}).get("bounce")

@@ -230,7 +230,12 @@ def _yaml_line(path, *keys) -> int | None:
         return None
 
 
-def led_conflict_message(exc, input_path: str, room_path: str | None, rec, room) -> str:
+REPLAY_CONFLICT_TAIL = ("the camera VLP cannot measure these LEDs' flicker, and every estimator uses its fixes "
+                        "(the PDR-only track, --estimators pdr, starts at the first one)")
+
+
+def led_conflict_message(exc, input_path: str, room_path: str | None, rec, room,
+                         consequence: str = REPLAY_CONFLICT_TAIL) -> str:
     """The VLP's ``vlp.spectrum.LedConflictError`` as one line naming the two files whose values
     conflict: the camera's rate_hz, exposure_s or line_time_s (cam0/sensor.yaml, or the MCAP log
     that carries the camera model) and the LEDs' frequency_hz (``--room``, the recording's
@@ -256,8 +261,7 @@ def led_conflict_message(exc, input_path: str, room_path: str | None, rec, room)
     settings_text = f" ({'; '.join(settings)})" if settings else ""
     return (f"{cam_file}{'' if key_lines[0] is None else f':{key_lines[0]}'}: {' and '.join(values)} "
             f"conflict{'s' if len(keys) == 1 else ''} with the frequency_hz of {leds} in {room_file}{where}: {exc}"
-            f"{settings_text}; the camera VLP cannot measure these LEDs' flicker, and every estimator uses its "
-            "fixes (the PDR-only track, --estimators pdr, starts at the first one)")
+            f"{settings_text}; {consequence}")
 
 
 def run(args: argparse.Namespace) -> int:
