@@ -954,6 +954,21 @@ def video_argv(vi: Path, out: Path) -> list[str]:
             "--camera", str(vi / "camera.yaml"), "--room", str(vi / "room.yaml"), "--out", str(out)]
 
 
+def imu_rows(step_ns: int, n: int) -> str:
+    """A video importer's imu.csv of ``n`` rows ``step_ns`` apart (a phone at rest)."""
+    t0 = 1_765_666_800_000_000_000
+    return "timestamp_ns,gx,gy,gz,ax,ay,az\n" + "".join(f"{t0 + k * step_ns},0,0,0.1,0,0,9.81\n" for k in range(n))
+
+
+def video_import_with_imu(tmp_path: Path, video_inputs: Path, imu_text: str, name: str, out: str):
+    """(the inputs' copy, exit status, stderr) of `refrec import video` with imu.csv = ``imu_text``."""
+    vi = tmp_path / name
+    shutil.copytree(video_inputs, vi)
+    (vi / "imu.csv").write_text(imu_text)
+    rc, _, err = run_cli(video_argv(vi, tmp_path / out))
+    return vi, rc, err
+
+
 def test_regression_phyphox_and_video_values_beyond_any_imu_are_an_error_line(tmp_path, ph_export, video_inputs):
     """An acceleration of 1e5 m/s^2 in a phyphox set, a gyro value of 1e5 rad/s in the video
     importer's IMU CSV: written, exit 0, and the reader refused the recording."""
@@ -968,13 +983,9 @@ def test_regression_phyphox_and_video_values_beyond_any_imu_are_an_error_line(tm
     rc, out, err = run_cli(["import", "phyphox", str(folder), "--out", str(tmp_path / "out")])
     assert (rc, err) == (2, f"refrec import: error: {folder / 'Accelerometer.csv'}:2: acceleration 1e+05 m/s^2 is "
                             "beyond any IMU (at most 10000 m/s^2 per axis)\n")
-    vi = tmp_path / "vi"
-    shutil.copytree(video_inputs, vi)
-    text = (vi / "imu.csv").read_text().split("\n")
+    text = (video_inputs / "imu.csv").read_text().split("\n")
     text[3] = text[3].replace(",0.0,0.0,0.25,", ",1e5,0.0,0.25,")
-    (vi / "imu.csv").write_text("\n".join(text))
-    argv = video_argv(vi, tmp_path / "out")
-    rc, out, err = run_cli(argv)
+    vi, rc, err = video_import_with_imu(tmp_path, video_inputs, "\n".join(text), "vi", "out")
     assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}:4: angular rate 1e+05 rad/s is beyond any IMU "
                             "(at most 1000 rad/s per axis)\n")
     assert not (tmp_path / "out").exists()
@@ -982,13 +993,7 @@ def test_regression_phyphox_and_video_values_beyond_any_imu_are_an_error_line(tm
 
 def test_regression_video_imu_rate_that_rounds_to_zero_is_refused(tmp_path, video_inputs):
     """Three IMU rows 1e16 ns (116 days) apart: rate_hz 0.0 was written, and the reader refused it."""
-    vi = tmp_path / "vi"
-    shutil.copytree(video_inputs, vi)
-    t0 = 1_765_666_800_000_000_000
-    (vi / "imu.csv").write_text("timestamp_ns,gx,gy,gz,ax,ay,az\n"
-                                + "".join(f"{t0 + k * 10**16},0,0,0.1,0,0,9.81\n" for k in range(3)))
-    argv = video_argv(vi, tmp_path / "out")
-    rc, out, err = run_cli(argv)
+    vi, rc, err = video_import_with_imu(tmp_path, video_inputs, imu_rows(10**16, 3), "vi", "out")
     assert (rc, err) == (2, f"refrec import: error: {vi / 'imu.csv'}: median IMU sample step of 1e+07 s (a rate of "
                             "1e-07 Hz, 0 to the 3 decimals of sensor.yaml): not an IMU stream\n")
     assert not (tmp_path / "out").exists()
@@ -998,13 +1003,9 @@ def test_regression_video_imu_rate_beyond_any_imu_is_refused(tmp_path, video_inp
     """IMU rows 1 us apart: rate_hz 1e6 was written to imu0/sensor.yaml; the reader now refuses a
     rate above MAX_IMU_RATE_HZ (session 16), so the importer refuses it first, naming the source.
     10 us steps (100 kHz, the bound) import and read back."""
-    t0 = 1_765_666_800_000_000_000
     for step_ns, ok in ((1_000, False), (10_000, True)):
-        vi = tmp_path / f"vi{step_ns}"
-        shutil.copytree(video_inputs, vi)
-        (vi / "imu.csv").write_text("timestamp_ns,gx,gy,gz,ax,ay,az\n"
-                                    + "".join(f"{t0 + k * step_ns},0,0,0.1,0,0,9.81\n" for k in range(50)))
-        rc, out, err = run_cli(video_argv(vi, tmp_path / f"out{step_ns}"))
+        vi, rc, err = video_import_with_imu(tmp_path, video_inputs, imu_rows(step_ns, 50), f"vi{step_ns}",
+                                            f"out{step_ns}")
         if ok:
             assert rc == 0, err
             assert read_recording(tmp_path / f"out{step_ns}").imu_model.rate_hz == MAX_IMU_RATE_HZ
